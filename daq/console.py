@@ -1,0 +1,85 @@
+"""What a person sees during and after a trial: live progress on stderr, a summary after."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
+
+from daq.samples import Outcome, TickSample
+
+stderr = Console(stderr=True)
+stdout = Console()
+
+
+class ProgressDisplay:
+    """A subscriber drawing a progress bar with the live error, at most ten times a second."""
+
+    def __init__(self, console: Console = stderr, *, refresh_s: float = 0.1) -> None:
+        self.console = console
+        self.refresh_s = refresh_s
+        self._progress: Progress | None = None
+        self._task = TaskID(0)
+        self._last = 0.0
+
+    def start(self, info: dict[str, Any]) -> None:
+        duration = float(info["loop"]["duration_s"])
+        spec = info["spec"]
+        label = f"{spec['controller']} · {spec['reference']} · {spec['driver']}"
+        if not self.console.is_terminal:
+            self.console.print(f"running {label} for {duration:g} s", highlight=False)
+            return
+        self._progress = Progress(
+            TextColumn("[bold]{task.description}"),
+            BarColumn(),
+            TextColumn("{task.completed:>6.1f}/{task.total:g} s"),
+            TextColumn("{task.fields[error]}"),
+            TimeElapsedColumn(),
+            console=self.console,
+            transient=True,
+        )
+        self._task = self._progress.add_task(label, total=duration, error="")
+        self._progress.start()
+
+    def sample(self, sample: TickSample) -> None:
+        if self._progress is None:
+            return
+        now = time.monotonic()
+        if now - self._last < self.refresh_s:
+            return
+        self._last = now
+        yaw = abs(sample.yaw_deg - sample.reference_yaw_deg)
+        pitch = abs(sample.pitch_deg - sample.reference_pitch_deg)
+        error = f"|e| yaw {yaw:5.1f}° pitch {pitch:5.1f}°"
+        self._progress.update(self._task, completed=sample.time_s, error=error)
+
+    def event(self, time_s: float, kind: str, message: str) -> None:
+        if kind in ("safety", "link"):
+            self.console.print(f"[yellow]{kind}[/] at {time_s:.2f} s: {message}", highlight=False)
+
+    def stop(self, outcome: Outcome) -> None:
+        if self._progress is not None:
+            self._progress.stop()
+            self._progress = None
+
+
+def summary_lines(row: dict[str, Any]) -> list[str]:
+    """The run summary as aligned ``key  value`` lines (never truncated: paths stay whole)."""
+
+    def deg(value: float | None) -> str:
+        return "n/a" if value is None or math.isnan(value) else f"{value:.2f} deg"
+
+    metric = "mean abs error" if row["metric"] == "trajectory" else "step error"
+    pairs = [
+        ("recording", row["recording"]),
+        ("trial", f"{row['controller']} on {row['reference']}, kp {row['kp']:g}, ki {row['ki']:g}"),
+        ("samples", f"{row['samples']} over {row['duration_s']:g} s"),
+        (metric, f"yaw {deg(row['yaw_error_deg'])}, pitch {deg(row['pitch_error_deg'])}"),
+        ("saturated", f"{100 * row['saturation_share']:.1f} % of ticks"),
+        ("overruns", str(row["overruns"])),
+        ("exit status", row["exit_status"]),
+    ]
+    return [f"{key:<15} {value}" for key, value in pairs]

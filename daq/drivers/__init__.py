@@ -1,0 +1,59 @@
+"""Drivers by name: one factory, so the CLI, schedules and tests pick a limb the same way.
+
+``sim`` (the default) needs no hardware and runs on a virtual clock; the others talk to
+a limb and run on the wall clock.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from daq.clock import Clock
+from daq.drivers.base import Driver
+from daq.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class DriverKind:
+    build: Callable[[Clock, Mapping[str, Any], int], Driver]
+    """(clock, options, seed) -> driver."""
+    realtime: bool
+    """Talks to something outside this process, so it must run on the wall clock."""
+    options: tuple[str, ...]
+    """The options it accepts."""
+    summary: str
+
+
+def _sim(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
+    from daq.drivers.sim import SimDriver
+    from daq.sim.params import LimbParams
+
+    plant = options.get("plant")
+    params = LimbParams.load(plant) if plant else LimbParams()
+    return SimDriver(clock, params, seed=seed)
+
+
+DRIVERS: dict[str, DriverKind] = {
+    "sim": DriverKind(_sim, realtime=False, options=("plant",), summary="simulated limb"),
+}
+
+
+def driver_kind(name: str) -> DriverKind:
+    try:
+        return DRIVERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown driver {name!r}; choose one of: {', '.join(DRIVERS)}") from None
+
+
+def make_driver(name: str, clock: Clock, options: Mapping[str, Any], seed: int = 0) -> Driver:
+    kind = driver_kind(name)
+    given = {key for key, value in options.items() if value is not None}
+    unknown = sorted(given - set(kind.options))
+    if unknown:
+        raise ConfigError(f"driver {name!r} does not take option {unknown[0]!r}")
+    return kind.build(clock, {k: v for k, v in options.items() if v is not None}, seed)
+
+
+__all__ = ["DRIVERS", "Driver", "DriverKind", "driver_kind", "make_driver"]

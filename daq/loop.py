@@ -1,0 +1,213 @@
+"""The one fixed-rate timing loop every controller and every driver runs in.
+
+Each tick k is due at ``t0 + k / rate`` on the injected clock (absolute deadlines: the work
+in a tick never stretches the period). A tick:
+
+1. waits for its deadline and measures how late it started;
+2. reads the latest sample from the driver and runs the safety checks on it;
+3. evaluates the reference at the tick's trial time ``k / rate``;
+4. steps the controller, applies the safety limits, sends the command and tells the
+   controller what was applied (for anti-windup);
+5. publishes a :class:`TickSample` to every subscriber (recorder, progress, metrics).
+
+Overrun policy: a tick that starts a whole period or more after its deadline means the
+loop has fallen behind. It does not run the missed ticks in a burst to catch up; it skips
+to the latest tick that is due, counts every skipped tick as an overrun and keeps the
+original schedule's phase. The controller still steps once per executed tick (it was
+discretised for the nominal period), and the recording shows the gap in ``tick``.
+
+However the loop ends — completed, safety stop, link loss, Ctrl-C, an exception — it
+commands the actuators off, closes the driver and sends every subscriber an
+:class:`Outcome`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from controllers import Controller
+from daq.clock import Clock
+from daq.drivers.base import Driver
+from daq.errors import ConfigError, DaqError, DriverError, LinkLostError, SafetyError
+from daq.references import Reference
+from daq.safety import SafetyMonitor
+from daq.samples import Outcome, Subscriber, TickSample
+
+OVERRUN_POLICY = "skip-to-latest: missed ticks are skipped and counted, never run in a burst"
+
+EXIT_STATUSES = ("success", "abort", "link-lost", "fail")
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    rate_hz: float = 100.0
+    duration_s: float = 60.0
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.rate_hz) or self.rate_hz <= 0:
+            raise ConfigError(f"rate must be a positive number of Hz, got {self.rate_hz:g}")
+        if not math.isfinite(self.duration_s) or self.duration_s <= 0:
+            raise ConfigError(
+                f"duration must be a positive number of seconds, got {self.duration_s:g}"
+            )
+        if self.rate_hz > 10_000:
+            raise ConfigError(f"rate must be at most 10000 Hz, got {self.rate_hz:g}")
+        if self.ticks < 1:
+            raise ConfigError("duration is shorter than one tick at this rate")
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def ticks(self) -> int:
+        return round(self.duration_s * self.rate_hz)
+
+
+class TimingLoop:
+    def __init__(
+        self,
+        driver: Driver,
+        controller: Controller,
+        reference: Reference,
+        clock: Clock,
+        settings: LoopSettings,
+        safety: SafetyMonitor,
+        subscribers: Sequence[Subscriber] = (),
+    ) -> None:
+        self.driver = driver
+        self.controller = controller
+        self.reference = reference
+        self.clock = clock
+        self.settings = settings
+        self.safety = safety
+        self.subscribers = list(subscribers)
+        self.outcome: Outcome | None = None
+
+    def _event(self, time_s: float, kind: str, message: str) -> None:
+        for subscriber in self.subscribers:
+            subscriber.event(time_s, kind, message)
+
+    async def run(self, info: dict[str, Any]) -> Outcome:
+        """Run the trial; the outcome is also kept in ``self.outcome``.
+
+        Safety stops, link loss and harness errors end the trial with an outcome. A
+        cancellation (Ctrl-C) or an unexpected exception is re-raised after the shutdown,
+        so callers see it too.
+        """
+        for subscriber in self.subscribers:
+            subscriber.start(info)
+        settings, clock, driver, controller = (
+            self.settings,
+            self.clock,
+            self.driver,
+            self.controller,
+        )
+        reference, safety = self.reference, self.safety
+        period, n_ticks = settings.period_s, settings.ticks
+        ticks = overruns = 0
+        max_lateness = 0.0
+        time_s = 0.0
+        status, reason = "success", "completed"
+        pending: BaseException | None = None
+        try:
+            await driver.connect()
+            self._event(0.0, "start", f"driver {driver.name} connected")
+            t0 = clock.now()
+            k = 0
+            while k < n_ticks:
+                deadline = t0 + k * period
+                await clock.sleep_until(deadline)
+                lateness = clock.now() - deadline
+                if lateness >= period:
+                    due = min(int((clock.now() - t0) / period), n_ticks)
+                    overruns += due - k
+                    k = due
+                    if k >= n_ticks:
+                        break
+                    lateness = clock.now() - (t0 + k * period)
+                time_s = k * period
+                measurement = await driver.read()
+                safety.check(measurement, time_s)
+                target = reference(time_s)
+                command = controller.compute(target, measurement.vector())
+                applied, flags = safety.limit(command.proposed, time_s)
+                await driver.send(applied)
+                controller.update(applied)
+                sample = TickSample(
+                    tick=k,
+                    time_s=time_s,
+                    lateness_s=lateness,
+                    reference_yaw_deg=float(target[0]),
+                    reference_pitch_deg=float(target[1]),
+                    yaw_deg=measurement.yaw_deg,
+                    pitch_deg=measurement.pitch_deg,
+                    sensor_time_s=measurement.time_s,
+                    sensor_sequence=measurement.sequence,
+                    u1_unsaturated=float(command.unsaturated[0]),
+                    u2_unsaturated=float(command.unsaturated[1]),
+                    u1=float(applied[0]),
+                    u2=float(applied[1]),
+                    saturated=not np.array_equal(command.proposed, command.unsaturated),
+                    limit_flags=int(flags),
+                )
+                for subscriber in self.subscribers:
+                    subscriber.sample(sample)
+                ticks += 1
+                max_lateness = max(max_lateness, lateness)
+                k += 1
+        except SafetyError as exc:
+            status, reason = "abort", str(exc)
+            self._event(time_s, "safety", reason)
+        except LinkLostError as exc:
+            status, reason = "link-lost", str(exc)
+            self._event(time_s, "link", reason)
+        except DriverError as exc:
+            status, reason = ("fail" if ticks == 0 else "link-lost"), str(exc)
+            self._event(time_s, "link", reason)
+        except asyncio.CancelledError as exc:
+            status, reason = "abort", f"interrupted ({exc.args[0] if exc.args else 'Ctrl-C'})"
+            pending = exc
+        except DaqError as exc:
+            status, reason = "fail", str(exc)
+        except Exception as exc:
+            status, reason = "fail", f"internal error: {type(exc).__name__}: {exc}"
+            pending = exc
+        finally:
+            await self._shutdown(time_s)
+            self.outcome = Outcome(status, reason, ticks, overruns, max_lateness, time_s)
+            self._stop_subscribers(self.outcome)
+        if pending is not None:
+            raise pending
+        return self.outcome
+
+    async def _shutdown(self, time_s: float) -> None:
+        """Actuators off, then close the link: both attempted whatever happened before."""
+        off = True
+        try:
+            await self.driver.send(np.zeros(2))
+        except Exception as exc:
+            off = False
+            self._event(time_s, "link", f"could not send the final zero command: {exc}")
+        try:
+            await self.driver.close()
+        except Exception as exc:
+            self._event(time_s, "link", f"closing the driver failed: {exc}")
+        if off:
+            self._event(time_s, "actuators", "commanded off")
+
+    def _stop_subscribers(self, outcome: Outcome) -> None:
+        first_error: BaseException | None = None
+        for subscriber in self.subscribers:
+            try:
+                subscriber.stop(outcome)
+            except Exception as exc:
+                first_error = first_error or exc
+        if first_error is not None:
+            raise first_error

@@ -1,0 +1,125 @@
+"""The MCAP recorder: a subscriber that writes every tick, events and the trial's metadata.
+
+The file is valid MCAP from the first flush on: chunks are closed and flushed at least once
+a second (of trial time or of wall time, whichever comes first), so a crash loses at most
+about a second. The trial's description is written as metadata before the first sample,
+the outcome as metadata after the last.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import CompressionType, Writer
+
+from daq.errors import DaqError
+from daq.recording.schema import (
+    EVENT_JSONSCHEMA,
+    EVENT_SCHEMA_NAME,
+    EVENT_TOPIC,
+    FORMAT_VERSION,
+    SAMPLE_MSGDEF,
+    SAMPLE_SCHEMA_NAME,
+    SAMPLE_TOPIC,
+    encode_event,
+    encode_sample,
+)
+from daq.samples import Outcome, TickSample
+
+TRIAL_METADATA = "daq.trial"
+OUTCOME_METADATA = "daq.outcome"
+
+
+class McapRecorder:
+    def __init__(self, path: Path | str, *, flush_period_s: float = 1.0) -> None:
+        self.path = Path(path)
+        self.flush_period_s = flush_period_s
+        self.samples = 0
+        self._stream: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._epoch_ns = 0
+        self._last_flush_t = 0.0
+        self._last_flush_wall = 0.0
+
+    def start(self, info: dict[str, Any]) -> None:
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
+        except OSError as exc:
+            raise DaqError(f"cannot write recording {self.path}: {exc.strerror}") from None
+        self._epoch_ns = time.time_ns()
+        writer = Writer(self._stream, compression=CompressionType.ZSTD)
+        writer.start(profile="", library=f"daq {info.get('versions', {}).get('daq', '')}".strip())
+        sample_schema = writer.register_schema(
+            SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_MSGDEF.encode()
+        )
+        self._sample_channel = writer.register_channel(SAMPLE_TOPIC, "cdr", sample_schema)
+        event_schema = writer.register_schema(
+            EVENT_SCHEMA_NAME, "jsonschema", EVENT_JSONSCHEMA.encode()
+        )
+        self._event_channel = writer.register_channel(EVENT_TOPIC, "json", event_schema)
+        writer.add_metadata(
+            TRIAL_METADATA,
+            {"format_version": FORMAT_VERSION}
+            | {key: json.dumps(value) for key, value in info.items()},
+        )
+        self._writer = writer
+        self._last_flush_wall = time.monotonic()
+        writer.flush()
+
+    def _log_time(self, time_s: float) -> int:
+        return self._epoch_ns + round(time_s * 1e9)
+
+    def sample(self, sample: TickSample) -> None:
+        writer = self._writer
+        assert writer is not None, "start() first"
+        log_time = self._log_time(sample.time_s)
+        writer.add_message(
+            self._sample_channel, log_time, encode_sample(sample), log_time, sample.tick
+        )
+        self.samples += 1
+        if sample.time_s - self._last_flush_t >= self.flush_period_s or (
+            self.samples % 32 == 0
+            and time.monotonic() - self._last_flush_wall >= self.flush_period_s
+        ):
+            self._flush(sample.time_s)
+
+    def _flush(self, time_s: float) -> None:
+        assert self._writer is not None
+        self._writer.flush()
+        self._last_flush_t = time_s
+        self._last_flush_wall = time.monotonic()
+
+    def event(self, time_s: float, kind: str, message: str) -> None:
+        if self._writer is None:
+            return
+        log_time = self._log_time(time_s)
+        self._writer.add_message(
+            self._event_channel, log_time, encode_event(time_s, kind, message), log_time
+        )
+
+    def stop(self, outcome: Outcome) -> None:
+        writer, stream = self._writer, self._stream
+        if writer is None or stream is None:
+            return
+        try:
+            self.event(outcome.end_time_s, "stop", f"{outcome.exit_status}: {outcome.reason}")
+            writer.add_metadata(
+                OUTCOME_METADATA,
+                {
+                    "exit_status": outcome.exit_status,
+                    "reason": outcome.reason,
+                    "ticks": str(outcome.ticks),
+                    "overruns": str(outcome.overruns),
+                    "max_lateness_s": repr(outcome.max_lateness_s),
+                    "end_time_s": repr(outcome.end_time_s),
+                },
+            )
+            writer.finish()
+        finally:
+            self._writer = None
+            self._stream = None
+            stream.close()

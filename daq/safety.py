@@ -1,0 +1,146 @@
+"""Host-side safety: checks on every measurement and limits on every command.
+
+SMA coils overheat and can burn the silicone, so the limits here sit between the
+controller and the driver on every tick, whatever the controller or the link. Drivers add
+their own duties (the firmware's command watchdog, a zero command on close); the loop
+commands the actuators off on every exit path.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+
+from daq.errors import ConfigError, SafetyError
+from daq.samples import LimitFlag, Measurement, Vector
+
+
+@dataclass(frozen=True)
+class SafetyLimits:
+    input_limit: float = 1.0
+    """Largest PWM duty magnitude sent to either pair."""
+    thermal_window_s: float = 20.0
+    """Length of the sliding window each coil's duty is averaged over."""
+    thermal_max_mean_duty: float = 0.8
+    """Largest mean duty a coil may see over the window; 1 disables the budget."""
+    angle_limit_deg: float = 150.0
+    """A bend beyond this on either axis aborts the trial."""
+    sensor_range_deg: float = 180.0
+    """Readings beyond this are not angles the sensor can report: a sensor fault."""
+    stall_s: float = 2.0
+    """New samples with both axes bit-identical for this long: the sensor has frozen."""
+    silence_s: float = 1.0
+    """No new sample for this long: the sensor or the link has gone quiet."""
+
+    def __post_init__(self) -> None:
+        for name, value in asdict(self).items():
+            if not math.isfinite(value) or value <= 0:
+                raise ConfigError(f"safety limit {name} must be positive, got {value}")
+        if self.input_limit > 1:
+            raise ConfigError(f"input_limit is a duty and cannot exceed 1, got {self.input_limit}")
+        if self.thermal_max_mean_duty > 1:
+            raise ConfigError("thermal_max_mean_duty is a duty and cannot exceed 1")
+
+    def describe(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def coil_duties(u: Vector) -> Vector:
+    """The four coils' duties from the two pair commands: (u1+, u1−, u2+, u2−)."""
+    return np.array([max(u[0], 0.0), max(-u[0], 0.0), max(u[1], 0.0), max(-u[1], 0.0)])
+
+
+class ThermalBudget:
+    """Each coil's duty integrated over a sliding window must stay within a budget.
+
+    A command that would exceed it is scaled down as a whole (keeping its direction) so
+    that the hottest coil just meets the budget.
+    """
+
+    def __init__(self, window_s: float, max_mean_duty: float) -> None:
+        self.window_s = window_s
+        self.capacity = window_s * max_mean_duty
+        self._history: deque[tuple[float, Vector]] = deque()
+        self._total = np.zeros(4)
+
+    def limit(self, u: Vector, t: float, dt: float) -> tuple[Vector, bool]:
+        """The command allowed for the ``dt`` seconds starting at ``t``, and whether it was cut."""
+        while self._history and self._history[0][0] <= t - self.window_s:
+            self._total -= self._history.popleft()[1]
+        duties = coil_duties(u)
+        room = np.maximum(self.capacity - self._total, 0.0) / dt
+        scale = 1.0
+        for duty, allowed in zip(duties, room, strict=True):
+            if duty > allowed:
+                scale = min(scale, allowed / duty)
+        if scale < 1.0:
+            u = u * scale
+            duties = duties * scale
+        energy = duties * dt
+        self._history.append((t, energy))
+        self._total += energy
+        return u, scale < 1.0
+
+    def mean_duties(self) -> Vector:
+        return self._total / self.window_s
+
+
+class SafetyMonitor:
+    """Applies :class:`SafetyLimits` tick by tick for one trial."""
+
+    def __init__(self, limits: SafetyLimits, period_s: float) -> None:
+        self.limits = limits
+        self.period_s = period_s
+        self._thermal = (
+            ThermalBudget(limits.thermal_window_s, limits.thermal_max_mean_duty)
+            if limits.thermal_max_mean_duty < 1.0
+            else None
+        )
+        self._last_sequence: int | None = None
+        self._last_new_t = 0.0
+        self._last_values: tuple[float, float] | None = None
+        self._same_since: float | None = None
+
+    def check(self, m: Measurement, t: float) -> None:
+        """Raise :class:`SafetyError` if this measurement means the trial must stop."""
+        lim = self.limits
+        for axis, value in (("yaw", m.yaw_deg), ("pitch", m.pitch_deg)):
+            if not math.isfinite(value):
+                raise SafetyError(f"sensor fault: {axis} reading is {value}")
+            if abs(value) > lim.sensor_range_deg:
+                raise SafetyError(f"sensor fault: {axis} reading {value:.1f} deg is out of range")
+            if abs(value) > lim.angle_limit_deg:
+                raise SafetyError(
+                    f"angle limit: {axis} at {value:.1f} deg is beyond {lim.angle_limit_deg:g} deg"
+                )
+        if m.sequence != self._last_sequence:
+            self._last_sequence = m.sequence
+            self._last_new_t = t
+            values = (m.yaw_deg, m.pitch_deg)
+            if values != self._last_values:
+                self._last_values = values
+                self._same_since = t
+            elif self._same_since is not None and t - self._same_since >= lim.stall_s:
+                raise SafetyError(
+                    f"sensor stalled: both axes frozen at ({values[0]:.2f}, {values[1]:.2f}) deg "
+                    f"for {t - self._same_since:.1f} s"
+                )
+        elif t - self._last_new_t >= lim.silence_s:
+            raise SafetyError(f"sensor silent: no new sample for {t - self._last_new_t:.2f} s")
+
+    def limit(self, u: Vector, t: float) -> tuple[Vector, LimitFlag]:
+        """The command to send instead of ``u``, and why it differs."""
+        flags = LimitFlag.NONE
+        peak = float(np.max(np.abs(u)))
+        if peak > self.limits.input_limit:
+            u = u * (self.limits.input_limit / peak)
+            flags |= LimitFlag.INPUT_LIMIT
+        if self._thermal is not None:
+            u, cut = self._thermal.limit(u, t, self.period_s)
+            if cut:
+                flags |= LimitFlag.THERMAL
+        return u, flags

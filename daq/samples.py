@@ -1,0 +1,103 @@
+"""The data that flows through a trial (measurements in, one record per tick out) and
+the interface of those who listen to it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntFlag
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+Vector = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Measurement:
+    """One sensor sample as the host received it."""
+
+    time_s: float
+    """When the sensor took it, on the device's own clock."""
+    yaw_deg: float
+    pitch_deg: float
+    sequence: int
+    """Counts sensor samples; unchanged means nothing new has arrived."""
+
+    def vector(self) -> Vector:
+        return np.array([self.yaw_deg, self.pitch_deg])
+
+
+class LimitFlag(IntFlag):
+    """Why the command sent differs from the one the controller proposed."""
+
+    NONE = 0
+    INPUT_LIMIT = 1
+    """Clipped to the configured largest duty."""
+    THERMAL = 2
+    """Scaled down by a coil's thermal budget."""
+
+
+@dataclass(slots=True)
+class TickSample:
+    """Everything about one tick of the timing loop; the recorder writes one per tick."""
+
+    tick: int
+    time_s: float
+    """Trial time of the tick's deadline (k / rate)."""
+    lateness_s: float
+    """How long after its deadline the tick started."""
+    reference_yaw_deg: float
+    reference_pitch_deg: float
+    yaw_deg: float
+    pitch_deg: float
+    sensor_time_s: float
+    sensor_sequence: int
+    u1_unsaturated: float
+    u2_unsaturated: float
+    u1: float
+    """Applied command, after the controller's saturation and the safety limits."""
+    u2: float
+    saturated: bool
+    """The controller's own saturation changed the command this tick."""
+    limit_flags: int
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """How a trial ended, like a bluesky stop document."""
+
+    exit_status: str
+    """``success``, ``abort`` (a safety stop, link loss or interruption) or ``fail`` (an error)."""
+    reason: str
+    ticks: int
+    """Ticks executed."""
+    overruns: int
+    """Ticks skipped because the loop fell a whole period or more behind."""
+    max_lateness_s: float
+    end_time_s: float
+    """Trial time of the last executed tick."""
+
+    @property
+    def ok(self) -> bool:
+        return self.exit_status == "success"
+
+
+class Subscriber(Protocol):
+    """Listens to a trial: recorder, progress display, metrics."""
+
+    def start(self, info: dict[str, Any]) -> None:
+        """Before the first tick, with the trial's full description."""
+        ...
+
+    def sample(self, sample: TickSample) -> None:
+        """After every tick."""
+        ...
+
+    def event(self, time_s: float, kind: str, message: str) -> None:
+        """Something worth a line: a fault, a safety action, the actuators switched off."""
+        ...
+
+    def stop(self, outcome: Outcome) -> None:
+        """Once, after the last tick, however the trial ended."""
+        ...

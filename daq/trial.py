@@ -1,0 +1,275 @@
+"""Trials are data: a :class:`TrialSpec` says everything about a run, and :func:`run_trial`
+builds the driver, controller, reference, clock and subscribers from it and runs the loop.
+
+Specs come from the CLI's options or from a schedule file, and go into the recording
+whole, so a recording always says how to run it again.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import datetime as dt
+import math
+import signal
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+from controllers import (
+    CONTROLLERS,
+    DISCRETISATIONS,
+    PI_FORMS,
+    Controller,
+    ControllerSettings,
+    PlantModel,
+    UnknownControllerError,
+    make_controller,
+)
+from controllers.plant import AXES, UNITS
+from daq.clock import Clock, VirtualClock, WallClock
+from daq.drivers import driver_kind, make_driver
+from daq.environment import git_revision, versions
+from daq.errors import ConfigError
+from daq.loop import EXIT_STATUSES, OVERRUN_POLICY, LoopSettings, TimingLoop
+from daq.recording.writer import McapRecorder
+from daq.references import Reference, make_reference
+from daq.safety import SafetyLimits, SafetyMonitor
+from daq.samples import Outcome, Subscriber
+
+PAIRINGS = {"u1,u2": (0, 1), "u2,u1": (1, 0)}
+"""diag-pi: the inputs that drive (yaw, pitch)."""
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    controller: str = "svd-hanus"
+    kp: float = 2.0
+    ki: float = 1.5
+    pi_form: str = "standard"
+    discretisation: str = "tustin"
+    plant_units: str = "si"
+    plant_axes: str = "lab"
+    pairing: str = "u1,u2"
+    reference: str = "figure8"
+    amplitude_deg: float | None = None
+    period_s: float | None = None
+    step_on_s: float | None = None
+    step_off_s: float | None = None
+    step_window_start_s: float | None = None
+    duration_s: float = 60.0
+    rate_hz: float = 100.0
+    driver: str = "sim"
+    driver_options: Mapping[str, Any] = field(default_factory=dict)
+    seed: int = 0
+    realtime: bool = False
+    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    label: str = ""
+
+    def __post_init__(self) -> None:
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(str(UnknownControllerError(self.controller)))
+        for name, choices in (
+            ("pi_form", PI_FORMS),
+            ("discretisation", DISCRETISATIONS),
+            ("plant_units", UNITS),
+            ("plant_axes", AXES),
+            ("pairing", tuple(PAIRINGS)),
+        ):
+            value = getattr(self, name)
+            if value not in choices:
+                raise ConfigError(
+                    f"unknown {name.replace('_', ' ')} {value!r}; "
+                    f"choose one of: {', '.join(choices)}"
+                )
+        if self.plant_units == "identified":
+            raise ConfigError(
+                "plant units 'identified' need a gain matrix; use a plant file instead"
+            )
+        for name in ("kp", "ki"):
+            value = getattr(self, name)
+            if not math.isfinite(value) or value < 0:
+                raise ConfigError(f"{name} must be a finite number >= 0, got {value:g}")
+        if self.controller == "svd-hanus" and self.kp == 0:
+            raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
+        LoopSettings(self.rate_hz, self.duration_s)
+        driver_kind(self.driver)
+
+    # -- building the pieces --------------------------------------------------------------
+    def loop_settings(self) -> LoopSettings:
+        return LoopSettings(self.rate_hz, self.duration_s)
+
+    def controller_settings(self) -> ControllerSettings:
+        return ControllerSettings(
+            kp=self.kp,
+            ki=self.ki,
+            pi_form=self.pi_form,  # type: ignore[arg-type]
+            rate_hz=self.rate_hz,
+            discretisation=self.discretisation,  # type: ignore[arg-type]
+            plant=PlantModel(units=self.plant_units, axes=self.plant_axes),  # type: ignore[arg-type]
+            input_limit=self.safety.input_limit,
+            pairing=PAIRINGS[self.pairing],
+        )
+
+    def make_controller(self) -> Controller:
+        return make_controller(self.controller, self.controller_settings())
+
+    def make_reference(self) -> Reference:
+        return make_reference(
+            self.reference,
+            amplitude_deg=self.amplitude_deg,
+            period_s=self.period_s,
+            step_on_s=self.step_on_s,
+            step_off_s=self.step_off_s,
+            window_start_s=self.step_window_start_s,
+        )
+
+    @property
+    def uses_wall_clock(self) -> bool:
+        return self.realtime or driver_kind(self.driver).realtime
+
+    def to_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["driver_options"] = dict(self.driver_options)
+        return out
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], *, where: str = "trial") -> TrialSpec:
+        """A spec from a schedule entry or a recording; unknown keys are errors."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError(f"{where}: unknown setting {unknown[0]!r}")
+        values = dict(data)
+        if "safety" in values:
+            if not isinstance(values["safety"], Mapping):
+                raise ConfigError(f"{where}: safety must be a table of limits")
+            try:
+                values["safety"] = SafetyLimits(**values["safety"])
+            except TypeError as exc:
+                raise ConfigError(f"{where}: bad safety limits ({exc})") from None
+        try:
+            return cls(**values)
+        except TypeError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+
+    def with_changes(self, **changes: Any) -> TrialSpec:
+        return replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    path: Path
+    outcome: Outcome
+
+
+def default_recording_name(spec: TrialSpec, now: dt.datetime | None = None) -> str:
+    now = now or dt.datetime.now()
+    reference = Path(spec.reference).stem if spec.reference.endswith(".csv") else spec.reference
+    label = f"_{spec.label}" if spec.label else ""
+    return f"{now:%Y%m%d-%H%M%S}_{spec.controller}_{reference}{label}.mcap"
+
+
+def resolve_output(out: Path | None, spec: TrialSpec, *, overwrite: bool = False) -> Path:
+    """The file to record to: ``out`` itself if it names a ``.mcap`` file, else a new file in
+    the folder ``out`` (``runs/`` by default). Never clobbers a recording unless asked."""
+    folder_or_file = out if out is not None else Path("runs")
+    if folder_or_file.suffix == ".mcap":
+        path = folder_or_file
+        if path.exists() and not overwrite:
+            raise ConfigError(f"{path} exists; choose another --out or pass --overwrite")
+        return path
+    if folder_or_file.exists() and not folder_or_file.is_dir():
+        raise ConfigError(f"--out {folder_or_file} is neither a folder nor a .mcap file")
+    path = folder_or_file / default_recording_name(spec)
+    counter = 1
+    while path.exists():
+        path = path.with_name(f"{path.stem.rsplit('~', 1)[0]}~{counter}.mcap")
+        counter += 1
+    return path
+
+
+def trial_info(
+    spec: TrialSpec,
+    controller: Controller,
+    reference: Reference,
+    driver_info: dict[str, Any],
+    clock: str,
+) -> dict[str, Any]:
+    """Everything a recording carries about how it was made."""
+    return {
+        "spec": spec.to_dict(),
+        "controller": controller.describe(),
+        "reference": reference.describe(),
+        "driver": driver_info,
+        "safety": spec.safety.describe(),
+        "loop": {
+            "rate_hz": spec.rate_hz,
+            "duration_s": spec.duration_s,
+            "ticks": spec.loop_settings().ticks,
+            "clock": clock,
+            "overrun_policy": OVERRUN_POLICY,
+            "exit_statuses": list(EXIT_STATUSES),
+        },
+        "versions": versions(),
+        "git_revision": git_revision(),
+        "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "source": "daq run",
+    }
+
+
+def run_trial(
+    spec: TrialSpec,
+    path: Path,
+    *,
+    subscribers: Sequence[Subscriber] = (),
+    clock: Clock | None = None,
+    on_built: Callable[[TimingLoop], None] | None = None,
+) -> TrialResult:
+    """Run one trial to ``path``. Bad settings fail before any file is created.
+
+    A Ctrl-C or SIGTERM ends the trial safely (actuators off, recording closed) and then
+    surfaces as :class:`KeyboardInterrupt`; the loop's outcome is on the loop object.
+    """
+    controller = spec.make_controller()
+    reference = spec.make_reference()
+    clock = clock or (WallClock() if spec.uses_wall_clock else VirtualClock())
+    driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
+    safety = SafetyMonitor(spec.safety, spec.loop_settings().period_s)
+    recorder = McapRecorder(path)
+    loop = TimingLoop(
+        driver,
+        controller,
+        reference,
+        clock,
+        spec.loop_settings(),
+        safety,
+        [recorder, *subscribers],
+    )
+    if on_built is not None:
+        on_built(loop)
+    info = trial_info(spec, controller, reference, driver.describe(), type(clock).__name__)
+    try:
+        outcome = asyncio.run(_run_with_signals(loop, info))
+    except asyncio.CancelledError:
+        # SIGTERM cancels the trial like Ctrl-C does; surface both the same way.
+        raise KeyboardInterrupt("SIGTERM") from None
+    return TrialResult(path, outcome)
+
+
+async def _run_with_signals(loop: TimingLoop, info: dict[str, Any]) -> Outcome:
+    """Run the loop with SIGTERM treated like Ctrl-C: a cancellation, then a safe stop."""
+    task = asyncio.current_task()
+    event_loop = asyncio.get_running_loop()
+    installed = False
+    if task is not None:
+        try:
+            event_loop.add_signal_handler(signal.SIGTERM, task.cancel, "SIGTERM")
+            installed = True
+        except (NotImplementedError, RuntimeError, ValueError):
+            pass  # not the main thread, or a platform without loop signal handlers
+    try:
+        return await loop.run(info)
+    finally:
+        if installed:
+            event_loop.remove_signal_handler(signal.SIGTERM)

@@ -1,0 +1,164 @@
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+
+import daq
+from controllers import CONTROLLERS
+from tests.conftest import PYTHON
+
+
+def assert_one_clear_line(result, *fragments: str) -> None:  # type: ignore[no-untyped-def]
+    assert result.code == 1, (result.code, result.err)
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert len(lines) == 1, result.err
+    assert lines[0].startswith("error: ")
+    assert "Traceback" not in result.err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def test_the_readme_trial_records_six_thousand_samples(cli, tmp_path: Path) -> None:
+    out = tmp_path / "fig8.mcap"
+    result = cli(
+        "run", "--controller", "svd-hanus", "--traj", "figure8", "--duration", "60", "--out", out
+    )
+    assert result.code == 0, result.err
+    frame = daq.load(out)
+    assert len(frame) >= 6000
+    assert "mean abs error" in result.out and str(out) in result.out
+
+
+def test_all_controllers_run_and_report_one_row_each(cli, tmp_path: Path) -> None:
+    for name in CONTROLLERS:
+        result = cli("run", "-c", name, "-t", "figure8", "-d", "10", "--out", tmp_path, "--quiet")
+        assert result.code == 0, (name, result.err)
+    report = cli("report", tmp_path, "--format", "json")
+    assert report.code == 0, report.err
+    rows = json.loads(report.out)
+    assert sorted(r["controller"] for r in rows) == sorted(CONTROLLERS)
+    for row in rows:
+        assert math.isfinite(row["yaw_error_deg"]) and math.isfinite(row["pitch_error_deg"])
+        assert row["samples"] == 1000 and row["exit_status"] == "success"
+
+
+def test_report_formats(cli, tmp_path: Path) -> None:
+    cli("run", "-t", "step", "-d", "20", "--out", tmp_path / "s.mcap", "--quiet")
+    for fmt, probe in [("csv", "recording,"), ("markdown", "| recording |"), ("table", "s.mcap")]:
+        result = cli("report", tmp_path, "--format", fmt)
+        assert result.code == 0 and probe in result.out, (fmt, result.out)
+    row = json.loads(cli("report", tmp_path, "-f", "json").out)[0]
+    assert row["metric"] == "step"
+
+
+def test_run_json_summary_matches_the_report(cli, tmp_path: Path) -> None:
+    out = tmp_path / "a.mcap"
+    summary = json.loads(cli("run", "-d", "5", "--out", out, "--json").out)
+    row = json.loads(cli("report", out, "-f", "json").out)[0]
+    assert summary == row
+
+
+def test_dry_run_touches_nothing(cli, tmp_path: Path) -> None:
+    result = cli("run", "--dry-run", "--out", tmp_path, "-c", "diag-pi")
+    assert result.code == 0
+    assert json.loads(result.out)["controller"] == "diag-pi"
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["-c", "pid-deluxe"], ["pid-deluxe", *CONTROLLERS]),
+        (["-t", "spiral"], ["spiral", "step", "figure8", "circle", "paper", "CSV"]),
+        (["-d", "0"], ["duration", "positive"]),
+        (["-d", "-3"], ["duration"]),
+        (["--rate", "0"], ["rate", "positive"]),
+        (["--rate", "-100"], ["rate"]),
+        (["--kp", "-1"], ["kp"]),
+        (["--pi-form", "series"], ["series", "standard", "parallel"]),
+        (["--driver", "warp"], ["warp", "sim"]),
+        (["--max-duty", "2"], ["input_limit"]),
+        (["-t", "missing.csv"], ["missing.csv", "no such file"]),
+    ],
+)
+def test_bad_run_options_give_one_line_and_no_file(
+    cli, tmp_path: Path, args: list[str], fragments: list[str]
+) -> None:
+    os.chdir(tmp_path)
+    result = cli("run", "--out", tmp_path / "out", *args)
+    assert_one_clear_line(result, *fragments)
+    assert not (tmp_path / "out").exists()
+
+
+def test_malformed_command_file(cli, tmp_path: Path) -> None:
+    bad = tmp_path / "bad.csv"
+    bad.write_text("0,0,0\n0.2,1\n")
+    result = cli("run", "-t", bad, "--out", tmp_path / "out")
+    assert_one_clear_line(result, f"{bad}:2", "expected 3 columns")
+    assert not (tmp_path / "out").exists()
+
+
+def test_existing_recording_is_not_overwritten(cli, tmp_path: Path) -> None:
+    out = tmp_path / "keep.mcap"
+    assert cli("run", "-d", "1", "--out", out, "-q").code == 0
+    before = out.read_bytes()
+    assert_one_clear_line(cli("run", "-d", "1", "--out", out, "-q"), "exists", "--overwrite")
+    assert out.read_bytes() == before
+    assert cli("run", "-d", "2", "--out", out, "-q", "--overwrite").code == 0
+
+
+def test_report_on_missing_or_corrupt_recordings(cli, tmp_path: Path) -> None:
+    assert_one_clear_line(cli("report", tmp_path / "none.mcap"), "no such recording")
+    assert_one_clear_line(cli("report", tmp_path), "holds no .mcap recordings")
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"\x89MCAP0\r\n" + os.urandom(300))
+    assert_one_clear_line(cli("report", bad), str(bad))
+    assert_one_clear_line(cli("report", tmp_path, "-f", "yaml"), "yaml", "json")
+
+
+def test_a_trial_of_a_plant_file(cli, tmp_path: Path) -> None:
+    plant = tmp_path / "plant.json"
+    plant.write_text('{"actuators": {"cooling_time_s": 2.0}}')
+    out = tmp_path / "p.mcap"
+    assert cli("run", "-d", "2", "--plant", plant, "--out", out, "-q").code == 0
+    assert daq.load(out).attrs["trial"]["driver"]["plant"]["actuators"]["cooling_time_s"] == 2.0
+    plant.write_text('{"actuators": {"cooling_time_s": -2.0}}')
+    assert_one_clear_line(
+        cli("run", "--plant", plant, "--out", tmp_path / "q.mcap"), str(plant), "cooling_time_s"
+    )
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_a_signal_ends_the_trial_safely_with_an_intact_recording(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    out = tmp_path / "sig.mcap"
+    proc = subprocess.Popen(
+        [PYTHON, "-m", "daq", "run", "--realtime", "-d", "30", "--quiet", "--out", str(out)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 30
+    while not (out.exists() and out.stat().st_size > 0):
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    time.sleep(1.0)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == (130 if sig == signal.SIGINT else 143), err
+    assert "Traceback" not in err
+    frame = daq.load(out)
+    assert frame.attrs["complete"] is True
+    outcome = frame.attrs["outcome"]
+    assert outcome["exit_status"] == "abort" and "interrupted" in outcome["reason"]
+    kinds = [e["kind"] for e in frame.attrs["events"]]
+    assert "actuators" in kinds  # the final zero command went out
+    assert 0 < len(frame) < 3000

@@ -1,0 +1,125 @@
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Chunk
+from mcap.stream_reader import StreamReader
+from mcap_ros2.decoder import DecoderFactory
+
+import daq
+from daq.errors import RecordingError
+from daq.recording.schema import SAMPLE_FIELDS
+from daq.trial import TrialSpec, run_trial
+from tests.conftest import PYTHON
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("rec") / "trial.mcap"
+    run_trial(TrialSpec(duration_s=12.0), path)
+    return path
+
+
+def test_every_tick_is_recorded_with_all_fields(recording: Path) -> None:
+    frame = daq.load(recording)
+    assert len(frame) == 1200
+    assert list(frame.columns) == [name for name, *_ in SAMPLE_FIELDS]
+    np.testing.assert_allclose(frame["time_s"], np.arange(1200) / 100.0)
+    assert frame.attrs["complete"] is True
+    assert frame.attrs["outcome"]["exit_status"] == "success"
+
+
+def test_the_standard_ros2_decoder_reads_what_we_load(recording: Path) -> None:
+    frame = daq.load(recording)
+    with open(recording, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        decoded = [msg for _, _, _, msg in reader.iter_decoded_messages(topics=["/daq/sample"])]
+    assert len(decoded) == len(frame)
+    for name, *_ in SAMPLE_FIELDS:
+        np.testing.assert_array_equal(
+            np.array([getattr(m, name) for m in decoded]), frame[name].to_numpy()
+        )
+
+
+def test_trial_metadata_is_complete(recording: Path) -> None:
+    trial = daq.load(recording).attrs["trial"]
+    assert trial["spec"]["controller"] == "svd-hanus"
+    assert trial["controller"]["discretisation"] == "tustin"
+    assert trial["controller"]["plant"]["units"] == "si"
+    assert trial["driver"]["plant"]["actuators"]["cooling_time_s"] > 0
+    assert trial["reference"]["kind"] == "figure8"
+    assert {"numpy", "mcap", "control", "python"} <= set(trial["versions"])
+    assert trial["git_revision"]
+    assert "skip" in trial["loop"]["overrun_policy"]
+    # The spec alone is enough to run the trial again.
+    assert TrialSpec.from_mapping(trial["spec"]) == TrialSpec(duration_s=12.0)
+
+
+def test_chunks_are_flushed_at_least_every_trial_second(recording: Path) -> None:
+    with open(recording, "rb") as f:
+        chunks = [r for r in StreamReader(f, emit_chunks=True).records if isinstance(r, Chunk)]
+    assert len(chunks) >= 12
+    spans = [(c.message_end_time - c.message_start_time) / 1e9 for c in chunks]
+    assert max(spans) <= 1.0 + 1e-6
+
+
+def test_a_crashed_trial_keeps_all_but_the_last_second(tmp_path: Path) -> None:
+    path = tmp_path / "crash.mcap"
+    proc = subprocess.Popen(
+        [
+            PYTHON,
+            "-m",
+            "daq",
+            "run",
+            "--realtime",
+            "--duration",
+            "30",
+            "--quiet",
+            "--out",
+            str(path),
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        deadline = time.monotonic() + 30
+        while not (path.exists() and path.stat().st_size > 0):
+            assert time.monotonic() < deadline, "the trial never started"
+            time.sleep(0.05)
+        started = time.monotonic()
+        time.sleep(2.5)
+        os.kill(proc.pid, signal.SIGKILL)
+        killed_after = time.monotonic() - started
+    finally:
+        proc.wait()
+    frame = daq.load(path)
+    assert frame.attrs["complete"] is False
+    assert frame.attrs["outcome"] is None
+    assert frame["time_s"].iloc[-1] >= killed_after - 1.6
+    # Wall-clock ticks may be skipped on a busy machine, but never repeated or reordered.
+    assert np.all(np.diff(frame["tick"].to_numpy()) >= 1)
+
+
+def test_missing_not_mcap_and_corrupt_files_are_clear_errors(
+    recording: Path, tmp_path: Path
+) -> None:
+    with pytest.raises(RecordingError, match="no such recording"):
+        daq.load(tmp_path / "absent.mcap")
+    text = tmp_path / "notes.mcap"
+    text.write_text("hello")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        daq.load(text)
+    damaged = tmp_path / "damaged.mcap"
+    data = bytearray(recording.read_bytes())
+    middle = len(data) // 2
+    data[middle : middle + 64] = bytes(64)
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(RecordingError, match="corrupt"):
+        daq.load(damaged)

@@ -1,0 +1,90 @@
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from daq.errors import ConfigError, SafetyError
+from daq.safety import SafetyLimits, SafetyMonitor, ThermalBudget
+from daq.samples import LimitFlag, Measurement
+
+PERIOD = 0.01
+
+
+def test_thermal_budget_holds_every_window_and_keeps_direction() -> None:
+    budget = ThermalBudget(window_s=5.0, max_mean_duty=0.4)
+    wanted = np.array([0.9, -0.3])
+    applied = []
+    for k in range(3000):
+        u, _ = budget.limit(wanted, k * PERIOD, PERIOD)
+        applied.append(u)
+        # Scaled as a whole (possibly to zero when the budget is spent): same direction.
+        assert u[0] * wanted[1] == pytest.approx(u[1] * wanted[0])
+        assert u[0] * wanted[0] >= 0
+    u1 = np.array(applied)[:, 0]
+    window = round(5.0 / PERIOD)
+    means = np.convolve(u1, np.ones(window) / window, mode="valid")
+    assert means.max() <= 0.4 + 1e-9
+    # The budget bites, but it does not starve the coil: the mean settles at the budget.
+    assert means[-1] == pytest.approx(0.4, rel=0.02)
+
+
+def test_input_limit_scales_the_whole_command() -> None:
+    monitor = SafetyMonitor(SafetyLimits(input_limit=0.5, thermal_max_mean_duty=1.0), PERIOD)
+    u, flags = monitor.limit(np.array([1.0, 0.5]), 0.0)
+    np.testing.assert_allclose(u, [0.5, 0.25])
+    assert flags == LimitFlag.INPUT_LIMIT
+
+
+def test_thermal_flag_is_raised_when_the_budget_bites() -> None:
+    monitor = SafetyMonitor(SafetyLimits(thermal_window_s=1.0, thermal_max_mean_duty=0.5), PERIOD)
+    flags = [monitor.limit(np.array([1.0, 0.0]), k * PERIOD)[1] for k in range(100)]
+    assert flags[0] == LimitFlag.NONE
+    assert LimitFlag.THERMAL in flags[-1]
+
+
+def reading(t: float, yaw: float, pitch: float, seq: int) -> Measurement:
+    return Measurement(t, yaw, pitch, seq)
+
+
+@pytest.mark.parametrize(
+    ("yaw", "message"),
+    [
+        (math.nan, "sensor fault"),
+        (math.inf, "sensor fault"),
+        (400.0, "out of range"),
+        (155.0, "angle limit"),
+    ],
+)
+def test_bad_readings_abort(yaw: float, message: str) -> None:
+    monitor = SafetyMonitor(SafetyLimits(), PERIOD)
+    with pytest.raises(SafetyError, match=message):
+        monitor.check(reading(0.0, yaw, 0.0, 0), 0.0)
+
+
+def test_a_frozen_sensor_is_detected_and_a_noisy_one_is_not() -> None:
+    limits = SafetyLimits(stall_s=1.0)
+    noisy = SafetyMonitor(limits, PERIOD)
+    for k in range(500):
+        noisy.check(reading(k * PERIOD, 10 + 0.03125 * (k % 3), 5.0, k), k * PERIOD)
+    frozen = SafetyMonitor(limits, PERIOD)
+    for k in range(100):
+        frozen.check(reading(k * PERIOD, 30.0, 35.0, k), k * PERIOD)
+    with pytest.raises(SafetyError, match="stalled"):
+        frozen.check(reading(1.0, 30.0, 35.0, 100), 1.0)
+
+
+def test_silence_is_detected() -> None:
+    monitor = SafetyMonitor(SafetyLimits(silence_s=0.5), PERIOD)
+    for k in range(50):
+        monitor.check(reading(0.0, 1.0, 2.0, 7), k * PERIOD)
+    with pytest.raises(SafetyError, match="silent"):
+        monitor.check(reading(0.0, 1.0, 2.0, 7), 0.5)
+
+
+def test_limits_are_validated() -> None:
+    with pytest.raises(ConfigError):
+        SafetyLimits(input_limit=1.5)
+    with pytest.raises(ConfigError):
+        SafetyLimits(thermal_window_s=0)

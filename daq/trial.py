@@ -50,6 +50,8 @@ class TrialSpec:
     discretisation: str = "tustin"
     plant_units: str = "si"
     plant_axes: str = "lab"
+    plant_matrix_deg: tuple[tuple[float, float], tuple[float, float]] | None = None
+    """The gain matrix the controller inverts when ``plant_units`` is ``identified``."""
     pairing: str = "u1,u2"
     reference: str = "figure8"
     amplitude_deg: float | None = None
@@ -82,10 +84,8 @@ class TrialSpec:
                     f"unknown {name.replace('_', ' ')} {value!r}; "
                     f"choose one of: {', '.join(choices)}"
                 )
-        if self.plant_units == "identified":
-            raise ConfigError(
-                "plant units 'identified' need a gain matrix; use a plant file instead"
-            )
+        if (self.plant_units == "identified") != (self.plant_matrix_deg is not None):
+            raise ConfigError("a plant matrix is given exactly when plant units are 'identified'")
         for name in ("kp", "ki"):
             value = getattr(self, name)
             if not math.isfinite(value) or value < 0:
@@ -106,7 +106,11 @@ class TrialSpec:
             pi_form=self.pi_form,  # type: ignore[arg-type]
             rate_hz=self.rate_hz,
             discretisation=self.discretisation,  # type: ignore[arg-type]
-            plant=PlantModel(units=self.plant_units, axes=self.plant_axes),  # type: ignore[arg-type]
+            plant=PlantModel(
+                units=self.plant_units,  # type: ignore[arg-type]
+                axes=self.plant_axes,  # type: ignore[arg-type]
+                matrix_deg=self.plant_matrix_deg,
+            ),
             input_limit=self.safety.input_limit,
             pairing=PAIRINGS[self.pairing],
         )

@@ -138,6 +138,16 @@ def run(
     max_duty: Annotated[
         float, typer.Option(help="Largest PWM duty sent.", rich_help_panel=LIMB)
     ] = 1.0,
+    thermal_window: Annotated[
+        float, typer.Option(help="Thermal budget: sliding window, s.", rich_help_panel=LIMB)
+    ] = 20.0,
+    thermal_max_duty: Annotated[
+        float,
+        typer.Option(
+            help="Thermal budget: largest mean duty per coil over the window (1 = off).",
+            rich_help_panel=LIMB,
+        ),
+    ] = 0.8,
     angle_limit: Annotated[
         float, typer.Option(help="Abort beyond this bend, degrees.", rich_help_panel=LIMB)
     ] = 150.0,
@@ -205,7 +215,12 @@ def run(
         },
         seed=seed,
         realtime=realtime,
-        safety=SafetyLimits(input_limit=max_duty, angle_limit_deg=angle_limit),
+        safety=SafetyLimits(
+            input_limit=max_duty,
+            angle_limit_deg=angle_limit,
+            thermal_window_s=thermal_window,
+            thermal_max_mean_duty=thermal_max_duty,
+        ),
         label=label,
     )
     execute(spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run)

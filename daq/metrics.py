@@ -43,8 +43,11 @@ def step_error(
 
 
 def saturation_share(frame: pd.DataFrame) -> float:
-    """Fraction of ticks in which the controller's saturation changed its command."""
-    return float(frame["saturated"].mean()) if not frame.empty else math.nan
+    """Fraction of ticks in which the controller's saturation changed its command; NaN
+    where the commands are unknown (imported logs)."""
+    if frame.empty or frame["u1"].isna().all():
+        return math.nan
+    return float(frame["saturated"].mean())
 
 
 def trial_errors(frame: pd.DataFrame) -> tuple[str, float, float]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Iterable
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -37,33 +38,58 @@ def report_frame(paths: Iterable[Path]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-# Column, heading and format of the human-readable table.
-DISPLAY_COLUMNS: dict[str, tuple[str, str]] = {
-    "recording": ("recording", "{}"),
-    "controller": ("controller", "{}"),
-    "kp": ("kp", "{:g}"),
-    "ki": ("ki", "{:g}"),
-    "reference": ("reference", "{}"),
-    "duration_s": ("dur s", "{:.1f}"),
-    "metric": ("metric", "{}"),
-    "yaw_error_deg": ("yaw deg", "{:.2f}"),
-    "pitch_error_deg": ("pitch deg", "{:.2f}"),
-    "samples": ("samples", "{}"),
-    "saturation_share": ("sat %", "{:.1%}"),
-    "overruns": ("overruns", "{}"),
-    "exit_status": ("status", "{}"),
+@dataclass(frozen=True)
+class Column:
+    """How a report column is shown to people: heading, format and alignment."""
+
+    heading: str
+    pattern: str = "{}"
+    numeric: bool = False
+
+
+SUMMARY_COLUMNS: dict[str, Column] = {
+    "recording": Column("recording"),
+    "controller": Column("controller"),
+    "kp": Column("kp", "{:g}", True),
+    "ki": Column("ki", "{:g}", True),
+    "reference": Column("reference"),
+    "duration_s": Column("dur s", "{:.1f}", True),
+    "metric": Column("metric"),
+    "yaw_error_deg": Column("yaw deg", "{:.2f}", True),
+    "pitch_error_deg": Column("pitch deg", "{:.2f}", True),
+    "samples": Column("samples", "{}", True),
+    "saturation_share": Column("sat %", "{:.1f}", True),
+    "overruns": Column("overruns", "{}", True),
+    "exit_status": Column("status"),
+}
+
+PAPER_COLUMNS: dict[str, Column] = {
+    "table": Column("table"),
+    "kp": Column("kp", "{:g}", True),
+    "duration_s": Column("dur s", "{:g}", True),
+    "yaw_ours_deg": Column("yaw ours", "{:.2f}", True),
+    "yaw_paper_deg": Column("yaw paper", "{:.2f}", True),
+    "yaw_diff_deg": Column("yaw diff", "{:+.2f}", True),
+    "pitch_ours_deg": Column("pitch ours", "{:.2f}", True),
+    "pitch_paper_deg": Column("pitch paper", "{:.2f}", True),
+    "pitch_diff_deg": Column("pitch diff", "{:+.2f}", True),
+    "recording": Column("recording"),
 }
 
 
-def _cell(value: object, pattern: str) -> str:
+def _cell(key: str, value: object, column: Column) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
-    text = pattern.format(value)
-    return text[:-1] if pattern == "{:.1%}" else text
+    if key == "recording":
+        return Path(str(value)).name
+    if key == "saturation_share":
+        value = 100 * float(value)  # type: ignore[arg-type]
+    return column.pattern.format(value)
 
 
-def render(frame: pd.DataFrame, fmt: str) -> str:
-    """The report as text; ``table`` is for people, the others for programs."""
+def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_COLUMNS) -> str:
+    """The report as text: ``table`` and ``markdown`` for people, ``csv`` and ``json`` (every
+    column, full precision, NaN as null) for programs."""
     if fmt == "json":
         records = frame.to_dict(orient="records")
         return json.dumps(
@@ -75,30 +101,24 @@ def render(frame: pd.DataFrame, fmt: str) -> str:
         )
     if fmt == "csv":
         return str(frame.to_csv(index=False)).rstrip("\n")
-    columns = [c for c in DISPLAY_COLUMNS if c in frame.columns]
-    headings = [DISPLAY_COLUMNS[c][0] for c in columns]
-    rows = []
-    for record in frame.loc[:, columns].itertuples(index=False):
-        cells = [_cell(v, DISPLAY_COLUMNS[c][1]) for c, v in zip(columns, record, strict=True)]
-        if "recording" in columns:
-            cells[0] = Path(cells[0]).name
-        rows.append(cells)
+    keys = [key for key in columns if key in frame.columns]
+    headings = [columns[key].heading for key in keys]
+    rows = [
+        [_cell(key, value, columns[key]) for key, value in zip(keys, record, strict=True)]
+        for record in frame.loc[:, keys].itertuples(index=False)
+    ]
     if fmt == "markdown":
         lines = ["| " + " | ".join(headings) + " |", "|" + "|".join("---" for _ in headings) + "|"]
-        lines += ["| " + " | ".join(cells) + " |" for cells in rows]
-        return "\n".join(lines)
+        return "\n".join(lines + ["| " + " | ".join(cells) + " |" for cells in rows])
     if fmt == "table":
-        widths = [
-            max(len(h), *(len(r[i]) for r in rows)) if rows else len(h)
-            for i, h in enumerate(headings)
-        ]
-        numeric = [DISPLAY_COLUMNS[c][1] != "{}" or c in ("samples", "overruns") for c in columns]
+        widths = [max([len(h)] + [len(r[i]) for r in rows]) for i, h in enumerate(headings)]
 
         def line(cells: list[str]) -> str:
-            return "  ".join(
-                cell.rjust(w) if num else cell.ljust(w)
-                for cell, w, num in zip(cells, widths, numeric, strict=True)
-            ).rstrip()
+            aligned = (
+                cell.rjust(width) if columns[key].numeric else cell.ljust(width)
+                for cell, width, key in zip(cells, widths, keys, strict=True)
+            )
+            return "  ".join(aligned).rstrip()
 
         return "\n".join([line(headings), line(["-" * w for w in widths]), *map(line, rows)])
     raise ValueError(f"unknown report format {fmt!r}")

@@ -119,6 +119,11 @@ class TrialSpec:
         return make_controller(self.controller, self.controller_settings())
 
     def make_reference(self) -> Reference:
+        if self.driver == "replay":
+            from daq.drivers.replay import recorded_reference
+
+            # A replay follows the reference the recording was made with, whatever it was.
+            return recorded_reference(self.driver_options["recording"])
         return make_reference(
             self.reference,
             amplitude_deg=self.amplitude_deg,

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import typer
 
-from daq.cli import report, run
+from daq.cli import golden, importing, report, run, schedule
 from daq.errors import DaqError
 
 app = typer.Typer(
@@ -24,6 +24,10 @@ app = typer.Typer(
 )
 app.command("run")(run.run)
 app.command("report")(report.report)
+app.command("schedule")(schedule.schedule)
+app.command("import")(importing.import_log)
+app.command("import-paper")(importing.import_paper)
+app.add_typer(golden.app, name="golden")
 
 
 def main(argv: Sequence[str] | None = None) -> None:

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 
 import typer
 
-from daq.errors import DaqError
+from daq.errors import ConfigError, DaqError
 
 CONTROL = "Controller"
 REFERENCE = "Reference"
@@ -16,7 +16,40 @@ LIMB = "Limb and loop"
 OUTPUT = "Output"
 
 
+# CLI parameters and the TrialSpec fields they set (for replays, which change only these).
+SPEC_FIELDS = {
+    "controller": "controller",
+    "kp": "kp",
+    "ki": "ki",
+    "pi_form": "pi_form",
+    "plant_units": "plant_units",
+    "plant_axes": "plant_axes",
+    "pairing": "pairing",
+    "discretisation": "discretisation",
+    "duration": "duration_s",
+    "rate": "rate_hz",
+    "label": "label",
+}
+SAFETY_FIELDS = {
+    "max_duty": "input_limit",
+    "thermal_window": "thermal_window_s",
+    "thermal_max_duty": "thermal_max_mean_duty",
+    "angle_limit": "angle_limit_deg",
+}
+
+
+def given_on_command_line(ctx: typer.Context) -> set[str]:
+    # By name: typer may carry its own copy of click's ParameterSource enum.
+    explicit = {"COMMANDLINE", "ENVIRONMENT"}
+    return {
+        name
+        for name in ctx.params
+        if getattr(ctx.get_parameter_source(name), "name", None) in explicit
+    }
+
+
 def run(
+    ctx: typer.Context,
     controller: Annotated[
         str,
         typer.Option(
@@ -223,7 +256,46 @@ def run(
         ),
         label=label,
     )
+    if driver == "replay":
+        spec = _replay_of(spec, replay_from, ctx)
     execute(spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run)
+
+
+def _replay_of(spec: Any, recording: Path | None, ctx: typer.Context) -> Any:
+    """The recording's own spec, with only the options given on the command line changed."""
+    from dataclasses import asdict
+
+    from daq.replay import replay_spec
+
+    if recording is None:
+        raise ConfigError("--driver replay needs the recording to replay: --from REC.mcap")
+    given = given_on_command_line(ctx)
+    if given & {
+        "traj",
+        "amplitude",
+        "period",
+        "step_on",
+        "step_off",
+        "step_window",
+        "plant",
+        "seed",
+    }:
+        raise ConfigError(
+            "a replay follows the recording's reference and limb: "
+            "drop the reference and sim options"
+        )
+    changes = {
+        field: getattr(spec, field) for param, field in SPEC_FIELDS.items() if param in given
+    }
+    safety = {
+        field: getattr(spec.safety, field)
+        for param, field in SAFETY_FIELDS.items()
+        if param in given
+    }
+    if safety:
+        recorded = replay_spec(recording, {}).safety
+        changes["safety"] = asdict(recorded) | safety
+    return replay_spec(recording, changes)
 
 
 def execute(
@@ -266,10 +338,17 @@ def execute(
             ) from None
         raise TrialInterruptedError(by, f"interrupted by {by}") from None
     row = summary(load(path))
+    if spec.driver == "replay":
+        from daq.replay import compare_commands
+
+        diff = compare_commands(load(spec.driver_options["recording"]), load(path))
+        row["replay"] = diff.to_dict()
     if as_json:
         print(json.dumps(row))
     else:
         print("\n".join(summary_lines(row)))
+        if "replay" in row:
+            print(f"{'replay':<15} {row['replay']['summary']}")
     if not outcome.ok:
         raise TrialEndedError(
             f"trial ended early ({outcome.exit_status}): {outcome.reason}; recording kept: {path}"

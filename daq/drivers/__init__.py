@@ -35,8 +35,19 @@ def _sim(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
     return SimDriver(clock, params, seed=seed)
 
 
+def _replay(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
+    from daq.drivers.replay import ReplayDriver
+
+    if "recording" not in options:
+        raise ConfigError("driver 'replay' needs the recording to replay: --from REC.mcap")
+    return ReplayDriver(clock, options["recording"])
+
+
 DRIVERS: dict[str, DriverKind] = {
     "sim": DriverKind(_sim, realtime=False, options=("plant",), summary="simulated limb"),
+    "replay": DriverKind(
+        _replay, realtime=False, options=("recording",), summary="a recording's measurements"
+    ),
 }
 
 

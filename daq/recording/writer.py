@@ -34,9 +34,13 @@ OUTCOME_METADATA = "daq.outcome"
 
 
 class McapRecorder:
-    def __init__(self, path: Path | str, *, flush_period_s: float = 1.0) -> None:
+    def __init__(
+        self, path: Path | str, *, flush_period_s: float = 1.0, epoch_ns: int | None = None
+    ) -> None:
+        """``epoch_ns`` is the Unix time of trial time zero; now, if not given."""
         self.path = Path(path)
         self.flush_period_s = flush_period_s
+        self._given_epoch_ns = epoch_ns
         self.samples = 0
         self._stream: IO[bytes] | None = None
         self._writer: Writer | None = None
@@ -50,7 +54,7 @@ class McapRecorder:
             self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
         except OSError as exc:
             raise DaqError(f"cannot write recording {self.path}: {exc.strerror}") from None
-        self._epoch_ns = time.time_ns()
+        self._epoch_ns = time.time_ns() if self._given_epoch_ns is None else self._given_epoch_ns
         writer = Writer(self._stream, compression=CompressionType.ZSTD)
         writer.start(profile="", library=f"daq {info.get('versions', {}).get('daq', '')}".strip())
         sample_schema = writer.register_schema(

@@ -1,0 +1,96 @@
+"""``daq import`` and ``daq import-paper``: the lab's CSV logs as daq recordings."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from daq.errors import ConfigError
+
+REFERENCE = "Reference"
+
+
+def import_log(
+    log: Annotated[Path, typer.Argument(help="The lab's log: host_time_s,yaw_deg,pitch_deg.")],
+    commands: Annotated[
+        Path | None,
+        typer.Option(
+            help="Command file time_s,yaw_deg,pitch_deg (each held until the next).",
+            rich_help_panel=REFERENCE,
+        ),
+    ] = None,
+    step_on: Annotated[
+        float | None, typer.Option(help="Step on time, s.", rich_help_panel=REFERENCE)
+    ] = None,
+    step_off: Annotated[
+        float | None, typer.Option(help="Step off time, s.", rich_help_panel=REFERENCE)
+    ] = None,
+    target: Annotated[
+        float | None,
+        typer.Option(help="Step target, degrees (both axes).", rich_help_panel=REFERENCE),
+    ] = None,
+    window: Annotated[
+        float | None,
+        typer.Option(help="Start of the step's hold window, s.", rich_help_panel=REFERENCE),
+    ] = None,
+    kp: Annotated[
+        float | None, typer.Option(help="K_P, if the file name does not say (05_1-5: 0.5).")
+    ] = None,
+    ki: Annotated[
+        float | None, typer.Option(help="K_I, if the file name does not say (2_1-5: 1.5).")
+    ] = None,
+    period: Annotated[
+        float | None,
+        typer.Option(help="Trajectory duration, s, if the name does not say (slow: 120)."),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option("--out", "-o", help="A .mcap file or a folder.", show_default="runs/"),
+    ] = None,
+    overwrite: Annotated[bool, typer.Option(help="Replace an existing recording.")] = False,
+) -> None:
+    """Import one of the lab's logs, with its reference, as a recording."""
+    from daq.importer import ImportRequest, StepTiming
+    from daq.importer import import_log as run_import
+
+    step_options = (step_on, step_off, target)
+    step = None
+    if any(option is not None for option in step_options):
+        if any(option is None for option in step_options):
+            raise ConfigError("step timing needs --step-on, --step-off and --target")
+        assert step_on is not None and step_off is not None and target is not None
+        step = StepTiming(target, step_on, step_off, step_on if window is None else window)
+    request = ImportRequest(log, commands=commands, step=step, kp=kp, ki=ki, period_s=period)
+    path = _output(out, log)
+    print(run_import(request, path, overwrite=overwrite))
+
+
+def import_paper(
+    paper_data: Annotated[
+        Path, typer.Argument(help="The folder holding trajectories/ and steps/.")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the recordings.")] = Path(
+        "runs/paper"
+    ),
+    overwrite: Annotated[bool, typer.Option(help="Replace existing recordings.")] = False,
+) -> None:
+    """Import all of the paper's logs (six trajectories, two steps) with their references."""
+    from daq.importer import import_log as run_import
+    from daq.importer import paper_requests
+
+    requests = paper_requests(paper_data)
+    for request in requests:
+        request.resolved()  # every log's settings are known before anything is written
+    for request in requests:
+        print(run_import(request, out / f"{request.log.stem}.mcap", overwrite=overwrite))
+
+
+def _output(out: Path | None, log: Path) -> Path:
+    folder_or_file = out if out is not None else Path("runs")
+    if folder_or_file.suffix == ".mcap":
+        return folder_or_file
+    if folder_or_file.exists() and not folder_or_file.is_dir():
+        raise ConfigError(f"--out {folder_or_file} is neither a folder nor a .mcap file")
+    return folder_or_file / f"{log.stem}.mcap"

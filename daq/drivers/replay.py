@@ -1,0 +1,102 @@
+"""Replay: a recording's measurements fed back to a controller, tick by tick.
+
+The limb's answer at each tick is what the recording measured at that trial time, so a
+controller can be run again on exactly the data another one saw. On a virtual clock the
+replay also reproduces the recording's skipped ticks, so a controller with the recorded
+settings produces the recorded commands bit for bit.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from daq.clock import Clock, VirtualClock
+from daq.recording.reader import load
+from daq.references import HeldCommands
+from daq.samples import Measurement, Vector
+
+
+class RecordedReference(HeldCommands):
+    """The reference a recording was made with, in force at each recorded tick. It keeps the
+    original's description (its kind, a step's window), so a replay is scored the same way."""
+
+    def __init__(self, recording: Path | str) -> None:
+        frame = load(recording)
+        values = frame[["reference_yaw_deg", "reference_pitch_deg"]].to_numpy()
+        super().__init__(frame["time_s"].to_numpy(), values, source=str(recording))
+        self.original: dict[str, Any] = dict(frame.attrs["trial"].get("reference", {}))
+        self.kind = str(self.original.get("kind", "csv"))
+
+    def describe(self) -> dict[str, Any]:
+        return self.original | {"replayed_from": self.source}
+
+
+def recorded_reference(recording: Path | str) -> RecordedReference:
+    return RecordedReference(recording)
+
+
+class ReplayDriver:
+    name = "replay"
+
+    def __init__(self, clock: Clock, recording: Path | str) -> None:
+        self.clock = clock
+        self.path = Path(recording)
+        self._frame: pd.DataFrame | None = None
+        self._t0 = 0.0
+        self._row = 0
+
+    def _load(self) -> pd.DataFrame:
+        if self._frame is None:
+            frame = load(self.path)
+            self._frame = frame
+            self._times = frame["time_s"].to_numpy()
+            self._ticks = frame["tick"].to_numpy().astype(int)
+            # Plain arrays: a pandas row lookup per tick would cost more than the controller.
+            self._yaw = frame["yaw_deg"].to_numpy()
+            self._pitch = frame["pitch_deg"].to_numpy()
+            self._sensor_t = frame["sensor_time_s"].to_numpy()
+            self._sequence = frame["sensor_sequence"].to_numpy()
+            rate = frame.attrs["trial"].get("spec", {}).get("rate_hz")
+            self._period = 1.0 / float(rate) if rate else None
+        return self._frame
+
+    async def connect(self) -> None:
+        self._load()
+        self._t0 = self.clock.now()
+        self._row = 0
+
+    async def read(self) -> Measurement:
+        self._load()
+        t = self.clock.now() - self._t0
+        row = max(int(np.searchsorted(self._times, t + 1e-9, side="right")) - 1, 0)
+        self._row = row
+        return Measurement(
+            float(self._sensor_t[row]),
+            float(self._yaw[row]),
+            float(self._pitch[row]),
+            int(self._sequence[row]),
+        )
+
+    async def send(self, command: Vector) -> None:
+        # Where the recording skipped ticks (overruns), skip them too.
+        row = self._row
+        if (
+            isinstance(self.clock, VirtualClock)
+            and self._period is not None
+            and row + 1 < len(self._ticks)
+            and self._ticks[row + 1] > self._ticks[row] + 1
+        ):
+            self.clock.advance(
+                max(self._t0 + self._ticks[row + 1] * self._period - self.clock.now(), 0.0)
+            )
+
+    async def close(self) -> None:
+        """Nothing to switch off: no actuators behind a recording."""
+
+    def describe(self) -> dict[str, Any]:
+        frame = self._load()
+        return {"name": self.name, "recording": str(self.path), "samples": len(frame)}

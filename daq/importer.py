@@ -1,0 +1,294 @@
+"""Importing the lab's CSV logs (``host_time_s,yaw_deg,pitch_deg``) as daq recordings.
+
+An imported recording has the same topics and metadata fields as one made by ``daq run``,
+with ``source: "daq import"`` and an ``import`` entry saying where it came from, so every
+command (report, replay) treats both alike. What the logs do not hold is left unknown, not
+invented: the commands the limb's firmware computed are NaN, and lateness is NaN.
+
+The reference in force at a log time t is the last command with command time strictly
+less than t (zero before the first), the rule the paper's Table 1 was computed with.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import hashlib
+import math
+import os
+import re
+import tempfile
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daq.csvfile import read_numeric_csv
+from daq.environment import git_revision, versions
+from daq.errors import ConfigError, InputFileError
+from daq.loop import OVERRUN_POLICY
+from daq.recording.writer import McapRecorder
+from daq.samples import Outcome, TickSample
+from daq.trial import TrialSpec
+
+LOG_COLUMNS = ("host_time_s", "yaw_deg", "pitch_deg")
+COMMAND_COLUMNS = ("time_s", "yaw_deg", "pitch_deg")
+
+SPEEDS_S = {"slow": 120.0, "fast": 60.0, "vfast": 30.0, "vvfast": 15.0}
+"""The lab's names for the trajectory durations."""
+
+_GAINS = re.compile(r"(?:^|[_-])(\d+)_(\d+)-(\d+)(?=[_-]|\.|$)")
+_SPEED = re.compile(r"[_-](slow|fast|vfast|vvfast)(?=[_-]|\.|$)")
+
+
+@dataclass(frozen=True)
+class StepTiming:
+    target_deg: float
+    on_s: float
+    off_s: float
+    window_start_s: float
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.on_s < self.off_s and self.on_s <= self.window_start_s < self.off_s):
+            raise ConfigError(
+                f"step timing must satisfy 0 <= on <= window start < off, got on={self.on_s}, "
+                f"window start={self.window_start_s}, off={self.off_s}"
+            )
+
+
+@dataclass(frozen=True)
+class LabRun:
+    """What the lab's file names say: ``..._2_1-5_fast_...`` is K_P 2, K_I 1.5, 60 s."""
+
+    kp: float | None = None
+    ki: float | None = None
+    period_s: float | None = None
+
+
+def parse_lab_name(name: str) -> LabRun:
+    """Gains and duration from a lab log's file name, where present."""
+    stem = Path(name).name
+    kp = ki = period = None
+    gains = _GAINS.search(stem)
+    if gains:
+        whole, frac_i, frac_d = gains.groups()
+        # "05" is 0.5 and "2" is 2: a leading zero marks a decimal point after it.
+        kp = float(f"0.{whole[1:]}") if whole.startswith("0") and len(whole) > 1 else float(whole)
+        ki = float(f"{frac_i}.{frac_d}")
+    speed = _SPEED.search(stem)
+    if speed:
+        period = SPEEDS_S[speed.group(1)]
+    return LabRun(kp, ki, period)
+
+
+def held_reference(
+    log_t: NDArray[np.float64], commands: NDArray[np.float64]
+) -> NDArray[np.float64]:
+    """The command in force at each log time: the last one strictly before it, else zero."""
+    index = np.searchsorted(commands[:, 0], log_t, side="left") - 1
+    reference = np.zeros((len(log_t), 2))
+    known = index >= 0
+    reference[known] = commands[index[known], 1:]
+    return reference
+
+
+def step_reference(log_t: NDArray[np.float64], step: StepTiming) -> NDArray[np.float64]:
+    on = (log_t >= step.on_s) & (log_t < step.off_s)
+    return np.where(on[:, None], step.target_deg, 0.0) * np.ones((1, 2))
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+@dataclass(frozen=True)
+class ImportRequest:
+    log: Path
+    commands: Path | None = None
+    step: StepTiming | None = None
+    kp: float | None = None
+    ki: float | None = None
+    period_s: float | None = None
+    controller: str = "svd-hanus"
+
+    def resolved(self) -> ImportRequest:
+        """Gains and period from the options, else from the file name; errors if unknown."""
+        if (self.commands is None) == (self.step is None):
+            raise ConfigError(
+                "give the reference as a command file or as step timing (exactly one)"
+            )
+        named = parse_lab_name(self.log.name)
+        kp = self.kp if self.kp is not None else named.kp
+        ki = self.ki if self.ki is not None else named.ki
+        if kp is None or ki is None:
+            raise ConfigError(
+                f"{self.log.name}: gains are not in the file name; pass --kp and --ki"
+            )
+        period = self.period_s if self.period_s is not None else named.period_s
+        for label, value in (("kp", kp), ("ki", ki), ("period", period)):
+            if value is not None and (not math.isfinite(value) or value < 0):
+                raise ConfigError(f"{label} must be a finite number >= 0, got {value}")
+        return ImportRequest(self.log, self.commands, self.step, kp, ki, period, self.controller)
+
+
+def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) -> Path:
+    """Write the recording for one lab log. Nothing is written unless the inputs are valid."""
+    request = request.resolved()
+    if out.exists() and not overwrite:
+        raise ConfigError(f"{out} exists; choose another --out or pass --overwrite")
+    log = read_numeric_csv(request.log, LOG_COLUMNS)
+    t = log[:, 0] - log[0, 0]
+    reference_info: dict[str, Any]
+    if request.commands is not None:
+        commands = read_numeric_csv(request.commands, COMMAND_COLUMNS)
+        reference = held_reference(t, commands)
+        reference_info = {
+            "kind": "csv",
+            "source": request.commands.name,
+            "rows": len(commands),
+            "end_s": float(commands[-1, 0]),
+            "period_s": request.period_s,
+            "rule": "last command strictly before each log time; zero before the first",
+        }
+        reference_name = request.commands.name
+    else:
+        step = request.step
+        assert step is not None
+        reference = step_reference(t, step)
+        reference_info = {
+            "kind": "step",
+            "amplitude_deg": abs(step.target_deg),
+            "target_deg": [step.target_deg, step.target_deg],
+            "on_s": step.on_s,
+            "off_s": step.off_s,
+            "window_s": [step.window_start_s, step.off_s],
+        }
+        reference_name = "step"
+    period = float(np.median(np.diff(t))) if len(t) > 1 else math.nan
+    rate = 1.0 / period if period > 0 else math.nan
+    spec = TrialSpec().to_dict() | {
+        "controller": request.controller,
+        "kp": request.kp,
+        "ki": request.ki,
+        "reference": reference_name,
+        "period_s": request.period_s,
+        "duration_s": float(t[-1]),
+        "rate_hz": rate,
+        "driver": "imported",
+        "label": request.log.stem,
+    }
+    epoch_start = float(log[0, 0]) if log[0, 0] > 1e9 else None
+    info: dict[str, Any] = {
+        "spec": spec,
+        "controller": {
+            "name": request.controller,
+            "kp": request.kp,
+            "ki": request.ki,
+            "ran_on": "limb firmware",
+        },
+        "reference": reference_info,
+        "driver": {"name": "imported", "note": "the lab's host log; commands were not logged"},
+        "safety": {},
+        "loop": {
+            "rate_hz": rate,
+            "duration_s": float(t[-1]),
+            "clock": "host log",
+            "overrun_policy": OVERRUN_POLICY,
+        },
+        "versions": versions(),
+        "git_revision": git_revision(),
+        "created_utc": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "source": "daq import",
+        "imported": True,
+        "import": {
+            "log": request.log.name,
+            "log_sha256": _sha256(request.log),
+            "commands": request.commands.name if request.commands else None,
+            "commands_sha256": _sha256(request.commands) if request.commands else None,
+            "rows": len(log),
+            "host_start_unix_s": epoch_start,
+        },
+    }
+    samples = [
+        TickSample(
+            tick=i,
+            time_s=float(t[i]),
+            lateness_s=math.nan,
+            reference_yaw_deg=float(reference[i, 0]),
+            reference_pitch_deg=float(reference[i, 1]),
+            yaw_deg=float(log[i, 1]),
+            pitch_deg=float(log[i, 2]),
+            sensor_time_s=float(t[i]),
+            sensor_sequence=i,
+            u1_unsaturated=math.nan,
+            u2_unsaturated=math.nan,
+            u1=math.nan,
+            u2=math.nan,
+            saturated=False,
+            limit_flags=0,
+        )
+        for i in range(len(log))
+    ]
+    _write_atomically(out, info, samples, epoch_start)
+    return out
+
+
+def _write_atomically(
+    out: Path, info: dict[str, Any], samples: Iterable[TickSample], epoch_s: float | None
+) -> None:
+    """Write to a temporary file beside ``out`` and rename: never a half-written recording."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, temporary = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".part")
+    os.close(fd)
+    try:
+        recorder = McapRecorder(
+            temporary, epoch_ns=None if epoch_s is None else round(epoch_s * 1e9)
+        )
+        recorder.start(info)
+        last = 0.0
+        count = 0
+        for sample in samples:
+            recorder.sample(sample)
+            last = sample.time_s
+            count += 1
+        recorder.stop(Outcome("success", "imported", count, 0, math.nan, last))
+        os.replace(temporary, out)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
+
+
+# The paper's eight logs and how FACTS says each was run (timing read off the logs).
+PAPER_TRAJECTORY_COMMANDS = {
+    "slow": "patrick_traj_4.csv",
+    "fast": "patrick_traj-8-3.csv",
+    "vfast": "patrick_traj_30sec.csv",
+    "vvfast": "patrick_traj_15sec.csv",
+}
+PAPER_STEPS = {
+    "step_2_1-5.csv": StepTiming(target_deg=-30.0, on_s=6.18, off_s=16.78, window_start_s=6.4),
+    "step_05_1-5.csv": StepTiming(target_deg=-30.0, on_s=6.28, off_s=18.2, window_start_s=6.5),
+}
+
+
+def paper_requests(paper_data: Path) -> list[ImportRequest]:
+    """An import request for each of the paper's logs under ``paper_data``."""
+    trajectories = paper_data / "trajectories"
+    steps = paper_data / "steps"
+    if not trajectories.is_dir() or not steps.is_dir():
+        raise InputFileError(
+            paper_data, "has no trajectories/ and steps/ folders of the paper's logs"
+        )
+    requests = []
+    for log in sorted(trajectories.glob("trajectory-test-output-*.csv")):
+        speed = _SPEED.search(log.name)
+        if speed is None:
+            raise InputFileError(log, "names no trajectory speed (slow, fast, vfast, vvfast)")
+        requests.append(
+            ImportRequest(log, commands=trajectories / PAPER_TRAJECTORY_COMMANDS[speed.group(1)])
+        )
+    for name, timing in PAPER_STEPS.items():
+        requests.append(ImportRequest(steps / name, step=timing))
+    return requests

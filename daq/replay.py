@@ -1,0 +1,106 @@
+"""Replaying a recording: the spec to replay it with, and how far the commands moved.
+
+``daq run --driver replay --from REC.mcap`` starts from the recording's own settings and
+changes only what is given on the command line, so a bare replay must reproduce the
+recorded commands exactly, and a changed setting shows where the commands part ways.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from daq.errors import ConfigError
+from daq.recording.reader import load
+from daq.trial import TrialSpec
+
+COMMAND_FIELDS = ("u1", "u2", "u1_unsaturated", "u2_unsaturated")
+TOLERANCE = 1e-9
+
+
+def replay_spec(recording: Path, changes: Mapping[str, Any]) -> TrialSpec:
+    """The recording's spec, run on the replay driver, with ``changes`` applied."""
+    trial = load(recording).attrs["trial"]
+    recorded = dict(trial.get("spec", {}))
+    if not recorded:
+        raise ConfigError(f"{recording}: the recording carries no trial spec to replay")
+    ticks = trial.get("loop", {}).get("ticks")
+    if ticks and recorded.get("rate_hz"):
+        recorded["duration_s"] = ticks / recorded["rate_hz"]
+    recorded.update(driver="replay", driver_options={"recording": str(recording)}, realtime=False)
+    recorded.update(changes)
+    return TrialSpec.from_mapping(recorded, where=str(recording))
+
+
+@dataclass(frozen=True)
+class CommandDiff:
+    ticks_compared: int
+    max_abs: dict[str, float]
+    """Largest |replayed − recorded| per command field."""
+    first_tick: int | None
+    """The first tick where any field differs by more than the tolerance."""
+    first_time_s: float | None
+    first_field: str | None
+    note: str = ""
+
+    @property
+    def identical(self) -> bool:
+        return self.first_tick is None and self.ticks_compared > 0
+
+    def describe(self) -> str:
+        if self.note:
+            return self.note
+        worst = max(self.max_abs.values())
+        if self.identical:
+            return f"identical to the recording: {self.ticks_compared} ticks, max |du| {worst:.0e}"
+        return (
+            f"diverges from tick {self.first_tick} (t = {self.first_time_s:.2f} s) in "
+            f"{self.first_field}; max |du| {worst:.4g} over {self.ticks_compared} ticks"
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "identical": self.identical,
+            "ticks_compared": self.ticks_compared,
+            "max_abs": self.max_abs,
+            "first_tick": self.first_tick,
+            "first_time_s": self.first_time_s,
+            "first_field": self.first_field,
+            "summary": self.describe(),
+        }
+
+
+def compare_commands(recorded: pd.DataFrame, replayed: pd.DataFrame) -> CommandDiff:
+    """Replayed commands against recorded ones, tick by tick."""
+    if recorded["u1"].isna().all():
+        return CommandDiff(
+            0,
+            {},
+            None,
+            None,
+            None,
+            note="the recording holds no commands to compare (imported log)",
+        )
+    joined = recorded.merge(replayed, on="tick", suffixes=("_recorded", "_replayed"))
+    max_abs: dict[str, float] = {}
+    first: tuple[int, float, str] | None = None
+    for name in COMMAND_FIELDS:
+        delta = np.abs(
+            joined[f"{name}_replayed"].to_numpy() - joined[f"{name}_recorded"].to_numpy()
+        )
+        max_abs[name] = float(np.max(delta)) if len(delta) else math.nan
+        bad = np.nonzero(delta > TOLERANCE)[0]
+        if len(bad):
+            row = int(bad[0])
+            tick = int(joined["tick"].iloc[row])
+            if first is None or tick < first[0]:
+                first = (tick, float(joined["time_s_recorded"].iloc[row]), name)
+    if first is None:
+        return CommandDiff(len(joined), max_abs, None, None, None)
+    return CommandDiff(len(joined), max_abs, first[0], first[1], first[2])

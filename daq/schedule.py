@@ -1,0 +1,124 @@
+"""Schedules: lists of trials in a TOML file, checked whole before anything runs.
+
+```toml
+[defaults]            # applies to every trial below
+controller = "svd-hanus"
+ki = 1.5
+
+[[trial]]
+label = "kp2-60s"
+kp = 2.0
+reference = "paper"
+period_s = 60
+duration_s = 61
+```
+
+Keys are :class:`~daq.trial.TrialSpec` fields; ``safety`` is a table of safety limits.
+A name without ``.toml`` picks a schedule shipped with daq (``daq schedule --list``).
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from daq.errors import ConfigError, InputFileError
+from daq.trial import TrialSpec
+
+
+@dataclass(frozen=True)
+class Schedule:
+    name: str
+    source: str
+    trials: tuple[TrialSpec, ...]
+
+
+def builtin_schedules() -> dict[str, str]:
+    """Shipped schedules by name, with their first comment line as a summary."""
+    found = {}
+    for entry in resources.files("daq.schedules").iterdir():
+        if entry.name.endswith(".toml"):
+            first = entry.read_text(encoding="utf-8").splitlines()[0].lstrip("# ").strip()
+            found[entry.name.removesuffix(".toml")] = first
+    return dict(sorted(found.items()))
+
+
+def load_schedule(
+    name_or_path: str, *, driver: str | None = None, driver_options: dict[str, Any] | None = None
+) -> Schedule:
+    """The schedule, every trial checked; ``driver`` and ``driver_options`` override its own."""
+    schedule = _read_schedule(name_or_path)
+    if driver is None and not driver_options:
+        return schedule
+    trials = []
+    for number, spec in enumerate(schedule.trials, start=1):
+        options = dict(spec.driver_options) | (driver_options or {})
+        try:
+            trials.append(spec.with_changes(driver=driver or spec.driver, driver_options=options))
+        except ConfigError as exc:
+            raise ConfigError(f"{schedule.source}: trial {number}: {exc}") from None
+    return Schedule(schedule.name, schedule.source, tuple(trials))
+
+
+def _read_schedule(name_or_path: str) -> Schedule:
+    if name_or_path.endswith(".toml") or Path(name_or_path).exists():
+        path = Path(name_or_path)
+        try:
+            text = path.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise InputFileError(path, "no such schedule file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputFileError(path, f"cannot be read: {exc}") from None
+        return parse_schedule(text, path.stem, str(path))
+    builtins = builtin_schedules()
+    if name_or_path not in builtins:
+        raise ConfigError(
+            f"unknown schedule {name_or_path!r}; give a .toml file or one of: {', '.join(builtins)}"
+        )
+    text = (
+        resources.files("daq.schedules")
+        .joinpath(f"{name_or_path}.toml")
+        .read_text(encoding="utf-8")
+    )
+    return parse_schedule(text, name_or_path, f"built-in schedule {name_or_path}")
+
+
+def parse_schedule(text: str, name: str, source: str) -> Schedule:
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(source, f"is not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - {"defaults", "trial"})
+    if unknown:
+        raise InputFileError(
+            source, f"unknown section {unknown[0]!r}; expected [defaults] and [[trial]]"
+        )
+    defaults: dict[str, Any] = data.get("defaults", {})
+    entries = data.get("trial", [])
+    if not isinstance(defaults, dict) or not isinstance(entries, list):
+        raise InputFileError(source, "[defaults] must be a table and [[trial]] an array of tables")
+    if not entries:
+        raise InputFileError(source, "has no [[trial]] entries")
+    trials = []
+    for number, entry in enumerate(entries, start=1):
+        merged = defaults | entry
+        if "safety" in defaults and "safety" in entry:
+            merged["safety"] = defaults["safety"] | entry["safety"]
+        label = entry.get("label", "")
+        where = f"{source}: trial {number}{f' ({label})' if label else ''}"
+        try:
+            spec = TrialSpec.from_mapping(merged, where=where)
+            spec.make_reference()
+            spec.make_controller()
+        except ConfigError as exc:
+            message = str(exc)
+            raise ConfigError(
+                message if message.startswith(where) else f"{where}: {message}"
+            ) from None
+        except InputFileError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        trials.append(spec)
+    return Schedule(name, source, tuple(trials))

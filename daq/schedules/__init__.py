@@ -1,0 +1,1 @@
+"""Schedules shipped with daq; ``daq schedule --list`` names them."""

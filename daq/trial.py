@@ -150,6 +150,8 @@ class TrialSpec:
         if unknown:
             raise ConfigError(f"{where}: unknown setting {unknown[0]!r}")
         values = dict(data)
+        if isinstance(values.get("plant_matrix_deg"), list):  # JSON and TOML give lists
+            values["plant_matrix_deg"] = tuple(tuple(row) for row in values["plant_matrix_deg"])
         if "safety" in values:
             if not isinstance(values["safety"], Mapping):
                 raise ConfigError(f"{where}: safety must be a table of limits")

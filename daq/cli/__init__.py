@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import typer
 
-from daq.cli import golden, importing, report, run, schedule
+from daq.cli import golden, importing, report, run, schedule, stability
 from daq.errors import DaqError
 
 app = typer.Typer(
@@ -27,6 +27,7 @@ app.command("report")(report.report)
 app.command("schedule")(schedule.schedule)
 app.command("import")(importing.import_log)
 app.command("import-paper")(importing.import_paper)
+app.command("stability")(stability.stability)
 app.add_typer(golden.app, name="golden")
 
 

@@ -4,11 +4,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from daq.errors import ConfigError, DaqError
+
+if TYPE_CHECKING:
+    from daq.trial import TrialSpec
 
 CONTROL = "Controller"
 REFERENCE = "Reference"
@@ -261,7 +264,7 @@ def run(
     execute(spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run)
 
 
-def _replay_of(spec: Any, recording: Path | None, ctx: typer.Context) -> Any:
+def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> TrialSpec:
     """The recording's own spec, with only the options given on the command line changed."""
     from dataclasses import asdict
 
@@ -299,7 +302,7 @@ def _replay_of(spec: Any, recording: Path | None, ctx: typer.Context) -> Any:
 
 
 def execute(
-    spec: Any,
+    spec: TrialSpec,
     *,
     out: Path | None,
     overwrite: bool = False,

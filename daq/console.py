@@ -72,13 +72,16 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
     def deg(value: float | None) -> str:
         return "n/a" if value is None or math.isnan(value) else f"{value:.2f} deg"
 
+    def percent(share: float | None) -> str:
+        return "n/a" if share is None or math.isnan(share) else f"{100 * share:.1f} % of ticks"
+
     metric = "mean abs error" if row["metric"] == "trajectory" else "step error"
     pairs = [
         ("recording", row["recording"]),
         ("trial", f"{row['controller']} on {row['reference']}, kp {row['kp']:g}, ki {row['ki']:g}"),
         ("samples", f"{row['samples']} over {row['duration_s']:g} s"),
         (metric, f"yaw {deg(row['yaw_error_deg'])}, pitch {deg(row['pitch_error_deg'])}"),
-        ("saturated", f"{100 * row['saturation_share']:.1f} % of ticks"),
+        ("saturated", percent(row["saturation_share"])),
         ("overruns", str(row["overruns"])),
         ("exit status", row["exit_status"]),
     ]

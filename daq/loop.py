@@ -18,14 +18,20 @@ discretised for the nominal period), and the recording shows the gap in ``tick``
 
 However the loop ends — completed, safety stop, link loss, Ctrl-C, an exception — it
 commands the actuators off, closes the driver and sends every subscriber an
-:class:`Outcome`.
+:class:`Outcome`. A second interrupt during that shutdown cuts it short (a limb's own
+watchdog covers whatever was not sent) but the outcome is still published.
+
+A driver may also have things to say for the recording (bad frames, link statistics, the
+device it found): if it has a ``drain_events() -> list[(kind, message)]`` method, the loop
+publishes what it returns after connecting, after every read and after closing.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -89,20 +95,40 @@ class TimingLoop:
         self.safety = safety
         self.subscribers = list(subscribers)
         self.outcome: Outcome | None = None
+        self._drain: Callable[[], list[tuple[str, str]]] | None = getattr(
+            driver, "drain_events", None
+        )
 
     def _event(self, time_s: float, kind: str, message: str) -> None:
         for subscriber in self.subscribers:
             subscriber.event(time_s, kind, message)
+
+    def _driver_events(self, time_s: float) -> None:
+        if self._drain is not None:
+            for kind, message in self._drain():
+                self._event(time_s, kind, message)
 
     async def run(self, info: dict[str, Any]) -> Outcome:
         """Run the trial; the outcome is also kept in ``self.outcome``.
 
         Safety stops, link loss and harness errors end the trial with an outcome. A
         cancellation (Ctrl-C) or an unexpected exception is re-raised after the shutdown,
-        so callers see it too.
+        so callers see it too. A driver that cannot connect raises before any subscriber
+        starts: a failed connect leaves no recording behind.
         """
-        for subscriber in self.subscribers:
-            subscriber.start(info)
+        await self._connect()
+        # What the driver found (a firmware version, an address) is known only now.
+        info = info | {"driver": self.driver.describe()}
+        started: list[Subscriber] = []
+        try:
+            for subscriber in self.subscribers:
+                subscriber.start(info)
+                started.append(subscriber)
+        except BaseException as exc:
+            await self._shutdown(0.0)
+            for subscriber in started:
+                subscriber.stop(Outcome("fail", f"could not start: {exc}", 0, 0, 0.0, 0.0))
+            raise
         settings, clock, driver, controller = (
             self.settings,
             self.clock,
@@ -117,8 +143,8 @@ class TimingLoop:
         status, reason = "success", "completed"
         pending: BaseException | None = None
         try:
-            await driver.connect()
             self._event(0.0, "start", f"driver {driver.name} connected")
+            self._driver_events(0.0)
             t0 = clock.now()
             k = 0
             while k < n_ticks:
@@ -134,6 +160,8 @@ class TimingLoop:
                     lateness = clock.now() - (t0 + k * period)
                 time_s = k * period
                 measurement = await driver.read()
+                if self._drain is not None:
+                    self._driver_events(time_s)
                 safety.check(measurement, time_s)
                 target = reference(time_s)
                 command = controller.compute(target, measurement.vector())
@@ -180,12 +208,28 @@ class TimingLoop:
             status, reason = "fail", f"internal error: {type(exc).__name__}: {exc}"
             pending = exc
         finally:
-            await self._shutdown(time_s)
-            self.outcome = Outcome(status, reason, ticks, overruns, max_lateness, time_s)
-            self._stop_subscribers(self.outcome)
+            try:
+                await self._shutdown(time_s)
+            except BaseException as exc:
+                # A second Ctrl-C (or cancellation) stops the shutdown at once; the limb's
+                # watchdog covers what was not sent. The recording is still closed.
+                reason += "; shutdown cut short by a second interrupt"
+                pending = exc
+            finally:
+                self.outcome = Outcome(status, reason, ticks, overruns, max_lateness, time_s)
+                self._stop_subscribers(self.outcome)
         if pending is not None:
             raise pending
         return self.outcome
+
+    async def _connect(self) -> None:
+        try:
+            await self.driver.connect()
+        except BaseException:
+            # A half-open link is still closed, which commands its actuators off.
+            with contextlib.suppress(Exception):
+                await self.driver.close()
+            raise
 
     async def _shutdown(self, time_s: float) -> None:
         """Actuators off, then close the link: both attempted whatever happened before."""
@@ -201,6 +245,10 @@ class TimingLoop:
             self._event(time_s, "link", f"closing the driver failed: {exc}")
         if off:
             self._event(time_s, "actuators", "commanded off")
+        try:
+            self._driver_events(time_s)
+        except Exception as exc:
+            self._event(time_s, "link", f"the driver's closing report failed: {exc}")
 
     def _stop_subscribers(self, outcome: Outcome) -> None:
         first_error: BaseException | None = None

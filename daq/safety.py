@@ -134,6 +134,9 @@ class SafetyMonitor:
 
     def limit(self, u: Vector, t: float) -> tuple[Vector, LimitFlag]:
         """The command to send instead of ``u``, and why it differs."""
+        if not np.all(np.isfinite(u)):
+            # NaN passes every comparison below; it must never reach a coil driver.
+            raise SafetyError(f"controller produced a non-finite command {u.tolist()}")
         flags = LimitFlag.NONE
         peak = float(np.max(np.abs(u)))
         if peak > self.limits.input_limit:

@@ -27,6 +27,7 @@ class ScriptedDriver:
     fail_at: Callable[[int], DaqError | None] = lambda tick: None
     read_cost_s: Callable[[int], float] = lambda tick: 0.0
     """Simulated time each read takes: makes ticks late on purpose."""
+    connect_error: DaqError | None = None
     name: str = "scripted"
     sent: list[Vector] = field(default_factory=list)
     closed: int = 0
@@ -34,6 +35,8 @@ class ScriptedDriver:
     _t0: float = 0.0
 
     async def connect(self) -> None:
+        if self.connect_error is not None:
+            raise self.connect_error
         self._t0 = self.clock.now()
 
     async def read(self) -> Measurement:

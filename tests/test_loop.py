@@ -159,3 +159,23 @@ def test_loop_settings_refuse_nonsense(rate: float, duration: float, message: st
 
     with pytest.raises(ConfigError, match=message):
         LoopSettings(rate_hz=rate, duration_s=duration)
+
+
+def test_a_failed_connect_raises_before_any_subscriber_starts() -> None:
+    from daq.errors import DeviceNotFoundError
+
+    clock = VirtualClock()
+    driver = ScriptedDriver(clock, noisy, connect_error=DeviceNotFoundError("no limb on /dev/x"))
+    loop, sub = build(driver, clock)
+    with pytest.raises(DeviceNotFoundError):
+        asyncio.run(loop.run({}))
+    assert sub.info is None and sub.outcomes == [], "no recording may be started"
+    assert driver.closed == 1, "a half-open link is still closed"
+
+
+def test_the_recording_describes_the_driver_as_connected() -> None:
+    clock = VirtualClock()
+    driver = ScriptedDriver(clock, noisy)
+    loop, sub = build(driver, clock, duration=0.1)
+    asyncio.run(loop.run({"driver": {"name": "before connect"}}))
+    assert sub.info is not None and sub.info["driver"] == {"name": "scripted"}

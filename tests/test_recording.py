@@ -116,9 +116,12 @@ def test_missing_not_mcap_and_corrupt_files_are_clear_errors(
     text.write_text("hello")
     with pytest.raises(RecordingError, match="not an MCAP file"):
         daq.load(text)
+    # Damage the samples themselves: the middle of the first chunk (chunks carry a CRC).
+    with open(recording, "rb") as f:
+        first = make_reader(f).get_summary().chunk_indexes[0]  # type: ignore[union-attr]
     damaged = tmp_path / "damaged.mcap"
     data = bytearray(recording.read_bytes())
-    middle = len(data) // 2
+    middle = first.chunk_start_offset + first.chunk_length // 2
     data[middle : middle + 64] = bytes(64)
     damaged.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="corrupt"):

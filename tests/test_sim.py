@@ -6,13 +6,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.errors import InputFileError
+from daq.errors import ConfigError, InputFileError
+from daq.sim import model
+from daq.sim.faults import STALL_VALUE_DEG, Faults
 from daq.sim.limb import LimbPhysics, SimulatedLimb
-from daq.sim.params import LimbParams, with_overrides
+from daq.sim.params import DEFAULT_PLANT_FILE, LimbParams, with_overrides
 
 
 def quiet(**link: float) -> LimbParams:
-    return with_overrides(LimbParams(), sensor={"noise_deg": 0.0}, link=link or {})
+    return with_overrides(LimbParams(), sensor={"noise_deg": 0.0}, link={"jitter_s": 0.0, **link})
 
 
 def test_heating_is_faster_than_cooling() -> None:
@@ -23,7 +25,7 @@ def test_heating_is_faster_than_cooling() -> None:
         physics.step(np.array([1.0, 0, 0, 0]), dt)
         if rise is None and physics.state.activation[0] >= 1 - np.exp(-1):
             rise = (k + 1) * dt
-    for k in range(20_000):
+    for k in range(60_000):
         physics.step(np.zeros(4), dt)
         if fall is None and physics.state.activation[0] <= np.exp(-1):
             fall = (k + 1) * dt
@@ -32,11 +34,61 @@ def test_heating_is_faster_than_cooling() -> None:
 
 
 def test_yaw_follows_the_sum_and_pitch_the_difference_of_the_pairs() -> None:
-    limb = SimulatedLimb(quiet(command_delay_s=0.0, sensor_delay_s=0.0))
+    even = with_overrides(quiet(command_delay_s=0.0, sensor_delay_s=0.0), actuators={
+        "strength": (1.0, 1.0, 1.0, 1.0)
+    })  # fmt: skip
+    for command, moving, still in (((0.5, 0.5), 0, 1), ((0.5, -0.5), 1, 0)):
+        limb = SimulatedLimb(even)
+        limb.send(0.0, np.array(command))
+        limb.advance(10.0)
+        angles = limb.true_angles_deg
+        assert angles[moving] > 10 and abs(angles[still]) < 1e-9, (command, angles)
+    # The shipped fit: the same directions, unequal coils.
+    limb = SimulatedLimb(quiet())
     limb.send(0.0, np.array([0.5, 0.5]))
     limb.advance(10.0)
     yaw, pitch = limb.true_angles_deg
-    assert yaw > 10 and abs(pitch) < 1e-6
+    assert yaw > 10 and abs(pitch) < yaw
+
+
+def test_driving_both_pairs_gives_less_than_the_sum() -> None:
+    def bend(command: tuple[float, float]) -> float:
+        limb = SimulatedLimb(quiet())
+        limb.send(0.0, np.array(command))
+        limb.advance(3.0)
+        return float(limb.true_angles_deg[0])
+
+    both, first, second = bend((0.5, 0.5)), bend((0.5, 0.0)), bend((0.0, 0.5))
+    assert first > 0 and second > 0
+    assert both < 0.9 * (first + second)
+
+
+def test_the_transformation_has_hysteresis() -> None:
+    """Cooling back does not undo the bend at once: the limb stays bent after the heat is off,
+    and only returns once the coil is well below its martensite start."""
+    physics = LimbPhysics(LimbParams())
+    for _ in range(300):
+        physics.step([1.0, 0, 0, 0], 0.01)
+    peak = physics.state.angles[0]
+    temperature = physics.state.temperature[0]
+    for _ in range(300):
+        physics.step([0.0, 0, 0, 0], 0.01)
+    assert physics.state.temperature[0] < 0.7 * temperature
+    assert physics.state.angles[0] == pytest.approx(peak, rel=0.05)
+    for _ in range(6000):
+        physics.step([0.0, 0, 0, 0], 0.01)
+    assert abs(physics.state.angles[0]) < 0.05 * peak
+
+
+def test_heating_rate_sets_the_bend_rate() -> None:
+    """Above ~0.2 duty the duty sets how fast the limb bends (FACTS), not just how far."""
+    angles = {}
+    for duty in (0.2, 0.4, 0.8):
+        physics = LimbPhysics(LimbParams())
+        for _ in range(100):
+            physics.step([duty, 0, 0, 0], 0.01)
+        angles[duty] = physics.state.angles[0]
+    assert 0 < angles[0.2] < angles[0.4] / 3 < angles[0.8] / 6
 
 
 def test_readings_are_quantised_to_a_32nd_of_a_degree() -> None:
@@ -80,15 +132,170 @@ def test_command_and_sensor_delays() -> None:
     assert m.time_s == pytest.approx(0.25)
 
 
+def test_link_jitter_delays_within_its_bound_and_keeps_order() -> None:
+    params = with_overrides(LimbParams(), link={"sensor_delay_s": 0.02, "jitter_s": 0.03})
+    limb = SimulatedLimb(params, seed=5)
+    lags, last = [], -1
+    for k in range(1, 2000):
+        t = k * 0.001
+        limb.advance(t)
+        m = limb.latest()
+        assert m.sequence >= last
+        if m.sequence != last:
+            lags.append(t - m.time_s)
+            last = m.sequence
+    lags_arr = np.array(lags[1:])
+    assert lags_arr.min() >= 0.02 - 1e-9 and lags_arr.max() <= 0.05 + 0.002
+    assert lags_arr.std() > 0.005
+
+
 def test_sensor_rate() -> None:
     limb = SimulatedLimb(
-        with_overrides(LimbParams(), sensor={"rate_hz": 20.0}, link={"sensor_delay_s": 0.0})
+        with_overrides(
+            LimbParams(), sensor={"rate_hz": 20.0}, link={"sensor_delay_s": 0.0, "jitter_s": 0.0}
+        )
     )
     first = limb.latest().sequence
     limb.advance(2.0)
     assert limb.latest().sequence - first == 40
 
 
+def held_readings(params: LimbParams, seconds: float = 3.0) -> np.ndarray:
+    limb = SimulatedLimb(params, seed=2)
+    limb.send(0.0, np.array([0.3, 0.0]))
+    out = []
+    for k in range(1, int(seconds * 100)):
+        limb.advance(k * 0.01)
+        out.append(limb.latest().yaw_deg)
+    return np.array(out)
+
+
+def test_on_board_filter_and_deadzone() -> None:
+    noisy = with_overrides(LimbParams(), sensor={"noise_deg": 1.0})
+    raw = held_readings(noisy)[:50]  # the limb has not moved yet: noise only
+    filtered = held_readings(with_overrides(noisy, sensor={"noise_deg": 1.0, "filter_hz": 5.0}))
+    assert filtered[:50].std() < raw.std() / 2
+    dead = held_readings(with_overrides(noisy, sensor={"noise_deg": 1.0, "deadzone_deg": 3.0}))
+    assert np.all(dead[:50] == 0.0)  # noise never exceeds the deadzone
+    assert len(set(dead)) > 1  # the real bend does
+
+
+def test_the_streaming_limb_matches_the_fitter_s_simulation() -> None:
+    """The fit and the check simulate with daq.sim.model; the driver with LimbPhysics."""
+    params = with_overrides(
+        LimbParams(), sensor={"noise_deg": 0.0, "resolution_deg": 1e-9}, link={"jitter_s": 0.0}
+    )
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(0.1, 0.4, 100))
+    commands = rng.uniform(-1, 1, (100, 2))
+    limb = SimulatedLimb(params)
+    sample_times = np.arange(0.05, 20.0, 0.1)
+    seen, k = [], 0
+    for t in sample_times:
+        while k < len(times) and times[k] <= t:
+            limb.advance(times[k])
+            limb.send(times[k], commands[k])
+            k += 1
+        limb.advance(t)
+        seen.append(limb.latest().vector())
+    offline = {
+        dt: model.simulate(params, times, commands, sample_times, dt=dt) for dt in (0.02, 0.005)
+    }
+    assert np.abs(np.array(seen)).max() > 20
+    assert np.abs(np.array(seen) - offline[0.02]).max() < 0.3
+    assert np.abs(np.array(seen) - offline[0.005]).max() < 0.06
+
+
+def test_identified_gain_matrix_has_the_limb_s_sign_pattern() -> None:
+    (yaw1, yaw2), (pitch1, pitch2) = model.identified_gain_matrix(LimbParams())
+    assert yaw1 > 0 and yaw2 > 0 and pitch1 > 0 and pitch2 < 0
+    # Pitch gains exceed yaw gains on the real limb (FACTS: 1.5-2.4x); the fit agrees.
+    assert abs(pitch1) + abs(pitch2) > abs(yaw1) + abs(yaw2)
+
+
+# -- faults -------------------------------------------------------------------------------
+def run_limb(faults: Faults, seconds: float = 6.0, seed: int = 0) -> list:  # type: ignore[type-arg]
+    limb = SimulatedLimb(LimbParams(), seed=seed, faults=faults)
+    limb.send(0.0, np.array([0.5, 0.2]))
+    out = []
+    for k in range(1, int(seconds * 100)):
+        limb.advance(k * 0.01)
+        out.append((k * 0.01, limb.latest(), limb.true_angles_deg))
+    return out
+
+
+def test_a_stalled_sensor_ramps_to_its_fault_value_and_freezes() -> None:
+    readings = run_limb(Faults(stall_at_s=2.0))
+    before = [m for t, m, _ in readings if t < 1.9]
+    frozen = [m for t, m, _ in readings if t > 2.5]
+    assert len({(m.yaw_deg, m.pitch_deg) for m in before}) > 20
+    values = {(m.yaw_deg, m.pitch_deg) for m in frozen}
+    assert values == {tuple(round(v * 32) / 32 for v in STALL_VALUE_DEG)}
+    assert len({m.sequence for m in frozen}) > 300  # new samples, identical values
+
+
+def test_dropped_samples_are_seeded_and_leave_gaps() -> None:
+    readings = run_limb(Faults(drop_probability=0.3))
+    sequences = sorted({m.sequence for _, m, _ in readings})
+    gaps = np.diff(sequences)
+    assert gaps.max() > 1
+    assert 0.2 < 1 - len(sequences) / (sequences[-1] - sequences[0] + 1) < 0.4
+    again = run_limb(Faults(drop_probability=0.3))
+    assert [m for _, m, _ in readings] == [m for _, m, _ in again]
+
+
+def test_delay_spikes_hold_the_link() -> None:
+    lags = [t - m.time_s for t, m, _ in run_limb(Faults(delay_spike_rate_hz=0.5), seconds=20)]
+    assert max(lags) > 0.3
+    assert np.median(lags) < 0.05
+
+
+def test_a_dead_coil_stops_heating() -> None:
+    for _, _, angles in run_limb(Faults(dead_coil=0), seconds=3):
+        healthy = angles
+    limb = SimulatedLimb(LimbParams(), faults=Faults(dead_coil=0))
+    limb.send(0.0, np.array([1.0, 0.0]))
+    limb.advance(3.0)
+    assert np.all(limb.true_angles_deg == 0.0)
+    assert limb.physics.state.temperature[0] == 0.0
+    assert np.abs(healthy).max() > 1  # the other coil (u2+) still bends it
+    late = SimulatedLimb(LimbParams(), faults=Faults(dead_coil=0, dead_coil_at_s=1.0))
+    late.send(0.0, np.array([1.0, 0.0]))
+    late.advance(1.0)
+    warm = late.physics.state.temperature[0]
+    late.advance(3.0)
+    assert 0 < late.physics.state.temperature[0] < warm
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ("melt", "unknown fault"),
+        ("stall@soon", "not a number"),
+        ("drop=1.5", "probability"),
+        ("dead-coil=u3+", "the coil must be one of"),
+        ("delay-spike=-1", "rate"),
+    ],
+)
+def test_bad_fault_specs_name_the_problem(spec: str, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        Faults.parse([spec])
+
+
+def test_fault_specs_parse() -> None:
+    faults = Faults.parse(["stall@12", "drop=0.05", "delay-spike=0.2", "dead-coil=u2-@5"])
+    assert faults == Faults(
+        stall_at_s=12.0,
+        drop_probability=0.05,
+        delay_spike_rate_hz=0.2,
+        dead_coil=3,
+        dead_coil_at_s=5.0,
+    )
+    assert faults.describe()["dead_coil"] == "u2-"
+    assert not Faults.parse(None).any
+
+
+# -- parameters ---------------------------------------------------------------------------
 def test_parameter_files_round_trip(tmp_path: Path) -> None:
     params = with_overrides(LimbParams(), actuators={"cooling_time_s": 4.5})
     path = tmp_path / "plant.json"
@@ -96,6 +303,12 @@ def test_parameter_files_round_trip(tmp_path: Path) -> None:
     loaded = LimbParams.load(path)
     assert loaded.actuators.cooling_time_s == 4.5
     assert loaded.to_dict() | {"source": ""} == params.to_dict() | {"source": ""}
+
+
+def test_the_defaults_are_the_shipped_parameter_file() -> None:
+    shipped = LimbParams.load(DEFAULT_PLANT_FILE)
+    assert shipped.to_dict() == LimbParams().to_dict()
+    assert "babble" in shipped.source
 
 
 @pytest.mark.parametrize(
@@ -107,6 +320,9 @@ def test_parameter_files_round_trip(tmp_path: Path) -> None:
         ('{"actuators": {"warp_factor": 9}}', "unknown plant parameter actuators.warp_factor"),
         ('{"sensor": {"rate_hz": -1}}', "must be positive"),
         ('{"bend": {"gain_deg": [[1, 2]]}}', "list of 2"),
+        ('{"transformation": {"martensite_finish": 0.99}}', "martensite_finish <"),
+        ('{"sensor": {"filter_hz": 80}}', "half the sensor rate"),
+        ('{"link": {"jitter_s": -0.1}}', "cannot be negative"),
     ],
 )
 def test_bad_parameter_files_name_the_problem(tmp_path: Path, content: str, message: str) -> None:
@@ -124,7 +340,7 @@ def test_missing_parameter_file(tmp_path: Path) -> None:
 
 def test_every_parameter_has_a_unit_and_a_reason() -> None:
     rows = LimbParams().describe()
-    assert len(rows) >= 8
+    assert len(rows) >= 18
     for name, _, unit, why in rows:
         assert unit and why, name
     json.dumps(LimbParams().to_dict())

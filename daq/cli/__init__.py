@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import typer
 
-from daq.cli import golden, importing, report, run, schedule, stability
+from daq.cli import golden, importing, links, model, report, run, schedule, stability
 from daq.errors import DaqError
 
 app = typer.Typer(
@@ -28,7 +28,10 @@ app.command("schedule")(schedule.schedule)
 app.command("import")(importing.import_log)
 app.command("import-paper")(importing.import_paper)
 app.command("stability")(stability.stability)
+app.command("scan")(links.scan)
+app.command("emulate")(links.emulate)
 app.add_typer(golden.app, name="golden")
+app.add_typer(model.app, name="model")
 
 
 def main(argv: Sequence[str] | None = None) -> None:

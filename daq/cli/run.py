@@ -76,10 +76,19 @@ def run(
     plant_units: Annotated[
         str,
         typer.Option(
-            help="Units of the gain matrix the controller inverts: si, or lab-mm (1000x larger G).",
+            help="Units of the gain matrix the controller inverts: si, lab-mm (1000x larger G), "
+            "or identified (--plant-matrix, or the simulated limb's own).",
             rich_help_panel=CONTROL,
         ),
     ] = "si",
+    plant_matrix: Annotated[
+        str | None,
+        typer.Option(
+            help="identified: G in deg per unit duty as 'yaw_u1,yaw_u2;pitch_u1,pitch_u2'; "
+            "default for sim: identified from its plant (daq model show).",
+            rich_help_panel=CONTROL,
+        ),
+    ] = None,
     plant_axes: Annotated[
         str,
         typer.Option(
@@ -143,6 +152,13 @@ def run(
     ] = "sim",
     plant: Annotated[
         Path | None, typer.Option(help="sim: a plant parameter file (JSON).", rich_help_panel=LIMB)
+    ] = None,
+    fault: Annotated[
+        list[str] | None,
+        typer.Option(
+            help="sim: a seeded fault, repeatable: stall@T, drop=P, delay-spike=R, dead-coil=C@T.",
+            rich_help_panel=LIMB,
+        ),
     ] = None,
     port: Annotated[
         str | None, typer.Option(help="serial: the port, e.g. /dev/ttyACM0.", rich_help_panel=LIMB)
@@ -223,6 +239,7 @@ def run(
     from daq.safety import SafetyLimits
     from daq.trial import TrialSpec
 
+    matrix = _plant_matrix(plant_units, plant_matrix, driver, plant)
     spec = TrialSpec(
         controller=controller,
         kp=kp,
@@ -231,6 +248,7 @@ def run(
         discretisation=discretisation,
         plant_units=plant_units,
         plant_axes=plant_axes,
+        plant_matrix_deg=matrix,
         pairing=pairing,
         reference=traj,
         amplitude_deg=amplitude,
@@ -243,6 +261,7 @@ def run(
         driver=driver,
         driver_options={
             "plant": str(plant) if plant else None,
+            "faults": list(fault) if fault else None,
             "port": port,
             "baudrate": baud,
             "address": address,
@@ -264,6 +283,39 @@ def run(
     execute(spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run)
 
 
+def _plant_matrix(
+    units: str, text: str | None, driver: str, plant: Path | None
+) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    """The identified gain matrix: given as text, or identified from the simulated limb."""
+    if units != "identified":
+        if text is not None:
+            raise ConfigError("--plant-matrix goes with --plant-units identified")
+        return None
+    if text is not None:
+        rows = [row.split(",") for row in text.split(";")]
+        try:
+            values = [[float(cell) for cell in row] for row in rows]
+        except ValueError:
+            raise ConfigError(
+                f"--plant-matrix {text!r} must be four numbers: 'a,b;c,d' (rows yaw, pitch)"
+            ) from None
+        if [len(row) for row in values] != [2, 2]:
+            raise ConfigError(
+                f"--plant-matrix {text!r} must be four numbers: 'a,b;c,d' (rows yaw, pitch)"
+            )
+        return ((values[0][0], values[0][1]), (values[1][0], values[1][1]))
+    if driver != "sim":
+        raise ConfigError(
+            "--plant-units identified on a real limb needs --plant-matrix "
+            "(e.g. from daq model show on a plant fitted to its logs)"
+        )
+    from daq.sim.model import identified_gain_matrix
+    from daq.sim.params import LimbParams
+
+    g = identified_gain_matrix(LimbParams.load(plant) if plant else LimbParams())
+    return ((round(g[0][0], 3), round(g[0][1], 3)), (round(g[1][0], 3), round(g[1][1], 3)))
+
+
 def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> TrialSpec:
     """The recording's own spec, with only the options given on the command line changed."""
     from dataclasses import asdict
@@ -281,6 +333,7 @@ def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> T
         "step_off",
         "step_window",
         "plant",
+        "fault",
         "seed",
     }:
         raise ConfigError(
@@ -337,7 +390,7 @@ def execute(
         by = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
         if loops and loops[0].outcome is not None:
             raise TrialInterruptedError(
-                by, f"interrupted by {by}: actuators off, recording kept: {path}"
+                by, f"{loops[0].outcome.reason}; recording kept: {path}"
             ) from None
         raise TrialInterruptedError(by, f"interrupted by {by}") from None
     row = summary(load(path))

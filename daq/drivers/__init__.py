@@ -28,11 +28,12 @@ class DriverKind:
 
 def _sim(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
     from daq.drivers.sim import SimDriver
+    from daq.sim.faults import Faults
     from daq.sim.params import LimbParams
 
     plant = options.get("plant")
     params = LimbParams.load(plant) if plant else LimbParams()
-    return SimDriver(clock, params, seed=seed)
+    return SimDriver(clock, params, seed=seed, faults=Faults.parse(options.get("faults")))
 
 
 def _replay(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
@@ -43,10 +44,34 @@ def _replay(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
     return ReplayDriver(clock, options["recording"])
 
 
+def _serial(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
+    from daq.drivers import serial
+
+    return serial.build(clock, options, seed)
+
+
+def _ble(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
+    from daq.drivers import ble
+
+    return ble.build(clock, options, seed)
+
+
 DRIVERS: dict[str, DriverKind] = {
-    "sim": DriverKind(_sim, realtime=False, options=("plant",), summary="simulated limb"),
+    "sim": DriverKind(_sim, realtime=False, options=("plant", "faults"), summary="simulated limb"),
     "replay": DriverKind(
         _replay, realtime=False, options=("recording",), summary="a recording's measurements"
+    ),
+    "serial": DriverKind(
+        _serial,
+        realtime=True,
+        options=("port", "baudrate"),
+        summary="a limb on a serial port (the nRF52 DK bridge; docs/protocol.md)",
+    ),
+    "ble": DriverKind(
+        _ble,
+        realtime=True,
+        options=("address", "name"),
+        summary="a limb over BLE, Nordic UART Service (docs/protocol.md)",
     ),
 }
 

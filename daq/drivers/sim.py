@@ -8,6 +8,7 @@ import numpy as np
 
 from daq.clock import Clock
 from daq.samples import Measurement, Vector
+from daq.sim.faults import Faults
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
 
@@ -15,9 +16,16 @@ from daq.sim.params import LimbParams
 class SimDriver:
     name = "sim"
 
-    def __init__(self, clock: Clock, params: LimbParams | None = None, *, seed: int = 0) -> None:
+    def __init__(
+        self,
+        clock: Clock,
+        params: LimbParams | None = None,
+        *,
+        seed: int = 0,
+        faults: Faults | None = None,
+    ) -> None:
         self.clock = clock
-        self.limb = SimulatedLimb(params, seed=seed)
+        self.limb = SimulatedLimb(params, seed=seed, faults=faults)
         self._t0 = 0.0
         self._closed = False
 
@@ -46,4 +54,9 @@ class SimDriver:
             self._closed = True
 
     def describe(self) -> dict[str, Any]:
-        return {"name": self.name, "seed": self.limb.seed, "plant": self.limb.params.to_dict()}
+        return {
+            "name": self.name,
+            "seed": self.limb.seed,
+            "plant": self.limb.params.to_dict(),
+            "faults": self.limb.faults.describe(),
+        }

@@ -1,31 +1,49 @@
-"""A simulated SMA limb: coil thermal lags, bending, a quantised noisy sensor, link delays.
+"""A simulated SMA limb: coil heating and cooling, a hysteretic transformation, antagonistic
+bending, a quantised noisy sensor with an optional on-board filter, and a delaying,
+jittering link — plus faults on request (:mod:`daq.sim.faults`).
 
-Time is whatever the caller says it is: the limb advances its physics to the time it is
-given, so it runs as fast as a virtual clock allows or in step with a wall clock.
+The equations are in :mod:`daq.sim.model`. Time is whatever the caller says it is: the
+limb advances its physics to the time it is given, so it runs as fast as a virtual clock
+allows or in step with a wall clock. Inner loops use plain floats and precomputed factors.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from daq.safety import coil_duties
 from daq.samples import Measurement, Vector
+from daq.sim.faults import STALL_RAMP_S, STALL_VALUE_DEG, Faults
+from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, lag_factors, ramp
 from daq.sim.params import LimbParams
 
-MAX_STEP_S = 0.005
-"""Longest physics step; shorter steps land on every command change and sensor sample."""
+MAX_STEP_S = 0.01
+"""Longest physics step; steps also end on every command change and sensor sample."""
 
 
 @dataclass
 class LimbState:
-    activation: Vector
-    """Per coil (u1+, u1−, u2+, u2−), 0 cold to 1 fully contracted."""
-    angles_deg: Vector
-    """True (yaw, pitch)."""
+    temperature: list[float] = field(default_factory=lambda: [0.0] * 4)
+    """Per coil (u1+, u1−, u2+, u2−), normalised: 0 ambient, 1 austenite finish."""
+    fraction: list[float] = field(default_factory=lambda: [0.0] * 4)
+    """Per coil, the austenite fraction: 0 relaxed martensite, 1 fully contracted."""
+    target: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    """The bend the coils pull towards, (yaw, pitch) degrees."""
+    angles: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    """The true bend, (yaw, pitch) degrees."""
+
+    @property
+    def angles_deg(self) -> Vector:
+        return np.array(self.angles)
+
+    @property
+    def activation(self) -> Vector:
+        """The austenite fractions as an array."""
+        return np.array(self.fraction)
 
 
 class LimbPhysics:
@@ -33,43 +51,99 @@ class LimbPhysics:
 
     def __init__(self, params: LimbParams) -> None:
         self.params = params
-        self.gain = np.array(params.bend.gain_deg, dtype=float)
-        self.state = LimbState(np.zeros(4), np.zeros(2))
-        self._factors: dict[float, tuple[float, float, float]] = {}
+        a, tr, b = params.actuators, params.transformation, params.bend
+        self._share = a.supply_share
+        self._heat_gain = a.cooling_time_s / a.heating_time_s
+        self._cooling = a.cooling_time_s
+        self._a_start = tr.austenite_start
+        self._a_width = 1.0 - tr.austenite_start
+        self._m_finish = tr.martensite_finish
+        self._m_width = tr.martensite_start - tr.martensite_finish
+        self._yaw = [b.gain_deg[0] * s * y for s, y in zip(a.strength, YAW_SIGNS, strict=True)]
+        self._pitch = [b.gain_deg[1] * s * p for s, p in zip(a.strength, PITCH_SIGNS, strict=True)]
+        self._stiffening = b.stiffening
+        self._lag_s = b.lag_s
+        self.heating = [1.0, 1.0, 1.0, 1.0]
+        """Per coil 1, or 0 for a coil that has stopped heating (a fault)."""
+        self.state = LimbState()
+        self._factors: dict[float, tuple[float, float, float, float]] = {}
 
     def reset(self) -> None:
-        self.state = LimbState(np.zeros(4), np.zeros(2))
+        self.state = LimbState()
+        self.heating = [1.0, 1.0, 1.0, 1.0]
 
-    def _decays(self, dt: float) -> tuple[float, float, float]:
+    def _step_factors(self, dt: float) -> tuple[float, float, float, float]:
         cached = self._factors.get(dt)
         if cached is None:
-            a = self.params.actuators
-            cached = (
-                1.0 - math.exp(-dt / a.heating_time_s),
-                1.0 - math.exp(-dt / a.cooling_time_s),
-                1.0 - math.exp(-dt / self.params.bend.lag_s),
-            )
+            decay = math.exp(-dt / self._cooling)
+            lag_a, _, lag_old = lag_factors(self._lag_s, dt)
+            cached = (decay, (1.0 - decay) * self._heat_gain, lag_a, lag_old)
             if len(self._factors) < 64:
                 self._factors[dt] = cached
         return cached
 
-    def step(self, duties: Vector, dt: float) -> None:
-        """Advance ``dt`` seconds with the four coil duties held (exact for held inputs)."""
-        heat, cool, lag = self._decays(dt)
-        act = self.state.activation
-        rising = duties > act
-        act += (duties - act) * np.where(rising, heat, cool)
-        drive = np.array([act[0] - act[1], act[2] - act[3]])
-        target = self.gain @ drive
-        self.state.angles_deg += (target - self.state.angles_deg) * lag
+    def step(self, duties: Vector | list[float], dt: float) -> None:
+        """Advance ``dt`` seconds with the four coil duties held."""
+        decay, gain, lag_a, lag_old = self._step_factors(dt)
+        lag_new = 1.0 - lag_a - lag_old
+        st = self.state
+        d0, d1, d2, d3 = (float(d) for d in duties)
+        total = d0 + d1 + d2 + d3
+        share = self._share
+        temps, fracs = st.temperature, st.fraction
+        pull_yaw = pull_pitch = contracted = 0.0
+        for i, d in enumerate((d0, d1, d2, d3)):
+            power = self.heating[i] * d / (1.0 + share * (total - d))
+            temp = decay * temps[i] + gain * power
+            temps[i] = temp
+            heating = ramp((temp - self._a_start) / self._a_width)
+            cooling = ramp((temp - self._m_finish) / self._m_width)
+            low, high = (heating, cooling) if heating <= cooling else (cooling, heating)
+            frac = fracs[i]
+            frac = low if frac < low else high if frac > high else frac
+            fracs[i] = frac
+            pull_yaw += self._yaw[i] * frac
+            pull_pitch += self._pitch[i] * frac
+            contracted += frac
+        stiffness = 1.0 + self._stiffening * contracted
+        new_yaw, new_pitch = pull_yaw / stiffness, pull_pitch / stiffness
+        old_yaw, old_pitch = st.target
+        yaw, pitch = st.angles
+        st.angles = [
+            lag_a * yaw + lag_new * new_yaw + lag_old * old_yaw,
+            lag_a * pitch + lag_new * new_pitch + lag_old * old_pitch,
+        ]
+        st.target = [new_yaw, new_pitch]
+
+
+class _LowPass:
+    """The sensor's optional on-board 2nd-order Butterworth low-pass (RBJ biquad)."""
+
+    def __init__(self, cutoff_hz: float, rate_hz: float) -> None:
+        w0 = 2.0 * math.pi * cutoff_hz / rate_hz
+        alpha = math.sin(w0) / math.sqrt(2.0)
+        a0 = 1.0 + alpha
+        self.b = ((1 - math.cos(w0)) / 2 / a0, (1 - math.cos(w0)) / a0, (1 - math.cos(w0)) / 2 / a0)
+        self.a = (-2.0 * math.cos(w0) / a0, (1.0 - alpha) / a0)
+        self.state = [[0.0, 0.0], [0.0, 0.0]]
+
+    def __call__(self, axis: int, x: float) -> float:
+        s = self.state[axis]
+        y = self.b[0] * x + s[0]
+        s[0] = self.b[1] * x - self.a[0] * y + s[1]
+        s[1] = self.b[2] * x - self.a[1] * y
+        return y
 
 
 class SimulatedLimb:
     """Physics behind a sensor and a link: commands arrive late, samples arrive late."""
 
-    def __init__(self, params: LimbParams | None = None, *, seed: int = 0) -> None:
+    def __init__(
+        self, params: LimbParams | None = None, *, seed: int = 0, faults: Faults | None = None
+    ) -> None:
         self.params = params or LimbParams()
         self.seed = seed
+        self.faults = faults or Faults()
         self.physics = LimbPhysics(self.params)
         self.reset()
 
@@ -77,12 +151,22 @@ class SimulatedLimb:
         """Back to rest at time ``t``, as if the sensor had been streaming for a while."""
         self.physics.reset()
         self._rng = np.random.default_rng(self.seed)
+        self._fault_rng = np.random.default_rng([self.seed, 1])
         self._t = t
-        self._duties = np.zeros(4)
-        self._pending: deque[tuple[float, Vector]] = deque()
-        self._in_flight: deque[tuple[float, Measurement]] = deque()
-        self._sequence = 0
         self._start_t = t
+        self._duties: list[float] = [0.0] * 4
+        self._pending: deque[tuple[float, list[float]]] = deque()
+        self._in_flight: deque[tuple[float, Measurement]] = deque()
+        self._last_command_t = -math.inf
+        self._last_arrival_t = -math.inf
+        self._spikes: deque[tuple[float, float]] = deque()
+        self._next_spike_t = t + self._spike_gap()
+        s = self.params.sensor
+        self._filter = _LowPass(s.filter_hz, s.rate_hz) if s.filter_hz > 0 else None
+        self._reported = [0.0, 0.0]
+        self._stall_from: tuple[float, float] | None = None
+        self._dead_at = None if self.faults.dead_coil is None else t + self.faults.dead_coil_at_s
+        self._sequence = 0
         self._latest = self._take_sample(t)
         self._next_sample_t = self._sample_time(1)
 
@@ -92,28 +176,46 @@ class SimulatedLimb:
 
     @property
     def true_angles_deg(self) -> Vector:
-        return self.physics.state.angles_deg.copy()
+        return self.physics.state.angles_deg
 
     def send(self, t: float, command: Vector) -> None:
         """The host sends ``command`` (u1, u2) at ``t``; it acts after the link delay."""
         u = np.clip(np.asarray(command, dtype=float), -1.0, 1.0)
-        self._pending.append((t + self.params.link.command_delay_s, coil_duties(u)))
+        link = self.params.link
+        at = self._through_link(t + link.command_delay_s + self._jitter(), self._last_command_t)
+        self._last_command_t = at
+        self._pending.append((at, [float(d) for d in coil_duties(u)]))
 
     def advance(self, t: float) -> None:
         """Run physics, commands and sensor samples up to time ``t``."""
+        physics = self.physics
         while self._t < t:
-            next_event = min(t, self._next_sample_t, self._pending[0][0] if self._pending else t)
+            next_event = min(t, self._next_sample_t)
+            if self._pending and self._pending[0][0] < next_event:
+                next_event = self._pending[0][0]
+            if self._dead_at is not None and self._t < self._dead_at < next_event:
+                next_event = self._dead_at
             dt = min(next_event - self._t, MAX_STEP_S)
             if dt > 0:
-                self.physics.step(self._duties, dt)
+                physics.step(self._duties, dt)
                 self._t += dt
-            if self._pending and self._pending[0][0] <= self._t:
+            if self._dead_at is not None and self._t >= self._dead_at:
+                physics.heating[self.faults.dead_coil or 0] = 0.0
+                self._dead_at = None
+            while self._pending and self._pending[0][0] <= self._t:
                 self._duties = self._pending.popleft()[1]
             if self._t >= self._next_sample_t:
                 sample_t = self._next_sample_t
-                arrival = sample_t + self.params.link.sensor_delay_s
-                self._in_flight.append((arrival, self._take_sample(sample_t)))
+                sample = self._take_sample(sample_t)
                 self._next_sample_t = self._sample_time(self._sequence)
+                if not (
+                    self.faults.drop_probability > 0
+                    and self._fault_rng.random() < self.faults.drop_probability
+                ):
+                    arrival = sample_t + self.params.link.sensor_delay_s + self._jitter()
+                    arrival = self._through_link(arrival, self._last_arrival_t)
+                    self._last_arrival_t = arrival
+                    self._in_flight.append((arrival, sample))
         while self._in_flight and self._in_flight[0][0] <= t:
             self._latest = self._in_flight.popleft()[1]
 
@@ -121,15 +223,63 @@ class SimulatedLimb:
         """The newest sample that has reached the host by the time last advanced to."""
         return self._latest
 
+    # -- link -----------------------------------------------------------------------------
+    def _jitter(self) -> float:
+        jitter = self.params.link.jitter_s
+        return float(self._rng.random()) * jitter if jitter > 0 else 0.0
+
+    def _spike_gap(self) -> float:
+        rate = self.faults.delay_spike_rate_hz
+        return float(self._fault_rng.exponential(1.0 / rate)) if rate > 0 else math.inf
+
+    def _through_link(self, at: float, previous: float) -> float:
+        """When a message due at ``at`` gets through: in order, and after any spike it hits."""
+        at = max(at, previous)
+        if self.faults.delay_spike_rate_hz <= 0:
+            return at
+        while self._next_spike_t <= at + 1.0:
+            self._spikes.append((self._next_spike_t, self._next_spike_t + self.faults.spike_s))
+            self._next_spike_t += self.faults.spike_s + self._spike_gap()
+        while self._spikes and self._spikes[0][1] < at - 2.0:
+            self._spikes.popleft()
+        for start, end in self._spikes:
+            if start <= at < end:
+                return end
+        return at
+
+    # -- sensor ---------------------------------------------------------------------------
     def _sample_time(self, index: int) -> float:
         # From the index, not by accumulation, so sample times do not drift.
         return self._start_t + index / self.params.sensor.rate_hz
 
     def _take_sample(self, t: float) -> Measurement:
         s = self.params.sensor
-        angles = self.physics.state.angles_deg
-        noise = self._rng.normal(0.0, s.noise_deg, 2) if s.noise_deg > 0 else np.zeros(2)
-        yaw, pitch = np.round((angles + noise) / s.resolution_deg) * s.resolution_deg
-        sample = Measurement(t, float(yaw), float(pitch), self._sequence)
+        angles = self.physics.state.angles
+        values = [angles[0], angles[1]]
+        if s.noise_deg > 0:
+            noise = self._rng.normal(0.0, s.noise_deg, 2)
+            values = [values[0] + float(noise[0]), values[1] + float(noise[1])]
+        if self._filter is not None:
+            values = [self._filter(0, values[0]), self._filter(1, values[1])]
+        if s.deadzone_deg > 0:
+            for axis in (0, 1):
+                if abs(values[axis] - self._reported[axis]) > s.deadzone_deg:
+                    self._reported[axis] = values[axis]
+            values = list(self._reported)
+        stall = self.faults.stall_at_s
+        if stall is not None and t >= self._start_t + stall:
+            if self._stall_from is None:
+                self._stall_from = (values[0], values[1])
+            x = (t - self._start_t - stall) / STALL_RAMP_S
+            # Overshoot of about 10 % near the end of the ramp, then exactly the fault value.
+            shape = 1.0 if x >= 1.0 else ramp(x) * (1.0 + 0.4 * math.sin(math.pi * x))
+            values = [
+                start + (fault - start) * shape
+                for start, fault in zip(self._stall_from, STALL_VALUE_DEG, strict=True)
+            ]
+        step = s.resolution_deg
+        sample = Measurement(
+            t, round(values[0] / step) * step, round(values[1] / step) * step, self._sequence
+        )
         self._sequence += 1
         return sample

@@ -1,5 +1,10 @@
 """The simulated limb's parameters: one place, each with a unit and a reason, loadable
-from and savable to a JSON file (``daq run --plant FILE``)."""
+from and savable to a JSON file (``daq run --plant FILE``).
+
+``LimbParams()`` is the shipped default: the fit to the lab's open-loop babble runs 1-7
+(``daq model fit``), also shipped as ``daq/sim/default_plant.json``. Temperatures are
+normalised: 0 is ambient, 1 the coil's austenite-finish temperature.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +18,10 @@ from typing import Any, TypeVar
 
 from daq.errors import ConfigError, InputFileError
 
+DEFAULT_PLANT_FILE = Path(__file__).with_name("default_plant.json")
+COILS = ("u1+", "u1-", "u2+", "u2-")
+"""The four coils: pair 1 driven by u1 > 0 and u1 < 0, pair 2 by u2 > 0 and u2 < 0."""
+
 
 def param(default: Any, unit: str, why: str) -> Any:
     """A parameter with its unit and the reason for it, shown by ``daq model show``."""
@@ -24,18 +33,64 @@ def param(default: Any, unit: str, why: str) -> Any:
 
 @dataclass(frozen=True)
 class ActuatorParams:
-    heating_time_s: float = param(0.5, "s", "a driven coil's activation rises within this time")
-    cooling_time_s: float = param(3.0, "s", "passive cooling is slower than heating (FACTS: 1-5 s)")
+    heating_time_s: float = param(
+        0.9090765499515178,
+        "s",
+        "full duty heats a cold coil to its austenite finish in this time, losses ignored (fit)",
+    )
+    cooling_time_s: float = param(
+        5.486943073863729,
+        "s",
+        "passive cooling time constant; slower than heating (FACTS: 1-5 s; fit)",
+    )
+    supply_share: float = param(
+        3.9021288144167645,
+        "1",
+        "coils share one power wire: a coil's heating is divided by 1 + this x the others' duty",
+    )
+    strength: tuple[float, float, float, float] = param(
+        (0.6502932882550716, 1.215572620180172, 1.3892659031413594, 0.7448681884233969),
+        "1",
+        "relative pull of coils u1+, u1-, u2+, u2- (coils and anchorings differ; fit, mean 1)",
+    )
+
+
+@dataclass(frozen=True)
+class TransformationParams:
+    austenite_start: float = param(
+        0.050006233859108615,
+        "T/T_Af",
+        "heating: martensite turns to austenite from here up to 1 (fit)",
+    )
+    martensite_start: float = param(
+        0.9499970980011798,
+        "T/T_Af",
+        "cooling: austenite turns back from here; below A_s gives hysteresis (fit)",
+    )
+    martensite_finish: float = param(
+        0.06852125395993688,
+        "T/T_Af",
+        "cooling: fully martensite below this; under 0 leaves residual strain at rest (fit)",
+    )
 
 
 @dataclass(frozen=True)
 class BendParams:
-    gain_deg: tuple[tuple[float, float], tuple[float, float]] = param(
-        ((45.0, 45.0), (40.0, -40.0)),
-        "deg per unit activation",
-        "rows (yaw, pitch), columns (pair 1, pair 2): yaw follows u1+u2, pitch u1-u2 (babble logs)",
+    gain_deg: tuple[float, float] = param(
+        (38.347712469595564, 49.86256267924309),
+        "deg",
+        "(yaw, pitch) bend of one fully contracted unit-strength coil: the beam's L*d/(E*I) per "
+        "axis times the coil's pull; pitch > yaw on the real limb (FACTS; fit)",
     )
-    lag_s: float = param(0.1, "s", "the silicone body's mechanical lag behind the coil forces")
+    stiffening: float = param(
+        3.703184385080194e-05,
+        "1 per coil",
+        "contracted (austenite) coils stiffen the limb against each other: the bend is divided "
+        "by 1 + this x the summed austenite fraction (antagonistic pairs; fit)",
+    )
+    lag_s: float = param(
+        0.05731729190108204, "s", "the silicone body's mechanical lag behind the coils (fit)"
+    )
 
 
 @dataclass(frozen=True)
@@ -43,46 +98,86 @@ class SensorParams:
     rate_hz: float = param(100.0, "Hz", "Bend Labs sensor rate (1-500 Hz)")
     noise_deg: float = param(0.3, "deg", "white noise on each axis (quoted precision 0.1 deg)")
     resolution_deg: float = param(1.0 / 32.0, "deg", "the sensor reports int16 counts of 1/32 deg")
+    filter_hz: float = param(
+        0.0, "Hz", "on-board 2nd-order low-pass cut-off; 0 = off (maker's example: 20 Hz)"
+    )
+    deadzone_deg: float = param(
+        0.0, "deg", "on-board deadzone: smaller changes are not reported (maker's example: 0.5)"
+    )
 
 
 @dataclass(frozen=True)
 class LinkParams:
-    command_delay_s: float = param(0.03, "s", "host to coils: link and PWM update")
-    sensor_delay_s: float = param(0.03, "s", "sensor to host: link")
+    command_delay_s: float = param(
+        0.04664311540219524, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
+    )
+    sensor_delay_s: float = param(0.02, "s", "sensor to host: a BLE notification and the relay")
+    jitter_s: float = param(
+        0.01, "s", "extra delay per message, uniform in [0, this]: BLE connection intervals"
+    )
+
+
+GROUPS = ("actuators", "transformation", "bend", "sensor", "link")
 
 
 @dataclass(frozen=True)
 class LimbParams:
     actuators: ActuatorParams = field(default_factory=ActuatorParams)
+    transformation: TransformationParams = field(default_factory=TransformationParams)
     bend: BendParams = field(default_factory=BendParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     link: LinkParams = field(default_factory=LinkParams)
-    source: str = "built-in defaults"
+    source: str = (
+        "built-in defaults (daq model fit on babble runs 1-7; run 7 left out as misaligned)"
+    )
 
     def __post_init__(self) -> None:
-        for group in (self.actuators, self.bend, self.sensor, self.link):
+        for group in self._groups():
             for f in fields(group):
                 value = getattr(group, f.name)
                 for number in _numbers(value):
                     if not math.isfinite(number):
                         raise ConfigError(f"plant parameter {f.name} must be finite, got {number}")
+        a, tr, b, s, k = self.actuators, self.transformation, self.bend, self.sensor, self.link
         positive = {
-            "heating_time_s": self.actuators.heating_time_s,
-            "cooling_time_s": self.actuators.cooling_time_s,
-            "lag_s": self.bend.lag_s,
-            "rate_hz": self.sensor.rate_hz,
-            "resolution_deg": self.sensor.resolution_deg,
+            "heating_time_s": a.heating_time_s,
+            "cooling_time_s": a.cooling_time_s,
+            "lag_s": b.lag_s,
+            "rate_hz": s.rate_hz,
+            "resolution_deg": s.resolution_deg,
         }
         for name, value in positive.items():
             if value <= 0:
                 raise ConfigError(f"plant parameter {name} must be positive, got {value}")
         for name, value in {
-            "noise_deg": self.sensor.noise_deg,
-            "command_delay_s": self.link.command_delay_s,
-            "sensor_delay_s": self.link.sensor_delay_s,
+            "supply_share": a.supply_share,
+            "strength": min(a.strength),
+            "stiffening": b.stiffening,
+            "noise_deg": s.noise_deg,
+            "filter_hz": s.filter_hz,
+            "deadzone_deg": s.deadzone_deg,
+            "command_delay_s": k.command_delay_s,
+            "sensor_delay_s": k.sensor_delay_s,
+            "jitter_s": k.jitter_s,
         }.items():
             if value < 0:
                 raise ConfigError(f"plant parameter {name} cannot be negative, got {value}")
+        if not 0 <= tr.austenite_start < 1:
+            raise ConfigError(
+                f"plant parameter austenite_start must be in [0, 1), got {tr.austenite_start}"
+            )
+        if not tr.martensite_finish < tr.martensite_start <= 1:
+            raise ConfigError(
+                "plant parameters need martensite_finish < martensite_start <= 1, got "
+                f"{tr.martensite_finish} and {tr.martensite_start}"
+            )
+        if s.filter_hz >= s.rate_hz / 2:
+            raise ConfigError(
+                f"plant parameter filter_hz must be below half the sensor rate, got {s.filter_hz}"
+            )
+
+    def _groups(self) -> tuple[Any, ...]:
+        return tuple(getattr(self, name) for name in GROUPS)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -116,10 +211,17 @@ class LimbParams:
     def describe(self) -> list[tuple[str, str, str, str]]:
         """(name, value, unit, why) for every parameter."""
         rows = []
-        for group in (self.actuators, self.bend, self.sensor, self.link):
+        for group_name, group in zip(GROUPS, self._groups(), strict=True):
             for f in fields(group):
+                value = getattr(group, f.name)
+                shown = ", ".join(f"{v:.4g}" for v in value) if isinstance(value, tuple) else value
                 rows.append(
-                    (f.name, str(getattr(group, f.name)), f.metadata["unit"], f.metadata["why"])
+                    (
+                        f"{group_name}.{f.name}",
+                        f"{shown:.4g}" if isinstance(shown, float) else str(shown),
+                        f.metadata["unit"],
+                        f.metadata["why"],
+                    )
                 )
         return rows
 

@@ -1,0 +1,81 @@
+"""The simulated limb's speed: one tick of the limb, a 60 s trial on it, and a model fit.
+
+python -m benchmarks sim
+
+The README promises the 60 s figure-eight trial in well under 10 s of wall time.
+"""
+
+from __future__ import annotations
+
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import Result
+from daq.sim import model
+from daq.sim.faults import Faults
+from daq.sim.limb import SimulatedLimb
+from daq.sim.params import LimbParams
+from daq.trial import TrialSpec, run_trial
+
+TICKS = 20_000
+
+
+def per_tick(faults: Faults | None = None) -> float:
+    """Seconds per 100 Hz tick: advance, read, send, as the sim driver does."""
+    limb = SimulatedLimb(LimbParams(), seed=1, faults=faults)
+    commands = np.random.default_rng(0).uniform(-1, 1, (TICKS, 2))
+    start = time.perf_counter()
+    for k in range(TICKS):
+        t = k * 0.01
+        limb.advance(t)
+        limb.latest()
+        limb.send(t, commands[k])
+    return (time.perf_counter() - start) / TICKS
+
+
+def run() -> list[Result]:
+    results = [
+        Result(
+            "limb tick (advance + latest + send)", per_tick() * 1e6, "us", "100 Hz, 100 Hz sensor"
+        ),
+        Result(
+            "limb tick with drop and delay-spike faults",
+            per_tick(Faults(drop_probability=0.1, delay_spike_rate_hz=0.5)) * 1e6,
+            "us",
+        ),
+    ]
+    with tempfile.TemporaryDirectory() as folder:
+        walls = []
+        for repeat in range(3):
+            path = Path(folder) / f"trial{repeat}.mcap"
+            start = time.perf_counter()
+            run_trial(TrialSpec(controller="svd-hanus", reference="figure8", duration_s=60.0), path)
+            walls.append(time.perf_counter() - start)
+    results.append(
+        Result(
+            "60 s svd-hanus figure8 trial on the sim, wall",
+            statistics.median(walls),
+            "s",
+            "median of 3; README promises well under 10 s",
+        )
+    )
+    rng = np.random.default_rng(0)
+    times = np.cumsum(rng.uniform(0.1, 0.4, 150))
+    commands = rng.uniform(-1, 1, (150, 2))
+    out = np.arange(0.05, 30.0, 0.1)
+    start = time.perf_counter()
+    for _ in range(50):
+        model.simulate(LimbParams(), times, commands, out)
+    results.append(
+        Result(
+            "fitter's simulation of a 30 s run",
+            (time.perf_counter() - start) / 50 * 1e3,
+            "ms",
+            "one objective evaluation per run",
+        )
+    )
+    return results

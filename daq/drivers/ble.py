@@ -1,0 +1,321 @@
+"""A limb over Bluetooth LE: the link protocol's bytes through the Nordic UART Service.
+
+The host (GATT central) writes frames *without response* to the NUS characteristic that
+takes writes and subscribes to notifications on the one that notifies — found by their
+properties, not their names, since Nordic's documents name RX and TX from either side.
+Notifications land in a queue; ``read()`` drains it without waiting. Frames longer than
+the link's write size are split (every version-1 frame fits the default 20 bytes).
+
+The disconnect callback marks the link lost: the next ``read()`` or ``send()`` raises
+:class:`LinkLostError`, so the trial ends within a tick with ``link-lost``; the firmware
+switches PWM off the moment the BLE link drops. Every ``BleakError`` (and the ``OSError``
+of a machine without Bluetooth) becomes one of :mod:`daq.errors`.
+
+``DAQ_BLE_BACKEND=emulator`` swaps the platform's Bluetooth for the in-process emulated
+limb (:mod:`daq.emulator.ble`) so ``daq scan`` and ``daq run --driver ble`` can be tried,
+and tested, without a radio.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from bleak import BleakClient, BleakScanner
+from bleak.backends.characteristic import BleakGATTCharacteristic
+from bleak.backends.client import BaseBleakClient
+from bleak.backends.device import BLEDevice
+from bleak.backends.scanner import BaseBleakScanner
+from bleak.exc import BleakDeviceNotFoundError, BleakError
+
+from daq.clock import Clock
+from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
+from daq.link import nus
+from daq.link.host import LinkDriver, LinkSettings
+
+NUS_SERVICE = nus.SERVICE
+BACKEND_ENV = "DAQ_BLE_BACKEND"
+WRITE_TIMEOUT_S = 0.5
+QUEUE_LIMIT = 4096
+"""Notifications held between two reads; beyond this new ones are dropped (and counted)."""
+
+Backends = tuple[type[BaseBleakClient] | None, type[BaseBleakScanner] | None]
+
+
+def backends_from_environment() -> Backends:
+    """The bleak backends to use: the platform's, or the emulator's if asked for."""
+    choice = os.environ.get(BACKEND_ENV, "").strip()
+    if not choice:
+        return None, None
+    if choice == "emulator":
+        from daq.emulator.ble import default_air
+
+        return default_air().backends()
+    raise ConfigError(f"{BACKEND_ENV} must be 'emulator' or unset, got {choice!r}")
+
+
+def _bluetooth_error(action: str, exc: BaseException) -> DriverError:
+    if isinstance(exc, BleakDeviceNotFoundError):
+        return DeviceNotFoundError(f"{action}: no such BLE device ({exc})")
+    if isinstance(exc, OSError) and not isinstance(exc, TimeoutError):
+        return DriverError(f"{action}: Bluetooth is not available on this machine ({exc})")
+    if isinstance(exc, TimeoutError):
+        return DriverError(f"{action}: timed out")
+    return DriverError(f"{action}: {exc or type(exc).__name__}")
+
+
+class BleTransport:
+    def __init__(
+        self,
+        *,
+        address: str | None = None,
+        name: str | None = None,
+        scan_timeout_s: float = 5.0,
+        connect_timeout_s: float = 10.0,
+        client_backend: type[BaseBleakClient] | None = None,
+        scanner_backend: type[BaseBleakScanner] | None = None,
+    ) -> None:
+        if (address is None) == (name is None):
+            raise ConfigError("driver 'ble' needs exactly one of --address and --name")
+        if address is not None and not address.strip():
+            raise ConfigError("the BLE address is empty")
+        if name is not None and not name.strip():
+            raise ConfigError("the BLE device name is empty")
+        self.address = address
+        self.name = name
+        self.scan_timeout_s = scan_timeout_s
+        self.connect_timeout_s = connect_timeout_s
+        self._client_backend = client_backend
+        self._scanner_backend = scanner_backend
+        self.where = f"BLE device {address}" if address else f"BLE device named {name!r}"
+        self._client: BleakClient | None = None
+        self._write_char: BleakGATTCharacteristic | None = None
+        self._notify_char: BleakGATTCharacteristic | None = None
+        self._queue: asyncio.Queue[bytes] = asyncio.Queue(QUEUE_LIMIT)
+        self._lost: str | None = None
+        self._closing = False
+        self.notifications = 0
+        self.dropped_notifications = 0
+        self.writes = 0
+
+    async def _find(self) -> BLEDevice:
+        scanner: dict[str, Any] = {}
+        if self._scanner_backend is not None:
+            scanner["backend"] = self._scanner_backend
+        try:
+            if self.address is not None:
+                device = await BleakScanner.find_device_by_address(
+                    self.address, timeout=self.scan_timeout_s, **scanner
+                )
+            else:
+                assert self.name is not None
+                device = await BleakScanner.find_device_by_name(
+                    self.name, timeout=self.scan_timeout_s, **scanner
+                )
+        except (BleakError, OSError) as exc:
+            raise _bluetooth_error(f"cannot scan for {self.where}", exc) from exc
+        if device is None:
+            raise DeviceNotFoundError(
+                f"{self.where} not found within {self.scan_timeout_s:g} s: is the limb powered "
+                "and advertising, and not connected to another host? (`daq scan` lists limbs)"
+            )
+        return device
+
+    async def open(self) -> None:
+        self._lost = None
+        self._closing = False
+        self._queue = asyncio.Queue(QUEUE_LIMIT)
+        device = await self._find()
+        if self.address is None:
+            self.where = f"BLE device {device.address} ({self.name})"
+        client = BleakClient(
+            device,
+            disconnected_callback=self._on_disconnect,
+            timeout=self.connect_timeout_s,
+            backend=self._client_backend,
+        )
+        try:
+            await client.connect()
+        except (TimeoutError, BleakError, OSError) as exc:
+            raise _bluetooth_error(f"cannot connect to {self.where}", exc) from exc
+        self._client = client
+        try:
+            await self._subscribe(client)
+        except BaseException:
+            await self.close()
+            raise
+
+    async def _subscribe(self, client: BleakClient) -> None:
+        service = client.services.get_service(NUS_SERVICE)
+        if service is None:
+            raise ProtocolError(
+                f"{self.where} has no Nordic UART Service: it is not a limb running daq firmware"
+            )
+        notify = [c for c in service.characteristics if "notify" in c.properties]
+        write = [c for c in service.characteristics if "write-without-response" in c.properties]
+        if not notify or not write:
+            raise ProtocolError(
+                f"{self.where}: its Nordic UART Service lacks a notifying or a "
+                "write-without-response characteristic"
+            )
+        self._notify_char, self._write_char = notify[0], write[0]
+        try:
+            await client.start_notify(self._notify_char, self._on_notify)
+        except (BleakError, OSError) as exc:
+            raise _bluetooth_error(f"cannot subscribe to {self.where}", exc) from exc
+
+    def _on_notify(self, _sender: BleakGATTCharacteristic, data: bytearray) -> None:
+        self.notifications += 1
+        try:
+            self._queue.put_nowait(bytes(data))
+        except asyncio.QueueFull:
+            self.dropped_notifications += 1
+
+    def _on_disconnect(self, _client: BleakClient) -> None:
+        if not self._closing:
+            self._lost = f"{self.where} disconnected (BLE link lost)"
+
+    def receive(self) -> bytes:
+        chunks = []
+        while True:
+            try:
+                chunks.append(self._queue.get_nowait())
+            except asyncio.QueueEmpty:
+                break
+        if chunks:
+            return b"".join(chunks)
+        if self._lost is not None:
+            raise LinkLostError(self._lost)
+        if self._client is None:
+            raise LinkLostError(f"{self.where} is not connected")
+        return b""
+
+    async def write(self, data: bytes) -> None:
+        client, char = self._client, self._write_char
+        if self._lost is not None:
+            raise LinkLostError(self._lost)
+        if client is None or char is None:
+            raise LinkLostError(f"{self.where} is not connected")
+        size = max(char.max_write_without_response_size, 1)
+        try:
+            async with asyncio.timeout(WRITE_TIMEOUT_S):
+                for start in range(0, len(data), size):
+                    await client.write_gatt_char(char, data[start : start + size], response=False)
+                    self.writes += 1
+        except TimeoutError as exc:
+            raise LinkLostError(
+                f"{self.where}: a write took longer than {WRITE_TIMEOUT_S:g} s"
+            ) from exc
+        except (BleakError, OSError) as exc:
+            if self._lost is not None:
+                raise LinkLostError(self._lost) from exc
+            raise LinkLostError(f"{self.where}: write failed: {exc}") from exc
+
+    async def close(self) -> None:
+        client, self._client = self._client, None
+        if client is None:
+            return
+        self._closing = True
+        try:
+            if client.is_connected and self._notify_char is not None:
+                await client.stop_notify(self._notify_char)
+        except (BleakError, OSError):
+            pass  # disconnecting below stops notifications anyway
+        try:
+            await client.disconnect()
+        except (BleakError, OSError) as exc:
+            raise _bluetooth_error(f"disconnecting from {self.where}", exc) from exc
+
+    def counters(self) -> dict[str, int]:
+        return {
+            "notifications": self.notifications,
+            "notifications_dropped": self.dropped_notifications,
+            "writes": self.writes,
+        }
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "kind": "ble",
+            "address": self.address,
+            "name": self.name,
+            "service": NUS_SERVICE,
+            "backend": (
+                self._client_backend.__name__ if self._client_backend is not None else "platform"
+            ),
+        }
+
+
+class BleDriver(LinkDriver):
+    name = "ble"
+
+    def __init__(
+        self,
+        *,
+        address: str | None = None,
+        name: str | None = None,
+        settings: LinkSettings | None = None,
+        client_backend: type[BaseBleakClient] | None = None,
+        scanner_backend: type[BaseBleakScanner] | None = None,
+        scan_timeout_s: float = 5.0,
+    ) -> None:
+        super().__init__(
+            BleTransport(
+                address=address,
+                name=name,
+                client_backend=client_backend,
+                scanner_backend=scanner_backend,
+                scan_timeout_s=scan_timeout_s,
+            ),
+            settings,
+        )
+
+
+def build(clock: Clock, options: Mapping[str, Any], seed: int) -> BleDriver:
+    """The registry's factory: ``address`` or ``name``."""
+    client_backend, scanner_backend = backends_from_environment()
+    return BleDriver(
+        address=options.get("address"),
+        name=options.get("name"),
+        client_backend=client_backend,
+        scanner_backend=scanner_backend,
+    )
+
+
+@dataclass(frozen=True)
+class FoundDevice:
+    address: str
+    name: str | None
+    rssi: int
+    limb: bool
+    """It advertises the Nordic UART Service."""
+
+
+async def scan(
+    timeout_s: float = 5.0,
+    *,
+    every_device: bool = False,
+    scanner_backend: type[BaseBleakScanner] | None = None,
+) -> list[FoundDevice]:
+    """Devices advertising the Nordic UART Service (or every device), strongest first."""
+    options: dict[str, Any] = {}
+    if scanner_backend is not None:
+        options["backend"] = scanner_backend
+    if not every_device:
+        options["service_uuids"] = [NUS_SERVICE]
+    try:
+        seen = await BleakScanner.discover(timeout_s, return_adv=True, **options)
+    except (BleakError, OSError) as exc:
+        raise _bluetooth_error("cannot scan", exc) from exc
+    found = [
+        FoundDevice(
+            device.address,
+            adv.local_name or device.name,
+            adv.rssi,
+            NUS_SERVICE in [u.lower() for u in adv.service_uuids],
+        )
+        for device, adv in seen.values()
+    ]
+    return sorted(found, key=lambda d: -d.rssi)

@@ -1,0 +1,13 @@
+"""The limb's firmware, emulated, behind real transports.
+
+* :mod:`daq.emulator.firmware` — :class:`LimbFirmware`, the device's side of the link
+  protocol around the simulated limb, with the firmware's safety duties and fault injection;
+* :mod:`daq.emulator.pty` — on a pseudo-terminal, for ``daq emulate`` and serial tests;
+* :mod:`daq.emulator.ble` — as a BLE peripheral behind bleak's ``backend=`` argument.
+"""
+
+from __future__ import annotations
+
+from daq.emulator.firmware import Faults, FirmwareStats, LimbFirmware
+
+__all__ = ["Faults", "FirmwareStats", "LimbFirmware"]

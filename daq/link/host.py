@@ -1,0 +1,489 @@
+"""The host's side of the link protocol over any byte transport, as a :class:`Driver`.
+
+A :class:`Transport` moves bytes (a serial port, a BLE Nordic UART Service); a
+:class:`LinkDriver` speaks the protocol over it: the HELLO handshake with its version check,
+the command watchdog's setting, one PWM frame per tick, the telemetry stream turned into
+:class:`Measurement` s, and a STOP on close. It never blocks the timing loop waiting for
+data: ``read()`` takes whatever bytes have arrived and returns the newest sample.
+
+Reconnect policy: ``connect()`` sends HELLO up to ``hello_attempts`` times (a limb that
+has just been reset may miss the first); once the trial runs, a lost link is never
+re-established behind the loop's back. The trial ends with exit status ``link-lost`` —
+a gap of unknown length in a closed-loop trial makes its data incomparable — and the
+limb's command watchdog has switched the coils off by then. The next trial connects afresh.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
+from daq.link.framing import DELIMITER, Frame, FrameDecoder, SequenceTracker, encode_frame
+from daq.link.messages import (
+    PROTOCOL_VERSION,
+    Ack,
+    Capability,
+    Config,
+    Heartbeat,
+    HeartbeatReply,
+    Hello,
+    HelloReply,
+    Message,
+    MsgType,
+    Param,
+    Pwm,
+    Reference,
+    Result,
+    Status,
+    Stop,
+    Telemetry,
+    angle_from_wire,
+)
+from daq.samples import Measurement, Vector
+
+POLL_S = 0.002
+"""How often a waiting handshake looks for an answer."""
+
+RECONNECT_POLICY = (
+    "connect: HELLO up to hello_attempts times; during a trial: never reconnect, "
+    "end with link-lost (the limb's watchdog switches the coils off)"
+)
+
+
+class Transport(Protocol):
+    """Bytes to and from the limb. Errors are already :class:`DriverError` s."""
+
+    where: str
+    """What this is, for messages: ``serial port /dev/ttyACM0``, ``BLE device AA:…``."""
+
+    async def open(self) -> None: ...
+
+    def receive(self) -> bytes:
+        """Every byte that has arrived since the last call; never waits.
+
+        Raises :class:`LinkLostError` once the link has gone and nothing is left to read.
+        """
+        ...
+
+    async def write(self, data: bytes) -> None: ...
+
+    async def close(self) -> None:
+        """Release the link; safe to call more than once and after a loss."""
+        ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+    # Optional: ``counters() -> dict[str, int]``, added to the closing link statistics.
+
+
+@dataclass(frozen=True)
+class LinkSettings:
+    watchdog_ms: int = 250
+    """Asked of the limb at connect: no command for this long and it switches PWM off."""
+    link_timeout_s: float = 0.5
+    """No frame at all from the limb for this long during a trial: the link is lost."""
+    hello_attempts: int = 3
+    hello_timeout_s: float = 0.5
+    """How long each HELLO (and each CONFIG) waits for its answer."""
+    first_sample_timeout_s: float = 1.0
+    stop_timeout_s: float = 0.3
+    """How long close() waits for the limb to acknowledge STOP."""
+    max_frame_events: int = 10_000
+    """Bad frames recorded one by one (about 150 bytes each); beyond this, only counted, so a
+    wrong baud rate's flood of noise cannot swell a recording without bound."""
+
+    def __post_init__(self) -> None:
+        if not 20 <= self.watchdog_ms <= 10_000:
+            raise ConfigError(f"watchdog_ms must be within 20..10000, got {self.watchdog_ms}")
+        for name in ("link_timeout_s", "hello_timeout_s", "first_sample_timeout_s"):
+            if not getattr(self, name) > 0:
+                raise ConfigError(f"{name} must be positive")
+        if self.hello_attempts < 1:
+            raise ConfigError("hello_attempts must be at least 1")
+
+
+@dataclass
+class LinkStats:
+    tx_frames: int = 0
+    rx_frames: int = 0
+    bad_frames: int = 0
+    lost_frames: int = 0
+    stale_frames: int = 0
+    stale_telemetry: int = 0
+    """Telemetry flagged STALE: the link is alive but the sensor gave nothing new."""
+    watchdog_trips_seen: int = 0
+    limb_rx_errors_seen: int = 0
+    """Telemetry frames flagged RX_ERROR: the limb received bad frames from us."""
+    device_rx_bad_frames: int | None = None
+    device_watchdog_trips: int | None = None
+    round_trip_ms: float | None = None
+
+    def line(self, breakdown: str, transport: dict[str, int] | None = None) -> str:
+        device = (
+            f"limb_rx_bad_frames={self.device_rx_bad_frames} "
+            f"limb_watchdog_trips={self.device_watchdog_trips}"
+            if self.device_rx_bad_frames is not None
+            else "limb counters unavailable"
+        )
+        return (
+            f"tx_frames={self.tx_frames} rx_frames={self.rx_frames} "
+            f"bad_frames={self.bad_frames} ({breakdown}) lost_frames={self.lost_frames} "
+            f"stale_telemetry={self.stale_telemetry} "
+            f"watchdog_trips_seen={self.watchdog_trips_seen} "
+            f"limb_rx_errors_seen={self.limb_rx_errors_seen} {device}"
+            + "".join(f" {key}={value}" for key, value in (transport or {}).items())
+        )
+
+
+class LinkDriver:
+    """A limb behind the link protocol; subclasses supply the transport and the name."""
+
+    name = "link"
+
+    def __init__(
+        self,
+        transport: Transport,
+        settings: LinkSettings | None = None,
+        *,
+        monotonic: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.transport = transport
+        self.settings = settings or LinkSettings()
+        self._monotonic = monotonic
+        self.stats = LinkStats()
+        self.device: HelloReply | None = None
+        self.last_command: Vector | None = None
+        """The last PWM command this driver tried to send (the loop's final zero included)."""
+        self._decoder = FrameDecoder("device")
+        self._rx_seq = SequenceTracker()
+        self._tx_seq = 0
+        self._events: list[tuple[str, str]] = []
+        self._frame_events = 0
+        self._latest: Measurement | None = None
+        self._time_base_us = 0
+        self._last_raw_us: int | None = None
+        self._last_rx = 0.0
+        self._session = False
+        self._lost: str | None = None
+        self._connected = False
+        self._closed = False
+        self._hello_reply: HelloReply | None = None
+        self._acks: dict[int, Ack] = {}
+        self._heartbeats: dict[int, HeartbeatReply] = {}
+        self._watchdog_flag = False
+
+    # -- the Driver interface -------------------------------------------------------------
+    async def connect(self) -> None:
+        await self.transport.open()
+        self._connected = True
+        self._closed = False
+        try:
+            await self._handshake()
+        except BaseException:
+            await self._close_transport()
+            raise
+
+    async def read(self) -> Measurement:
+        self._pump()
+        if self._lost is not None:
+            raise LinkLostError(self._lost)
+        now = self._monotonic()
+        silent = now - self._last_rx
+        if silent > self.settings.link_timeout_s:
+            self._lost = (
+                f"{self.transport.where}: no frame from the limb for {silent:.2f} s "
+                f"(link timeout {self.settings.link_timeout_s:g} s)"
+            )
+            raise LinkLostError(self._lost)
+        if self._latest is None:  # connect() waits for a first sample, so only if misused
+            raise DriverError(f"{self.transport.where}: no sample yet; connect() first")
+        return self._latest
+
+    async def send(self, command: Vector) -> None:
+        u = np.asarray(command, dtype=float)
+        self.last_command = u.copy()
+        if self._lost is not None:
+            raise LinkLostError(self._lost)
+        if not self._connected:
+            raise DriverError(f"{self.transport.where}: not connected")
+        await self._send(Pwm.from_duty(float(u[0]), float(u[1])))
+
+    async def close(self) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        if not self._connected:
+            return
+        try:
+            if self._lost is None and self._session:
+                await self._stop_limb()
+            elif self._lost is not None:
+                self._event(
+                    "link",
+                    "link down at close: the limb switches the coils off itself (command "
+                    f"watchdog {self.settings.watchdog_ms} ms; at once on a BLE disconnect)",
+                )
+        finally:
+            self._report_frame_errors()
+            counters = getattr(self.transport, "counters", None)
+            self._event(
+                "link-stats",
+                self.stats.line(self._decoder.stats.breakdown(), counters() if counters else None),
+            )
+            await self._close_transport()
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "name": self.name,
+            "transport": self.transport.describe(),
+            "protocol_version": PROTOCOL_VERSION,
+            "link": asdict(self.settings),
+            "reconnect_policy": RECONNECT_POLICY,
+        }
+
+    def drain_events(self) -> list[tuple[str, str]]:
+        """(kind, message) pairs for the recording, oldest first; the loop polls this."""
+        self._report_frame_errors()
+        events, self._events = self._events, []
+        return events
+
+    # -- beyond the Driver interface ------------------------------------------------------
+    async def send_reference(self, yaw_deg: float, pitch_deg: float) -> None:
+        """Firmware-side control: the limb runs its own controller towards these angles."""
+        if self.device is None or not self.device.capabilities & Capability.REFERENCE:
+            raise ProtocolError(f"the limb on {self.transport.where} has no firmware controller")
+        if self._lost is not None:
+            raise LinkLostError(self._lost)
+        await self._send(Reference.from_degrees(yaw_deg, pitch_deg))
+
+    # -- internals ------------------------------------------------------------------------
+    def _event(self, kind: str, message: str) -> None:
+        self._events.append((kind, message))
+
+    def _report_frame_errors(self) -> None:
+        for error in self._decoder.take_errors():
+            self.stats.bad_frames += 1
+            self._frame_events += 1
+            if self._frame_events <= self.settings.max_frame_events:
+                self._event("frame", error.describe())
+            elif self._frame_events == self.settings.max_frame_events + 1:
+                self._event("frame", "further bad frames are counted, not recorded one by one")
+
+    async def _send(self, message: Message) -> int:
+        seq = self._tx_seq
+        self._tx_seq = (self._tx_seq + 1) % (1 << 16)
+        try:
+            await self.transport.write(encode_frame(message, seq))
+        except LinkLostError as exc:
+            self._lost = str(exc)
+            raise
+        self.stats.tx_frames += 1
+        return seq
+
+    def _pump(self) -> None:
+        try:
+            data = self.transport.receive()
+        except LinkLostError as exc:
+            self._lost = str(exc)
+            raise
+        if not data:
+            return
+        for frame in self._decoder.feed(data):
+            self._handle(frame)
+
+    def _handle(self, frame: Frame) -> None:
+        message = frame.message
+        if isinstance(message, HelloReply):
+            self._hello_reply = message
+            self._rx_seq.reset(frame.seq)
+            self._last_rx = self._monotonic()
+            self.stats.rx_frames += 1
+            return
+        if self._hello_reply is None:
+            return  # left over from an earlier session: the session starts at HELLO_REPLY
+        if not self._rx_seq.observe(frame.seq):
+            self.stats.stale_frames += 1
+            return
+        self.stats.rx_frames += 1
+        self.stats.lost_frames = self._rx_seq.lost
+        self._last_rx = self._monotonic()
+        if isinstance(message, Telemetry):
+            self._telemetry(message)
+        elif isinstance(message, Ack):
+            self._acks[message.acked_seq] = message
+            if message.result == Result.NOT_IN_SESSION and self._session and self._lost is None:
+                # The limb restarted or timed the session out: it no longer takes commands.
+                self._lost = (
+                    f"{self.transport.where}: the limb has left the session (it restarted, or "
+                    "timed it out) and refuses commands"
+                )
+        elif isinstance(message, HeartbeatReply):
+            self._heartbeats[message.acked_seq] = message
+            self.stats.device_rx_bad_frames = message.rx_bad_frames
+            self.stats.device_watchdog_trips = message.watchdog_trips
+
+    def _telemetry(self, t: Telemetry) -> None:
+        status = t.status
+        tripped = bool(status & Status.WATCHDOG)
+        if tripped and not self._watchdog_flag:
+            self.stats.watchdog_trips_seen += 1
+            self._event(
+                "link",
+                "the limb's watchdog switched the coils off: no command reached it for "
+                f"{self.settings.watchdog_ms} ms",
+            )
+        self._watchdog_flag = tripped
+        if status & Status.RX_ERROR:
+            self.stats.limb_rx_errors_seen += 1
+            self._event("limb-rx-error", "the limb received a bad frame from the host")
+        if self._last_raw_us is None:
+            self._time_base_us = t.device_time_us
+        else:
+            # Signed step, so a repeated or slightly older time never looks like a wrap.
+            step = (t.device_time_us - self._last_raw_us + (1 << 31)) % (1 << 32) - (1 << 31)
+            self._time_base_us += step
+        self._last_raw_us = t.device_time_us
+        if status & Status.STALE:
+            self.stats.stale_telemetry += 1
+            if self._latest is not None:
+                return  # nothing new from the sensor: keep the sample and its sequence
+        if status & Status.SENSOR_FAULT:
+            yaw = pitch = float("nan")
+        else:
+            yaw, pitch = angle_from_wire(t.yaw), angle_from_wire(t.pitch)
+        self._latest = Measurement(self._time_base_us * 1e-6, yaw, pitch, self._rx_seq.unwrapped)
+
+    async def _wait_for(self, done: Callable[[], bool], timeout_s: float) -> bool:
+        deadline = self._monotonic() + timeout_s
+        while True:
+            self._pump()
+            if done():
+                return True
+            if self._monotonic() >= deadline:
+                return False
+            await asyncio.sleep(POLL_S)
+
+    async def _request(self, message: Message, replies: dict[int, Any]) -> Any:
+        """Send ``message`` and wait for the reply keyed by its sequence number, or None."""
+        seq = await self._send(message)
+        if await self._wait_for(lambda: seq in replies, self.settings.hello_timeout_s):
+            return replies.pop(seq)
+        return None
+
+    async def _handshake(self) -> None:
+        where, s = self.transport.where, self.settings
+        self._hello_reply = None
+        self._latest = None
+        self._lost = None
+        self._session = False
+        self._decoder.reset()
+        await self.transport.write(DELIMITER)  # ends any partial frame at the limb's receiver
+        for _ in range(s.hello_attempts):
+            await self._send(Hello(PROTOCOL_VERSION))
+            if await self._wait_for(lambda: self._hello_reply is not None, s.hello_timeout_s):
+                break
+        reply = self._take_hello_reply()
+        waited = s.hello_attempts * s.hello_timeout_s
+        if reply is None:
+            got = self._decoder.stats
+            if got.bytes == 0:
+                raise DeviceNotFoundError(
+                    f"no limb answered on {where}: {s.hello_attempts} HELLOs in {waited:g} s "
+                    "got no reply (is the limb powered and its firmware running, and is this "
+                    "its port?)"
+                )
+            raise ProtocolError(
+                f"{where} answers, but not in the daq link protocol: {got.bytes} bytes "
+                f"and no valid HELLO_REPLY in {waited:g} s ({got.frames} good frames, "
+                f"bad frames: {got.breakdown()}); is it running daq firmware, at the right "
+                "baud rate?"
+            )
+        if reply.protocol_version != PROTOCOL_VERSION:
+            raise ProtocolError(
+                f"the limb on {where} speaks link protocol version {reply.protocol_version}; "
+                f"this daq speaks version {PROTOCOL_VERSION}: update the firmware or daq so "
+                "they match"
+            )
+        if not reply.capabilities & Capability.PWM:
+            raise ProtocolError(f"the limb on {where} does not take PWM commands")
+        self.device = reply
+        self._session = True
+        ack = await self._request(Config(Param.WATCHDOG_MS, s.watchdog_ms), self._acks)
+        if ack is None:
+            raise DriverError(
+                f"the limb on {where} did not acknowledge the watchdog setting within "
+                f"{s.hello_timeout_s:g} s (a link this slow cannot carry a trial)"
+            )
+        if ack.result != Result.OK:
+            raise ProtocolError(
+                f"the limb on {where} refused a {s.watchdog_ms} ms watchdog "
+                f"({_result_name(ack.result)})"
+            )
+        sent_at = self._monotonic()
+        beat = await self._request(Heartbeat(), self._heartbeats)
+        if beat is not None:
+            self.stats.round_trip_ms = (self._monotonic() - sent_at) * 1e3
+        if not await self._wait_for(lambda: self._latest is not None, s.first_sample_timeout_s):
+            raise DriverError(
+                f"the limb on {where} answered but sent no sensor data within "
+                f"{s.first_sample_timeout_s:g} s"
+            )
+        rtt = self.stats.round_trip_ms
+        self._event(
+            "device",
+            f"limb firmware {reply.firmware_major}.{reply.firmware_minor}, protocol "
+            f"{reply.protocol_version}, telemetry {reply.telemetry_hz} Hz, watchdog "
+            f"{s.watchdog_ms} ms, round trip "
+            + (f"{rtt:.1f} ms" if rtt is not None else "unmeasured"),
+        )
+
+    def _take_hello_reply(self) -> HelloReply | None:
+        return self._hello_reply
+
+    async def _stop_limb(self) -> None:
+        """Zero, then STOP, then the limb's counters; a failure here is an event, not an error."""
+        try:
+            await self._send(Pwm(0, 0))
+            beat = await self._request(Heartbeat(), self._heartbeats)
+            if beat is None:
+                self._event("link", "the limb did not answer the closing heartbeat")
+            seq = await self._send(Stop())
+            acked = await self._wait_for(lambda: seq in self._acks, self.settings.stop_timeout_s)
+            if acked and self._acks[seq].result == Result.OK:
+                self._event("actuators", "the limb acknowledged STOP: PWM off")
+            elif acked:
+                self._event(
+                    "link", f"the limb refused STOP ({_result_name(self._acks[seq].result)})"
+                )
+            else:
+                self._event(
+                    "link",
+                    "the limb did not acknowledge STOP; its watchdog "
+                    f"({self.settings.watchdog_ms} ms) switches the coils off",
+                )
+        except DriverError as exc:
+            self._event("link", f"could not stop the limb at close: {exc}")
+        self._session = False
+
+    async def _close_transport(self) -> None:
+        self._connected = False
+        try:
+            await self.transport.close()
+        except DriverError as exc:
+            self._event("link", f"closing {self.transport.where} failed: {exc}")
+
+
+def _result_name(code: int) -> str:
+    try:
+        return Result(code).name
+    except ValueError:
+        return f"result {code}"
+
+
+__all__ = ["RECONNECT_POLICY", "LinkDriver", "LinkSettings", "LinkStats", "MsgType", "Transport"]

@@ -1,0 +1,477 @@
+"""Calibrating the simulated limb on open-loop logs (``daq model fit`` / ``daq model check``).
+
+A run is commands held from their times (``time_s,u1,u2``) and the bend the host logged
+(``time_s,yaw_deg,pitch_deg``): the lab's babble CSV pairs, or our own MCAP recordings.
+
+Conventions, the same for the model and the first-order baseline:
+
+* Stalled sensor segments — both outputs exactly constant for more than 1 s — are left out,
+  with the ``STALL_RAMP_S`` before them: the real sensor ramps to its fault value first.
+* The limb's rest angle at the start of a log is unknown (it drifts by 5-35° between runs),
+  so each run's constant offset per axis is estimated: the mean residual. Everything else
+  is simulated open loop from rest on the logged commands.
+* Runs whose outputs line up with their inputs only under a stretched time axis (babble
+  set 7, FACTS) are flagged as misaligned and left out of the fit unless asked.
+
+The fit is bounded least squares (scipy) from two fixed physical starting points; the
+bounds are physical (e.g. passive cooling 1-6 s), not tuned to the result.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daq.csvfile import read_numeric_csv
+from daq.errors import ConfigError, InputFileError
+from daq.sim import model
+from daq.sim.params import LimbParams, with_overrides
+
+Array = NDArray[np.float64]
+
+STALL_S = 1.0
+"""Both outputs bit-identical for longer than this: the sensor has stalled."""
+STALL_RAMP_S = 0.7
+"""Also dropped before a stall: the ramp to the fault value and its settling (FACTS)."""
+FIT_DT_S = 0.02
+"""Simulation step of the fit and the check; results change < 0.1° at half of it."""
+TIME_SCALES = tuple(np.round(np.arange(0.5, 2.01, 0.05), 2))
+MISALIGNED_GAIN = 0.9
+"""A stretched time axis must cut the baseline's error by 10 % to call a run misaligned."""
+ALIGNMENT_MIN_SAMPLES = 100
+"""Shorter runs are too short to tell a stretched time axis from a lucky fit: scale 1."""
+
+
+@dataclass
+class Run:
+    """One open-loop log."""
+
+    name: str
+    command_times: Array
+    commands: Array
+    """(N, 2) pair commands u1, u2, each held until the next."""
+    output_times: Array
+    outputs: Array
+    """(M, 2) logged yaw, pitch in degrees."""
+    valid: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    """Samples used: not stalled."""
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.valid.size == 0:
+            self.valid = valid_samples(self.output_times, self.outputs)
+
+    @property
+    def samples(self) -> int:
+        return int(self.valid.sum())
+
+    def scaled(self, time_scale: float) -> Run:
+        """The same run with the command times stretched by ``time_scale``."""
+        return replace(self, command_times=self.command_times * time_scale)
+
+
+def valid_samples(times: Array, outputs: Array) -> Array:
+    """False for stalled samples (both outputs unchanged for > STALL_S) and the ramp before."""
+    ok = np.ones(len(times), dtype=bool)
+    same = np.all(outputs[1:] == outputs[:-1], axis=1)
+    start = 0
+    for k in range(1, len(times) + 1):
+        if k == len(times) or not same[k - 1]:
+            if times[k - 1] - times[start] > STALL_S:
+                ok[start:k] = False
+                ok[(times >= times[start] - STALL_RAMP_S) & (times < times[start])] = False
+            start = k
+    return ok
+
+
+# -- loading ------------------------------------------------------------------------------
+def load_csv_pair(inputs: Path | str, outputs: Path | str) -> Run:
+    """A run from the lab's files: commands ``time_s,u1,u2``, outputs ``time_s,yaw,pitch``."""
+    u = read_numeric_csv(inputs, ("time_s", "u1", "u2"))
+    y = read_numeric_csv(outputs, ("time_s", "yaw_deg", "pitch_deg"))
+    if np.any(np.abs(u[:, 1:]) > 1.0 + 1e-9):
+        raise InputFileError(inputs, "commands u1, u2 must be PWM duties within [-1, 1]")
+    if y[0, 0] >= u[-1, 0]:
+        raise InputFileError(
+            outputs,
+            f"starts at {y[0, 0]:g} s, after the last command of {inputs} ({u[-1, 0]:g} s): "
+            "not a matching input/output pair",
+        )
+    if np.max(np.abs(y[:, 1:])) > 360.0:
+        raise InputFileError(outputs, "holds bends beyond 360 deg: is this an output log?")
+    run = Run(Path(outputs).stem, u[:, 0], u[:, 1:], y[:, 0], y[:, 1:], source=f"{inputs}")
+    if run.samples < 5:
+        raise InputFileError(outputs, "has fewer than 5 samples that are not stalled")
+    return run
+
+
+def load_recording(path: Path | str) -> Run:
+    """A run from one of our MCAP recordings: applied commands in, new sensor samples out."""
+    from daq.recording.reader import load
+
+    frame = load(path)
+    if len(frame) < 10:
+        raise InputFileError(path, "holds fewer than 10 ticks: too short to fit or check")
+    t = frame["time_s"].to_numpy(dtype=float)
+    u = frame[["u1", "u2"]].to_numpy(dtype=float)
+    fresh = np.concatenate([[True], np.diff(frame["sensor_sequence"].to_numpy()) != 0])
+    y = frame[["yaw_deg", "pitch_deg"]].to_numpy(dtype=float)[fresh]
+    return Run(Path(path).stem, t, u, t[fresh], y, source=str(path))
+
+
+_NUMBER = re.compile(r"(\d+)$")
+
+
+def pair_files(paths: Sequence[Path]) -> list[Run]:
+    """Runs from files and folders: ``.mcap`` recordings, and CSVs paired by the number their
+    name ends in, an output log being the one with ``output`` in its name."""
+    files: list[Path] = []
+    for path in paths:
+        if path.is_dir():
+            files += sorted(p for p in path.iterdir() if p.suffix in (".csv", ".mcap"))
+        elif not path.exists():
+            raise InputFileError(path, "no such file")
+        else:
+            files.append(path)
+    runs: list[Run] = []
+    inputs: dict[str, Path] = {}
+    outputs: dict[str, Path] = {}
+    for file in files:
+        if file.suffix == ".mcap":
+            runs.append(load_recording(file))
+            continue
+        if file.suffix != ".csv":
+            raise InputFileError(file, "is neither a CSV log nor an MCAP recording")
+        match = _NUMBER.search(file.stem)
+        if match is None:
+            raise InputFileError(
+                file, "cannot be paired: its name must end in the run's number (pwm_babble3.csv)"
+            )
+        side = outputs if "output" in file.stem.lower() else inputs
+        if match.group(1) in side:
+            raise InputFileError(file, f"is a second log for run {match.group(1)}")
+        side[match.group(1)] = file
+    for number in sorted(set(inputs) | set(outputs), key=int):
+        if number not in outputs:
+            raise InputFileError(inputs[number], f"has no output log for run {number}")
+        if number not in inputs:
+            raise InputFileError(outputs[number], f"has no input log for run {number}")
+        runs.append(load_csv_pair(inputs[number], outputs[number]))
+    if not runs:
+        raise ConfigError("no runs given: pass input/output CSV pairs, folders or .mcap files")
+    return runs
+
+
+# -- errors -------------------------------------------------------------------------------
+def residuals(predicted: Array, run: Run, offset: str = "fit") -> Array:
+    """Valid-sample residuals after the run's offset: ``fit`` (mean residual) or ``first``
+    (the first valid sample, before the commands act)."""
+    ok = run.valid
+    error = predicted[ok] - run.outputs[ok]
+    if offset == "fit":
+        out: Array = error - error.mean(axis=0)
+    elif offset == "first":
+        out = error - error[0]
+    else:
+        raise ConfigError(f"unknown offset {offset!r}; choose fit or first")
+    return out
+
+
+def rms(values: Array) -> float:
+    return float(np.sqrt(np.mean(np.square(values)))) if values.size else math.nan
+
+
+@dataclass(frozen=True)
+class Score:
+    rms_yaw_deg: float
+    rms_pitch_deg: float
+    samples: int
+
+    @property
+    def rms_deg(self) -> float:
+        return math.sqrt((self.rms_yaw_deg**2 + self.rms_pitch_deg**2) / 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "rms_yaw_deg": round(self.rms_yaw_deg, 3),
+            "rms_pitch_deg": round(self.rms_pitch_deg, 3),
+            "samples": self.samples,
+        }
+
+
+def score(residual: Array) -> Score:
+    return Score(rms(residual[:, 0]), rms(residual[:, 1]), len(residual))
+
+
+def pooled(scores: Sequence[Score]) -> Score:
+    n = sum(s.samples for s in scores)
+    yaw = math.sqrt(sum(s.rms_yaw_deg**2 * s.samples for s in scores) / n)
+    pitch = math.sqrt(sum(s.rms_pitch_deg**2 * s.samples for s in scores) / n)
+    return Score(yaw, pitch, n)
+
+
+def simulate_run(params: LimbParams, run: Run) -> Array:
+    return model.simulate(params, run.command_times, run.commands, run.output_times, dt=FIT_DT_S)
+
+
+def check(params: LimbParams, run: Run, offset: str = "fit") -> Score:
+    """The model's open-loop error on one run."""
+    return score(residuals(simulate_run(params, run), run, offset))
+
+
+# -- the model fit ------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Free:
+    group: str
+    name: str
+    index: int | None
+    low: float
+    high: float
+    starts: tuple[float, float]
+    """The two starting points: a narrow-hysteresis coil and a slow, wide-hysteresis one."""
+
+
+FREE: tuple[Free, ...] = (
+    Free("link", "command_delay_s", None, 0.0, 0.6, (0.13, 0.13)),
+    Free("actuators", "heating_time_s", None, 0.05, 20.0, (0.5, 1.0)),
+    Free("actuators", "cooling_time_s", None, 1.0, 6.0, (3.0, 4.0)),
+    Free("actuators", "supply_share", None, 0.0, 5.0, (0.5, 1.0)),
+    *(Free("actuators", "strength", i, 0.2, 3.0, (1.0, 1.0)) for i in range(4)),
+    Free("transformation", "austenite_start", None, 0.05, 0.99, (0.5, 0.6)),
+    Free("transformation", "martensite_start", None, 0.3, 0.95, (0.4, 0.3)),
+    Free("transformation", "martensite_finish", None, -0.3, 0.9, (0.1, 0.05)),
+    Free("bend", "gain_deg", 0, -400.0, 400.0, (40.0, 100.0)),
+    Free("bend", "gain_deg", 1, -400.0, 400.0, (60.0, 150.0)),
+    Free("bend", "stiffening", None, 0.0, 5.0, (0.5, 2.0)),
+    Free("bend", "lag_s", None, 0.02, 2.0, (0.15, 0.15)),
+)
+
+
+def to_params(vector: Sequence[float] | Array, base: LimbParams) -> LimbParams:
+    groups: dict[str, dict[str, Any]] = {}
+    for free, value in zip(FREE, vector, strict=True):
+        values = groups.setdefault(free.group, {})
+        if free.index is None:
+            values[free.name] = float(value)
+        else:
+            current = list(values.get(free.name, getattr(getattr(base, free.group), free.name)))
+            current[free.index] = float(value)
+            values[free.name] = tuple(current)
+    tr = groups["transformation"]
+    # Keep the branches ordered (finish < start) however the optimiser probes.
+    tr["martensite_finish"] = min(tr["martensite_finish"], tr["martensite_start"] - 1e-3)
+    return with_overrides(base, **groups)
+
+
+def normalised(params: LimbParams) -> LimbParams:
+    """The same model with the coil strengths scaled to mean 1 (the bend gains take the scale)."""
+    strength = np.array(params.actuators.strength)
+    mean = float(strength.mean())
+    return with_overrides(
+        params,
+        actuators={"strength": tuple(float(s) for s in strength / mean)},
+        bend={"gain_deg": tuple(float(g) * mean for g in params.bend.gain_deg)},
+    )
+
+
+@dataclass
+class FitResult:
+    params: LimbParams
+    cost: float
+    evaluations: int
+
+
+def fit_model(runs: Sequence[Run], base: LimbParams | None = None) -> FitResult:
+    """Least-squares fit of the model's free parameters to ``runs``."""
+    from scipy.optimize import least_squares
+
+    base = base or LimbParams()
+
+    def objective(vector: Array) -> Array:
+        params = to_params(vector, base)
+        return np.concatenate([residuals(simulate_run(params, r), r).ravel() for r in runs])
+
+    low = np.array([f.low for f in FREE])
+    high = np.array([f.high for f in FREE])
+    best = None
+    evaluations = 0
+    for start in range(2):
+        x0 = np.array([f.starts[start] for f in FREE])
+        # Scaled by the bounds: the Jacobian's own scaling stalls in shallow valleys here.
+        result = least_squares(
+            objective, x0, bounds=(low, high), x_scale=(high - low) / 20, max_nfev=200
+        )
+        evaluations += int(result.nfev)
+        if best is None or result.cost < best.cost:
+            best = result
+    assert best is not None
+    params = normalised(to_params(best.x, base))
+    return FitResult(params, float(best.cost), evaluations)
+
+
+# -- the first-order baseline -------------------------------------------------------------
+BASELINE_TAUS = tuple(float(t) for t in np.geomspace(0.05, 50.0, 30))
+BASELINE_DELAYS = tuple(float(d) for d in np.arange(0.0, 0.61, 0.04))
+
+
+@dataclass(frozen=True)
+class Baseline:
+    """Per axis y = offset + g·u(t − delay) through 1/(τs + 1), g a row over (u1, u2)."""
+
+    delay_s: tuple[float, float]
+    tau_s: tuple[float, float]
+    gains: tuple[tuple[float, float], tuple[float, float]]
+
+    def predict(self, run: Run) -> Array:
+        columns = []
+        for axis in (0, 1):
+            features = _lag_features(run, self.delay_s[axis], self.tau_s[axis])
+            columns.append(features @ np.array(self.gains[axis]))
+        return np.stack(columns, axis=1)
+
+
+def _lag_features(run: Run, delay: float, tau: float) -> Array:
+    """Each command held, delayed and passed through 1/(τs + 1), at the output times."""
+    dt = FIT_DT_S
+    grid = np.arange(0.0, run.output_times.max() + 2 * dt, dt)
+    edges = np.concatenate([grid, [grid[-1] + dt]])
+    held = model.held_average(run.command_times + delay, run.commands, edges)
+    a = math.exp(-dt / tau)
+    from scipy.signal import lfilter
+
+    lagged = np.zeros_like(held)
+    lagged[1:] = lfilter([1.0 - a], [1.0, -a], held[:-1], axis=0)
+    out: Array = np.stack([np.interp(run.output_times, grid, lagged[:, j]) for j in (0, 1)], 1)
+    return out
+
+
+def fit_baseline(
+    runs: Sequence[Run],
+    *,
+    delays: Sequence[float] = BASELINE_DELAYS,
+    taus: Sequence[float] = BASELINE_TAUS,
+) -> Baseline:
+    """The global least-squares optimum over a (delay, τ) grid; gains are linear."""
+    best: list[tuple[float, float, float, Array]] = []
+    cache = {(d, t): [_lag_features(r, d, t) for r in runs] for d in delays for t in taus}
+    for axis in (0, 1):
+        winner: tuple[float, float, float, Array] | None = None
+        for (delay, tau), features in cache.items():
+            x = np.concatenate(
+                [(f - f[r.valid].mean(0))[r.valid] for f, r in zip(features, runs, strict=True)]
+            )
+            y = np.concatenate(
+                [r.outputs[r.valid, axis] - r.outputs[r.valid, axis].mean() for r in runs]
+            )
+            gains, *_ = np.linalg.lstsq(x, y, rcond=None)
+            cost = float(np.sum((x @ gains - y) ** 2))
+            if winner is None or cost < winner[0]:
+                winner = (cost, delay, tau, gains)
+        assert winner is not None
+        best.append(winner)
+    return Baseline(
+        (best[0][1], best[1][1]),
+        (best[0][2], best[1][2]),
+        (
+            (float(best[0][3][0]), float(best[0][3][1])),
+            (float(best[1][3][0]), float(best[1][3][1])),
+        ),
+    )
+
+
+def check_baseline(baseline: Baseline, run: Run) -> Score:
+    return score(residuals(baseline.predict(run), run))
+
+
+# -- alignment ----------------------------------------------------------------------------
+def time_scale(run: Run) -> float:
+    """The stretch of the command times under which a first-order lag, fitted to this run
+    alone, explains it best; 1 unless another scale cuts its error by 10 %."""
+    if run.samples < ALIGNMENT_MIN_SAMPLES:
+        return 1.0
+    errors = {}
+    for scale in TIME_SCALES:
+        stretched = run.scaled(float(scale))
+        errors[float(scale)] = check_baseline(fit_baseline_quick(stretched), stretched).rms_deg
+    best = min(errors, key=errors.__getitem__)
+    return best if errors[best] < MISALIGNED_GAIN * errors[1.0] else 1.0
+
+
+def fit_baseline_quick(run: Run) -> Baseline:
+    """A coarse baseline for alignment: a few delays and time constants."""
+    return fit_baseline([run], delays=(0.1, 0.2, 0.3), taus=(0.3, 1.0, 3.0, 10.0, 30.0))
+
+
+# -- the whole procedure ------------------------------------------------------------------
+@dataclass
+class RunReport:
+    name: str
+    samples: int
+    time_scale: float
+    used: bool
+    model: Score
+    baseline: Score
+    loo_model: Score | None = None
+    loo_baseline: Score | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "run": self.name,
+            "samples": self.samples,
+            "time_scale": self.time_scale,
+            "used_in_fit": self.used,
+            "model": self.model.to_dict(),
+            "baseline": self.baseline.to_dict(),
+        }
+        if self.loo_model is not None and self.loo_baseline is not None:
+            out["leave_one_out_model"] = self.loo_model.to_dict()
+            out["leave_one_out_baseline"] = self.loo_baseline.to_dict()
+        return out
+
+
+@dataclass
+class Calibration:
+    params: LimbParams
+    baseline: Baseline
+    runs: list[RunReport]
+    evaluations: int
+
+
+def calibrate(
+    runs: Sequence[Run],
+    *,
+    include_misaligned: bool = False,
+    leave_one_out: bool = False,
+    progress: Callable[[str], None] | None = None,
+) -> Calibration:
+    """Fit the model and the baseline on ``runs`` and score both on every run."""
+    say = progress or (lambda _: None)
+    scales = [time_scale(r) for r in runs]
+    used = [include_misaligned or s == 1.0 for s in scales]
+    fitted = [r for r, u in zip(runs, used, strict=True) if u]
+    if not fitted:
+        raise ConfigError("every run looks misaligned; pass --include-misaligned to fit anyway")
+    say(f"fitting on {len(fitted)} of {len(runs)} runs")
+    result = fit_model(fitted)
+    baseline = fit_baseline(fitted)
+    reports = [
+        RunReport(r.name, r.samples, s, u, check(result.params, r), check_baseline(baseline, r))
+        for r, s, u in zip(runs, scales, used, strict=True)
+    ]
+    if leave_one_out:
+        for report, run in zip(reports, runs, strict=True):
+            if not report.used:
+                continue
+            say(f"leaving out {run.name}")
+            rest = [r for r in fitted if r is not run]
+            report.loo_model = check(fit_model(rest).params, run)
+            report.loo_baseline = check_baseline(fit_baseline(rest), run)
+    source = "daq model fit on " + ", ".join(r.name for r in fitted)
+    return Calibration(replace(result.params, source=source), baseline, reports, result.evaluations)

@@ -1,0 +1,192 @@
+"""The limb's physics as equations, shared by the streaming simulator and the fitter.
+
+Per coil i (u1+, u1−, u2+, u2−), with its duty d_i and normalised temperature T_i
+(0 ambient, 1 austenite finish):
+
+    p_i   = d_i / (1 + share·Σ_{j≠i} d_j)                 the coils share one power wire
+    dT_i  = p_i / t_heat − T_i / t_cool                   heated by PWM, cooled passively
+    ξ_i   = play(ξ_i; A(T_i), M(T_i))                     austenite fraction, with hysteresis
+    θ*    = g ∘ (D · (s ∘ ξ)) / (1 + κ·Σ ξ)               antagonistic pull through the beam
+    τ θ̇  = θ* − θ                                         the silicone body's lag
+
+A(T) is the heating branch (martensite → austenite between A_s and 1), M(T) the cooling
+branch (back between M_s and M_f); ξ only moves when it leaves the band between them
+(a play operator), so a coil cooled to ambient above M_f keeps some austenite — the limb
+does not return fully to rest. D holds each coil's bending direction from the geometry:
+a coil at (±d_x, ±d_y) bends yaw by the sign of its x and pitch by the sign of its y, so
+yaw follows u1 + u2 and pitch u1 − u2 (the lab's logs). Both branches use the cosine ramp
+of the Liang–Rogers model.
+
+Held duties make the thermal step exact; ξ is exact at any instant (the play operator is
+rate independent and T is monotone between steps); θ uses a first-order hold on θ*.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from daq.sim.params import LimbParams
+
+Array = NDArray[np.float64]
+
+YAW_SIGNS = (1.0, -1.0, 1.0, -1.0)
+"""Coil u1+, u1−, u2+, u2−: the sign of its pull on yaw (yaw follows u1 + u2)."""
+PITCH_SIGNS = (1.0, -1.0, -1.0, 1.0)
+"""... and on pitch (pitch follows u1 − u2)."""
+
+
+def ramp(x: float) -> float:
+    """The Liang–Rogers cosine ramp from 0 (x <= 0) to 1 (x >= 1)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    return 0.5 - 0.5 * math.cos(math.pi * x)
+
+
+def ramp_array(x: Array) -> Array:
+    clipped = np.clip(x, 0.0, 1.0)
+    out: Array = 0.5 - 0.5 * np.cos(np.pi * clipped)
+    return out
+
+
+def coil_duties_array(u: Array) -> Array:
+    """(N, 2) pair commands to (N, 4) coil duties."""
+    return np.stack(
+        [np.maximum(u[:, 0], 0), np.maximum(-u[:, 0], 0), np.maximum(u[:, 1], 0),
+         np.maximum(-u[:, 1], 0)],
+        axis=1,
+    )  # fmt: skip
+
+
+def shared_power(duties: Array, share: float) -> Array:
+    """Each coil's heating power (in units of a lone coil at full duty)."""
+    total = duties.sum(axis=-1, keepdims=True)
+    out: Array = duties / (1.0 + share * (total - duties))
+    return out
+
+
+def clamp_scan(low: Array, high: Array, start: float) -> Array:
+    """x_k = clamp(x_{k−1}, low_k, high_k) along axis 0, by a parallel prefix scan.
+
+    Clamps compose into clamps, so the running composition takes log2(N) vector passes
+    instead of a Python loop over samples.
+    """
+    lo, hi = low.copy(), high.copy()
+    n, shift = len(lo), 1
+    while shift < n:
+        prev_lo, prev_hi = lo[:-shift], hi[:-shift]
+        cur_lo, cur_hi = lo[shift:], hi[shift:]
+        new_lo = np.minimum(np.maximum(prev_lo, cur_lo), cur_hi)
+        new_hi = np.minimum(np.maximum(prev_hi, cur_lo), cur_hi)
+        lo = np.concatenate([lo[:shift], new_lo])
+        hi = np.concatenate([hi[:shift], new_hi])
+        shift *= 2
+    out: Array = np.minimum(np.maximum(start, lo), hi)
+    return out
+
+
+def held_average(times: Array, values: Array, edges: Array) -> Array:
+    """Mean over each [edges[k], edges[k+1]) of values held from times[i]; 0 before the first."""
+    steps = np.diff(times)
+    integral = np.concatenate(
+        [np.zeros((1, values.shape[1])), np.cumsum(values[:-1] * steps[:, None], 0)]
+    )
+    index = np.searchsorted(times, edges, side="right") - 1
+    safe = np.maximum(index, 0)
+    at_edges = integral[safe] + values[safe] * (edges - times[safe])[:, None]
+    at_edges[index < 0] = 0.0
+    out: Array = np.diff(at_edges, axis=0) / np.diff(edges)[:, None]
+    return out
+
+
+def simulate(
+    params: LimbParams,
+    command_times: Array,
+    commands: Array,
+    output_times: Array,
+    *,
+    dt: float = 0.02,
+) -> Array:
+    """True (yaw, pitch) the host would see at ``output_times`` (no noise, no quantisation),
+    for pair commands held from ``command_times``, starting at rest at time 0.
+
+    Both link delays shift the commands: a reading at host time t shows the limb at
+    t − sensor delay, driven by commands sent before that − command delay.
+    """
+    a, tr, b = params.actuators, params.transformation, params.bend
+    delay = params.link.command_delay_s + params.link.sensor_delay_s
+    end = float(max(output_times.max(), 0.0)) + dt
+    grid = np.arange(0.0, end + dt, dt)
+    edges = np.concatenate([grid, [grid[-1] + dt]])
+    power = shared_power(coil_duties_array(commands), a.supply_share)
+    mean_power = held_average(command_times + delay, power, edges)[: len(grid)]
+    # Exact thermal step for each interval's mean power: T_k+1 = e·T_k + (1 − e)·T∞.
+    decay = math.exp(-dt / a.cooling_time_s)
+    gain = (1.0 - decay) * a.cooling_time_s / a.heating_time_s
+    temps = np.empty_like(mean_power)
+    from scipy.signal import lfilter  # local: keeps `import daq` light
+
+    temps[0] = 0.0
+    temps[1:] = lfilter([gain], [1.0, -decay], mean_power[:-1], axis=0)
+    heating = ramp_array((temps - tr.austenite_start) / (1.0 - tr.austenite_start))
+    cooling = ramp_array(
+        (temps - tr.martensite_finish) / (tr.martensite_start - tr.martensite_finish)
+    )
+    fraction = clamp_scan(np.minimum(heating, cooling), np.maximum(heating, cooling), 0.0)
+    target = bend_targets(params, fraction)
+    angles = first_order_hold_lag(target, b.lag_s, dt)
+    out: Array = np.stack([np.interp(output_times, grid, angles[:, j]) for j in (0, 1)], axis=1)
+    return out
+
+
+def bend_targets(params: LimbParams, fraction: Array) -> Array:
+    """θ* for (N, 4) austenite fractions."""
+    b = params.bend
+    pull = fraction * np.asarray(params.actuators.strength)
+    stiffness = 1.0 + b.stiffening * fraction.sum(axis=1)
+    yaw = b.gain_deg[0] * (pull @ np.asarray(YAW_SIGNS)) / stiffness
+    pitch = b.gain_deg[1] * (pull @ np.asarray(PITCH_SIGNS)) / stiffness
+    out: Array = np.stack([yaw, pitch], axis=1)
+    return out
+
+
+def lag_factors(tau: float, dt: float) -> tuple[float, float, float]:
+    """(a, b_new, b_old) of the exact first-order-hold step x' = a·x + b_new·v' + b_old·v."""
+    a = math.exp(-dt / tau)
+    ratio = tau / dt * (1.0 - a)
+    return a, 1.0 - ratio, ratio - a
+
+
+def first_order_hold_lag(target: Array, tau: float, dt: float) -> Array:
+    from scipy.signal import lfilter
+
+    a, b_new, b_old = lag_factors(tau, dt)
+    out: Array = lfilter([b_new, b_old], [1.0, -a], target, axis=0)
+    return out
+
+
+def identified_gain_matrix(
+    params: LimbParams, *, duty: float = 0.2, hold_s: float = 20.0
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The limb's gain matrix in degrees per unit duty, rows (yaw, pitch), columns (u1, u2):
+    the bend after ``hold_s`` of ±``duty`` on one pair, differenced over the two signs.
+
+    This is what a static controller model can know of the simulated limb; the duty is
+    small enough to stay out of the saturating range of the transformation.
+    """
+    times = np.array([0.0])
+    end = np.array([hold_s])
+    columns = []
+    for pair in (0, 1):
+        swing = []
+        for sign in (1.0, -1.0):
+            command = np.zeros((1, 2))
+            command[0, pair] = sign * duty
+            swing.append(simulate(params, times, command, end)[0])
+        columns.append((swing[0] - swing[1]) / (2.0 * duty))
+    g = np.array(columns).T
+    return ((float(g[0, 0]), float(g[0, 1])), (float(g[1, 0]), float(g[1, 1])))

@@ -1,0 +1,266 @@
+"""The BLE driver through bleak's real ``BleakClient`` and ``BleakScanner``, with the
+emulated limb as their ``backend=``."""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pytest
+from bleak import BleakClient, BleakScanner
+from bleak.exc import BleakError
+
+import daq
+import daq.emulator.ble as emulated_ble
+from daq.clock import WallClock
+from daq.drivers import make_driver
+from daq.drivers.ble import BACKEND_ENV, NUS_SERVICE, BleDriver, scan
+from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
+from daq.emulator.firmware import Faults, LimbFirmware
+from daq.errors import ConfigError, DeviceNotFoundError, LinkLostError, ProtocolError
+from daq.link.host import LinkSettings
+from daq.loop import TimingLoop
+from daq.recording.writer import McapRecorder
+from daq.safety import SafetyMonitor
+from daq.trial import TrialSpec, run_trial, trial_info
+from tests.conftest import CliResult
+
+
+@pytest.fixture
+def air() -> EmulatedAir:
+    return EmulatedAir(EmulatedPeripheral(LimbFirmware(seed=3)))
+
+
+@pytest.fixture
+def limb(air: EmulatedAir) -> EmulatedPeripheral:
+    return next(iter(air.peripherals.values()))
+
+
+@pytest.fixture
+def default_air(monkeypatch: pytest.MonkeyPatch) -> EmulatedAir:
+    """``DAQ_BLE_BACKEND=emulator`` with a fresh default air for this test."""
+    monkeypatch.setenv(BACKEND_ENV, "emulator")
+    monkeypatch.setattr(emulated_ble, "_DEFAULT_AIR", None)
+    return emulated_ble.default_air()
+
+
+def driver_for(air: EmulatedAir, **options: object) -> BleDriver:
+    client, scanner = air.backends()
+    options.setdefault("name", "daq-limb-emu")
+    return BleDriver(client_backend=client, scanner_backend=scanner, **options)  # type: ignore[arg-type]
+
+
+def run_loop(driver: BleDriver, out: Path, duration: float, **spec_changes: object) -> TimingLoop:
+    """A trial of the real loop and recorder around ``driver``, as run_trial builds one."""
+    spec = TrialSpec(
+        driver="ble",
+        driver_options={"name": "daq-limb-emu"},
+        duration_s=duration,
+        reference="step",
+        step_on_s=0.0,
+        **spec_changes,  # type: ignore[arg-type]
+    )
+    controller, reference = spec.make_controller(), spec.make_reference()
+    loop = TimingLoop(
+        driver,
+        controller,
+        reference,
+        WallClock(),
+        spec.loop_settings(),
+        SafetyMonitor(spec.safety, spec.loop_settings().period_s),
+        [McapRecorder(out)],
+    )
+    info = trial_info(spec, controller, reference, driver.describe(), "WallClock")
+    asyncio.run(loop.run(info))
+    return loop
+
+
+def test_the_backend_plugs_into_bleak(air: EmulatedAir, limb: EmulatedPeripheral) -> None:
+    client_backend, scanner_backend = air.backends()
+
+    async def main() -> None:
+        device = await BleakScanner.find_device_by_name("daq-limb-emu", backend=scanner_backend)
+        assert device is not None and device.address == limb.address
+        async with BleakClient(device, backend=client_backend) as client:
+            assert client.backend_id == "EmulatedBleakClient" and client.is_connected
+            service = client.services.get_service(NUS_SERVICE)
+            assert service is not None
+            props = {c.uuid[4:8]: c.properties for c in service.characteristics}
+            assert props == {"0002": ["write", "write-without-response"], "0003": ["notify"]}
+        assert not limb.connected
+
+    asyncio.run(main())
+
+
+def test_scan_lists_limbs(air: EmulatedAir) -> None:
+    air.add(EmulatedPeripheral(address="EE:00:00:00:00:02", name="headphones", advertise_nus=False))
+    _, scanner_backend = air.backends()
+    limbs = asyncio.run(scan(0.3, scanner_backend=scanner_backend))
+    assert [(d.name, d.limb) for d in limbs] == [("daq-limb-emu", True)]
+    everything = asyncio.run(scan(0.3, every_device=True, scanner_backend=scanner_backend))
+    assert sorted(d.name or "" for d in everything) == ["daq-limb-emu", "headphones"]
+
+
+def test_daq_scan(cli: Callable[..., CliResult], default_air: EmulatedAir) -> None:
+    result = cli("scan", "--timeout", "0.3")
+    assert result.code == 0, result.err
+    assert "EE:00:00:00:DA:01" in result.out and "daq-limb-emu" in result.out
+
+
+def test_a_trial_by_name_through_run_trial(default_air: EmulatedAir, tmp_path: Path) -> None:
+    limb = default_air.find(emulated_ble.DEFAULT_ADDRESS)
+    assert limb is not None
+    spec = TrialSpec(driver="ble", driver_options={"name": "daq-limb-emu"}, duration_s=1.0)
+    run_trial(spec, tmp_path / "ble.mcap")
+    frame = daq.load(tmp_path / "ble.mcap")
+    outcome = frame.attrs["outcome"]
+    assert outcome["exit_status"] == "success"
+    assert len(frame) + int(outcome["overruns"]) == 100
+    assert frame.attrs["trial"]["driver"]["transport"]["backend"] == "EmulatedBleakClient"
+    # Every command went as a write without response; every frame was one notification.
+    assert limb.writes and all(not response for _, response in limb.writes)
+    assert all(size <= 20 for size, _ in limb.writes)
+    assert len(limb.notifications) == limb.firmware.stats.tx_frames
+    assert max(limb.notifications) == 20  # a TELEMETRY frame fills the payload exactly
+    assert limb.firmware.stats.stops == 1 and not limb.firmware.applied.any()
+    assert not limb.connected
+    stats = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "link-stats")
+    assert "bad_frames=0 " in stats and "notifications_dropped=0" in stats
+
+
+def test_a_trial_by_address_from_the_cli(
+    cli: Callable[..., CliResult], default_air: EmulatedAir, tmp_path: Path
+) -> None:
+    out = tmp_path / "a.mcap"
+    address = emulated_ble.DEFAULT_ADDRESS.lower()  # addresses match whatever their case
+    result = cli("run", "--driver", "ble", "--address", address, "-d", "0.5", "-q", "--out", out)
+    assert result.code == 0, result.err
+    assert daq.load(out).attrs["outcome"]["exit_status"] == "success"
+
+
+def test_the_disconnect_callback_ends_the_trial_safely(
+    air: EmulatedAir, limb: EmulatedPeripheral, tmp_path: Path
+) -> None:
+    driver = driver_for(air)
+    original = limb.firmware.advance
+    at_drop: list[np.ndarray] = []
+
+    def advance(now: float) -> list[bytes]:
+        if limb.firmware.stats.kinds.get("PWM", 0) >= 30 and limb.firmware.applied.any():
+            limb.drop_link()  # out of range, mid-trial, with the coils driven
+            at_drop.append(limb.firmware.applied.copy())
+        return original(now)
+
+    limb.firmware.advance = advance  # type: ignore[method-assign]
+    loop = run_loop(driver, tmp_path / "drop.mcap", duration=30.0)
+    assert loop.outcome is not None and loop.outcome.exit_status == "link-lost"
+    assert "disconnected (BLE link lost)" in loop.outcome.reason
+    frame = daq.load(tmp_path / "drop.mcap")
+    assert frame.attrs["complete"] is True
+    assert frame.attrs["outcome"]["exit_status"] == "link-lost"
+    assert 25 <= len(frame) < 200
+    assert driver.last_command is not None and not driver.last_command.any()
+    # The firmware switched off the moment the link dropped; no watchdog needed.
+    assert len(at_drop) == 1 and not at_drop[0].any()
+    assert not limb.firmware.applied.any()
+
+
+def test_a_slow_link_is_late_and_the_overrun_policy_holds(
+    air: EmulatedAir, limb: EmulatedPeripheral, tmp_path: Path
+) -> None:
+    limb.write_delay_s = 0.025  # each command takes 2.5 periods to go out
+    loop = run_loop(driver_for(air), tmp_path / "slow.mcap", duration=1.0)
+    outcome = loop.outcome
+    assert outcome is not None and outcome.exit_status == "success"
+    assert outcome.overruns > 0
+    frame = daq.load(tmp_path / "slow.mcap")
+    ticks = frame["tick"].to_numpy()
+    assert len(frame) + outcome.overruns == 100  # skipped, never run in a burst
+    assert int(np.sum(np.diff(ticks) - 1)) + int(ticks[0]) + (99 - int(ticks[-1])) == (
+        outcome.overruns
+    )
+    assert float(frame["lateness_s"].max()) > 0
+
+
+def test_a_stack_error_on_write_is_our_error(air: EmulatedAir, limb: EmulatedPeripheral) -> None:
+    async def main() -> None:
+        driver = driver_for(air)
+        await driver.connect()
+        limb.fail_writes_with = BleakError("org.bluez.Error.Failed")
+        with pytest.raises(LinkLostError, match="write failed") as caught:
+            await driver.send(np.array([0.1, 0.1]))
+        assert isinstance(caught.value.__cause__, BleakError)
+        limb.fail_writes_with = None
+        await driver.close()
+
+    asyncio.run(main())
+
+
+def test_frames_split_across_small_payloads(tmp_path: Path) -> None:
+    limb = EmulatedPeripheral(LimbFirmware(), mtu=12)  # 9-byte writes and notifications
+    air = EmulatedAir(limb)
+    loop = run_loop(driver_for(air), tmp_path / "small.mcap", duration=0.5)
+    assert loop.outcome is not None and loop.outcome.exit_status == "success"
+    assert max(size for size, _ in limb.writes) == 9 and max(limb.notifications) == 9
+    assert len(limb.notifications) > limb.firmware.stats.tx_frames
+    assert limb.firmware.stats.rx_bad_frames == 0
+
+
+def test_a_missing_device(air: EmulatedAir) -> None:
+    driver = driver_for(air, name="someone-else", scan_timeout_s=0.3)
+    with pytest.raises(DeviceNotFoundError, match=r"'someone-else' not found within 0\.3 s"):
+        asyncio.run(driver.connect())
+    by_address = driver_for(air, name=None, address="EE:00:00:00:00:99", scan_timeout_s=0.3)
+    with pytest.raises(DeviceNotFoundError, match="daq scan"):
+        asyncio.run(by_address.connect())
+
+
+def test_a_limb_with_another_protocol_version(air: EmulatedAir) -> None:
+    air.add(
+        EmulatedPeripheral(
+            LimbFirmware(faults=Faults(protocol_version=7)), address="EE:07", name="new-limb"
+        )
+    )
+    with pytest.raises(ProtocolError, match="version 7; this daq speaks version 1"):
+        asyncio.run(driver_for(air, name="new-limb").connect())
+    peripheral = air.find("EE:07")
+    assert peripheral is not None and not peripheral.connected  # released after the refusal
+
+
+def test_a_device_without_the_uart_service(air: EmulatedAir) -> None:
+    air.add(EmulatedPeripheral(address="EE:08", name="not-a-limb", has_nus=False))
+    with pytest.raises(ProtocolError, match="no Nordic UART Service"):
+        asyncio.run(driver_for(air, name="not-a-limb").connect())
+
+
+def test_cli_wrong_version_is_one_clear_line(
+    cli: Callable[..., CliResult], default_air: EmulatedAir, tmp_path: Path
+) -> None:
+    limb = default_air.find(emulated_ble.DEFAULT_ADDRESS)
+    assert limb is not None
+    limb.firmware.faults.protocol_version = 2
+    result = cli("run", "--driver", "ble", "--name", "daq-limb-emu", "-q", "--out", tmp_path)
+    assert result.code == 1
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "speaks link protocol version 2" in lines[0]
+    assert "Traceback" not in result.err
+
+
+def test_factory_options(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(BACKEND_ENV, raising=False)
+    driver = make_driver("ble", WallClock(), {"address": "AA:BB:CC:DD:EE:FF"})
+    assert driver.describe()["transport"]["backend"] == "platform"
+    with pytest.raises(ConfigError, match="exactly one of --address and --name"):
+        make_driver("ble", WallClock(), {"address": "AA", "name": "limb"})
+    with pytest.raises(ConfigError, match="exactly one"):
+        make_driver("ble", WallClock(), {})
+    monkeypatch.setenv(BACKEND_ENV, "warp")
+    with pytest.raises(ConfigError, match=BACKEND_ENV):
+        make_driver("ble", WallClock(), {"name": "limb"})
+
+
+def test_settings_are_checked() -> None:
+    with pytest.raises(ConfigError, match="watchdog_ms"):
+        LinkSettings(watchdog_ms=5)

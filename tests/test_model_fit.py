@@ -1,0 +1,256 @@
+"""``daq model fit | check | show`` and the calibration behind them."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from daq.cli import main
+from daq.sim import fit, model
+from daq.sim.params import LimbParams, with_overrides
+from tests.conftest import paper_data_dir
+
+
+def assert_one_clear_line(result: Any, *fragments: str) -> None:
+    assert result.code == 1, (result.code, result.err)
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert len(lines) == 1, result.err
+    assert lines[0].startswith("error: ") and "Traceback" not in result.err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+
+
+def synthetic_run(
+    tmp_path: Path, number: int, seconds: float = 15.0, params: LimbParams | None = None
+) -> tuple[Path, Path]:
+    """Babble-like logs made by the model itself, with sensor noise."""
+    rng = np.random.default_rng(number)
+    times = np.cumsum(rng.uniform(0.1, 0.4, int(seconds / 0.25) + 10))
+    commands = rng.uniform(-1, 1, (len(times), 2))
+    out_t = np.arange(0.05, seconds, 0.1)
+    y = model.simulate(params or LimbParams(), times, commands, out_t)
+    y += rng.normal(0, 0.3, y.shape) + np.array([-9.0, 18.0])  # an unknown rest offset
+    u_path, y_path = (
+        tmp_path / f"pwm_babble{number}.csv",
+        tmp_path / f"pwm-babble-output-{number}.csv",
+    )
+    np.savetxt(u_path, np.column_stack([times, commands]), delimiter=",", fmt="%.5f")
+    np.savetxt(y_path, np.column_stack([out_t, y]), delimiter=",", fmt="%.4f")
+    return u_path, y_path
+
+
+# -- stalls and pairing -------------------------------------------------------------------
+def test_stalled_segments_and_the_ramp_before_them_are_left_out() -> None:
+    t = np.arange(0.0, 10.0, 0.1)
+    y = np.column_stack([np.sin(t), np.cos(t)])
+    y[60:] = (30.0, 35.0)  # frozen from 6 s on
+    y[20:25] = (1.0, 2.0)  # 0.4 s constant: not a stall
+    ok = fit.valid_samples(t, y)
+    assert ok[:53].all() and not ok[53:].any()  # 0.7 s of ramp before 6.0 s
+    only_one_axis = y.copy()
+    only_one_axis[60:, 0] = np.arange(40)  # one axis still moving: not stalled
+    assert fit.valid_samples(t, only_one_axis).all()
+
+
+def test_csv_files_pair_by_number(tmp_path: Path) -> None:
+    for n in (2, 1):
+        synthetic_run(tmp_path, n, seconds=4)
+    runs = fit.pair_files([tmp_path])
+    assert [r.name for r in runs] == ["pwm-babble-output-1", "pwm-babble-output-2"]
+    (tmp_path / "pwm_babble3.csv").write_text("0.1,0.5,0.5\n")
+    with pytest.raises(Exception, match="has no output log for run 3"):
+        fit.pair_files([tmp_path])
+
+
+@pytest.mark.parametrize(
+    ("which", "content", "fragments"),
+    [
+        ("inputs", "0.1,0.5\n", ["expected 3 columns", ":1"]),
+        ("inputs", "0.1,0.5,abc\n", ["u2 is not a number"]),
+        ("inputs", "0.2,0.5,0.5\n0.1,0.2,0.2\n", ["time_s must increase", ":2"]),
+        ("inputs", "", ["has no data rows"]),
+        ("inputs", "0.1,2.5,0.5\n", ["within [-1, 1]"]),
+        ("outputs", "0.1,1,2\n0.1,1,2\n", ["time_s must increase"]),
+        ("outputs", "500,1,2\n501,1,2\n", ["not a matching input/output pair"]),
+    ],
+)
+def test_bad_logs_give_one_clear_line_naming_the_file(
+    cli: Callable[..., Any], tmp_path: Path, which: str, content: str, fragments: list[str]
+) -> None:
+    u_path, y_path = synthetic_run(tmp_path, 1, seconds=4)
+    bad = u_path if which == "inputs" else y_path
+    bad.write_text(content)
+    result = cli("model", "check", "--inputs", u_path, "--outputs", y_path)
+    assert_one_clear_line(result, str(bad), *fragments)
+    assert_one_clear_line(cli("model", "fit", tmp_path, "--out", tmp_path / "p.json"), str(bad))
+
+
+def test_fit_refuses_unpaired_and_unknown_files(cli: Callable[..., Any], tmp_path: Path) -> None:
+    _, y_path = synthetic_run(tmp_path, 4, seconds=4)
+    assert_one_clear_line(cli("model", "fit", y_path), str(y_path), "has no input log for run 4")
+    notes = tmp_path / "notes.txt"
+    notes.write_text("hello")
+    assert_one_clear_line(cli("model", "fit", notes), str(notes), "neither a CSV")
+    assert_one_clear_line(cli("model", "fit", tmp_path / "nope.csv"), "no such file")
+
+
+# -- check and show -----------------------------------------------------------------------
+def test_check_scores_the_model_on_its_own_output(cli: Callable[..., Any], tmp_path: Path) -> None:
+    u_path, y_path = synthetic_run(tmp_path, 1)
+    result = cli("model", "check", "--inputs", u_path, "--outputs", y_path, "--format", "json")
+    assert result.code == 0, result.err
+    row = json.loads(result.out)
+    assert set(row) == {"rms_yaw_deg", "rms_pitch_deg", "samples"}
+    assert row["samples"] == 150
+    # Sensor noise of 0.3 deg, plus simulation steps: nothing else differs.
+    assert 0.2 < row["rms_yaw_deg"] < 0.45 and 0.2 < row["rms_pitch_deg"] < 0.45
+    # Another plant fits these logs worse.
+    other = tmp_path / "other.json"
+    with_overrides(LimbParams(), actuators={"cooling_time_s": 2.0}).save(other)
+    worse = json.loads(
+        cli("model", "check", "--inputs", u_path, "--outputs", y_path, "--plant", other,
+            "-f", "json").out
+    )  # fmt: skip
+    assert worse["rms_yaw_deg"] > 2 * row["rms_yaw_deg"]
+    table = cli("model", "check", "--inputs", u_path, "--outputs", y_path)
+    assert "RMS yaw" in table.out and "150 samples" in table.out
+
+
+def test_check_on_an_open_loop_recording_of_the_simulated_limb(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    out = tmp_path / "ol.mcap"
+    result = cli("run", "-c", "open-loop", "-t", "figure8", "-d", "20", "--out", out, "-q")
+    assert result.code == 0, result.err
+    run = fit.load_recording(out)
+    assert run.samples > 1900 and np.abs(run.commands).max() > 0.1
+    score = fit.check(LimbParams(), run)
+    # The same limb, seen through its own noise (0.3 deg), jitter and quantisation.
+    assert score.rms_yaw_deg < 0.6 and score.rms_pitch_deg < 0.6
+    assert fit.check(with_overrides(LimbParams(), bend={"lag_s": 1.0}), run).rms_yaw_deg > 1.0
+
+
+def test_show_lists_every_parameter_and_the_loop_gains(cli: Callable[..., Any]) -> None:
+    result = cli("model", "show")
+    assert result.code == 0, result.err
+    for name in ("actuators.cooling_time_s", "transformation.martensite_start", "link.jitter_s"):
+        assert name in result.out
+    data = json.loads(cli("model", "show", "--format", "json").out)
+    gains = {units: info["singular_values"] for units, info in data["loop_gain"].items()}
+    assert gains["identified"] == pytest.approx([1.0, 1.0])
+    # lab-mm's G is 1000x eq. 2's SI one, so its loop gain is 1000x smaller.
+    assert gains["lab-mm"] == pytest.approx([g / 1000 for g in gains["si"]])
+    assert gains["si"][0] > 1  # eq. 2 underestimates the (simulated) limb
+    assert_one_clear_line(cli("model", "show", "-f", "yaml"), "yaml", "json")
+
+
+def test_runs_use_the_identified_matrix_and_faults(cli: Callable[..., Any], tmp_path: Path) -> None:
+    import daq
+
+    out = tmp_path / "id.mcap"
+    result = cli("run", "-t", "step", "-d", "4", "--plant-units", "identified", "--out", out, "-q")
+    assert result.code == 0, result.err
+    trial = daq.load(out).attrs["trial"]
+    expected = model.identified_gain_matrix(LimbParams())
+    assert np.allclose(trial["spec"]["plant_matrix_deg"], expected, atol=1e-3)
+    assert trial["controller"]["plant"]["units"] == "identified"
+    stalled = tmp_path / "stall.mcap"
+    result = cli("run", "-d", "10", "--fault", "stall@3", "--out", stalled, "-q")
+    assert_one_clear_line(result, "sensor stalled", "30.00, 35.00")
+    frame = daq.load(stalled)
+    assert frame.attrs["trial"]["driver"]["faults"]["stall_at_s"] == 3.0
+    assert_one_clear_line(cli("run", "--fault", "melt", "--out", tmp_path), "unknown fault")
+    assert_one_clear_line(
+        cli("run", "--plant-matrix", "1,2;3,4", "--out", tmp_path), "--plant-units identified"
+    )
+    assert_one_clear_line(
+        cli("run", "--plant-units", "identified", "--plant-matrix", "1,2;3", "--out", tmp_path),
+        "four numbers",
+    )
+
+
+# -- fitting --------------------------------------------------------------------------------
+def test_the_fit_recovers_a_known_limb_from_its_own_logs(tmp_path: Path) -> None:
+    truth = with_overrides(
+        LimbParams(), actuators={"cooling_time_s": 3.0}, bend={"gain_deg": (60.0, 90.0)}
+    )
+    runs = [fit.load_csv_pair(*synthetic_run(tmp_path, n, 12.0, truth)) for n in (1, 2)]
+    result = fit.fit_model(runs)
+    for run in runs:
+        score = fit.check(result.params, run)
+        assert score.rms_yaw_deg < 0.6 and score.rms_pitch_deg < 0.6
+    assert result.params.actuators.cooling_time_s == pytest.approx(3.0, rel=0.25)
+    assert np.mean(result.params.actuators.strength) == pytest.approx(1.0)
+
+
+# -- the lab's babble data ------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def babble_fit(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any], Path]:
+    """``daq model fit`` on the babble logs, once per session (it takes ~20 s)."""
+    babble = paper_data_dir() / "babble"
+    if not babble.is_dir():
+        pytest.skip(f"the lab's babble logs are not at {babble} (set DAQ_PAPER_DATA)")
+    out = tmp_path_factory.mktemp("fit") / "plant.json"
+    stdout = io.StringIO()
+    with contextlib.redirect_stdout(stdout):
+        code: object = 0
+        try:
+            main(["model", "fit", str(babble), "--out", str(out), "--format", "json"])
+        except SystemExit as exc:
+            code = exc.code or 0
+    assert code == 0
+    return json.loads(stdout.getvalue()), out
+
+
+def test_fitting_the_babble_logs_reproduces_the_shipped_defaults(
+    babble_fit: tuple[dict[str, Any], Path],
+) -> None:
+    _, path = babble_fit
+    fitted, shipped = LimbParams.load(path), LimbParams()
+    for free in fit.FREE:
+        a = getattr(getattr(fitted, free.group), free.name)
+        b = getattr(getattr(shipped, free.group), free.name)
+        if free.index is not None:
+            a, b = a[free.index], b[free.index]
+        assert a == pytest.approx(b, rel=1e-3, abs=1e-4), (free.group, free.name, free.index)
+    assert fitted.sensor == shipped.sensor
+
+
+def test_the_babble_fit_beats_the_first_order_baseline(
+    babble_fit: tuple[dict[str, Any], Path],
+) -> None:
+    report, _ = babble_fit
+    runs = {r["run"]: r for r in report["runs"]}
+    assert len(runs) == 7
+    # Set 7 lines up only under a stretched time axis (FACTS): left out of the fit.
+    assert runs["pwm-babble-output-7"]["time_scale"] == pytest.approx(1.5, abs=0.1)
+    assert not runs["pwm-babble-output-7"]["used_in_fit"]
+    assert all(r["used_in_fit"] for name, r in runs.items() if not name.endswith("7"))
+    # Stalls in sets 4-6 are left out: ~600 usable samples in sets 1-6 (FACTS).
+    assert 550 < report["pooled"]["model"]["samples"] < 650
+    model_rms = report["pooled"]["model"]
+    baseline_rms = report["pooled"]["baseline"]
+    assert model_rms["rms_pitch_deg"] < 0.7 * baseline_rms["rms_pitch_deg"]
+    assert model_rms["rms_yaw_deg"] < baseline_rms["rms_yaw_deg"]
+
+
+def test_check_prints_each_babble_run_s_rms(
+    cli: Callable[..., Any], babble_fit: tuple[dict[str, Any], Path]
+) -> None:
+    report, _ = babble_fit
+    babble = paper_data_dir() / "babble"
+    for row in report["runs"]:
+        n = row["run"].rsplit("-", 1)[1]
+        result = cli(
+            "model", "check", "--inputs", babble / f"pwm_babble{n}.csv",
+            "--outputs", babble / f"pwm-babble-output-{n}.csv", "--format", "json",
+        )  # fmt: skip
+        assert result.code == 0, result.err
+        assert json.loads(result.out) == pytest.approx(row["model"], abs=2e-3)

@@ -1,0 +1,467 @@
+"""The serial driver against the emulated limb on real pseudo-terminals (and pyserial's
+``loop://``): trials, faults, link loss and every way a port can be wrong."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import tty
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import serial
+
+import daq
+from daq.clock import WallClock
+from daq.drivers import make_driver
+from daq.drivers.serial import SerialDriver
+from daq.emulator.control import paper_controller
+from daq.emulator.firmware import Faults, LimbFirmware
+from daq.emulator.pty import PtyEmulator
+from daq.errors import (
+    ConfigError,
+    DeviceNotFoundError,
+    LinkLostError,
+    ProtocolError,
+    SafetyError,
+)
+from daq.link.host import LinkSettings
+from daq.loop import TimingLoop
+from daq.recording.writer import McapRecorder
+from daq.safety import SafetyLimits, SafetyMonitor
+from daq.trial import TrialSpec, run_trial, trial_info
+from tests.conftest import CliResult
+
+EmulatorFactory = Callable[..., PtyEmulator]
+
+
+@pytest.fixture
+def emulated() -> Iterator[EmulatorFactory]:
+    started: list[PtyEmulator] = []
+
+    def start(faults: Faults | None = None, seed: int = 0) -> PtyEmulator:
+        emulator = PtyEmulator(LimbFirmware(seed=seed, faults=faults)).start()
+        started.append(emulator)
+        return emulator
+
+    yield start
+    for emulator in started:
+        emulator.stop()
+
+
+def trial(port: str, tmp_path: Path, duration: float = 1.0, **spec: object) -> None:
+    """A real trial through run_trial (MCAP and all) on the serial driver."""
+    settings = TrialSpec(
+        driver="serial",
+        driver_options={"port": port},
+        duration_s=duration,
+        reference="step",
+        step_on_s=0.0,
+        **spec,  # type: ignore[arg-type]
+    )
+    run_trial(settings, tmp_path / "t.mcap")
+
+
+def assert_one_clear_line(result: CliResult, *fragments: str) -> str:
+    assert result.code == 1, (result.code, result.err)
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.err
+    assert "Traceback" not in result.err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+def test_a_trial_over_a_pty(emulated: EmulatorFactory, tmp_path: Path) -> None:
+    limb = emulated()
+    trial(limb.path, tmp_path)
+    frame = daq.load(tmp_path / "t.mcap")
+    outcome = frame.attrs["outcome"]
+    assert outcome["exit_status"] == "success"
+    assert len(frame) + int(outcome["overruns"]) == 100
+    assert frame["sensor_sequence"].is_monotonic_increasing
+    # The limb saw the loop's commands, then the final zero and a STOP.
+    firmware = limb.firmware
+    assert firmware.stats.stops == 1
+    assert not firmware.applied.any() and not firmware.session
+    assert firmware.stats.kinds["PWM"] >= len(frame) + 1
+    driver_info = frame.attrs["trial"]["driver"]
+    assert driver_info["transport"]["port"] == limb.path
+    assert "never reconnect" in driver_info["reconnect_policy"]
+    events = {e["kind"]: e["message"] for e in frame.attrs["events"]}
+    assert "protocol 1" in events["device"]
+    assert (
+        "bad_frames=0 " in events["link-stats"] and "limb_rx_bad_frames=0" in events["link-stats"]
+    )
+
+
+def test_corrupted_and_garbage_bytes_are_counted_and_recorded(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    limb = emulated(Faults(corrupt_rate=0.05, garbage_every_s=0.2, seed=5))
+    trial(limb.path, tmp_path, duration=1.5)
+    frame = daq.load(tmp_path / "t.mcap")
+    assert frame.attrs["outcome"]["exit_status"] == "success"
+    bad_events = [e for e in frame.attrs["events"] if e["kind"] == "frame"]
+    stats = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "link-stats")
+    counted = int(stats.split("bad_frames=")[1].split()[0])
+    assert counted > 0 and len(bad_events) == counted  # each counted one is in the recording
+    assert all(e["message"].startswith("bad frame (") for e in bad_events)
+    # Corruption alone accounts for at most this many; garbage bursts add to it.
+    assert counted >= 1 and limb.firmware.stats.corrupted >= 1
+
+
+def test_link_loss_mid_trial_keeps_the_recording_and_the_limb_switches_off(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    limb = emulated()
+    spec = TrialSpec(
+        driver="serial",
+        driver_options={"port": limb.path},
+        duration_s=30.0,
+        reference="step",
+        step_on_s=0.0,
+    )
+
+    loops: list[TimingLoop] = []
+    driver = make_driver("serial", WallClock(), {"port": limb.path})
+    recorder = McapRecorder(tmp_path / "lost.mcap")
+
+    async def main() -> None:
+        controller, reference = spec.make_controller(), spec.make_reference()
+        info = trial_info(spec, controller, reference, driver.describe(), "WallClock")
+        loop = TimingLoop(
+            driver,
+            controller,
+            reference,
+            WallClock(),
+            spec.loop_settings(),
+            SafetyMonitor(spec.safety, spec.loop_settings().period_s),
+            [recorder],
+        )
+        loops.append(loop)
+
+        async def cut() -> None:
+            while not limb.firmware.applied.any() or recorder.samples < 20:
+                await asyncio.sleep(0.01)
+            await asyncio.to_thread(limb.cut)
+
+        cutter = asyncio.create_task(cut())
+        await loop.run(info)
+        await cutter
+
+    asyncio.run(main())
+    outcome = loops[0].outcome
+    assert outcome is not None and outcome.exit_status == "link-lost"
+    assert "lost" in outcome.reason
+    frame = daq.load(tmp_path / "lost.mcap")
+    assert frame.attrs["complete"] is True and frame.attrs["outcome"]["exit_status"] == "link-lost"
+    assert len(frame) == outcome.ticks >= 20
+    # The loop's last command was zero; it could not go out, so the limb's watchdog acted.
+    assert isinstance(driver, SerialDriver)
+    assert driver.last_command is not None and not driver.last_command.any()
+    assert asyncio.run(_wait(lambda: not limb.firmware.applied.any()))
+    assert limb.firmware.stats.watchdog_trips >= 1 and limb.firmware.stats.stops == 0
+    messages = [e["message"] for e in frame.attrs["events"]]
+    assert any("could not send the final zero command" in m for m in messages)
+    assert any("link down at close" in m for m in messages)
+
+
+async def _wait(done: Callable[[], bool], timeout_s: float = 10.0) -> bool:
+    loop = asyncio.get_running_loop()
+    end = loop.time() + timeout_s
+    while not done():
+        if loop.time() > end:
+            return False
+        await asyncio.sleep(0.01)
+    return True
+
+
+def test_a_limb_that_goes_quiet_is_a_lost_link(emulated: EmulatorFactory, tmp_path: Path) -> None:
+    limb = emulated(Faults(mute_after_s=0.0))
+    driver = SerialDriver(limb.path, settings=LinkSettings(hello_attempts=1, hello_timeout_s=0.2))
+    with pytest.raises(DeviceNotFoundError, match="no limb answered"):
+        asyncio.run(driver.connect())
+
+
+def test_silence_after_connect_is_link_loss(emulated: EmulatorFactory) -> None:
+    limb = emulated()
+
+    async def main() -> None:
+        driver = SerialDriver(limb.path, settings=LinkSettings(link_timeout_s=0.2))
+        await driver.connect()
+        limb.firmware.faults.mute_after_s = 0.0  # the radio hangs; the port stays open
+
+        async def ticks() -> None:
+            for _ in range(500):
+                await driver.read()
+                await driver.send(np.zeros(2))
+                await asyncio.sleep(0.01)
+
+        with pytest.raises(LinkLostError, match="no frame from the limb"):
+            await ticks()
+        await driver.close()
+
+    asyncio.run(main())
+
+
+def test_a_limb_that_reboots_mid_trial_is_a_lost_link(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    limb = emulated()
+    limb.firmware.faults.mute_after_s = None
+    original = limb.firmware.advance
+
+    def advance(now: float) -> list[bytes]:
+        if limb.firmware.stats.kinds.get("PWM", 0) == 50 and limb.firmware.session:
+            limb.firmware.disconnected(now)  # a reset: PWM off, no session, no telemetry
+        return original(now)
+
+    limb.firmware.advance = advance  # type: ignore[method-assign]
+    trial(limb.path, tmp_path, duration=10.0)
+    frame = daq.load(tmp_path / "t.mcap")
+    assert frame.attrs["outcome"]["exit_status"] == "link-lost"
+    assert "the limb has left the session" in frame.attrs["outcome"]["reason"]
+    assert 40 <= len(frame) < 100 and not limb.firmware.applied.any()
+    assert limb.firmware.stats.sessions == 1  # never silently re-established
+
+
+def test_a_port_passed_in_is_used_and_left_open(emulated: EmulatorFactory) -> None:
+    limb = emulated()
+    port = serial.Serial(limb.path, 115200)
+
+    async def main() -> None:
+        driver = SerialDriver(port)
+        await driver.connect()
+        measurement = await driver.read()
+        await driver.send(np.array([0.2, 0.0]))
+        port.write(b"\x05\x01\x00")  # line noise towards the limb
+        for _ in range(100):
+            await asyncio.sleep(0.01)
+            await driver.read()
+            await driver.send(np.array([0.2, 0.0]))
+        await driver.close()
+        assert np.isfinite(measurement.yaw_deg)
+        events = driver.drain_events()
+        assert ("limb-rx-error", "the limb received a bad frame from the host") in events
+        stats = next(message for kind, message in events if kind == "link-stats")
+        assert "limb_rx_bad_frames=1 " in stats
+
+    try:
+        asyncio.run(main())
+        assert port.is_open
+        assert limb.firmware.stats.stops == 1
+    finally:
+        port.close()
+
+
+def test_loop_url_echoes_our_own_frames_and_is_refused() -> None:
+    # pyserial's loop:// hands every byte written back: the host hears its own HELLOs.
+    driver = SerialDriver("loop://", settings=LinkSettings(hello_attempts=2, hello_timeout_s=0.1))
+    with pytest.raises(ProtocolError, match="not in the daq link protocol") as caught:
+        asyncio.run(driver.connect())
+    assert "wrong-direction 2" in str(caught.value)
+
+
+def test_a_built_loop_port_is_accepted_too() -> None:
+    port = serial.serial_for_url("loop://", timeout=0)
+    driver = SerialDriver(port, settings=LinkSettings(hello_attempts=1, hello_timeout_s=0.05))
+    with pytest.raises(ProtocolError):
+        asyncio.run(driver.connect())
+    assert port.is_open  # the caller's port is the caller's to close
+    port.close()
+
+
+def test_factory_checks_options_without_touching_the_port() -> None:
+    driver = make_driver("serial", WallClock(), {"port": "/dev/definitely-not-here"})
+    assert driver.describe()["transport"]["port"] == "/dev/definitely-not-here"
+    with pytest.raises(ConfigError, match="needs --port"):
+        make_driver("serial", WallClock(), {})
+    with pytest.raises(ConfigError, match="baud rate"):
+        make_driver("serial", WallClock(), {"port": "/dev/x", "baudrate": -9600})
+    with pytest.raises(ConfigError, match="does not take option 'address'"):
+        make_driver("serial", WallClock(), {"port": "/dev/x", "address": "AA"})
+
+
+# -- what the user sees ---------------------------------------------------------------------
+
+
+def run_cli(cli: Callable[..., CliResult], tmp_path: Path, *args: str) -> CliResult:
+    return cli("run", "--driver", "serial", "-d", "0.5", "--quiet", "--out", tmp_path, *args)
+
+
+def test_cli_absent_port(cli: Callable[..., CliResult], tmp_path: Path) -> None:
+    result = run_cli(cli, tmp_path, "--port", str(tmp_path / "ttyNOPE"))
+    assert_one_clear_line(result, "does not exist", "ttyNOPE")
+
+
+def test_cli_busy_port(
+    cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
+) -> None:
+    limb = emulated()
+    holder = serial.Serial(limb.path, exclusive=True)
+    try:
+        assert_one_clear_line(run_cli(cli, tmp_path, "--port", limb.path), "is busy")
+    finally:
+        holder.close()
+
+
+def test_cli_wrong_protocol_version(
+    cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
+) -> None:
+    limb = emulated(Faults(protocol_version=2))
+    line = assert_one_clear_line(run_cli(cli, tmp_path, "--port", limb.path), "version 2")
+    assert "this daq speaks version 1" in line
+    assert not limb.firmware.session and not limb.firmware.applied.any()
+
+
+def test_cli_legacy_firmware_is_a_protocol_error(
+    cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
+) -> None:
+    limb = emulated(Faults(legacy_ascii=True))
+    assert_one_clear_line(
+        run_cli(cli, tmp_path, "--port", limb.path), "not in the daq link protocol", "baud rate"
+    )
+
+
+def test_cli_nothing_behind_the_port(cli: Callable[..., CliResult], tmp_path: Path) -> None:
+    master, slave = os.openpty()  # a real tty that nobody answers on
+    tty.setraw(slave)
+    try:
+        line = assert_one_clear_line(
+            run_cli(cli, tmp_path, "--port", os.ttyname(slave)), "no limb answered"
+        )
+        assert "3 HELLOs" in line
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+def test_cli_not_a_serial_device(cli: Callable[..., CliResult], tmp_path: Path) -> None:
+    plain = tmp_path / "plain.txt"
+    plain.write_text("not a tty")
+    assert_one_clear_line(run_cli(cli, tmp_path, "--port", str(plain)), "cannot open serial port")
+
+
+def test_cli_dry_run_does_no_io(cli: Callable[..., CliResult], tmp_path: Path) -> None:
+    result = cli("run", "--driver", "serial", "--port", "/dev/nope", "--dry-run", "--out", tmp_path)
+    assert result.code == 0, result.err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_safety_abort_on_a_frozen_sensor_over_the_link(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    limb = emulated(Faults(freeze_after_s=0.0))
+    trial(limb.path, tmp_path, duration=10.0, safety=SafetyLimits(stall_s=0.5))
+    frame = daq.load(tmp_path / "t.mcap")
+    assert frame.attrs["outcome"]["exit_status"] == "abort"
+    assert "sensor stalled" in frame.attrs["outcome"]["reason"]
+    assert limb.firmware.stats.stops == 1 and not limb.firmware.applied.any()
+
+
+def test_safety_abort_on_a_sensor_fault_over_the_link(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    limb = emulated()
+    limb.firmware.faults.sensor_fault_after_s = limb.now() + 1.0
+    trial(limb.path, tmp_path, duration=10.0)
+    frame = daq.load(tmp_path / "t.mcap")
+    assert frame.attrs["outcome"]["exit_status"] == "abort"
+    assert "sensor fault: yaw reading is nan" in frame.attrs["outcome"]["reason"]
+    assert not limb.firmware.applied.any()
+
+
+def test_safety_abort_when_the_sensor_stops_but_the_link_lives(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    limb = emulated()
+    limb.firmware.faults.sensor_stop_after_s = limb.now() + 0.5
+    trial(limb.path, tmp_path, duration=10.0, safety=SafetyLimits(silence_s=0.3))
+    frame = daq.load(tmp_path / "t.mcap")
+    assert frame.attrs["outcome"]["exit_status"] == "abort"
+    assert "sensor silent" in frame.attrs["outcome"]["reason"]
+    stats = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "link-stats")
+    assert int(stats.split("stale_telemetry=")[1].split()[0]) > 0
+
+
+def test_firmware_side_control_through_the_driver(emulated: EmulatorFactory) -> None:
+    plain = emulated()
+    with_law = PtyEmulator(LimbFirmware(controller=paper_controller)).start()
+
+    async def main() -> None:
+        driver = SerialDriver(plain.path)
+        await driver.connect()
+        with pytest.raises(ProtocolError, match="no firmware controller"):
+            await driver.send_reference(10.0, 0.0)
+        await driver.close()
+
+        driver = SerialDriver(with_law.path)
+        await driver.connect()
+        for _ in range(20):  # streamed references, as the paper's host did at 10 Hz
+            await driver.send_reference(20.0, -10.0)
+            await driver.read()
+            await asyncio.sleep(0.05)
+        assert with_law.firmware.mode == "reference" and with_law.firmware.applied.any()
+        await driver.close()
+
+    try:
+        asyncio.run(main())
+        assert with_law.firmware.stats.kinds["REFERENCE"] == 20
+        assert not with_law.firmware.applied.any() and with_law.firmware.stats.stops == 1
+    finally:
+        with_law.stop()
+
+
+def test_a_second_interrupt_during_shutdown_stops_at_once_with_pwm_off(
+    emulated: EmulatorFactory, tmp_path: Path
+) -> None:
+    """Ctrl-C twice: the first starts the safe stop, the second cuts it short."""
+    limb = emulated()
+    firmware = limb.firmware
+    driver = SerialDriver(limb.path)
+    spec = TrialSpec(driver="serial", driver_options={"port": limb.path}, duration_s=30.0)
+    controller, reference = spec.make_controller(), spec.make_reference()
+    recorder = McapRecorder(tmp_path / "twice.mcap")
+    loop = TimingLoop(
+        driver,
+        controller,
+        reference,
+        WallClock(),
+        spec.loop_settings(),
+        SafetyMonitor(SafetyLimits(), spec.loop_settings().period_s),
+        [recorder],
+    )
+    info = trial_info(spec, controller, reference, driver.describe(), "WallClock")
+
+    async def main() -> None:
+        task = asyncio.create_task(loop.run(info))
+        assert await _wait(lambda: firmware.applied.any() and recorder.samples > 10)
+        firmware.faults.mute_after_s = 0.0  # the limb stops answering: close() will wait
+        beats = firmware.stats.kinds.get("HEARTBEAT", 0)
+        task.cancel()  # first Ctrl-C
+        # The final zero goes out, then close() waits for the limb's closing heartbeat.
+        assert await _wait(lambda: firmware.stats.kinds.get("HEARTBEAT", 0) > beats)
+        task.cancel()  # second Ctrl-C, while the shutdown waits
+        with pytest.raises(asyncio.CancelledError):
+            await task
+
+    asyncio.run(main())
+    assert not firmware.applied.any()  # the loop's final zero arrived before the second stop
+    assert firmware.stats.stops == 0  # the STOP never went: the shutdown was cut short
+    assert loop.outcome is not None and loop.outcome.exit_status == "abort"
+    assert loop.outcome.reason == "interrupted (Ctrl-C); shutdown cut short by a second interrupt"
+    frame = daq.load(tmp_path / "twice.mcap")
+    assert frame.attrs["complete"] is True and frame.attrs["outcome"]["reason"] == (
+        loop.outcome.reason
+    )
+
+
+def test_a_non_finite_command_never_reaches_the_link() -> None:
+    monitor = SafetyMonitor(SafetyLimits(), 0.01)
+    with pytest.raises(SafetyError, match="non-finite command"):
+        monitor.limit(np.array([float("nan"), 0.0]), 0.0)
+    with pytest.raises(SafetyError, match="non-finite command"):
+        monitor.limit(np.array([0.0, float("inf")]), 0.0)

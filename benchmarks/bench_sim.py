@@ -7,10 +7,7 @@ The README promises the 60 s figure-eight trial in well under 10 s of wall time.
 
 from __future__ import annotations
 
-import statistics
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -19,7 +16,6 @@ from daq.sim import model
 from daq.sim.faults import Faults
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
-from daq.trial import TrialSpec, run_trial
 
 TICKS = 20_000
 
@@ -48,21 +44,7 @@ def run() -> list[Result]:
             "us",
         ),
     ]
-    with tempfile.TemporaryDirectory() as folder:
-        walls = []
-        for repeat in range(3):
-            path = Path(folder) / f"trial{repeat}.mcap"
-            start = time.perf_counter()
-            run_trial(TrialSpec(controller="svd-hanus", reference="figure8", duration_s=60.0), path)
-            walls.append(time.perf_counter() - start)
-    results.append(
-        Result(
-            "60 s svd-hanus figure8 trial on the sim, wall",
-            statistics.median(walls),
-            "s",
-            "median of 3; README promises well under 10 s",
-        )
-    )
+    # The 60 s trial as a whole is in bench_trial.
     rng = np.random.default_rng(0)
     times = np.cumsum(rng.uniform(0.1, 0.4, 150))
     commands = rng.uniform(-1, 1, (150, 2))

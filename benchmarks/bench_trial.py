@@ -18,7 +18,6 @@ from daq.recording.reader import load
 from daq.recording.schema import encode_sample
 from daq.recording.writer import McapRecorder
 from daq.samples import Outcome, TickSample
-from daq.sim.limb import SimulatedLimb
 from daq.trial import TrialSpec, run_trial
 
 N_SAMPLES = 60_000
@@ -80,16 +79,5 @@ def run() -> list[Result]:
         Result("svd-hanus compute + update", (time.perf_counter() - start) / N_SAMPLES * 1e6, "us")
     )
 
-    limb = SimulatedLimb()
-    u = np.array([0.4, -0.2])
-    start = time.perf_counter()
-    for k in range(N_SAMPLES):
-        limb.advance(k / 100.0)
-        limb.latest()
-        limb.send(k / 100.0, u)
-    results.append(
-        Result(
-            "simulated limb: one 10 ms tick", (time.perf_counter() - start) / N_SAMPLES * 1e6, "us"
-        )
-    )
+    # The simulated limb's own cost per tick is in bench_sim.
     return results

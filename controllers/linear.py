@@ -62,7 +62,7 @@ class DiscretePI:
         self.c = np.asarray(discrete.C, dtype=float)
         self.d = np.asarray(discrete.D, dtype=float)
         if anti_windup:
-            if abs(np.linalg.det(self.d)) < 1e-12:
+            if settings.kp <= 0 or not np.isfinite(np.linalg.cond(self.d)):
                 raise ValueError("Hanus conditioning needs an invertible D: K_P must be positive")
             self.h: Vector | None = self.b @ np.linalg.inv(self.d)
         else:
@@ -134,6 +134,11 @@ def diagonal_pi(settings: ControllerSettings) -> DiscretePI:
     gain = settings.plant.gain_matrix()
     mixing = np.zeros((2, 2))
     for output, column in enumerate(settings.pairing):
+        if gain[output, column] == 0:
+            axis = ("yaw", "pitch")[output]
+            raise ValueError(
+                f"diag-pi pairs {axis} with u{column + 1}, which does not move it (G = 0)"
+            )
         # Normalising by that one entry of G gives each loop the gain l(s) on its own axis.
         mixing[column, output] = 1.0 / gain[output, column]
     return DiscretePI(

@@ -97,7 +97,9 @@ class PlantModel:
                 matrix = matrix[::-1].copy()
         if matrix.shape != (2, 2) or not np.all(np.isfinite(matrix)):
             raise ValueError("the plant gain matrix must be a finite 2×2 matrix")
-        if abs(np.linalg.det(matrix)) < 1e-12 * float(np.abs(matrix).max()) ** 2:
+        with np.errstate(all="ignore"):
+            condition = np.linalg.cond(matrix)
+        if not np.isfinite(condition) or condition > 1e12:
             raise ValueError("the plant gain matrix is singular; the controllers cannot invert it")
         return matrix
 

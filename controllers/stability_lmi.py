@@ -35,9 +35,11 @@ SOLVERS: tuple[str, ...] = ("CLARABEL", "SCS")
 """Open-source SDP solvers, in order of preference."""
 
 FEASIBILITY_MARGIN = 1e-9
+"""Smallest eigenvalue margin counted as strictly feasible (trace-normalised LMI)."""
 
 P_PENALTY = 1e-9
-"""Smallest eigenvalue margin counted as strictly feasible (trace-normalised LMI)."""
+"""Weight of trace(P) in the objective: keeps the solver off huge, ill-scaled P at no cost
+to the margin."""
 
 
 class StabilityAnalysisError(RuntimeError):

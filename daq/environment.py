@@ -22,18 +22,22 @@ def versions() -> dict[str, str]:
     return found
 
 
-@cache
-def git_revision() -> str:
-    """The source tree's commit (``-dirty`` if modified), or ``unknown`` outside a checkout."""
-    here = Path(__file__).resolve().parent
+def _git(here: Path, *args: str) -> str | None:
     try:
         result = subprocess.run(
-            ["git", "-C", str(here), "describe", "--always", "--dirty", "--abbrev=40"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=False,
+            ["git", "-C", str(here), *args], capture_output=True, text=True, timeout=5, check=False
         )
     except (OSError, subprocess.TimeoutExpired):
+        return None
+    return result.stdout.strip() if result.returncode == 0 and result.stdout.strip() else None
+
+
+@cache
+def git_revision() -> str:
+    """This source tree's commit (``-dirty`` if modified), or ``unknown``: when daq is
+    installed from a wheel, a repository around it (a user's project) is not ours."""
+    here = Path(__file__).resolve().parent
+    top = _git(here, "rev-parse", "--show-toplevel")
+    if top is None or (Path(top) / "daq" / "environment.py").resolve() != Path(__file__).resolve():
         return "unknown"
-    return result.stdout.strip() if result.returncode == 0 and result.stdout.strip() else "unknown"
+    return _git(here, "describe", "--always", "--dirty", "--abbrev=40") or "unknown"

@@ -30,6 +30,7 @@ from daq.environment import git_revision, versions
 from daq.errors import ConfigError, InputFileError
 from daq.loop import OVERRUN_POLICY
 from daq.recording.writer import McapRecorder
+from daq.references import Step
 from daq.samples import Outcome, TickSample
 from daq.trial import TrialSpec
 
@@ -41,21 +42,6 @@ SPEEDS_S = {"slow": 120.0, "fast": 60.0, "vfast": 30.0, "vvfast": 15.0}
 
 _GAINS = re.compile(r"(?:^|[_-])(\d+)_(\d+)-(\d+)(?=[_-]|\.|$)")
 _SPEED = re.compile(r"[_-](slow|fast|vfast|vvfast)(?=[_-]|\.|$)")
-
-
-@dataclass(frozen=True)
-class StepTiming:
-    target_deg: float
-    on_s: float
-    off_s: float
-    window_start_s: float
-
-    def __post_init__(self) -> None:
-        if not (0 <= self.on_s < self.off_s and self.on_s <= self.window_start_s < self.off_s):
-            raise ConfigError(
-                f"step timing must satisfy 0 <= on <= window start < off, got on={self.on_s}, "
-                f"window start={self.window_start_s}, off={self.off_s}"
-            )
 
 
 @dataclass(frozen=True)
@@ -94,9 +80,8 @@ def held_reference(
     return reference
 
 
-def step_reference(log_t: NDArray[np.float64], step: StepTiming) -> NDArray[np.float64]:
-    on = (log_t >= step.on_s) & (log_t < step.off_s)
-    return np.where(on[:, None], step.target_deg, 0.0) * np.ones((1, 2))
+def step_reference(log_t: NDArray[np.float64], step: Step) -> NDArray[np.float64]:
+    return np.array([step(t) for t in log_t]).reshape(len(log_t), 2)
 
 
 def _sha256(path: Path) -> str:
@@ -107,7 +92,7 @@ def _sha256(path: Path) -> str:
 class ImportRequest:
     log: Path
     commands: Path | None = None
-    step: StepTiming | None = None
+    step: Step | None = None
     kp: float | None = None
     ki: float | None = None
     period_s: float | None = None
@@ -157,14 +142,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
         step = request.step
         assert step is not None
         reference = step_reference(t, step)
-        reference_info = {
-            "kind": "step",
-            "amplitude_deg": abs(step.target_deg),
-            "target_deg": [step.target_deg, step.target_deg],
-            "on_s": step.on_s,
-            "off_s": step.off_s,
-            "window_s": [step.window_start_s, step.off_s],
-        }
+        reference_info = step.describe()
         reference_name = "step"
     period = float(np.median(np.diff(t))) if len(t) > 1 else math.nan
     rate = 1.0 / period if period > 0 else math.nan
@@ -244,7 +222,9 @@ def _write_atomically(
     os.close(fd)
     try:
         recorder = McapRecorder(
-            temporary, epoch_ns=None if epoch_s is None else round(epoch_s * 1e9)
+            temporary,
+            epoch_ns=None if epoch_s is None else round(epoch_s * 1e9),
+            overwrite=True,  # the empty file mkstemp made for us
         )
         recorder.start(info)
         last = 0.0
@@ -268,8 +248,8 @@ PAPER_TRAJECTORY_COMMANDS = {
     "vvfast": "patrick_traj_15sec.csv",
 }
 PAPER_STEPS = {
-    "step_2_1-5.csv": StepTiming(target_deg=-30.0, on_s=6.18, off_s=16.78, window_start_s=6.4),
-    "step_05_1-5.csv": StepTiming(target_deg=-30.0, on_s=6.28, off_s=18.2, window_start_s=6.5),
+    "step_2_1-5.csv": Step(amplitude_deg=-30.0, on_s=6.18, off_s=16.78, window_start_s=6.4),
+    "step_05_1-5.csv": Step(amplitude_deg=-30.0, on_s=6.28, off_s=18.2, window_start_s=6.5),
 }
 
 

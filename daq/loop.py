@@ -31,7 +31,9 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import math
-from collections.abc import Callable, Sequence
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -117,17 +119,17 @@ class TimingLoop:
         starts: a failed connect leaves no recording behind.
         """
         await self._connect()
-        # What the driver found (a firmware version, an address) is known only now.
-        info = info | {"driver": self.driver.describe()}
         started: list[Subscriber] = []
         try:
+            # What the driver found (a firmware version, an address) is known only now.
+            info = info | {"driver": self.driver.describe()}
             for subscriber in self.subscribers:
                 subscriber.start(info)
                 started.append(subscriber)
         except BaseException as exc:
             await self._shutdown(0.0)
-            for subscriber in started:
-                subscriber.stop(Outcome("fail", f"could not start: {exc}", 0, 0, 0.0, 0.0))
+            failed = Outcome("fail", f"could not start: {exc}", 0, 0, 0.0, 0.0)
+            self._stop_subscribers(failed, started)
             raise
         settings, clock, driver, controller = (
             self.settings,
@@ -152,7 +154,10 @@ class TimingLoop:
                 await clock.sleep_until(deadline)
                 lateness = clock.now() - deadline
                 if lateness >= period:
+                    max_lateness = max(max_lateness, lateness)
                     due = min(int((clock.now() - t0) / period), n_ticks)
+                    skipped = f"{1e3 * lateness:.1f} ms late: skipped {due - k} tick(s)"
+                    self._event(k * period, "overrun", skipped)
                     overruns += due - k
                     k = due
                     if k >= n_ticks:
@@ -250,12 +255,33 @@ class TimingLoop:
         except Exception as exc:
             self._event(time_s, "link", f"the driver's closing report failed: {exc}")
 
-    def _stop_subscribers(self, outcome: Outcome) -> None:
+    def _stop_subscribers(
+        self, outcome: Outcome, subscribers: Sequence[Subscriber] | None = None
+    ) -> None:
+        """Every subscriber gets its stop, even if one fails; a Ctrl-C that arrives while the
+        recording's footer is being written waits until it is done."""
         first_error: BaseException | None = None
-        for subscriber in self.subscribers:
-            try:
-                subscriber.stop(outcome)
-            except Exception as exc:
-                first_error = first_error or exc
+        with _interrupts_deferred():
+            for subscriber in self.subscribers if subscribers is None else subscribers:
+                try:
+                    subscriber.stop(outcome)
+                except Exception as exc:
+                    first_error = first_error or exc
         if first_error is not None:
             raise first_error
+
+
+@contextlib.contextmanager
+def _interrupts_deferred() -> Iterator[None]:
+    """Hold SIGINT for the duration of the block, then deliver it as KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: arrived.append(signum))
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    if arrived:
+        raise KeyboardInterrupt

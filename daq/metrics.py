@@ -72,11 +72,9 @@ def summary(frame: pd.DataFrame) -> dict[str, Any]:
         overruns = int(outcome.get("overruns", 0))
         status = outcome.get("exit_status", "unknown")
     else:
-        overruns = (
-            int(np.diff(frame["tick"].to_numpy()).clip(min=1).sum() - len(frame) + 1)
-            if len(frame)
-            else 0
-        )
+        # Cut short, so no outcome: the skipped ticks are the gaps in the tick column.
+        ticks = frame["tick"].to_numpy().astype(np.int64)
+        overruns = int(ticks[-1] - ticks[0] + 1 - len(ticks)) if len(ticks) else 0
         status = "incomplete"
     duration = float(frame["time_s"].iloc[-1] - frame["time_s"].iloc[0]) if len(frame) else 0.0
     if math.isfinite(rate) and len(frame):
@@ -89,6 +87,8 @@ def summary(frame: pd.DataFrame) -> dict[str, Any]:
         "ki": spec.get("ki"),
         "reference": reference.get("kind", spec.get("reference", "")),
         "period_s": reference.get("period_s"),
+        "amplitude_deg": reference.get("amplitude_deg"),
+        "pi_form": spec.get("pi_form", ""),
         "duration_s": round(duration, 3),
         "metric": kind,
         "yaw_error_deg": yaw,

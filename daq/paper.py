@@ -9,7 +9,9 @@ yaw value, printed 5.18; 2.20 for the K_P = 2 step's yaw, printed 2.19).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import pandas as pd
 
@@ -41,18 +43,36 @@ PAPER_KI = 1.5
 """Every published run used K_I = 1.5."""
 
 
-def paper_value(
-    kind: str, kp: float | None, ki: float | None, duration_s: float | None
-) -> PaperValue | None:
-    """The published number for a run like this one, if the paper has one."""
+PAPER_STEP_DEG = 30.0
+"""Both published steps were 30° on both axes (the raw logs step to −30°)."""
+
+
+def paper_value(run: Mapping[str, Any]) -> PaperValue | None:
+    """The published number for a run like this one (a report row), if the paper has one.
+
+    Like means: the paper's controller law (the standard PI form), its K_P and K_I, and for a
+    trajectory the paper's trajectory (ours, or an imported log of the lab's command files)
+    of the same duration, run to its end; for a step, a 30° step.
+    """
+    kp, ki = run.get("kp"), run.get("ki")
     if kp is None or ki is None or not math.isclose(ki, PAPER_KI):
         return None
+    if run.get("pi_form", "standard") != "standard":
+        return None
+    kind, period = run.get("metric"), run.get("period_s")
+    if kind == "trajectory":
+        if run.get("reference") not in ("paper", "csv") or period is None:
+            return None
+        if run.get("duration_s", 0.0) < period:
+            return None
+    elif kind == "step":
+        amplitude = run.get("amplitude_deg")
+        if amplitude is None or not math.isclose(abs(amplitude), PAPER_STEP_DEG):
+            return None
     for value in (*PAPER_TABLE1, *PAPER_STEPS):
         if value.kind != kind or not math.isclose(value.kp, kp):
             continue
-        if kind == "step" or (
-            duration_s is not None and math.isclose(value.duration_s or 0.0, duration_s)
-        ):
+        if kind == "step" or math.isclose(value.duration_s or 0.0, period or 0.0):
             return value
     return None
 
@@ -66,7 +86,7 @@ def comparison(report: pd.DataFrame) -> pd.DataFrame:
     rows = []
     order = {v: i for i, v in enumerate((*PAPER_TABLE1, *PAPER_STEPS))}
     for record in report.to_dict(orient="records"):
-        published = paper_value(record["metric"], record["kp"], record["ki"], record["period_s"])
+        published = paper_value({str(key): value for key, value in record.items()})
         row = {
             "table": "Table 1" if record["metric"] == "trajectory" else "steps",
             "kp": record["kp"],

@@ -44,7 +44,7 @@ class Reference(Protocol):
 
 @dataclass(frozen=True)
 class Step:
-    """Both axes to ``amplitude_deg`` from ``on_s`` until ``off_s``, zero otherwise.
+    """Both axes to ``amplitude_deg`` (either sign) from ``on_s`` until ``off_s``, zero otherwise.
 
     The step error is taken over ``window_s`` (defaults follow the paper's K_P = 2 run).
     """
@@ -57,7 +57,16 @@ class Step:
     kind: str = "step"
 
     def __post_init__(self) -> None:
-        if not (0 <= self.on_s < self.off_s):
+        if (
+            not math.isfinite(self.amplitude_deg)
+            or self.amplitude_deg == 0
+            or abs(self.amplitude_deg) > 180
+        ):
+            raise ConfigError(
+                "a step's amplitude must be a non-zero angle within ±180 deg, "
+                f"got {self.amplitude_deg}"
+            )
+        if not (0 <= self.on_s < self.off_s < math.inf):
             raise ConfigError(
                 f"step times must satisfy 0 <= on < off, got on={self.on_s}, off={self.off_s}"
             )
@@ -163,7 +172,12 @@ class PaperTrajectory:
 
 
 class HeldCommands:
-    """Commands held from their time until the next one's; zero before the first."""
+    """Commands held from their time until the next one's; zero before the first.
+
+    A command is in force from its own time on, as when a host sends it then. (Scoring the
+    lab's logs, the paper counts a command only strictly after its time: see
+    :mod:`daq.importer`.)
+    """
 
     kind = "csv"
 
@@ -207,11 +221,16 @@ def make_reference(
     step_off_s: float | None = None,
     window_start_s: float | None = None,
 ) -> Reference:
-    """A reference by name, or a command file by path. Unset options keep their defaults."""
-    for label, value in (("amplitude", amplitude_deg), ("period", period_s)):
+    """A reference by name, or a command file by path. Unset options keep their defaults.
+
+    A step may go either way (the lab's stepped to −30°); the other shapes take a positive
+    amplitude.
+    """
+    checks = [("period", period_s)] + ([] if name == "step" else [("amplitude", amplitude_deg)])
+    for label, value in checks:
         if value is not None and (not math.isfinite(value) or value <= 0):
             raise ConfigError(f"{label} must be a positive number, got {value}")
-    if amplitude_deg is not None and amplitude_deg > 180:
+    if amplitude_deg is not None and name != "step" and amplitude_deg > 180:
         raise ConfigError(f"amplitude must be at most 180 degrees, got {amplitude_deg}")
     common: dict[str, Any] = {}
     if amplitude_deg is not None:

@@ -26,13 +26,15 @@ TOLERANCE = 1e-9
 
 def replay_spec(recording: Path, changes: Mapping[str, Any]) -> TrialSpec:
     """The recording's spec, run on the replay driver, with ``changes`` applied."""
-    trial = load(recording).attrs["trial"]
-    recorded = dict(trial.get("spec", {}))
+    frame = load(recording)
+    recorded = dict(frame.attrs["trial"].get("spec", {}))
     if not recorded:
         raise ConfigError(f"{recording}: the recording carries no trial spec to replay")
-    ticks = trial.get("loop", {}).get("ticks")
-    if ticks and recorded.get("rate_hz"):
-        recorded["duration_s"] = ticks / recorded["rate_hz"]
+    if frame.empty:
+        raise ConfigError(f"{recording}: the recording holds no samples to replay")
+    if recorded.get("rate_hz"):
+        # As far as the recording went, which is short of the plan if it ended early.
+        recorded["duration_s"] = (int(frame["tick"].iloc[-1]) + 1) / recorded["rate_hz"]
     recorded.update(driver="replay", driver_options={"recording": str(recording)}, realtime=False)
     recorded.update(changes)
     return TrialSpec.from_mapping(recorded, where=str(recording))
@@ -40,6 +42,7 @@ def replay_spec(recording: Path, changes: Mapping[str, Any]) -> TrialSpec:
 
 @dataclass(frozen=True)
 class CommandDiff:
+    ticks_recorded: int
     ticks_compared: int
     max_abs: dict[str, float]
     """Largest |replayed − recorded| per command field."""
@@ -51,12 +54,20 @@ class CommandDiff:
 
     @property
     def identical(self) -> bool:
-        return self.first_tick is None and self.ticks_compared > 0
+        """Every recorded tick replayed, and none differs."""
+        return self.first_tick is None and 0 < self.ticks_compared == self.ticks_recorded
 
     def describe(self) -> str:
         if self.note:
             return self.note
+        if self.ticks_compared == 0:
+            return f"no tick of the recording's {self.ticks_recorded} was replayed"
         worst = max(self.max_abs.values())
+        if self.first_tick is None and not self.identical:
+            return (
+                f"matches for the {self.ticks_compared} ticks replayed, but the recording "
+                f"has {self.ticks_recorded}"
+            )
         if self.identical:
             return f"identical to the recording: {self.ticks_compared} ticks, max |du| {worst:.0e}"
         return (
@@ -67,6 +78,7 @@ class CommandDiff:
     def to_dict(self) -> dict[str, Any]:
         return {
             "identical": self.identical,
+            "ticks_recorded": self.ticks_recorded,
             "ticks_compared": self.ticks_compared,
             "max_abs": self.max_abs,
             "first_tick": self.first_tick,
@@ -80,6 +92,7 @@ def compare_commands(recorded: pd.DataFrame, replayed: pd.DataFrame) -> CommandD
     """Replayed commands against recorded ones, tick by tick."""
     if recorded["u1"].isna().all():
         return CommandDiff(
+            len(recorded),
             0,
             {},
             None,
@@ -102,5 +115,5 @@ def compare_commands(recorded: pd.DataFrame, replayed: pd.DataFrame) -> CommandD
             if first is None or tick < first[0]:
                 first = (tick, float(joined["time_s_recorded"].iloc[row]), name)
     if first is None:
-        return CommandDiff(len(joined), max_abs, None, None, None)
-    return CommandDiff(len(joined), max_abs, first[0], first[1], first[2])
+        return CommandDiff(len(recorded), len(joined), max_abs, None, None, None)
+    return CommandDiff(len(recorded), len(joined), max_abs, first[0], first[1], first[2])

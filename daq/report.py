@@ -7,6 +7,7 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
@@ -87,18 +88,22 @@ def _cell(key: str, value: object, column: Column) -> str:
     return column.pattern.format(value)
 
 
+def jsonable(value: Any) -> Any:
+    """``value`` with every NaN replaced by None, so that it is valid JSON."""
+    if isinstance(value, float) and math.isnan(value):
+        return None
+    if isinstance(value, dict):
+        return {key: jsonable(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [jsonable(item) for item in value]
+    return value
+
+
 def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_COLUMNS) -> str:
     """The report as text: ``table`` and ``markdown`` for people, ``csv`` and ``json`` (every
     column, full precision, NaN as null) for programs."""
     if fmt == "json":
-        records = frame.to_dict(orient="records")
-        return json.dumps(
-            [
-                {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()}
-                for r in records
-            ],
-            indent=2,
-        )
+        return json.dumps(jsonable(frame.to_dict(orient="records")), indent=2)
     if fmt == "csv":
         return str(frame.to_csv(index=False)).rstrip("\n")
     keys = [key for key in columns if key in frame.columns]

@@ -58,35 +58,53 @@ class ThermalBudget:
     """Each coil's duty integrated over a sliding window must stay within a budget.
 
     A command that would exceed it is scaled down as a whole (keeping its direction) so
-    that the hottest coil just meets the budget.
+    that the hottest coil just meets the budget. Every command is charged for as long as it
+    was really held — until the next one — so ticks the loop skipped still count in full;
+    the room for a new command assumes it is held for the nominal period. A stretch of
+    history leaves the window only once all of it is older than the window (errs warm).
+    Plain floats: this runs on every tick.
     """
 
     def __init__(self, window_s: float, max_mean_duty: float) -> None:
         self.window_s = window_s
         self.capacity = window_s * max_mean_duty
-        self._history: deque[tuple[float, Vector]] = deque()
-        self._total = np.zeros(4)
+        self._history: deque[tuple[float, tuple[float, ...]]] = deque()
+        """(end time, duty-seconds per coil) of each command, oldest first."""
+        self._total = [0.0, 0.0, 0.0, 0.0]
+        self._held: tuple[float, tuple[float, ...]] | None = None
+        """(since, duties) of the command in force."""
+
+    def _charge(self, t: float) -> None:
+        if self._held is not None:
+            since, duties = self._held
+            held = max(t - since, 0.0)
+            energy = tuple(d * held for d in duties)
+            self._history.append((t, energy))
+            self._total = [a + b for a, b in zip(self._total, energy, strict=True)]
+            self._held = None
+        while self._history and self._history[0][0] <= t - self.window_s:
+            old = self._history.popleft()[1]
+            self._total = [max(a - b, 0.0) for a, b in zip(self._total, old, strict=True)]
 
     def limit(self, u: Vector, t: float, dt: float) -> tuple[Vector, bool]:
-        """The command allowed for the ``dt`` seconds starting at ``t``, and whether it was cut."""
-        while self._history and self._history[0][0] <= t - self.window_s:
-            self._total -= self._history.popleft()[1]
-        duties = coil_duties(u)
-        room = np.maximum(self.capacity - self._total, 0.0) / dt
+        """The command allowed from ``t`` on (expected to hold ``dt`` s), and whether it was cut."""
+        self._charge(t)
+        u1, u2 = float(u[0]), float(u[1])
+        duties: tuple[float, ...] = (max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0))
         scale = 1.0
-        for duty, allowed in zip(duties, room, strict=True):
+        for duty, used in zip(duties, self._total, strict=True):
+            allowed = max(self.capacity - used, 0.0) / dt
             if duty > allowed:
                 scale = min(scale, allowed / duty)
         if scale < 1.0:
             u = u * scale
-            duties = duties * scale
-        energy = duties * dt
-        self._history.append((t, energy))
-        self._total += energy
+            duties = tuple(d * scale for d in duties)
+        self._held = (t, duties)
         return u, scale < 1.0
 
     def mean_duties(self) -> Vector:
-        return self._total / self.window_s
+        """Mean duty per coil over the window, as charged so far."""
+        return np.array(self._total) / self.window_s
 
 
 class SafetyMonitor:

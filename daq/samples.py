@@ -68,7 +68,8 @@ class Outcome:
     """How a trial ended, like a bluesky stop document."""
 
     exit_status: str
-    """``success``, ``abort`` (a safety stop, link loss or interruption) or ``fail`` (an error)."""
+    """``success``; ``abort`` (a safety stop or an interruption); ``link-lost``; or ``fail``
+    (an error, or a link that failed before the first tick)."""
     reason: str
     ticks: int
     """Ticks executed."""

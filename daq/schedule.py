@@ -57,9 +57,11 @@ def load_schedule(
     for number, spec in enumerate(schedule.trials, start=1):
         options = dict(spec.driver_options) | (driver_options or {})
         try:
-            trials.append(spec.with_changes(driver=driver or spec.driver, driver_options=options))
-        except ConfigError as exc:
+            changed = spec.with_changes(driver=driver or spec.driver, driver_options=options)
+            changed.check()
+        except (ConfigError, InputFileError) as exc:
             raise ConfigError(f"{schedule.source}: trial {number}: {exc}") from None
+        trials.append(changed)
     return Schedule(schedule.name, schedule.source, tuple(trials))
 
 
@@ -102,23 +104,32 @@ def parse_schedule(text: str, name: str, source: str) -> Schedule:
         raise InputFileError(source, "[defaults] must be a table and [[trial]] an array of tables")
     if not entries:
         raise InputFileError(source, "has no [[trial]] entries")
-    trials = []
-    for number, entry in enumerate(entries, start=1):
-        merged = defaults | entry
-        if "safety" in defaults and "safety" in entry:
-            merged["safety"] = defaults["safety"] | entry["safety"]
-        label = entry.get("label", "")
-        where = f"{source}: trial {number}{f' ({label})' if label else ''}"
-        try:
-            spec = TrialSpec.from_mapping(merged, where=where)
-            spec.make_reference()
-            spec.make_controller()
-        except ConfigError as exc:
-            message = str(exc)
-            raise ConfigError(
-                message if message.startswith(where) else f"{where}: {message}"
-            ) from None
-        except InputFileError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
-        trials.append(spec)
-    return Schedule(name, source, tuple(trials))
+    if "safety" in defaults and not isinstance(defaults["safety"], dict):
+        raise InputFileError(source, "[defaults] safety must be a table of limits")
+    trials = tuple(
+        _check_trial(defaults, entry, f"{source}: trial {number}")
+        for number, entry in enumerate(entries, start=1)
+    )
+    return Schedule(name, source, trials)
+
+
+def _check_trial(defaults: dict[str, Any], entry: Any, where: str) -> TrialSpec:
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: each [[trial]] must be a table of settings")
+    if "safety" in entry and not isinstance(entry["safety"], dict):
+        raise ConfigError(f"{where}: safety must be a table of limits")
+    label = entry.get("label", "")
+    if label:
+        where = f"{where} ({label})"
+    merged = defaults | entry
+    if "safety" in defaults and "safety" in entry:
+        merged["safety"] = defaults["safety"] | entry["safety"]
+    try:
+        spec = TrialSpec.from_mapping(merged, where=where)
+        spec.check()
+    except ConfigError as exc:
+        message = str(exc)
+        raise ConfigError(message if message.startswith(where) else f"{where}: {message}") from None
+    except InputFileError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    return spec

@@ -10,6 +10,7 @@ from __future__ import annotations
 import asyncio
 import datetime as dt
 import math
+import re
 import signal
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -36,6 +37,8 @@ from daq.recording.writer import McapRecorder
 from daq.references import Reference, make_reference
 from daq.safety import SafetyLimits, SafetyMonitor
 from daq.samples import Outcome, Subscriber
+
+LABEL = re.compile(r"[A-Za-z0-9._-]*")
 
 PAIRINGS = {"u1,u2": (0, 1), "u2,u1": (1, 0)}
 """diag-pi: the inputs that drive (yaw, pitch)."""
@@ -69,6 +72,7 @@ class TrialSpec:
     label: str = ""
 
     def __post_init__(self) -> None:
+        self._check_types()
         if self.controller not in CONTROLLERS:
             raise ConfigError(str(UnknownControllerError(self.controller)))
         for name, choices in (
@@ -94,6 +98,49 @@ class TrialSpec:
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
         LoopSettings(self.rate_hz, self.duration_s)
         driver_kind(self.driver)
+        try:
+            self.make_controller()
+        except (ValueError, ArithmeticError) as exc:
+            raise ConfigError(f"controller settings: {exc}") from None
+
+    def _check_types(self) -> None:
+        """Schedules and recordings hand in whatever TOML or JSON held: check it by name."""
+        hints = {f.name: f.type for f in fields(self)}
+        for name, hint in hints.items():
+            value = getattr(self, name)
+            if hint == "str" and not isinstance(value, str):
+                raise ConfigError(f"{name} must be text, got {value!r}")
+            if hint in ("float", "float | None") and value is not None:
+                if isinstance(value, bool) or not isinstance(value, int | float):
+                    raise ConfigError(f"{name} must be a number, got {value!r}")
+                if not math.isfinite(value):
+                    raise ConfigError(f"{name} must be finite, got {value!r}")
+        if not isinstance(self.realtime, bool):
+            raise ConfigError(f"realtime must be true or false, got {self.realtime!r}")
+        if (
+            isinstance(self.seed, bool)
+            or not isinstance(self.seed, int)
+            or not 0 <= self.seed < 2**63
+        ):
+            raise ConfigError(f"seed must be a whole number >= 0, got {self.seed!r}")
+        if not isinstance(self.driver_options, Mapping):
+            raise ConfigError(f"driver_options must be a table, got {self.driver_options!r}")
+        if not isinstance(self.safety, SafetyLimits):
+            raise ConfigError("safety must be a table of safety limits")
+        if not LABEL.fullmatch(self.label):
+            raise ConfigError(
+                f"label {self.label!r} may hold only letters, digits, '.', '_' and '-' "
+                "(it becomes part of a file name)"
+            )
+        matrix = self.plant_matrix_deg
+        if matrix is not None and (
+            len(matrix) != 2
+            or any(len(row) != 2 for row in matrix)
+            or not all(
+                isinstance(v, int | float) and math.isfinite(v) for row in matrix for v in row
+            )
+        ):
+            raise ConfigError(f"plant_matrix_deg must be 2x2 finite numbers, got {matrix!r}")
 
     # -- building the pieces --------------------------------------------------------------
     def loop_settings(self) -> LoopSettings:
@@ -120,10 +167,10 @@ class TrialSpec:
 
     def make_reference(self) -> Reference:
         if self.driver == "replay":
-            from daq.drivers.replay import recorded_reference
+            from daq.drivers.replay import RecordedReference
 
             # A replay follows the reference the recording was made with, whatever it was.
-            return recorded_reference(self.driver_options["recording"])
+            return RecordedReference(self.driver_options["recording"])
         return make_reference(
             self.reference,
             amplitude_deg=self.amplitude_deg,
@@ -132,6 +179,13 @@ class TrialSpec:
             step_off_s=self.step_off_s,
             window_start_s=self.step_window_start_s,
         )
+
+    def check(self) -> None:
+        """Build everything the trial will use, once, touching no hardware: a bad reference
+        file, plant file or driver option fails here, before any recording exists."""
+        self.make_reference()
+        self.make_controller()
+        make_driver(self.driver, VirtualClock(), self.driver_options, self.seed)
 
     @property
     def uses_wall_clock(self) -> bool:
@@ -181,9 +235,10 @@ def default_recording_name(spec: TrialSpec, now: dt.datetime | None = None) -> s
     return f"{now:%Y%m%d-%H%M%S}_{spec.controller}_{reference}{label}.mcap"
 
 
-def resolve_output(out: Path | None, spec: TrialSpec, *, overwrite: bool = False) -> Path:
-    """The file to record to: ``out`` itself if it names a ``.mcap`` file, else a new file in
-    the folder ``out`` (``runs/`` by default). Never clobbers a recording unless asked."""
+def resolve_output(out: Path | None, name: str, *, overwrite: bool = False) -> Path:
+    """The file to record to: ``out`` itself if it names a ``.mcap`` file, else ``name`` in
+    the folder ``out`` (``runs/`` by default), numbered ``~1``, ``~2``… if taken. Never
+    clobbers a recording unless asked."""
     folder_or_file = out if out is not None else Path("runs")
     if folder_or_file.suffix == ".mcap":
         path = folder_or_file
@@ -192,7 +247,7 @@ def resolve_output(out: Path | None, spec: TrialSpec, *, overwrite: bool = False
         return path
     if folder_or_file.exists() and not folder_or_file.is_dir():
         raise ConfigError(f"--out {folder_or_file} is neither a folder nor a .mcap file")
-    path = folder_or_file / default_recording_name(spec)
+    path = folder_or_file / name
     counter = 1
     while path.exists():
         path = path.with_name(f"{path.stem.rsplit('~', 1)[0]}~{counter}.mcap")
@@ -236,6 +291,7 @@ def run_trial(
     subscribers: Sequence[Subscriber] = (),
     clock: Clock | None = None,
     on_built: Callable[[TimingLoop], None] | None = None,
+    overwrite: bool = False,
 ) -> TrialResult:
     """Run one trial to ``path``. Bad settings fail before any file is created.
 
@@ -247,7 +303,7 @@ def run_trial(
     clock = clock or (WallClock() if spec.uses_wall_clock else VirtualClock())
     driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
     safety = SafetyMonitor(spec.safety, spec.loop_settings().period_s)
-    recorder = McapRecorder(path)
+    recorder = McapRecorder(path, overwrite=overwrite)
     loop = TimingLoop(
         driver,
         controller,

@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -51,3 +52,9 @@ def cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., CliResult]:
 
 
 PYTHON = sys.executable
+
+
+def default_sigint() -> None:
+    """For ``Popen(preexec_fn=...)``: a suite started in the background has SIGINT ignored,
+    and a child would inherit that and never see the Ctrl-C a test sends it."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

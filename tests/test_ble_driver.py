@@ -181,7 +181,10 @@ def test_a_slow_link_is_late_and_the_overrun_policy_holds(
     assert int(np.sum(np.diff(ticks) - 1)) + int(ticks[0]) + (99 - int(ticks[-1])) == (
         outcome.overruns
     )
-    assert float(frame["lateness_s"].max()) > 0
+    # Each write sleeps 25 ms, 2.5 periods: the loop falls 1.5 periods behind at least, and
+    # the outcome says so (the recorded ticks are the ones it skipped to, less late).
+    assert outcome.max_lateness_s >= 0.015
+    assert any(e["kind"] == "overrun" for e in frame.attrs["events"])
 
 
 def test_a_stack_error_on_write_is_our_error(air: EmulatedAir, limb: EmulatedPeripheral) -> None:

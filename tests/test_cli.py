@@ -12,7 +12,7 @@ import pytest
 
 import daq
 from controllers import CONTROLLERS
-from tests.conftest import PYTHON
+from tests.conftest import PYTHON, default_sigint
 
 
 def assert_one_clear_line(result, *fragments: str) -> None:  # type: ignore[no-untyped-def]
@@ -32,7 +32,7 @@ def test_the_readme_trial_records_six_thousand_samples(cli, tmp_path: Path) -> N
     )
     assert result.code == 0, result.err
     frame = daq.load(out)
-    assert len(frame) >= 6000
+    assert len(frame) == 6000
     assert "mean abs error" in result.out and str(out) in result.out
 
 
@@ -56,6 +56,21 @@ def test_report_formats(cli, tmp_path: Path) -> None:
         assert result.code == 0 and probe in result.out, (fmt, result.out)
     row = json.loads(cli("report", tmp_path, "-f", "json").out)[0]
     assert row["metric"] == "step"
+
+
+def strict_json(text: str) -> object:
+    def refuse(constant: str) -> None:
+        raise ValueError(f"not JSON: {constant}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_json_output_is_valid_json_even_without_a_metric(cli, tmp_path: Path) -> None:
+    # A 2 s step trial ends before its hold window: no step error, so null, not NaN.
+    out = tmp_path / "short.mcap"
+    row = strict_json(cli("run", "-t", "step", "-d", "2", "--out", out, "--json").out)
+    assert isinstance(row, dict) and row["yaw_error_deg"] is None
+    assert strict_json(cli("report", out, "-f", "json").out) == [row]
 
 
 def test_run_json_summary_matches_the_report(cli, tmp_path: Path) -> None:
@@ -89,9 +104,9 @@ def test_dry_run_touches_nothing(cli, tmp_path: Path) -> None:
     ],
 )
 def test_bad_run_options_give_one_line_and_no_file(
-    cli, tmp_path: Path, args: list[str], fragments: list[str]
+    cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], fragments: list[str]
 ) -> None:
-    os.chdir(tmp_path)
+    monkeypatch.chdir(tmp_path)
     result = cli("run", "--out", tmp_path / "out", *args)
     assert_one_clear_line(result, *fragments)
     assert not (tmp_path / "out").exists()
@@ -145,6 +160,7 @@ def test_a_signal_ends_the_trial_safely_with_an_intact_recording(
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_sigint,
     )
     deadline = time.monotonic() + 30
     while not (out.exists() and out.stat().st_size > 0):

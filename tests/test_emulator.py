@@ -35,7 +35,7 @@ from daq.link.messages import (
     Stop,
     Telemetry,
 )
-from tests.conftest import PYTHON, CliResult
+from tests.conftest import PYTHON, CliResult, default_sigint
 
 STEP = 0.001
 # A step from the first tick, so the coils are driven when the host is stopped.
@@ -413,6 +413,7 @@ def test_pwm_ends_off_however_the_host_ends(tmp_path: Path) -> None:
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
+                preexec_fn=default_sigint,
             )
         for how, trial in trials.items():
             wait_for_samples(tmp_path / f"{how}.mcap", trial)

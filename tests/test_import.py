@@ -8,8 +8,9 @@ import pytest
 
 import daq
 from daq.errors import ConfigError, InputFileError
-from daq.importer import ImportRequest, StepTiming, held_reference, import_log, parse_lab_name
+from daq.importer import ImportRequest, held_reference, import_log, parse_lab_name
 from daq.metrics import summary
+from daq.references import Step
 from daq.trial import TrialSpec, run_trial
 
 
@@ -85,7 +86,7 @@ def test_an_imported_step_gives_the_signed_step_error(tmp_path: Path) -> None:
         f"{0.1 * i:.2f},{-28.0 if i >= 20 else 0.0},{-31.0 if i >= 20 else 0.0}" for i in range(100)
     ]
     log = write_log(tmp_path / "step_2_1-5.csv", rows)
-    step = StepTiming(target_deg=-30.0, on_s=2.0, off_s=9.0, window_start_s=2.0)
+    step = Step(amplitude_deg=-30.0, on_s=2.0, off_s=9.0, window_start_s=2.0)
     frame = daq.load(import_log(ImportRequest(log, step=step), tmp_path / "step.mcap"))
     row = summary(frame)
     assert row["metric"] == "step"

@@ -68,7 +68,12 @@ def test_lateness_is_recorded_and_overruns_skip_missed_ticks() -> None:
     assert by_tick[52].lateness_s == pytest.approx(0.5 * PERIOD)
     assert outcome.overruns == 1
     assert outcome.ticks == 199
-    assert outcome.max_lateness_s == pytest.approx(0.5 * PERIOD)
+    # The worst lateness is the one that made the loop skip: tick 51, 1.5 periods late.
+    assert outcome.max_lateness_s == pytest.approx(1.5 * PERIOD)
+    overruns = [(t, message) for t, kind, message in sub.events if kind == "overrun"]
+    assert len(overruns) == 1
+    assert overruns[0][0] == pytest.approx(51 * PERIOD)
+    assert "skipped 1 tick" in overruns[0][1]
 
 
 def test_normal_end_commands_the_actuators_off() -> None:

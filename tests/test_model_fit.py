@@ -254,3 +254,12 @@ def test_check_prints_each_babble_run_s_rms(
         )  # fmt: skip
         assert result.code == 0, result.err
         assert json.loads(result.out) == pytest.approx(row["model"], abs=2e-3)
+
+
+def test_fit_refuses_recordings_it_cannot_learn_from(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    closed = tmp_path / "closed.mcap"
+    assert cli("run", "-d", "2", "--out", closed, "-q").code == 0
+    assert_one_clear_line(cli("model", "fit", closed, "--out", tmp_path / "p.json"), "closed-loop")
+    assert not (tmp_path / "p.json").exists()

@@ -72,8 +72,28 @@ def test_report_paper_prints_ours_theirs_and_the_difference(cli, imported: Path)
     assert any("5.19" in line and "5.18" in line and "+0.01" in line for line in lines)
 
 
-def test_paper_values_are_looked_up_by_gain_and_duration() -> None:
-    assert paper_value("trajectory", 2.0, 1.5, 30.0) == PAPER_TABLE1[4]
-    assert paper_value("step", 0.5, 1.5, None) == PAPER_STEPS[1]
-    assert paper_value("trajectory", 2.0, 1.5, 45.0) is None
-    assert paper_value("trajectory", 2.0, 1.0, 30.0) is None
+def run(**changes: object) -> dict[str, object]:
+    row: dict[str, object] = {
+        "metric": "trajectory",
+        "kp": 2.0,
+        "ki": 1.5,
+        "pi_form": "standard",
+        "reference": "paper",
+        "period_s": 30.0,
+        "duration_s": 31.0,
+        "amplitude_deg": 90.0,
+    }
+    return row | changes
+
+
+def test_paper_values_are_looked_up_for_runs_like_the_papers() -> None:
+    assert paper_value(run()) == PAPER_TABLE1[4]
+    assert paper_value(run(metric="step", amplitude_deg=30.0, period_s=None)) == PAPER_STEPS[0]
+    assert paper_value(run(metric="step", amplitude_deg=-30.0, kp=0.5)) == PAPER_STEPS[1]
+    # Nothing like the paper's runs: no number to compare with.
+    assert paper_value(run(period_s=45.0)) is None
+    assert paper_value(run(ki=1.0)) is None
+    assert paper_value(run(pi_form="parallel")) is None
+    assert paper_value(run(reference="figure8", period_s=30.0)) is None
+    assert paper_value(run(duration_s=5.0)) is None  # stopped before the trajectory's end
+    assert paper_value(run(metric="step", amplitude_deg=5.0)) is None

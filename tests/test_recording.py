@@ -126,3 +126,22 @@ def test_missing_not_mcap_and_corrupt_files_are_clear_errors(
     damaged.write_bytes(bytes(data))
     with pytest.raises(RecordingError, match="corrupt"):
         daq.load(damaged)
+
+
+def test_an_existing_file_is_never_replaced_unless_asked(tmp_path: Path) -> None:
+    from daq.recording.writer import McapRecorder
+
+    path = tmp_path / "taken.mcap"
+    path.write_bytes(b"someone else's")
+    with pytest.raises(RecordingError, match="exists"):
+        McapRecorder(path).start({})
+    assert path.read_bytes() == b"someone else's"
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full to fill a disk")
+def test_a_full_disk_is_one_clear_error(cli, tmp_path: Path) -> None:
+    full = tmp_path / "full.mcap"
+    full.symlink_to("/dev/full")
+    result = cli("run", "-d", "2", "--out", full, "--overwrite", "-q")
+    assert result.code == 1 and "Traceback" not in result.err
+    assert result.err.strip() == f"error: {full}: cannot be written: No space left on device"

@@ -100,11 +100,12 @@ def test_the_replay_command(cli, original: Path, tmp_path: Path) -> None:
 
 
 def test_replay_refuses_options_it_cannot_honour(cli, original: Path, tmp_path: Path) -> None:
-    for args in (["-t", "paper"], ["--seed", "3"]):
+    for args in (["-t", "paper"], ["--seed", "3"], ["--port", "/dev/x"], ["--realtime"]):
         result = cli(
             "run", "--driver", "replay", "--from", original, "--out", tmp_path / "x.mcap", *args
         )
-        assert result.code == 1 and "replay follows the recording" in result.err
+        assert result.code == 1, args
+        assert "replay follows the recording" in result.err and args[0] in result.err
     missing = cli("run", "--driver", "replay", "--out", tmp_path / "y.mcap")
     assert missing.code == 1 and "--from" in missing.err
     absent = cli(
@@ -112,3 +113,39 @@ def test_replay_refuses_options_it_cannot_honour(cli, original: Path, tmp_path: 
     )
     assert absent.code == 1 and "no such recording" in absent.err
     assert not any(tmp_path.glob("[xyz].mcap"))
+
+
+def test_a_trial_that_ended_early_replays_to_the_same_end(tmp_path: Path) -> None:
+    from daq.safety import SafetyLimits
+
+    original = tmp_path / "aborted.mcap"
+    limits = SafetyLimits(angle_limit_deg=20.0)
+    spec = TrialSpec(reference="step", step_on_s=0.5, step_off_s=6.0, duration_s=8.0, safety=limits)
+    run_trial(spec, original)
+    recorded = daq.load(original)
+    assert recorded.attrs["outcome"]["exit_status"] == "abort"
+    assert 50 < len(recorded) < 800
+    replayed = tmp_path / "aborted-replay.mcap"
+    run_trial(replay_spec(original, {}), replayed)
+    again = daq.load(replayed)
+    assert compare_commands(recorded, again).identical
+    # Every recorded tick is replayed; the reading that stopped the original never made it
+    # into the recording, so the replay itself runs to the end of the data.
+    assert len(again) == len(recorded)
+    assert again.attrs["outcome"]["exit_status"] == "success"
+
+
+def test_a_replay_that_runs_no_tick_says_so(cli, original: Path, tmp_path: Path) -> None:
+    result = cli(
+        "run",
+        "--driver",
+        "replay",
+        "--from",
+        original,
+        "--angle-limit",
+        "0.001",
+        "--out",
+        tmp_path / "none.mcap",
+    )
+    assert result.code == 1 and "Traceback" not in result.err
+    assert "no tick of the recording's 800 was replayed" in result.out

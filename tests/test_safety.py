@@ -30,6 +30,31 @@ def test_thermal_budget_holds_every_window_and_keeps_direction() -> None:
     assert means[-1] == pytest.approx(0.4, rel=0.02)
 
 
+def held_means(times: list[float], applied: list[float], window: float, end: float) -> np.ndarray:
+    """The true mean duty over every window, each command held until the next one."""
+    grid = np.arange(0.0, end, 0.001)
+    index = np.searchsorted(np.array(times), grid, side="right") - 1
+    duty = np.array(applied)[index]
+    n = round(window / 0.001)
+    return np.convolve(duty, np.ones(n) / n, mode="valid")
+
+
+def test_skipped_ticks_are_charged_for_the_time_they_were_held() -> None:
+    # The loop falls behind: each command is held for 3.5 periods, not one.
+    budget = ThermalBudget(window_s=5.0, max_mean_duty=0.4)
+    times, applied = [], []
+    t = 0.0
+    while t < 30.0:
+        u, _ = budget.limit(np.array([1.0, 0.0]), t, PERIOD)
+        times.append(t)
+        applied.append(float(u[0]))
+        t += 3.5 * PERIOD
+    means = held_means(times, applied, 5.0, 30.0)
+    # Only the last command's overshoot past its expected period can exceed the budget.
+    assert means.max() <= 0.4 + 2.5 * PERIOD / 5.0 + 1e-9
+    assert means[-1] == pytest.approx(0.4, rel=0.03)
+
+
 def test_input_limit_scales_the_whole_command() -> None:
     monitor = SafetyMonitor(SafetyLimits(input_limit=0.5, thermal_max_mean_duty=1.0), PERIOD)
     u, flags = monitor.limit(np.array([1.0, 0.5]), 0.0)

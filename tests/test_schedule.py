@@ -46,6 +46,26 @@ def test_defaults_apply_and_trials_override(tmp_path: Path) -> None:
         ("[defaults]\nkp = 1\n", "no [[trial]]"),
         ("[[trial]\n", "not valid TOML"),
         (SCHEDULE + "\n[extras]\nx = 1\n", "unknown section 'extras'"),
+        ("trial = [1, 2]\n", "trial 1: each [[trial]] must be a table"),
+        (
+            SCHEDULE.replace('label = "a"', 'label = "a"\nsafety = "x"'),
+            "trial 1: safety must be a table",
+        ),
+        (
+            SCHEDULE.replace('label = "a"', 'label = "a"\nseed = 1.5'),
+            "trial 1 (a): seed must be a whole number",
+        ),
+        (
+            SCHEDULE.replace('label = "a"', 'label = "a"\nrealtime = "false"'),
+            "realtime must be true or false",
+        ),
+        (
+            SCHEDULE.replace(
+                'label = "b"', 'label = "b"\ndriver_options = { plant = "missing.json" }'
+            ),
+            "trial 2 (b): missing.json: no such plant file",
+        ),
+        (SCHEDULE.replace('label = "b"', 'label = "b/../.."'), "may hold only letters"),
     ],
 )
 def test_every_trial_is_checked_before_anything_runs(
@@ -79,8 +99,9 @@ def test_schedule_runs_every_trial_and_reports(cli, tmp_path: Path) -> None:
     dry = cli("schedule", path, "--dry-run", "--out", tmp_path / "runs")
     assert dry.code == 0 and "2 trials, all valid" in dry.out
     assert not (tmp_path / "runs").exists()
-    result = cli("schedule", path, "--out", tmp_path / "runs")
+    result = cli("schedule", path, "--out", tmp_path / "runs", "--rest", "0.05")
     assert result.code == 0, result.err
+    assert result.out.count("resting 0.05 s so the coils cool") == 1  # between the two trials
     recordings = sorted((tmp_path / "runs").glob("*.mcap"))
     assert len(recordings) == 2
     assert {daq.load(r).attrs["trial"]["spec"]["label"] for r in recordings} == {"a", "b"}

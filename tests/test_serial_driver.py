@@ -109,8 +109,9 @@ def test_corrupted_and_garbage_bytes_are_counted_and_recorded(
     counted = int(stats.split("bad_frames=")[1].split()[0])
     assert counted > 0 and len(bad_events) == counted  # each counted one is in the recording
     assert all(e["message"].startswith("bad frame (") for e in bad_events)
-    # Corruption alone accounts for at most this many; garbage bursts add to it.
-    assert counted >= 1 and limb.firmware.stats.corrupted >= 1
+    # Every frame the limb corrupted is counted as bad; the garbage bursts add to that.
+    assert limb.firmware.stats.corrupted >= 1
+    assert counted >= limb.firmware.stats.corrupted
 
 
 def test_link_loss_mid_trial_keeps_the_recording_and_the_limb_switches_off(

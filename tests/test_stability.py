@@ -85,7 +85,6 @@ def test_saturation_only_beta_is_the_closed_form(kp: float, pi_form: str, ki: fl
     analysis = analyse(ControllerSettings(kp=kp, ki=ki, pi_form=pi_form))  # type: ignore[arg-type]
     assert analysis.beta is not None
     assert abs(analysis.beta - max(abs(1 - kp) / (1 + kp), kp / (2 + kp))) < 1e-4
-    assert abs(analysis.beta - saturation_only_closed_form(kp)) < 1e-4
     assert analysis.stable
 
 

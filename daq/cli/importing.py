@@ -33,7 +33,9 @@ def import_log(
     ] = None,
     window: Annotated[
         float | None,
-        typer.Option(help="Start of the step's hold window, s.", rich_help_panel=REFERENCE),
+        typer.Option(
+            help="Start of the step's hold window, s (on + 0.2).", rich_help_panel=REFERENCE
+        ),
     ] = None,
     kp: Annotated[
         float | None, typer.Option(help="K_P, if the file name does not say (05_1-5: 0.5).")
@@ -52,8 +54,9 @@ def import_log(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing recording.")] = False,
 ) -> None:
     """Import one of the lab's logs, with its reference, as a recording."""
-    from daq.importer import ImportRequest, StepTiming
+    from daq.importer import ImportRequest
     from daq.importer import import_log as run_import
+    from daq.references import Step
 
     step_options = (step_on, step_off, target)
     step = None
@@ -61,10 +64,9 @@ def import_log(
         if any(option is None for option in step_options):
             raise ConfigError("step timing needs --step-on, --step-off and --target")
         assert step_on is not None and step_off is not None and target is not None
-        step = StepTiming(target, step_on, step_off, step_on if window is None else window)
+        step = Step(amplitude_deg=target, on_s=step_on, off_s=step_off, window_start_s=window)
     request = ImportRequest(log, commands=commands, step=step, kp=kp, ki=ki, period_s=period)
-    path = _output(out, log)
-    print(run_import(request, path, overwrite=overwrite))
+    print(run_import(request, _output(out, log), overwrite=overwrite))
 
 
 def import_paper(
@@ -88,6 +90,8 @@ def import_paper(
 
 
 def _output(out: Path | None, log: Path) -> Path:
+    """``out`` if it names a ``.mcap`` file, else the log's own name in the folder ``out``:
+    importing the same log twice is refused rather than numbered."""
     folder_or_file = out if out is not None else Path("runs")
     if folder_or_file.suffix == ".mcap":
         return folder_or_file

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -170,7 +171,7 @@ def check(
     fmt = _format(fmt)
     if offset not in ("fit", "first"):
         raise ConfigError(f"unknown offset {offset!r}; choose fit or first")
-    if not time_scale > 0:
+    if not (math.isfinite(time_scale) and time_scale > 0):
         raise ConfigError(f"--time-scale must be positive, got {time_scale:g}")
     params = _params(plant)
     run = load_csv_pair(inputs, outputs).scaled(time_scale)

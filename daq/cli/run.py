@@ -41,6 +41,10 @@ SAFETY_FIELDS = {
 }
 
 
+REPLAY_OPTIONS = {"driver", "replay_from", "out", "overwrite", "as_json", "quiet", "dry_run"}
+"""What a replay takes besides the controller and safety settings it may change."""
+
+
 def given_on_command_line(ctx: typer.Context) -> set[str]:
     # By name: typer may carry its own copy of click's ParameterSource enum.
     explicit = {"COMMANDLINE", "ENVIRONMENT"}
@@ -325,20 +329,11 @@ def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> T
     if recording is None:
         raise ConfigError("--driver replay needs the recording to replay: --from REC.mcap")
     given = given_on_command_line(ctx)
-    if given & {
-        "traj",
-        "amplitude",
-        "period",
-        "step_on",
-        "step_off",
-        "step_window",
-        "plant",
-        "fault",
-        "seed",
-    }:
+    cannot = sorted(given - set(SPEC_FIELDS) - set(SAFETY_FIELDS) - REPLAY_OPTIONS)
+    if cannot:
+        names = ", ".join("--" + name.replace("_", "-") for name in cannot)
         raise ConfigError(
-            "a replay follows the recording's reference and limb: "
-            "drop the reference and sim options"
+            f"a replay follows the recording's reference and limb, so it cannot take {names}"
         )
     changes = {
         field: getattr(spec, field) for param, field in SPEC_FIELDS.items() if param in given
@@ -365,26 +360,23 @@ def execute(
 ) -> dict[str, Any]:
     """Run a :class:`~daq.trial.TrialSpec` as the CLI does and print its summary."""
     from daq.console import ProgressDisplay, stdout, summary_lines
-    from daq.drivers import make_driver
     from daq.loop import TimingLoop
     from daq.metrics import summary
     from daq.recording.reader import load
-    from daq.trial import resolve_output, run_trial
+    from daq.report import jsonable
+    from daq.trial import default_recording_name, resolve_output, run_trial
 
-    spec.make_reference()  # a bad reference or CSV fails here, before any file exists
-    spec.make_controller()
+    spec.check()  # a bad reference, plant file or driver option fails here, before any file
+    path = resolve_output(out, default_recording_name(spec), overwrite=overwrite)
     if dry_run:
-        from daq.clock import VirtualClock
-
-        # Building a driver checks its options; only connect() touches a link.
-        make_driver(spec.driver, VirtualClock(), spec.driver_options, spec.seed)
         stdout.print_json(json.dumps(spec.to_dict()))
         return {}
-    path = resolve_output(out, spec, overwrite=overwrite)
     loops: list[TimingLoop] = []
     subscribers = [] if quiet or as_json else [ProgressDisplay()]
     try:
-        result = run_trial(spec, path, subscribers=subscribers, on_built=loops.append)
+        result = run_trial(
+            spec, path, subscribers=subscribers, on_built=loops.append, overwrite=overwrite
+        )
         outcome = result.outcome
     except KeyboardInterrupt as exc:
         by = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
@@ -400,7 +392,7 @@ def execute(
         diff = compare_commands(load(spec.driver_options["recording"]), load(path))
         row["replay"] = diff.to_dict()
     if as_json:
-        print(json.dumps(row))
+        print(json.dumps(jsonable(row)))
     else:
         print("\n".join(summary_lines(row)))
         if "replay" in row:

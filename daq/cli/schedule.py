@@ -3,16 +3,31 @@
 from __future__ import annotations
 
 import datetime as dt
+import math
+import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from daq.errors import DaqError
+from daq.errors import ConfigError, DaqError
+
+HARDWARE_REST_S = 30.0
+"""Between trials on a real limb: several of the coils' cooling time constants (1-5 s)."""
 
 
 class ScheduleStoppedError(DaqError):
     """A trial of the schedule did not complete, so the rest were not run."""
+
+
+def _rest(seconds: float) -> None:
+    if seconds <= 0:
+        return
+    print(f"resting {seconds:g} s so the coils cool")
+    try:
+        time.sleep(seconds)
+    except KeyboardInterrupt:
+        raise ScheduleStoppedError("interrupted between trials; the coils were off") from None
 
 
 def schedule(
@@ -41,6 +56,13 @@ def schedule(
     address: Annotated[str | None, typer.Option(help="ble: the limb's address.")] = None,
     device_name: Annotated[str | None, typer.Option("--name", help="ble: the limb's name.")] = None,
     plant: Annotated[Path | None, typer.Option(help="sim: a plant parameter file.")] = None,
+    rest: Annotated[
+        float | None,
+        typer.Option(
+            help="Seconds between trials for the coils to cool.",
+            show_default=f"{HARDWARE_REST_S:g} on a real limb, 0 on the simulated one",
+        ),
+    ] = None,
 ) -> None:
     """Run every trial of a schedule in order (each checked before the first starts)."""
     from daq.cli.run import TrialEndedError, execute
@@ -61,6 +83,8 @@ def schedule(
         }.items()
         if value is not None
     }
+    if rest is not None and not (math.isfinite(rest) and rest >= 0):
+        raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest:g}")
     plan = load_schedule(name, driver=driver, driver_options=overrides)
     if dry_run:
         print(f"{plan.source}: {len(plan.trials)} trials, all valid")
@@ -75,6 +99,8 @@ def schedule(
     folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
     failures = []
     for number, spec in enumerate(plan.trials, start=1):
+        if number > 1:
+            _rest(rest if rest is not None else HARDWARE_REST_S if spec.uses_wall_clock else 0.0)
         print(f"\n[{number}/{len(plan.trials)}] {spec.label or spec.reference}")
         try:
             execute(spec, out=folder, quiet=False)

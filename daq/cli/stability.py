@@ -144,6 +144,9 @@ def _run(
         found = kp_limit(settings, weight, timing, kp_max=kp_max) if limit else None  # type: ignore[arg-type]
     except StabilityAnalysisError as exc:
         raise StabilityAnalysisFailedError(f"stability analysis ({timing}) failed: {exc}") from None
+    except (ValueError, ArithmeticError) as exc:
+        # Gains or weights so extreme the loop cannot even be built (say K_P = 1e-300).
+        raise ConfigError(f"these settings cannot be analysed: {exc}") from None
     return analysis, found
 
 

@@ -35,10 +35,6 @@ class RecordedReference(HeldCommands):
         return self.original | {"replayed_from": self.source}
 
 
-def recorded_reference(recording: Path | str) -> RecordedReference:
-    return RecordedReference(recording)
-
-
 class ReplayDriver:
     name = "replay"
 

@@ -115,6 +115,7 @@ class LinkStats:
     bad_frames: int = 0
     lost_frames: int = 0
     stale_frames: int = 0
+    """Repeated or out-of-date frames (an old sequence number), ignored."""
     stale_telemetry: int = 0
     """Telemetry flagged STALE: the link is alive but the sensor gave nothing new."""
     watchdog_trips_seen: int = 0
@@ -134,7 +135,7 @@ class LinkStats:
         return (
             f"tx_frames={self.tx_frames} rx_frames={self.rx_frames} "
             f"bad_frames={self.bad_frames} ({breakdown}) lost_frames={self.lost_frames} "
-            f"stale_telemetry={self.stale_telemetry} "
+            f"repeated_frames={self.stale_frames} stale_telemetry={self.stale_telemetry} "
             f"watchdog_trips_seen={self.watchdog_trips_seen} "
             f"limb_rx_errors_seen={self.limb_rx_errors_seen} {device}"
             + "".join(f" {key}={value}" for key, value in (transport or {}).items())
@@ -308,7 +309,7 @@ class LinkDriver:
         if self._hello_reply is None:
             return  # left over from an earlier session: the session starts at HELLO_REPLY
         if not self._rx_seq.observe(frame.seq):
-            self.stats.stale_frames += 1
+            self.stats.stale_frames = self._rx_seq.stale
             return
         self.stats.rx_frames += 1
         self.stats.lost_frames = self._rx_seq.lost

@@ -8,6 +8,7 @@ the outcome as metadata after the last.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from pathlib import Path
@@ -15,7 +16,7 @@ from typing import IO, Any
 
 from mcap.writer import CompressionType, Writer
 
-from daq.errors import DaqError
+from daq.errors import RecordingError
 from daq.recording.schema import (
     EVENT_JSONSCHEMA,
     EVENT_SCHEMA_NAME,
@@ -35,10 +36,17 @@ OUTCOME_METADATA = "daq.outcome"
 
 class McapRecorder:
     def __init__(
-        self, path: Path | str, *, flush_period_s: float = 1.0, epoch_ns: int | None = None
+        self,
+        path: Path | str,
+        *,
+        flush_period_s: float = 1.0,
+        epoch_ns: int | None = None,
+        overwrite: bool = False,
     ) -> None:
-        """``epoch_ns`` is the Unix time of trial time zero; now, if not given."""
+        """``epoch_ns`` is the Unix time of trial time zero; now, if not given. An existing
+        file is never replaced unless ``overwrite``."""
         self.path = Path(path)
+        self.overwrite = overwrite
         self.flush_period_s = flush_period_s
         self._given_epoch_ns = epoch_ns
         self.samples = 0
@@ -49,11 +57,29 @@ class McapRecorder:
         self._last_flush_wall = 0.0
 
     def start(self, info: dict[str, Any]) -> None:
+        existed = self.path.exists()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._stream = open(self.path, "wb")  # noqa: SIM115 - closed in stop()
+            # "x": two trials picking the same name at once must not overwrite each other.
+            self._stream = open(self.path, "wb" if self.overwrite else "xb")  # noqa: SIM115
+        except FileExistsError:
+            raise RecordingError(
+                self.path, "exists; choose another --out or pass --overwrite"
+            ) from None
         except OSError as exc:
-            raise DaqError(f"cannot write recording {self.path}: {exc.strerror}") from None
+            raise RecordingError(self.path, f"cannot be written: {exc.strerror}") from None
+        try:
+            self._start_writer(info)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                self._stream.close()
+            self._stream = None
+            if not existed:
+                self.path.unlink(missing_ok=True)  # ours, and empty of data: nothing is lost
+            raise RecordingError(self.path, f"cannot be written: {exc.strerror}") from None
+
+    def _start_writer(self, info: dict[str, Any]) -> None:
+        assert self._stream is not None
         self._epoch_ns = time.time_ns() if self._given_epoch_ns is None else self._given_epoch_ns
         writer = Writer(self._stream, compression=CompressionType.ZSTD)
         writer.start(profile="", library=f"daq {info.get('versions', {}).get('daq', '')}".strip())
@@ -70,9 +96,9 @@ class McapRecorder:
             {"format_version": FORMAT_VERSION}
             | {key: json.dumps(value) for key, value in info.items()},
         )
+        writer.flush()
         self._writer = writer
         self._last_flush_wall = time.monotonic()
-        writer.flush()
 
     def _log_time(self, time_s: float) -> int:
         return self._epoch_ns + round(time_s * 1e9)
@@ -93,7 +119,10 @@ class McapRecorder:
 
     def _flush(self, time_s: float) -> None:
         assert self._writer is not None
-        self._writer.flush()
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            raise RecordingError(self.path, f"cannot be written: {exc.strerror}") from None
         self._last_flush_t = time_s
         self._last_flush_wall = time.monotonic()
 
@@ -123,7 +152,10 @@ class McapRecorder:
                 },
             )
             writer.finish()
+        except OSError as exc:
+            raise RecordingError(self.path, f"could not be finished: {exc.strerror}") from None
         finally:
             self._writer = None
             self._stream = None
-            stream.close()
+            with contextlib.suppress(OSError):  # already reported, if it matters
+                stream.close()

@@ -119,6 +119,14 @@ def load_recording(path: Path | str) -> Run:
     frame = load(path)
     if len(frame) < 10:
         raise InputFileError(path, "holds fewer than 10 ticks: too short to fit or check")
+    if frame["u1"].isna().any() or frame["u2"].isna().any():
+        raise InputFileError(
+            path, "holds no commands (an imported log): nothing to fit the limb to"
+        )
+    controller = frame.attrs["trial"].get("spec", {}).get("controller")
+    if controller != "open-loop":
+        # In closed loop the commands depend on the output: fitting to them biases the model.
+        raise InputFileError(path, f"is a closed-loop trial ({controller}); fit on open-loop runs")
     t = frame["time_s"].to_numpy(dtype=float)
     u = frame[["u1", "u2"]].to_numpy(dtype=float)
     fresh = np.concatenate([[True], np.diff(frame["sensor_sequence"].to_numpy()) != 0])

@@ -183,8 +183,7 @@ class TrialSpec:
     def check(self) -> None:
         """Build everything the trial will use, once, touching no hardware: a bad reference
         file, plant file or driver option fails here, before any recording exists."""
-        self.make_reference()
-        self.make_controller()
+        self.make_reference()  # the controller was built when the spec was
         make_driver(self.driver, VirtualClock(), self.driver_options, self.seed)
 
     @property

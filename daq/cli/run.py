@@ -322,7 +322,7 @@ def _plant_matrix(
 
 def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> TrialSpec:
     """The recording's own spec, with only the options given on the command line changed."""
-    from dataclasses import asdict
+    from dataclasses import replace
 
     from daq.replay import replay_spec
 
@@ -343,10 +343,8 @@ def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> T
         for param, field in SAFETY_FIELDS.items()
         if param in given
     }
-    if safety:
-        recorded = replay_spec(recording, {}).safety
-        changes["safety"] = asdict(recorded) | safety
-    return replay_spec(recording, changes)
+    base = replay_spec(recording, {})
+    return base.with_changes(**changes, safety=replace(base.safety, **safety))
 
 
 def execute(

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 import typer
 
 from daq.cli import golden, importing, links, model, report, run, schedule, stability
+from daq.cli.plot import plot as plot_command
 from daq.errors import DaqError
 
 app = typer.Typer(
@@ -24,6 +25,7 @@ app = typer.Typer(
 )
 app.command("run")(run.run)
 app.command("report")(report.report)
+app.command("plot")(plot_command)
 app.command("schedule")(schedule.schedule)
 app.command("import")(importing.import_log)
 app.command("import-paper")(importing.import_paper)

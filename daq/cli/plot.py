@@ -1,0 +1,60 @@
+"""``daq plot``: a figure of a recording, or a grid of a campaign's trials."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def plot(
+    paths: Annotated[
+        list[Path],
+        typer.Argument(
+            help="One recording (a detailed figure), or folders or several recordings (a grid).",
+        ),
+    ],
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out", "-o", help="The figure to write: a .png, .svg or .pdf file (replaced)."
+        ),
+    ],
+    title: Annotated[
+        str | None, typer.Option(help="A title instead of the one made from the recordings.")
+    ] = None,
+) -> None:
+    """Plot recordings: one trial in detail, or a campaign folder as a grid of its trials.
+
+    Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
+    """
+    from daq import load
+
+    # Here, not at module level: matplotlib loads only when a plot is asked for.
+    from daq.plot import (
+        campaign_figure,
+        missing_panels,
+        output_format,
+        recording_figure,
+        save_figure,
+    )
+    from daq.report import find_recordings
+
+    output_format(out)  # a wrong suffix fails before anything is read
+    frames = [load(path) for path in find_recordings(paths)]
+    single = len(paths) == 1 and not paths[0].is_dir()
+    if single:
+        figure = recording_figure(frames[0], title=title)
+        what = "trial"
+    else:
+        default = paths[0].name if len(paths) == 1 else None
+        heading = title or (f"{default}: {len(frames)} trials" if default else None)
+        figure = campaign_figure(frames, title=heading)
+        what = f"grid of {len(frames)} trial{'s' if len(frames) != 1 else ''}"
+    save_figure(figure, out)
+    print(f"wrote {out} ({what})")
+    if single:
+        note = missing_panels(frames[0])
+        if note:
+            print(f"note: {note}")

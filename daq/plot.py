@@ -37,6 +37,7 @@ from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.layout_engine import ConstrainedLayoutEngine
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
@@ -74,6 +75,9 @@ STYLE: dict[str, Any] = {
     "pdf.fonttype": 42,  # TrueType text, editable in a vector editor
     "svg.fonttype": "none",
 }
+
+END_MARKER = "ended-early"
+"""The ``gid`` prefix of the line marking where a trial that ended early stopped."""
 
 THERMAL_FLAG = 2
 """``limit_flags`` bit set where the thermal budget cut a command (see the recording schema)."""
@@ -182,7 +186,7 @@ def recording_figure(frame: pd.DataFrame, *, title: str | None = None) -> Figure
                 _command_panel(ax, frame)
             else:
                 _lateness_panel(ax, frame)
-            _mark_end(ax, view, label=ax is axes[0])
+            _mark_end(ax, view, label=ax is axes[0], gid=kind)
         axes[-1].set_xlabel("time (s)")
         axes[-1].set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
         if not len(frame):
@@ -225,7 +229,7 @@ def campaign_figure(frames: Sequence[pd.DataFrame], *, title: str | None = None)
                 ax.plot(t, frame[f"{axis}_deg"], color=colour, lw=1.0)
             if view.step_window_s is not None:
                 ax.axvspan(*view.step_window_s, color="0.5", alpha=0.08, lw=0)
-            _mark_end(ax, view, label=False)
+            _mark_end(ax, view, label=False, gid=str(index))
             ax.set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
             head = f"{view.controller}  {view.gains}\n{view.reference}\n{view.errors}"
             if view.ended_early:
@@ -265,8 +269,8 @@ def output_format(path: Path) -> str:
     """Matplotlib's format for ``path``, from its suffix; a :class:`ConfigError` otherwise."""
     fmt = FORMATS.get(path.suffix.lower())
     if fmt is None:
-        shown = f"'{path.suffix}'" if path.suffix else "no suffix"
-        raise ConfigError(f"--out {path}: cannot write {shown}; name a .png, .svg or .pdf file")
+        problem = f"unknown format '{path.suffix}'" if path.suffix else "no format suffix"
+        raise ConfigError(f"--out {path}: {problem}; name a .png, .svg or .pdf file")
     return fmt
 
 
@@ -277,6 +281,11 @@ def save_figure(figure: Figure, path: Path) -> Path:
     if path.is_dir():
         raise ConfigError(f"--out {path} is a folder; name a .png, .svg or .pdf file")
     folder = path.parent
+    for above in (folder, *folder.parents):
+        if above.exists():
+            if not above.is_dir():
+                raise ConfigError(f"--out {path}: {above} is a file, not a folder")
+            break
     try:
         folder.mkdir(parents=True, exist_ok=True)
         fd, temporary = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".part")
@@ -411,11 +420,17 @@ def _lateness_panel(ax: Axes, frame: pd.DataFrame) -> None:
     _legend(ax)
 
 
-def _mark_end(ax: Axes, view: TrialView, *, label: bool) -> None:
+def _mark_end(ax: Axes, view: TrialView, *, label: bool, gid: str) -> None:
+    """A line where the trial stopped and the part that never ran shaded; ``gid`` names
+    them (``ended-early-GID``, ``not-run-GID``: SVG element ids)."""
     if not view.ended_early:
         return
     ax.axvline(
-        view.end_s, color=END_COLOUR, lw=1.2, label=f"ended early: {view.status}" if label else None
+        view.end_s,
+        color=END_COLOUR,
+        lw=1.2,
+        label=f"ended early: {view.status}" if label else None,
+        gid=f"{END_MARKER}-{gid}",
     )
     if view.planned_s > view.end_s:
         ax.axvspan(
@@ -427,6 +442,7 @@ def _mark_end(ax: Axes, view: TrialView, *, label: bool) -> None:
             lw=0,
             zorder=0,
             label="not run" if label else None,
+            gid=f"not-run-{gid}",
         )
     if label:
         _legend(ax)
@@ -520,7 +536,7 @@ def _footer(figure: Figure, text: str) -> None:
     """A small grey line under the panels, with room made for it in the layout."""
     height = 0.22 / figure.get_figheight()
     engine = figure.get_layout_engine()
-    if engine is not None:
+    if isinstance(engine, ConstrainedLayoutEngine):
         engine.set(rect=(0.0, height, 1.0, 1.0 - height))
     figure.text(0.01, 0.25 * height, text, fontsize=6.5, color="0.35", ha="left", va="bottom")
 

@@ -1,0 +1,423 @@
+"""``daq plot``: real PNG, SVG and PDF files from short simulated recordings.
+
+The recordings are made once per module with ``daq run`` in-process on the virtual clock
+(a few seconds of trial each); each test then plots them.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import struct
+import subprocess
+import textwrap
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+import pytest
+from matplotlib.collections import PolyCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+
+import daq
+from daq.cli import main
+from daq.metrics import summary
+from daq.plot import (
+    END_MARKER,
+    PNG_DPI,
+    YAW_COLOUR,
+    campaign_figure,
+    grid_columns,
+    missing_panels,
+    recording_figure,
+)
+from tests.conftest import PYTHON, REPO
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+RECORDING_LABELS = [
+    "yaw (°)",
+    "pitch (°)",
+    "error r − y (°)",
+    "PWM duty (fraction)",
+    "lateness (ms)",
+]
+
+
+def daq_cli(*args: str | os.PathLike[str]) -> int:
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        return exc.code if isinstance(exc.code, int) else 1
+    return 0
+
+
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """A figure eight, a step, a trial a sensor stall aborted, one cut short by a "crash",
+    and an imported lab log (made up here), each a few seconds long."""
+    folder = tmp_path_factory.mktemp("recordings")
+    made = {
+        "figure8": folder / "campaign" / "a_figure8.mcap",
+        "step": folder / "campaign" / "b_step.mcap",
+        "stalled": folder / "campaign" / "c_stalled.mcap",
+        "cut": folder / "cut.mcap",
+        "imported": folder / "imported.mcap",
+    }
+    quiet = ("--quiet", "--out")
+    assert daq_cli("run", "-t", "figure8", "-d", "4", *quiet, made["figure8"]) == 0
+    step = ("-t", "step", "--step-on", "1", "--step-off", "3", "-d", "4")
+    assert daq_cli("run", *step, "--kp", "0.5", *quiet, made["step"]) == 0
+    stall = ("-t", "figure8", "-d", "6", "--fault", "stall@1")
+    assert daq_cli("run", *stall, *quiet, made["stalled"]) == 1  # aborted, recording kept
+    # A recording whose writer died mid-trial: the first two thirds of a complete one.
+    whole = made["figure8"].read_bytes()
+    made["cut"].write_bytes(whole[: 2 * len(whole) // 3])
+    # A lab log in the format `daq import` reads: ~10 Hz, no commands, no lateness.
+    t = np.arange(0.0, 4.0, 0.1)
+    log = folder / "lab-log.csv"
+    log.write_text("".join(f"{x:.2f},{-20 * x / 4:.3f},{10 * x / 4:.3f}\n" for x in t))
+    commands = folder / "commands.csv"
+    commands.write_text("".join(f"{x:.1f},{-20 * x / 4:.1f},{10 * x / 4:.1f}\n" for x in t[::2]))
+    imported = ("--commands", commands, "--kp", "2", "--ki", "1.5", "--period", "4")
+    assert daq_cli("import", log, *imported, "--out", made["imported"]) == 0
+    return made
+
+
+def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-def]
+    assert result.code == 1, (result.code, result.out, result.err)
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.err
+    assert "Traceback" not in result.err
+    for fragment in fragments:
+        assert fragment in lines[0], lines[0]
+    return lines[0]
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    data = path.read_bytes()
+    assert data[:8] == PNG_SIGNATURE, data[:8]
+    assert data[12:16] == b"IHDR"
+    width, height = struct.unpack(">II", data[16:24])
+    assert data[-8:-4] == b"IEND"  # the whole file, not the start of one
+    return width, height
+
+
+def panels(figure: Figure) -> list:  # type: ignore[type-arg]
+    return [ax for ax in figure.axes if ax.get_visible()]
+
+
+def end_markers(ax) -> list[Line2D]:  # type: ignore[no-untyped-def]
+    return [line for line in ax.get_lines() if (line.get_gid() or "").startswith(END_MARKER)]
+
+
+# --- one recording -------------------------------------------------------------------------
+
+
+def test_a_recording_plots_to_a_png_of_the_figure_size(cli, recordings, tmp_path: Path) -> None:
+    out = tmp_path / "trial.png"
+    result = cli("plot", recordings["figure8"], "--out", out)
+    assert result.code == 0, result.err
+    assert f"wrote {out}" in result.out
+    figure = recording_figure(daq.load(recordings["figure8"]))
+    width, height = png_size(out)
+    assert abs(width - figure.get_figwidth() * PNG_DPI) <= 1
+    assert abs(height - figure.get_figheight() * PNG_DPI) <= 1
+    assert height > width  # five panels stacked
+    # Not a blank canvas: the measured yaw line's colour is drawn.
+    import matplotlib.image
+
+    pixels = matplotlib.image.imread(out)[..., :3]
+    target = np.array([int(YAW_COLOUR[i : i + 2], 16) / 255 for i in (1, 3, 5)])
+    assert (np.abs(pixels - target).max(axis=-1) < 0.02).sum() > 500
+    assert list(tmp_path.iterdir()) == [out]  # no temporary file left beside it
+
+
+def test_svg_and_pdf_are_valid_files_of_their_type(cli, recordings, tmp_path: Path) -> None:
+    svg, pdf = tmp_path / "trial.svg", tmp_path / "trial.pdf"
+    assert cli("plot", recordings["figure8"], "-o", svg).code == 0
+    assert cli("plot", recordings["figure8"], "-o", pdf).code == 0
+    root = ET.parse(svg).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    text = svg.read_text(encoding="utf-8")
+    for label in [*RECORDING_LABELS, "time (s)"]:  # text stays text, so labels are searchable
+        assert label in text, label
+    data = pdf.read_bytes()
+    assert data.startswith(b"%PDF-") and data.rstrip().endswith(b"%%EOF")
+    assert len(data) > 10_000
+
+
+def test_the_same_recording_gives_the_same_svg(cli, recordings, tmp_path: Path) -> None:
+    first, second = tmp_path / "1.svg", tmp_path / "2.svg"
+    assert cli("plot", recordings["step"], "-o", first).code == 0
+    assert cli("plot", recordings["step"], "-o", second).code == 0
+    assert first.read_bytes() == second.read_bytes()
+
+
+def test_a_recording_has_every_panel_labelled_with_units(recordings) -> None:
+    frame = daq.load(recordings["figure8"])
+    figure = recording_figure(frame)
+    axes = panels(figure)
+    assert [ax.get_ylabel() for ax in axes] == RECORDING_LABELS
+    assert axes[-1].get_xlabel() == "time (s)"
+    yaw = {line.get_label(): line for line in axes[0].get_lines()}
+    np.testing.assert_array_equal(yaw["measured"].get_ydata(), frame["yaw_deg"])
+    np.testing.assert_array_equal(yaw["reference"].get_ydata(), frame["reference_yaw_deg"])
+    error = axes[2].get_lines()[0]
+    np.testing.assert_allclose(error.get_ydata(), frame["reference_yaw_deg"] - frame["yaw_deg"])
+    assert not any(end_markers(ax) for ax in axes)
+    title = figure.get_suptitle()
+    row = summary(frame)
+    assert "svd-hanus" in title and "figure8" in title and "success" in title
+    assert f"yaw {row['yaw_error_deg']:.2f}°" in title
+    assert "ended early" not in title
+
+
+def test_the_command_panel_shows_both_duties_the_limit_and_saturation(recordings) -> None:
+    frame = daq.load(recordings["figure8"])
+    command = panels(recording_figure(frame))[3]
+    lines = {line.get_label(): line for line in command.get_lines()}
+    np.testing.assert_array_equal(lines["u₁"].get_ydata(), frame["u1"])
+    np.testing.assert_array_equal(lines["u₂"].get_ydata(), frame["u2"])
+    limits = sorted(
+        float(line.get_ydata()[0]) for line in command.get_lines() if line.get_linestyle() == ":"
+    )
+    assert limits == [-1.0, 1.0]
+    share = summary(frame)["saturation_share"]
+    assert 0 < share < 1  # this trial saturates for part of the time: the shading means it
+    shaded = [c for c in command.collections if isinstance(c, PolyCollection)]
+    assert [c.get_label() for c in shaded] == [f"saturated ({100 * share:.1f} % of ticks)"]
+    # ...and it covers the saturated ticks, no others: each run of them, one tick per edge.
+    runs = shaded[0].get_paths()
+    covered = sum(float(np.ptp(run.vertices[:, 0])) for run in runs)
+    saturated = frame["saturated"].to_numpy()
+    assert len(runs) == int(saturated[0]) + int((np.diff(saturated.astype(int)) == 1).sum())
+    assert covered == pytest.approx(saturated.sum() * 0.01, abs=0.01 * len(runs))
+
+
+def test_a_lower_duty_limit_is_the_one_drawn(cli, tmp_path: Path) -> None:
+    path = tmp_path / "limited.mcap"
+    assert cli("run", "-d", "2", "--max-duty", "0.4", "-q", "--out", path).code == 0
+    command = panels(recording_figure(daq.load(path)))[3]
+    limits = {round(float(line.get_ydata()[0]), 6) for line in command.get_lines()[2:]}
+    assert limits == {-0.4, 0.4}
+    assert command.get_ylim() == pytest.approx((-0.46, 0.46))
+
+
+def test_a_trial_that_ended_early_has_its_end_marked(cli, recordings, tmp_path: Path) -> None:
+    frame = daq.load(recordings["stalled"])
+    outcome = frame.attrs["outcome"]
+    assert outcome["exit_status"] == "abort"
+    end = float(outcome["end_time_s"])
+    assert end < 6.0
+    figure = recording_figure(frame)
+    for ax in panels(figure):
+        markers = end_markers(ax)
+        assert len(markers) == 1, ax.get_ylabel()
+        assert list(markers[0].get_xdata()) == [end, end]
+        assert ax.get_xlim() == (0.0, 6.0)  # the planned length, so the part not run shows
+    title = figure.get_suptitle()
+    assert "ended early" in title and "abort" in title and "sensor stalled" in title
+    assert f"{end:.2f} s" in title
+    # ...and in the file: the marker is an SVG element.
+    svg = tmp_path / "stalled.svg"
+    assert cli("plot", recordings["stalled"], "-o", svg).code == 0
+    ids = {element.get("id") for element in ET.parse(svg).getroot().iter()}
+    assert {f"{END_MARKER}-yaw", f"{END_MARKER}-lateness", "not-run-yaw"} <= ids
+
+
+def test_a_recording_cut_short_is_marked_as_such(recordings) -> None:
+    frame = daq.load(recordings["cut"])
+    assert frame.attrs["outcome"] is None and 0 < len(frame) < 400
+    figure = recording_figure(frame)
+    last = float(frame["time_s"].iloc[-1])
+    for ax in panels(figure):
+        assert [list(m.get_xdata()) for m in end_markers(ax)] == [[last, last]]
+    assert "cut short" in figure.get_suptitle()
+
+
+def test_an_imported_log_plots_without_the_panels_it_lacks(cli, recordings, tmp_path) -> None:
+    frame = daq.load(recordings["imported"])
+    figure = recording_figure(frame)
+    assert [ax.get_ylabel() for ax in panels(figure)] == RECORDING_LABELS[:3]
+    note = missing_panels(frame)
+    assert "imported lab log" in note and "PWM commands" in note and "tick lateness" in note
+    assert note in "\n".join(text.get_text() for text in figure.texts)  # said on the figure
+    assert "imported" in figure.get_suptitle()
+    out = tmp_path / "imported.png"
+    result = cli("plot", recordings["imported"], "-o", out)
+    assert result.code == 0, result.err
+    assert f"note: {note}" in result.out
+    png_size(out)
+    assert missing_panels(daq.load(recordings["figure8"])) == ""
+
+
+# --- campaigns -----------------------------------------------------------------------------
+
+
+def test_a_campaign_folder_plots_as_a_grid_of_its_trials(cli, recordings, tmp_path) -> None:
+    folder = recordings["figure8"].parent
+    out = tmp_path / "campaign.png"
+    result = cli("plot", folder, "--out", out)
+    assert result.code == 0, result.err
+    assert "grid of 3 trials" in result.out
+    width, height = png_size(out)
+    assert width > height  # three panels side by side
+
+    frames = [daq.load(path) for path in sorted(folder.glob("*.mcap"))]
+    figure = campaign_figure(frames)
+    axes = panels(figure)
+    assert len(axes) == 3
+    for ax, frame in zip(axes, frames, strict=True):
+        row = summary(frame)
+        title = ax.get_title()
+        assert row["controller"] in title and row["reference"] in title
+        assert f"$K_P$ = {row['kp']:g}" in title and f"$K_I$ = {row['ki']:g}" in title
+        for axis in ("yaw", "pitch"):
+            value = row[f"{axis}_error_deg"]
+            assert (f"{axis} {value:.2f}°" if math.isfinite(value) else f"{axis} n/a") in title
+        drawn = [line.get_ydata() for line in ax.get_lines() if not line.get_gid()]
+        assert len(drawn) == 4  # reference and measurement, both axes
+        np.testing.assert_array_equal(drawn[1], frame["yaw_deg"])
+        np.testing.assert_array_equal(drawn[3], frame["pitch_deg"])
+        assert ax.get_xlabel() == "time (s)"
+    assert axes[0].get_ylabel() == "bend angle (°)"
+    assert "step error" in axes[1].get_title() and "mean |r − y|" in axes[0].get_title()
+    stalled = axes[2]
+    assert "abort at" in stalled.get_title() and len(end_markers(stalled)) == 1
+    assert not end_markers(axes[0]) and not end_markers(axes[1])
+
+
+def test_several_recordings_and_an_imported_log_share_a_grid(cli, recordings, tmp_path) -> None:
+    out = tmp_path / "grid.pdf"
+    paths = [recordings[name] for name in ("figure8", "step", "cut", "imported")]
+    result = cli("plot", *paths, "-o", out, "--title", "four trials")
+    assert result.code == 0, result.err
+    assert "grid of 4 trials" in result.out
+    assert out.read_bytes().startswith(b"%PDF-")
+    figure = campaign_figure([daq.load(p) for p in paths], title="four trials")
+    assert figure.get_suptitle() == "four trials"
+    assert len(panels(figure)) == 4 and len(figure.axes) == 4  # a 2 x 2 grid, nothing empty
+    assert "cut short" in panels(figure)[2].get_title()
+
+
+@pytest.mark.parametrize(
+    ("count", "columns"), [(1, 1), (2, 2), (3, 3), (4, 2), (5, 3), (6, 3), (8, 4), (9, 3), (20, 4)]
+)
+def test_grid_columns(count: int, columns: int) -> None:
+    assert grid_columns(count) == columns
+
+
+def test_empty_cells_of_a_grid_are_hidden(recordings) -> None:
+    frames = [
+        daq.load(recordings[name]) for name in ("figure8", "step", "stalled", "cut", "imported")
+    ]
+    figure = campaign_figure(frames)
+    assert len(figure.axes) == 6 and len(panels(figure)) == 5
+
+
+# --- bad input -----------------------------------------------------------------------------
+
+
+def test_a_missing_recording_is_one_clear_error(cli, tmp_path: Path) -> None:
+    out = tmp_path / "x.png"
+    one_error_line(cli("plot", tmp_path / "nope.mcap", "-o", out), "nope.mcap", "no such")
+    assert not out.exists()
+
+
+def test_a_file_that_is_not_a_recording_is_one_clear_error(cli, tmp_path: Path) -> None:
+    text = tmp_path / "notes.mcap"
+    text.write_text("time_s,yaw_deg\n")
+    out = tmp_path / "x.png"
+    one_error_line(cli("plot", text, "-o", out), "notes.mcap", "not an MCAP file")
+    assert not out.exists()
+
+
+def test_a_folder_with_a_corrupt_recording_names_it(cli, recordings, tmp_path: Path) -> None:
+    folder = tmp_path / "campaign"
+    folder.mkdir()
+    (folder / "good.mcap").write_bytes(recordings["figure8"].read_bytes())
+    (folder / "bad.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 64)
+    out = tmp_path / "x.png"
+    one_error_line(cli("plot", folder, "-o", out), "bad.mcap")
+    assert not out.exists()
+
+
+def test_an_empty_folder_is_one_clear_error(cli, tmp_path: Path) -> None:
+    (tmp_path / "empty").mkdir()
+    one_error_line(cli("plot", tmp_path / "empty", "-o", tmp_path / "x.png"), "no .mcap")
+
+
+@pytest.mark.parametrize(("name", "says"), [("plot.jpg", "'.jpg'"), ("plot", "no format")])
+def test_an_unknown_output_format_is_one_clear_error(cli, recordings, tmp_path, name, says):
+    line = one_error_line(cli("plot", recordings["figure8"], "-o", tmp_path / name), says)
+    assert ".png, .svg or .pdf" in line
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_an_unwritable_output_is_one_clear_error(cli, recordings, tmp_path: Path) -> None:
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    one_error_line(
+        cli("plot", recordings["figure8"], "-o", blocker / "sub" / "x.png"),
+        f"--out {blocker / 'sub' / 'x.png'}",
+        "is a file, not a folder",
+    )
+    (tmp_path / "folder.png").mkdir()
+    one_error_line(cli("plot", recordings["figure8"], "-o", tmp_path / "folder.png"), "folder")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a-file", "folder.png"]
+    assert list((tmp_path / "folder.png").iterdir()) == []
+
+
+def test_a_failed_write_leaves_no_half_written_file(cli, recordings, tmp_path, monkeypatch):
+    out = tmp_path / "trial.png"
+    out.write_bytes(b"the previous plot")
+
+    def disk_full(self, stream, **kwargs):  # type: ignore[no-untyped-def]
+        stream.write(PNG_SIGNATURE + b"half a picture")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(Figure, "savefig", disk_full)
+    one_error_line(cli("plot", recordings["figure8"], "-o", out), "No space left on device")
+    assert out.read_bytes() == b"the previous plot"
+    assert [p.name for p in tmp_path.iterdir()] == ["trial.png"]
+
+
+def test_the_output_folder_is_made_when_missing(cli, recordings, tmp_path: Path) -> None:
+    out = tmp_path / "figures" / "2026" / "trial.svg"
+    assert cli("plot", recordings["step"], "-o", out).code == 0
+    assert ET.parse(out).getroot().tag.endswith("svg")
+
+
+def test_out_is_required(cli, recordings) -> None:
+    result = cli("plot", recordings["figure8"])
+    assert result.code == 2 and "--out" in result.err
+
+
+# --- how it loads ----------------------------------------------------------------------------
+
+
+@pytest.mark.system
+def test_matplotlib_loads_only_for_a_plot_and_never_opens_a_window(recordings, tmp_path) -> None:
+    out = tmp_path / "trial.png"
+    script = textwrap.dedent(
+        f"""
+        import sys
+        from daq.cli import main
+        assert "matplotlib" not in sys.modules, "daq's CLI imported matplotlib at start-up"
+        try:
+            main(["plot", {str(recordings["figure8"])!r}, "-o", {str(out)!r}])
+        except SystemExit as exc:
+            assert not exc.code, exc.code
+        assert "matplotlib" in sys.modules
+        assert "matplotlib.pyplot" not in sys.modules, "pyplot (and a GUI backend) was used"
+        """
+    )
+    # A GUI backend asked for and no display: pyplot would fail; the Agg canvas does not care.
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MPLBACKEND"] = "tkagg"
+    done = subprocess.run(
+        [PYTHON, "-c", script], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
+    png_size(out)

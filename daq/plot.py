@@ -351,7 +351,7 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
         color=SATURATION_COLOUR,
         alpha=0.25,
         lw=0,
-        label=f"saturated ({_percent(share)} of ticks)",
+        label=f"saturated ({_percent(share)} of ticks)" if len(saturated) else "saturated",
     )
     if thermal.any():
         ax.fill_between(
@@ -385,10 +385,13 @@ def _lateness_panel(ax: Axes, frame: pd.DataFrame) -> None:
     t = frame["time_s"].to_numpy()
     rate = _number(frame.attrs.get("trial", {}).get("loop", {}).get("rate_hz"))
     lateness_ms = 1e3 * frame["lateness_s"].to_numpy()
-    worst = float(np.nanmax(lateness_ms)) if np.isfinite(lateness_ms).any() else 0.0
+    known = bool(np.isfinite(lateness_ms).any())
+    worst = float(np.nanmax(lateness_ms)) if known else 0.0
     clock = str(frame.attrs.get("trial", {}).get("loop", {}).get("clock", ""))
     on = {"VirtualClock": "virtual clock", "WallClock": "wall clock"}.get(clock, clock)
-    label = f"lateness, worst {worst:.2f} ms" + (f"\n({on})" if on else "")
+    label = (f"lateness, worst {worst:.2f} ms" if known else "lateness") + (
+        f"\n({on})" if on else ""
+    )
     ax.plot(t, lateness_ms, color="0.25", lw=0.8, label=label)
     top = worst
     if math.isfinite(rate) and rate > 0:

@@ -421,3 +421,21 @@ def test_matplotlib_loads_only_for_a_plot_and_never_opens_a_window(recordings, t
     )
     assert done.returncode == 0, done.stderr
     png_size(out)
+
+
+def test_a_recording_without_samples_still_plots(cli, recordings, tmp_path: Path) -> None:
+    from daq.recording.writer import McapRecorder
+    from daq.samples import Outcome
+
+    trial = dict(daq.load(recordings["figure8"]).attrs["trial"])
+    trial.pop("format_version")
+    path = tmp_path / "empty.mcap"
+    recorder = McapRecorder(path)
+    recorder.start(trial)
+    recorder.stop(Outcome("fail", "link failed before the first tick", 0, 0, math.nan, 0.0))
+    figure = recording_figure(daq.load(path))
+    assert "no samples recorded" in [text.get_text() for text in panels(figure)[0].texts]
+    assert "fail" in figure.get_suptitle() and "n/a" in figure.get_suptitle()
+    out = tmp_path / "empty.png"
+    assert cli("plot", path, "-o", out).code == 0
+    png_size(out)

@@ -387,6 +387,9 @@ def _lateness_panel(ax: Axes, frame: pd.DataFrame) -> None:
     lateness_ms = 1e3 * frame["lateness_s"].to_numpy()
     known = bool(np.isfinite(lateness_ms).any())
     worst = float(np.nanmax(lateness_ms)) if known else 0.0
+    # A tick late enough to be skipped is not in the samples; the outcome counts it.
+    outcome = frame.attrs.get("outcome") or {}
+    worst = max(worst, 1e3 * _number(outcome.get("max_lateness_s"), 0.0)) if known else worst
     clock = str(frame.attrs.get("trial", {}).get("loop", {}).get("clock", ""))
     on = {"VirtualClock": "virtual clock", "WallClock": "wall clock"}.get(clock, clock)
     label = (f"lateness, worst {worst:.2f} ms" if known else "lateness") + (
@@ -416,7 +419,7 @@ def _lateness_panel(ax: Axes, frame: pd.DataFrame) -> None:
                     marker="|",
                     color=END_COLOUR,
                     ms=8,
-                    label=f"{len(skipped)} overruns",
+                    label=f"{len(skipped)} skipped tick{'s' if len(skipped) > 1 else ''} (overrun)",
                 )
     ax.set_ylim(0.0, 1.2 * top if top > 0 else 1.0)
     ax.set_ylabel("lateness (ms)")

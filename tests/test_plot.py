@@ -439,3 +439,61 @@ def test_a_recording_without_samples_still_plots(cli, recordings, tmp_path: Path
     out = tmp_path / "empty.png"
     assert cli("plot", path, "-o", out).code == 0
     png_size(out)
+
+
+def test_skipped_ticks_are_marked_on_the_lateness_panel(recordings, tmp_path: Path) -> None:
+    """A loop whose driver stalls for 2.5 periods at tick 50 skips tick 51 (virtual clock)."""
+    import asyncio
+
+    from controllers import make_controller
+    from daq.clock import VirtualClock
+    from daq.loop import LoopSettings, TimingLoop
+    from daq.recording.writer import McapRecorder
+    from daq.references import Figure8
+    from daq.safety import SafetyLimits, SafetyMonitor
+    from daq.testing import ScriptedDriver
+
+    clock = VirtualClock()
+    driver = ScriptedDriver(
+        clock,
+        lambda t: (math.sin(37 * t), math.cos(41 * t)),
+        read_cost_s=lambda tick: 0.025 if tick == 50 else 0.0,
+    )
+    path = tmp_path / "late.mcap"
+    trial = dict(daq.load(recordings["figure8"]).attrs["trial"])
+    trial.pop("format_version")
+    loop = TimingLoop(
+        driver,
+        make_controller("svd-hanus"),
+        Figure8(),
+        clock,
+        LoopSettings(rate_hz=100.0, duration_s=1.0),
+        SafetyMonitor(SafetyLimits(stall_s=100.0), 0.01),
+        [McapRecorder(path)],
+    )
+    assert asyncio.run(loop.run(trial)).overruns == 1
+    frame = daq.load(path)
+    lateness = panels(recording_figure(frame))[4]
+    lines = {line.get_label(): line for line in lateness.get_lines()}
+    skipped = lines["1 skipped tick (overrun)"]
+    np.testing.assert_allclose(skipped.get_xdata(), [0.51])
+    drawn = lines[next(label for label in lines if label.startswith("lateness, worst"))]
+    np.testing.assert_allclose(drawn.get_ydata(), 1e3 * frame["lateness_s"])
+    # Tick 52 ran half a period late; the worst was tick 51, 1.5 periods late, so skipped.
+    assert frame["lateness_s"].max() == pytest.approx(0.005)
+    assert "worst 15.00 ms" in drawn.get_label()
+
+
+def test_thermal_budget_cuts_are_shown(cli, tmp_path: Path) -> None:
+    path = tmp_path / "hot.mcap"
+    budget = ("--thermal-window", "1", "--thermal-max-duty", "0.3")
+    assert cli("run", "-d", "3", *budget, "-q", "--out", path).code == 0
+    frame = daq.load(path)
+    cut = (frame["limit_flags"].to_numpy() & 2).astype(bool)
+    assert cut.any()  # the budget did cut: otherwise this test shows nothing
+    command = panels(recording_figure(frame))[3]
+    shaded = {c.get_label(): c for c in command.collections}
+    assert "thermal budget cut" in shaded
+    runs = shaded["thermal budget cut"].get_paths()
+    covered = sum(float(np.ptp(run.vertices[:, 0])) for run in runs)
+    assert covered == pytest.approx(cut.sum() * 0.01, abs=0.01 * len(runs))

@@ -26,7 +26,7 @@ import math
 import os
 import tempfile
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
 
@@ -99,7 +99,6 @@ class TrialView:
     imported: bool
     ending: str = ""
     step_window_s: tuple[float, float] | None = None
-    row: Mapping[str, Any] = field(default_factory=dict)
 
 
 def describe(frame: pd.DataFrame) -> TrialView:
@@ -139,7 +138,6 @@ def describe(frame: pd.DataFrame) -> TrialView:
         imported=bool(trial.get("imported", False)),
         ending=ending,
         step_window_s=(float(window[0]), float(window[1])) if window else None,
-        row=row,
     )
 
 
@@ -231,7 +229,8 @@ def campaign_figure(frames: Sequence[pd.DataFrame], *, title: str | None = None)
                 ax.axvspan(*view.step_window_s, color="0.5", alpha=0.08, lw=0)
             _mark_end(ax, view, label=False, gid=str(index))
             ax.set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
-            head = f"{view.controller}  {view.gains}\n{view.reference}\n{view.errors}"
+            source = " (imported)" if view.imported else ""
+            head = f"{view.controller}  {view.gains}\n{view.reference}{source}\n{view.errors}"
             if view.ended_early:
                 head += f"\n{view.status} at {view.end_s:.1f} s"
             ax.set_title(head, fontsize=7.5, color=END_COLOUR if view.ended_early else "black")

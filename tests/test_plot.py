@@ -299,6 +299,8 @@ def test_several_recordings_and_an_imported_log_share_a_grid(cli, recordings, tm
     assert figure.get_suptitle() == "four trials"
     assert len(panels(figure)) == 4 and len(figure.axes) == 4  # a 2 x 2 grid, nothing empty
     assert "cut short" in panels(figure)[2].get_title()
+    assert "(imported)" in panels(figure)[3].get_title()
+    assert "(imported)" not in panels(figure)[0].get_title()
 
 
 @pytest.mark.parametrize(

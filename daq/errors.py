@@ -52,3 +52,9 @@ class ProtocolError(DriverError):
 
 class SafetyError(DaqError):
     """A safety check stopped the trial: the reason is the message."""
+
+
+class SweepInterruptedError(DaqError):
+    """Ctrl-C stopped a sweep; every finished row was kept. Exits 130 as shells expect."""
+
+    exit_code = 130

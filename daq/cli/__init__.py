@@ -13,6 +13,7 @@ import typer
 
 from daq.cli import golden, importing, links, model, report, run, schedule, stability
 from daq.cli.plot import plot as plot_command
+from daq.cli.sweep import sweep as sweep_command
 from daq.errors import DaqError
 
 app = typer.Typer(
@@ -27,6 +28,7 @@ app.command("run")(run.run)
 app.command("report")(report.report)
 app.command("plot")(plot_command)
 app.command("schedule")(schedule.schedule)
+app.command("sweep")(sweep_command)
 app.command("import")(importing.import_log)
 app.command("import-paper")(importing.import_paper)
 app.command("stability")(stability.stability)

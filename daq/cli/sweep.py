@@ -1,0 +1,201 @@
+"""``daq sweep``: a plan's points as simulated trials on Dask, written as a Parquet table."""
+
+from __future__ import annotations
+
+import datetime as dt
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated, Any
+
+import typer
+
+from daq.errors import ConfigError, DaqError
+
+if TYPE_CHECKING:
+    from rich.progress import Progress as RichProgress
+
+    from daq.sweep import Progress
+
+
+class SchedulerError(DaqError):
+    """The Dask scheduler could not be reached or the local cluster did not start."""
+
+
+def sweep(
+    plan_name: Annotated[
+        str | None,
+        typer.Argument(metavar="PLAN", help="A sweep plan .toml file, or a shipped one's name."),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out", "-o", help="Folder for the table.", show_default="runs/<plan>-<time>/"
+        ),
+    ] = None,
+    workers: Annotated[
+        int | None,
+        typer.Option(
+            help="Worker processes of the local cluster (one thread each).", show_default="2"
+        ),
+    ] = None,
+    scheduler: Annotated[
+        str | None,
+        typer.Option(help="A running Dask scheduler's address (tcp://HOST:PORT) instead."),
+    ] = None,
+    resume: Annotated[
+        bool, typer.Option(help="Finish the sweep in --out: run only the points without a row.")
+    ] = False,
+    keep_recordings: Annotated[
+        bool, typer.Option(help="Keep every trial's MCAP in <out>/recordings/.")
+    ] = False,
+    dry_run: Annotated[
+        bool, typer.Option(help="Check every point and print the plan's size; run nothing.")
+    ] = False,
+    list_builtin: Annotated[bool, typer.Option("--list", help="List the shipped plans.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Run a sweep plan's trials on the simulated limb, on Dask, into a Parquet table.
+
+    Example: daq sweep robust-vs-measured --out runs/rvm --workers 2; daq plot runs/rvm -o map.png
+    """
+    from daq.sweep import builtin_sweeps, load_plan, run_sweep
+
+    if list_builtin or plan_name is None:
+        for name, about in builtin_sweeps().items():
+            print(f"{name:<22} {about}")
+        return
+    if workers is not None and scheduler is not None:
+        raise ConfigError(
+            "give --workers (a local cluster) or --scheduler (a running one), not both"
+        )
+    if workers is not None and not 1 <= workers <= 256:
+        raise ConfigError(f"--workers must be between 1 and 256, got {workers}")
+    if resume and out is None:
+        raise ConfigError("--resume needs the sweep's folder: --out DIR")
+    plan = load_plan(plan_name)
+    if dry_run:
+        axes = ", ".join(
+            [f"{axis} ({len(values)})" for axis, values in plan.grid.items()]
+            + [f"{axis} (random)" for axis in plan.random]
+        )
+        print(f"{plan.source}: {plan.size} points, all valid; axes: {axes or 'none'}")
+        return
+    folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    with _Cluster(workers, scheduler) as executor:
+        display = _Display(quiet)
+        try:
+            summary = run_sweep(
+                plan,
+                folder,
+                executor,
+                resume=resume,
+                keep_recordings=keep_recordings,
+                on_progress=display.update,
+            )
+        finally:
+            display.stop()
+    print(
+        f"{folder}: {summary.ran} points run, {summary.skipped} already done, "
+        f"{summary.failed} did not succeed, {summary.wall_s:.1f} s"
+    )
+    if summary.failed:
+        print("the failed points have rows with their outcome and reason (daq.load_sweep)")
+
+
+class _Cluster:
+    """A Dask client on a local cluster or a running scheduler, closed on every exit."""
+
+    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+        self.workers = workers or 2
+        self.scheduler = scheduler
+        self.cluster: Any = None
+        self.client: Any = None
+
+    def __enter__(self) -> Any:
+        import logging
+
+        from distributed import Client, LocalCluster
+
+        from daq.sweep import DaskExecutor
+
+        # Dask logs every worker start and stop; a user wants the bar and errors only.
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+        try:
+            if self.scheduler is not None:
+                self.client = Client(self.scheduler, timeout="10s")
+            else:
+                self.cluster = LocalCluster(
+                    n_workers=self.workers,
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    host="127.0.0.1",
+                )
+                self.client = Client(self.cluster)
+        except (OSError, TimeoutError) as exc:
+            self.__exit__(None, None, None)
+            where = f"scheduler {self.scheduler}" if self.scheduler else "a local cluster"
+            raise SchedulerError(f"cannot reach {where}: {exc}") from None
+        except ValueError as exc:
+            self.__exit__(None, None, None)
+            raise SchedulerError(f"--scheduler {self.scheduler}: {exc}") from None
+        return DaskExecutor(self.client)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+class _Display:
+    """A rich bar on stderr: done, failed, rate and time left."""
+
+    def __init__(self, quiet: bool) -> None:
+        from daq.console import stderr
+
+        self.console = stderr
+        self.quiet = quiet or not stderr.is_terminal
+        self.bar: RichProgress | None = None
+        self.task: Any = None
+
+    def update(self, progress: Progress) -> None:
+        if self.quiet:
+            return
+        if self.bar is None:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                Progress,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+
+            self.bar = Progress(
+                TextColumn("[bold]sweep"),
+                BarColumn(),
+                MofNCompleteColumn(),
+                TextColumn("{task.fields[failed]} failed · {task.fields[rate]}"),
+                TimeElapsedColumn(),
+                TextColumn("left"),
+                TimeRemainingColumn(),
+                console=self.console,
+            )
+            self.task = self.bar.add_task(
+                "sweep",
+                total=progress.total,
+                completed=progress.skipped,
+                failed=0,
+                rate="",
+            )
+            self.bar.start()
+        self.bar.update(
+            self.task,
+            completed=progress.skipped + progress.done,
+            failed=progress.failed,
+            rate=f"{progress.rate:.2f} trials/s" if progress.done else "starting",
+        )
+
+    def stop(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()

@@ -1,0 +1,1 @@
+"""Sweep plans shipped with daq (``daq sweep --list``)."""

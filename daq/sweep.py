@@ -14,11 +14,12 @@ A plan is a TOML file::
     samples = 10
     seed = { integers = [0, 1000000] }
 
-An axis is any :class:`~daq.trial.TrialSpec` field (checked against the spec's fields, so a
-new field is an axis as soon as it exists), a safety limit as ``"safety.NAME"``, or a
-simulated-limb parameter as ``"plant.GROUP.NAME"`` (``daq model show`` lists them). A
-random axis is ``{ integers = [LO, HI] }`` (LO ≤ n < HI), ``{ uniform = [LO, HI] }``,
-``{ log_uniform = [LO, HI] }`` or ``{ choice = [A, B, …] }``; the draws come from
+An axis overrides the base trial's value. It is any :class:`~daq.trial.TrialSpec` field
+(checked against the spec's fields, so a new field is an axis as soon as it exists), a
+safety limit as ``"safety.NAME"``, or a simulated-limb parameter as ``"plant.GROUP.NAME"``
+(``daq model show`` lists them). A random axis is ``{ integers = [LO, HI] }``
+(LO ≤ n < HI), ``{ uniform = [LO, HI] }``, ``{ log_uniform = [LO, HI] }`` or
+``{ choice = [A, B, …] }``; the draws come from
 ``draw_seed`` in ``[random]`` (0 by default), so a plan always expands to the same points.
 ``[stability]`` sets the β column: ``beta = "dynamics"`` (the default, with the input
 uncertainty ``dyn = [R0, RINF, TAU]``, the paper's by default), ``"saturation"`` or ``"off"``.
@@ -240,9 +241,6 @@ def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> Swee
         if axis in grid:
             raise InputFileError(source, f"{axis} is both a [grid] and a [random] axis")
         random[axis] = _distribution(axis, spec, source)
-    for axis in (*grid, *random):
-        if axis in base or (axis.startswith("safety.") and axis[7:] in base.get("safety", {})):
-            raise InputFileError(source, f"{axis} is set in [trial] and swept; do one or the other")
     plan = SweepPlan(
         name=name,
         source=source,

@@ -1,0 +1,451 @@
+"""Sweeps: plans, expansion, the table, resume and interruption (in-process, no cluster).
+
+The cluster tests (a local Dask cluster, an external scheduler, Ctrl-C of a real process)
+are in ``test_sweep_cluster.py``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import fields
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+import daq
+from daq import sweep as sweep_module
+from daq.errors import ConfigError, InputFileError, SweepInterruptedError
+from daq.sweep import (
+    ERROR,
+    InlineExecutor,
+    Progress,
+    SweepStore,
+    expand,
+    load_plan,
+    load_sweep,
+    parse_plan,
+    run_sweep,
+)
+from daq.trial import TrialSpec
+from tests.conftest import CliResult
+
+BASE = """
+[trial]
+controller = "svd-pi"
+reference = "step"
+step_on_s = 0.2
+step_off_s = 2.5
+duration_s = 3
+"""
+
+GRID = (
+    BASE
+    + """
+[grid]
+kp = [0.5, 2.0]
+ki = [0.5, 1.5, 3.0]
+[stability]
+beta = "off"
+"""
+)
+
+
+def plan_of(text: str, name: str = "plan") -> sweep_module.SweepPlan:
+    return parse_plan(text, name, f"{name}.toml")
+
+
+# --- plans and expansion ----------------------------------------------------------------
+
+
+def test_grid_expands_to_every_combination_in_order() -> None:
+    points = expand(plan_of(GRID))
+    assert [(p.values["kp"], p.values["ki"]) for p in points] == [
+        (0.5, 0.5),
+        (0.5, 1.5),
+        (0.5, 3.0),
+        (2.0, 0.5),
+        (2.0, 1.5),
+        (2.0, 3.0),
+    ]
+    assert [p.index for p in points] == list(range(6))
+    assert all(p.settings["controller"] == "svd-pi" for p in points)
+    assert len({p.point_id for p in points}) == 6
+
+
+def test_random_draws_cover_every_grid_point_and_repeat_exactly() -> None:
+    text = GRID.replace(
+        "[stability]",
+        """[random]
+samples = 4
+seed = { integers = [0, 1000] }
+amplitude_deg = { uniform = [10.0, 40.0] }
+[stability]""",
+    )
+    plan = plan_of(text)
+    points = expand(plan)
+    assert plan.size == len(points) == 24
+    for draw in range(4):
+        in_draw = [p for p in points if p.draw == draw]
+        assert len(in_draw) == 6  # every grid point, with the same drawn values
+        assert len({(p.values["seed"], p.values["amplitude_deg"]) for p in in_draw}) == 1
+    seeds = [p.values["seed"] for p in points if p.values["kp"] == 0.5 and p.values["ki"] == 0.5]
+    assert len(set(seeds)) == 4 and all(0 <= s < 1000 and isinstance(s, int) for s in seeds)
+    assert all(10.0 <= p.values["amplitude_deg"] <= 40.0 for p in points)
+    again = expand(plan_of(text))
+    assert [p.point_id for p in again] == [p.point_id for p in points]
+    other = expand(plan_of(text.replace("samples = 4", "samples = 4\ndraw_seed = 7")))
+    assert [p.values["seed"] for p in other] != [p.values["seed"] for p in points]
+
+
+@pytest.mark.parametrize(
+    ("axis", "values"),
+    [
+        ("pi_form", ["standard", "parallel"]),
+        ("controller", ["svd-pi", "diag-pi"]),
+        ("period_s", [10, 20]),
+        ("rate_hz", [50, 100]),
+        ("seed", [1, 2]),
+        ("discretisation", ["tustin", "zoh"]),
+        ("safety.input_limit", [0.5, 1.0]),
+        ("plant.actuators.cooling_time_s", [3.0, 6.0]),
+    ],
+)
+def test_trial_settings_safety_limits_and_plant_parameters_are_axes(
+    axis: str, values: list[object]
+) -> None:
+    listed = ", ".join(f'"{v}"' if isinstance(v, str) else str(v) for v in values)
+    points = expand(plan_of(f'{BASE}\n[grid]\n"{axis}" = [{listed}]\n'))
+    assert [p.values[axis] for p in points] == values
+    group, _, name = axis.partition(".")
+    for point, value in zip(points, values, strict=True):
+        if group == "safety":
+            assert point.settings["safety"][name] == value
+        elif group == "plant":
+            assert point.plant[name] == value
+        else:
+            assert point.settings[axis] == value
+
+
+def test_every_trial_spec_field_is_a_valid_axis_name() -> None:
+    """Axes are checked against TrialSpec's own fields, so a new field (plant_sample) is an
+    axis as soon as it lands."""
+    for f in fields(TrialSpec):
+        if f.name in ("safety", "driver_options"):
+            continue
+        sweep_module._check_axis(f.name, "plan.toml", "grid")
+    with pytest.raises(InputFileError, match="unknown axis 'plant_sampel'"):
+        sweep_module._check_axis("plant_sampel", "plan.toml", "grid")
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        (BASE + "[grid]\nkpp = [1]\n", "unknown axis 'kpp'"),
+        (BASE + "[grid]\nkp = []\n", "kp must be a non-empty list"),
+        (BASE + "[grid]\nkp = [1, 1]\n", "lists a value twice"),
+        (BASE + "[grid]\nsafety = [1]\n", "safety is a table"),
+        (BASE + '[grid]\n"safety.nope" = [1]\n', "unknown safety limit 'nope'"),
+        (BASE + '[grid]\n"plant.bend.gain_deg" = [1]\n', "only single-number parameters"),
+        (BASE + '[grid]\n"plant.bend.nope" = [1]\n', "unknown plant parameter"),
+        (BASE + "[random]\nseed = { integers = [0, 9] }\n", "needs samples = N"),
+        (BASE + "[random]\nsamples = 0\nseed = { integers = [0, 9] }\n", "samples must be"),
+        (BASE + "[random]\nsamples = 2\nseed = { normal = [0, 9] }\n", "must be one of"),
+        (BASE + "[random]\nsamples = 2\nseed = { integers = [5, 5] }\n", "needs LO < HI"),
+        (BASE + "[random]\nsamples = 2\nkp = { log_uniform = [0, 2] }\n", "needs LO > 0"),
+        (BASE + "[random]\nsamples = 2\nseed = { integers = [0.5, 9] }\n", "whole numbers"),
+        (BASE + "[grids]\nkp = [1]\n", "unknown section [grids]"),
+        (BASE + '[stability]\nbeta = "maybe"\n', "beta must be one of"),
+        (BASE + "[stability]\ndyn = [0.1, 1.5]\n", "dyn takes three positive numbers"),
+        ("[trial]\nkp = \n", "is not valid TOML"),
+    ],
+)
+def test_bad_plans_name_the_problem(text: str, problem: str) -> None:
+    with pytest.raises(InputFileError) as caught:
+        plan_of(text)
+    assert problem in str(caught.value)
+    assert str(caught.value).startswith("plan.toml")
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        (BASE + "[grid]\nkp = [0.5, -1.0]\n", "point 1: kp must be a finite number >= 0"),
+        (BASE + '[grid]\ncontroller = ["svd-pi", "pid"]\n', "point 1: unknown controller"),
+        (BASE + "label = 'a b'\n", "label 'a b' may hold only"),
+        (BASE + "colour = 'red'\n", "unknown setting 'colour'"),
+        (BASE + '[grid]\n"plant.actuators.cooling_time_s" = [1.0, -2.0]\n', "must be positive"),
+    ],
+)
+def test_every_point_is_checked_as_a_schedule_trial_before_anything_runs(
+    text: str, problem: str
+) -> None:
+    with pytest.raises(ConfigError) as caught:
+        plan_of(text)
+    assert problem in str(caught.value)
+
+
+@pytest.mark.parametrize(
+    "where",
+    ['driver = "serial"\ndriver_options = { port = "/dev/null" }\n', "realtime = true\n"],
+)
+def test_a_sweep_never_runs_on_a_real_limb_or_the_wall_clock(where: str) -> None:
+    with pytest.raises(ConfigError, match=r"real limb|virtual clock"):
+        plan_of(BASE + where)
+
+
+def test_a_real_limb_on_an_axis_is_refused_too() -> None:
+    with pytest.raises(ConfigError, match="never runs on a real limb; driver 'ble'"):
+        plan_of(
+            BASE.replace('controller = "svd-pi"', 'controller = "svd-pi"\n')
+            + 'driver_options = { name = "limb" }\n[grid]\ndriver = ["ble"]\n'
+        )
+
+
+def test_the_built_in_plan_is_valid() -> None:
+    plan = load_plan("robust-vs-measured")
+    assert {"kp", "ki", "period_s"} <= set(plan.grid)
+    assert plan.size == len(expand(plan)) > 50
+
+
+# --- running: the table -----------------------------------------------------------------
+
+
+def test_a_sweep_writes_one_row_per_point_with_the_report_metrics(tmp_path: Path) -> None:
+    executor = InlineExecutor()
+    summary = run_sweep(plan_of(GRID), tmp_path / "s", executor, batch_rows=4)
+    assert (summary.total, summary.ran, summary.skipped, summary.failed) == (6, 6, 0, 0)
+    frame = daq.load_sweep(tmp_path / "s")
+    assert list(frame["point"]) == list(range(6))
+    assert set(frame["outcome"]) == {"success"}
+    for column in (
+        "kp",
+        "ki",
+        "yaw_error_deg",
+        "pitch_error_deg",
+        "saturation_share",
+        "metric",
+        "overruns",
+        "reason",
+        "trial_wall_s",
+    ):
+        assert column in frame.columns, column
+    assert set(frame["metric"]) == {"step"}
+    # Different gains track differently: the errors come from real trials.
+    assert frame["yaw_error_deg"].nunique() == 6
+    assert (frame["trial_wall_s"] > 0).all()
+    parts = sorted(p.name for p in (tmp_path / "s" / "parts").iterdir())
+    assert parts == ["trials-000001.parquet", "trials-000002.parquet"]  # batches of 4, then 2
+    manifest = frame.attrs["sweep"]
+    assert manifest["points"] == 6 and manifest["runs"][0]["status"] == "finished"
+    assert manifest["grid_axes"] == ["kp", "ki"]
+
+
+def test_the_table_matches_daq_report_for_the_same_trial(
+    tmp_path: Path, cli: Callable[..., CliResult]
+) -> None:
+    text = BASE + "[grid]\nkp = [0.5]\n[stability]\nbeta = 'off'\n"
+    run_sweep(plan_of(text), tmp_path / "s", InlineExecutor(), keep_recordings=True)
+    row = load_sweep(tmp_path / "s").iloc[0]
+    recording = Path(row["recording"])
+    assert recording.parent == tmp_path / "s" / "recordings" and recording.exists()
+    report = daq.metrics.summary(daq.load(recording))
+    assert row["yaw_error_deg"] == pytest.approx(report["yaw_error_deg"])
+    assert row["pitch_error_deg"] == pytest.approx(report["pitch_error_deg"])
+    assert row["saturation_share"] == pytest.approx(report["saturation_share"])
+    assert daq.load(recording).attrs["trial"]["spec"]["kp"] == 0.5
+
+
+def test_recordings_are_not_kept_by_default(tmp_path: Path) -> None:
+    run_sweep(plan_of(GRID), tmp_path / "s", InlineExecutor())
+    assert not list((tmp_path / "s").rglob("*.mcap"))
+    assert "recording" not in load_sweep(tmp_path / "s").columns
+
+
+def test_beta_is_computed_once_per_controller_and_only_for_svd_hanus(tmp_path: Path) -> None:
+    text = (
+        BASE.replace('"svd-pi"', '"svd-hanus"')
+        + """
+[grid]
+kp = [0.5, 2.0]
+controller = ["svd-hanus", "diag-pi"]
+[random]
+samples = 2
+seed = { integers = [0, 100] }
+[stability]
+beta = "saturation"
+"""
+    )
+    executor = InlineExecutor()
+    run_sweep(plan_of(text), tmp_path / "s", executor)
+    stability_tasks = [t for t in executor.ran if isinstance(t, sweep_module.StabilityTask)]
+    assert len(stability_tasks) == 2  # two svd-hanus gains, whatever the seeds
+    frame = load_sweep(tmp_path / "s")
+    hanus = frame[frame["controller"] == "svd-hanus"]
+    assert len(hanus) == 4
+    # Saturation only, K_I > 0: beta has a closed form (docs/stability.md).
+    from controllers.stability import saturation_only_closed_form
+
+    for _, row in hanus.iterrows():
+        assert row["beta"] == pytest.approx(saturation_only_closed_form(row["kp"]), abs=1e-3)
+        assert row["beta_stable"]
+    assert frame.loc[frame["controller"] == "diag-pi", "beta"].isna().all()
+
+
+def test_a_failed_trial_is_a_row_with_its_outcome_and_reason(tmp_path: Path) -> None:
+    # A 1 degree angle limit aborts the trial as soon as the limb bends.
+    text = BASE + '[grid]\n"safety.angle_limit_deg" = [1.0, 150.0]\n[stability]\nbeta = "off"\n'
+    summary = run_sweep(plan_of(text), tmp_path / "s", InlineExecutor())
+    assert (summary.ran, summary.failed) == (2, 1)
+    frame = load_sweep(tmp_path / "s")
+    aborted, completed = frame.iloc[0], frame.iloc[1]
+    assert aborted["outcome"] == "abort" and "angle" in aborted["reason"]
+    assert aborted["ran_s"] < 3.0
+    assert completed["outcome"] == "success"
+
+
+def test_a_trial_that_raises_is_an_error_row_and_the_sweep_goes_on(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = sweep_module.run_spec
+
+    def flaky(spec: TrialSpec, path: Path) -> tuple[str, str]:
+        if spec.kp == 2.0 and spec.ki == 1.5:
+            raise RuntimeError("the simulator fell over")
+        return real(spec, path)
+
+    monkeypatch.setattr(sweep_module, "run_spec", flaky)
+    summary = run_sweep(plan_of(GRID), tmp_path / "s", InlineExecutor())
+    assert (summary.ran, summary.failed) == (6, 1)
+    frame = load_sweep(tmp_path / "s")
+    bad = frame[frame["outcome"] == ERROR]
+    assert list(bad["point"]) == [4]
+    assert bad.iloc[0]["reason"] == "RuntimeError: the simulator fell over"
+    # On resume, a point that could not be run is run again; results are not.
+    monkeypatch.setattr(sweep_module, "run_spec", real)
+    executor = InlineExecutor()
+    again = run_sweep(plan_of(GRID), tmp_path / "s", executor, resume=True)
+    assert (again.ran, again.skipped) == (1, 5)
+    assert [t.point.index for t in executor.ran] == [4]
+    frame = load_sweep(tmp_path / "s")
+    assert len(frame) == 6 and set(frame["outcome"]) == {"success"}
+
+
+# --- resume and interruption ------------------------------------------------------------
+
+
+def interrupt_after(count: int) -> Callable[[Progress], None]:
+    def on_progress(progress: Progress) -> None:
+        if progress.done >= count:
+            raise KeyboardInterrupt
+
+    return on_progress
+
+
+def test_an_interrupted_sweep_keeps_every_finished_row_and_resume_runs_only_the_rest(
+    tmp_path: Path,
+) -> None:
+    plan = plan_of(GRID)
+    out = tmp_path / "s"
+    with pytest.raises(SweepInterruptedError, match="3 of 6 points done") as caught:
+        run_sweep(plan, out, InlineExecutor(), batch_rows=100, on_progress=interrupt_after(3))
+    assert caught.value.exit_code == 130
+    kept = load_sweep(out)
+    assert list(kept["point"]) == [0, 1, 2]
+    assert kept.attrs["sweep"]["runs"][0]["status"] == "interrupted"
+
+    executor = InlineExecutor()
+    summary = run_sweep(plan, out, executor, resume=True)
+    assert (summary.skipped, summary.ran) == (3, 3)
+    assert [t.point.index for t in executor.ran] == [3, 4, 5]
+    # No point was run twice: across every part file, each point has exactly one row.
+    rows = pd.concat(pd.read_parquet(p) for p in SweepStore(out).part_files("trials"))
+    assert sorted(rows["point"]) == list(range(6))
+    assert len(load_sweep(out)) == 6
+    runs = load_sweep(out).attrs["sweep"]["runs"]
+    assert [r["status"] for r in runs] == ["interrupted", "finished"]
+    # Resuming a finished sweep runs nothing.
+    executor = InlineExecutor()
+    assert run_sweep(plan, out, executor, resume=True).ran == 0 and executor.ran == []
+
+
+def test_resume_refuses_another_plan_and_a_new_sweep_refuses_a_used_folder(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "s"
+    run_sweep(plan_of(GRID), out, InlineExecutor())
+    with pytest.raises(ConfigError, match="already holds a sweep; pass --resume"):
+        run_sweep(plan_of(GRID), out, InlineExecutor())
+    with pytest.raises(ConfigError, match="holds a sweep of another plan"):
+        run_sweep(plan_of(GRID.replace("3.0]", "4.0]")), out, InlineExecutor(), resume=True)
+    with pytest.raises(ConfigError, match="holds no sweep to resume"):
+        run_sweep(plan_of(GRID), tmp_path / "empty", InlineExecutor(), resume=True)
+    (tmp_path / "used").mkdir()
+    (tmp_path / "used" / "notes.txt").write_text("mine")
+    with pytest.raises(ConfigError, match="is not empty"):
+        run_sweep(plan_of(GRID), tmp_path / "used", InlineExecutor())
+
+
+def test_load_sweep_of_a_folder_that_is_not_a_sweep(tmp_path: Path) -> None:
+    with pytest.raises(InputFileError, match="is not a sweep folder"):
+        load_sweep(tmp_path)
+
+
+def test_plant_axes_change_the_simulated_limb(tmp_path: Path) -> None:
+    text = (
+        BASE + '[grid]\n"plant.actuators.heating_time_s" = [0.5, 3.0]\n[stability]\nbeta = "off"\n'
+    )
+
+    run_sweep(plan_of(text), tmp_path / "s", InlineExecutor(), keep_recordings=True)
+    frame = load_sweep(tmp_path / "s")
+    plants = [
+        daq.load(path).attrs["trial"]["driver"]["plant"]["actuators"]["heating_time_s"]
+        for path in frame["recording"]
+    ]
+    assert plants == [0.5, 3.0]
+    assert frame["yaw_error_deg"].iloc[0] != frame["yaw_error_deg"].iloc[1]
+    assert math.isfinite(frame["yaw_error_deg"].iloc[1])
+
+
+# --- the command line -------------------------------------------------------------------
+
+
+def test_cli_refuses_a_real_limb_in_one_line_and_writes_nothing(
+    tmp_path: Path, cli: Callable[..., CliResult]
+) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(BASE + 'driver = "serial"\ndriver_options = { port = "/dev/ttyACM0" }\n')
+    result = cli("sweep", plan, "--out", tmp_path / "out")
+    assert result.code == 1
+    assert result.err.startswith("error: ") and result.err.count("\n") == 1
+    assert "never runs on a real limb" in result.err and "Traceback" not in result.err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "problem"),
+    [
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
+        (["--workers", "0"], "--workers must be between 1 and 256"),
+        (["--resume"], "--resume needs the sweep's folder"),
+    ],
+)
+def test_cli_option_errors(
+    tmp_path: Path, cli: Callable[..., CliResult], args: list[str], problem: str
+) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(GRID)
+    result = cli("sweep", plan, *args)
+    assert result.code == 1 and problem in result.err and result.err.count("\n") == 1
+
+
+def test_cli_dry_run_and_list(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(GRID)
+    result = cli("sweep", plan, "--dry-run")
+    assert result.code == 0 and "6 points, all valid; axes: kp (2), ki (3)" in result.out
+    listed = cli("sweep", "--list")
+    assert listed.code == 0 and "robust-vs-measured" in listed.out
+    missing = cli("sweep", tmp_path / "nope.toml")
+    assert missing.code == 1 and "no such sweep plan" in missing.err

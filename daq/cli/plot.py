@@ -7,6 +7,8 @@ from typing import Annotated
 
 import typer
 
+from daq.errors import ConfigError
+
 
 def plot(
     paths: Annotated[
@@ -24,8 +26,16 @@ def plot(
     title: Annotated[
         str | None, typer.Option(help="A title instead of the one made from the recordings.")
     ] = None,
+    axes: Annotated[
+        str | None,
+        typer.Option(
+            help="A sweep folder: the swept axes to plot against, e.g. kp,ki (a heat map) or kp.",
+            show_default="its first two grid axes",
+        ),
+    ] = None,
 ) -> None:
-    """Plot recordings: one trial in detail, or a campaign folder as a grid of its trials.
+    """Plot recordings: one trial in detail, a campaign folder as a grid of its trials, or a
+    sweep folder (daq sweep) as error over its swept axes.
 
     Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
     """
@@ -42,6 +52,13 @@ def plot(
     from daq.report import find_recordings
 
     output_format(out)  # a wrong suffix fails before anything is read
+    from daq.sweep import is_sweep
+
+    if len(paths) == 1 and is_sweep(paths[0]):
+        _plot_sweep(paths[0], out, title, axes)
+        return
+    if axes is not None:
+        raise ConfigError("--axes is for a sweep folder (written by daq sweep)")
     frames = [load(path) for path in find_recordings(paths)]
     single = len(paths) == 1 and not paths[0].is_dir()
     if single:
@@ -58,3 +75,14 @@ def plot(
         note = missing_panels(frames[0])
         if note:
             print(f"note: {note}")
+
+
+def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) -> None:
+    from daq.plot import save_figure, sweep_axes, sweep_figure
+    from daq.sweep import load_sweep
+
+    frame = load_sweep(folder)
+    chosen = sweep_axes(frame, [a.strip() for a in axes.split(",")] if axes else None)
+    save_figure(sweep_figure(frame, axes=chosen, title=title), out)
+    kind = "heat map" if len(chosen) == 2 else "lines"
+    print(f"wrote {out} ({kind} of {len(frame)} trials over {', '.join(chosen)})")

@@ -676,7 +676,9 @@ def _heat_map(
     norm = image.norm
     for (i, j), value in np.ndenumerate(values.to_numpy(dtype=float)):
         text = "—" if not math.isfinite(value) else f"{value:.1f}"
-        light = math.isfinite(value) and float(norm(value)) < 0.55  # viridis_r: yellow end
+        light = (
+            math.isfinite(value) and float(np.asarray(norm(value))) < 0.55
+        )  # viridis_r: yellow end
         ax.text(
             j, i, text, ha="center", va="center", fontsize=6.5, color="black" if light else "white"
         )

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -112,24 +114,31 @@ class _Cluster:
 
     def __enter__(self) -> Any:
         import logging
+        import os
 
+        # Dask logs every worker start and stop; a user wants the bar and errors only. The
+        # variable reaches the local cluster's worker processes, which log on their own.
+        os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
         from distributed import Client, LocalCluster
 
         from daq.sweep import DaskExecutor
 
-        # Dask logs every worker start and stop; a user wants the bar and errors only.
         logging.getLogger("distributed").setLevel(logging.ERROR)
         try:
             if self.scheduler is not None:
                 self.client = Client(self.scheduler, timeout="10s")
             else:
-                self.cluster = LocalCluster(
-                    n_workers=self.workers,
-                    threads_per_worker=1,
-                    processes=True,
-                    dashboard_address=None,
-                    host="127.0.0.1",
-                )
+                # Ctrl-C at a terminal reaches every process of the group. The workers start
+                # with SIGINT ignored (they inherit it), so only this process handles it: it
+                # keeps the finished rows, then closing the cluster stops the workers.
+                with _sigint_ignored():
+                    self.cluster = LocalCluster(
+                        n_workers=self.workers,
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address="127.0.0.1:0",  # no fixed port to clash on
+                        host="127.0.0.1",
+                    )
                 self.client = Client(self.cluster)
         except (OSError, TimeoutError) as exc:
             self.__exit__(None, None, None)
@@ -141,10 +150,26 @@ class _Cluster:
         return DaskExecutor(self.client)
 
     def __exit__(self, *exc: object) -> None:
-        if self.client is not None:
-            self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        with _sigint_ignored():  # a second Ctrl-C must not leave workers behind
+            if self.client is not None:
+                self.client.close()
+            if self.cluster is not None:
+                self.cluster.close()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 class _Display:

@@ -1,0 +1,252 @@
+"""``daq sweep`` on real Dask clusters: the default local cluster, an external scheduler and
+worker started here by hand (``dask scheduler``, ``dask worker`` on 127.0.0.1), and Ctrl-C
+of a real ``daq sweep`` process. Cluster start-up is slow, so the module shares one
+external cluster and one local-cluster run."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from daq.sweep import InlineExecutor, SweepStore, load_sweep, parse_plan, run_sweep
+from tests.conftest import CliResult, default_sigint
+
+pytestmark = pytest.mark.system
+
+DASK = str(Path(sys.executable).with_name("dask"))
+DAQ = str(Path(sys.executable).with_name("daq"))
+
+PLAN = """
+[trial]
+controller = "svd-hanus"
+reference = "paper"
+period_s = 3
+duration_s = 3
+[grid]
+kp = [0.5, 2.0, 4.0]
+ki = [0.5, 1.5]
+[random]
+samples = 2
+seed = { integers = [0, 1000] }
+[stability]
+beta = "dynamics"
+"""
+
+TIMING = ["trial_wall_s", "task_wall_s", "worker"]
+
+
+def comparable(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.drop(columns=[c for c in TIMING if c in frame.columns]).reset_index(drop=True)
+
+
+def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout_s:g} s waiting for {what}")
+        time.sleep(0.1)
+
+
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """A scheduler and one single-threaded worker, started as separate processes."""
+    folder = tmp_path_factory.mktemp("dask")
+    scheduler_file = folder / "scheduler.json"
+    log = (folder / "dask.log").open("w")
+    common = {"stdout": log, "stderr": subprocess.STDOUT, "start_new_session": True}
+    processes = [
+        subprocess.Popen(
+            [
+                DASK,
+                "scheduler",
+                "--host",
+                "127.0.0.1",
+                "--port",
+                "0",
+                "--no-dashboard",
+                "--scheduler-file",
+                str(scheduler_file),
+                "--dashboard-address",
+                "127.0.0.1:0",
+            ],
+            **common,  # type: ignore[call-overload]
+        )
+    ]
+    try:
+        wait_for(scheduler_file.exists, 90, "the scheduler file")
+        import json
+
+        address = json.loads(scheduler_file.read_text())["address"]
+        assert address.startswith("tcp://127.0.0.1:")
+        processes.append(
+            subprocess.Popen(
+                [
+                    DASK,
+                    "worker",
+                    address,
+                    "--nworkers",
+                    "1",
+                    "--nthreads",
+                    "1",
+                    "--host",
+                    "127.0.0.1",
+                    "--no-dashboard",
+                    "--memory-limit",
+                    "2GiB",
+                ],
+                **common,  # type: ignore[call-overload]
+            )
+        )
+        from distributed import Client
+
+        with Client(address, timeout="60s") as client:
+            client.wait_for_workers(1, timeout=120)
+        yield address
+    finally:
+        for process in reversed(processes):
+            process.terminate()
+        for process in processes:
+            try:
+                process.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def plan_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("plan") / "tiny.toml"
+    path.write_text(PLAN)
+    return path
+
+
+@pytest.fixture(scope="module")
+def inline_table(tmp_path_factory: pytest.TempPathFactory) -> pd.DataFrame:
+    """The same plan run in this process: what every cluster must reproduce."""
+    out = tmp_path_factory.mktemp("inline") / "sweep"
+    run_sweep(parse_plan(PLAN, "tiny", "tiny.toml"), out, InlineExecutor())
+    return load_sweep(out)
+
+
+def test_the_default_local_cluster_writes_the_table_and_the_heat_map(
+    tmp_path: Path,
+    plan_file: Path,
+    inline_table: pd.DataFrame,
+    cli: Callable[..., CliResult],
+) -> None:
+    out = tmp_path / "sweep"
+    result = cli("sweep", plan_file, "--out", out)  # a local cluster of 2 worker processes
+    assert result.code == 0, result.err
+    assert "12 points run, 0 already done, 0 did not succeed" in result.out
+    frame = load_sweep(out)
+    assert len(frame) == 12 and set(frame["outcome"]) == {"success"}
+    assert frame.attrs["sweep"]["runs"][0]["executor"]["kind"] == "dask"
+    assert frame.attrs["sweep"]["runs"][0]["executor"]["workers"] == 2
+    assert frame["worker"].nunique() >= 1
+    assert frame["beta"].notna().all()
+    pd.testing.assert_frame_equal(comparable(frame), comparable(inline_table))
+    assert list((out / "parts").glob("*.parquet"))
+
+    picture = tmp_path / "map.png"
+    plotted = cli("plot", out, "--out", picture)
+    assert plotted.code == 0, plotted.err
+    assert "heat map of 12 trials over kp, ki" in plotted.out
+    assert picture.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    svg = tmp_path / "map.svg"
+    assert cli("plot", out, "--out", svg).code == 0
+    assert 'id="beta-contour' in svg.read_text()  # β crosses 1 between K_P 0.5 and 4
+
+
+def test_an_external_scheduler_gives_the_same_table(
+    tmp_path: Path,
+    plan_file: Path,
+    scheduler: str,
+    inline_table: pd.DataFrame,
+    cli: Callable[..., CliResult],
+) -> None:
+    out = tmp_path / "sweep"
+    result = cli("sweep", plan_file, "--out", out, "--scheduler", scheduler)
+    assert result.code == 0, result.err
+    frame = load_sweep(out)
+    run = frame.attrs["sweep"]["runs"][0]["executor"]
+    assert run["scheduler"] == scheduler and run["workers"] == 1
+    assert (
+        frame["worker"].nunique() == 1 and not frame["worker"].str.endswith(f":{os.getpid()}").any()
+    )
+    pd.testing.assert_frame_equal(comparable(frame), comparable(inline_table))
+
+
+def test_a_scheduler_that_is_not_there_is_one_error_line(
+    tmp_path: Path, plan_file: Path, cli: Callable[..., CliResult]
+) -> None:
+    result = cli("sweep", plan_file, "--out", tmp_path / "s", "--scheduler", "tcp://127.0.0.1:9")
+    assert result.code == 1
+    assert result.err.startswith("error: cannot reach scheduler tcp://127.0.0.1:9")
+    assert result.err.count("\n") == 1 and not (tmp_path / "s").exists()
+
+
+SLOW_PLAN = """
+[trial]
+controller = "svd-pi"
+reference = "figure8"
+duration_s = 20
+[grid]
+kp = [0.5, 1.0, 2.0, 4.0]
+ki = [0.5, 1.0, 1.5, 3.0]
+[stability]
+beta = "off"
+"""
+
+
+@pytest.mark.parametrize("where", ["external", "local"])
+def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
+    tmp_path: Path, scheduler: str, where: str, cli: Callable[..., CliResult]
+) -> None:
+    plan = tmp_path / "slow.toml"
+    plan.write_text(SLOW_PLAN)
+    out = tmp_path / "sweep"
+    cluster = ["--scheduler", scheduler] if where == "external" else ["--workers", "1"]
+    process = subprocess.Popen(
+        [DAQ, "sweep", str(plan), "--out", str(out), *cluster],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
+        start_new_session=True,
+    )
+    try:
+        wait_for(
+            lambda: bool(SweepStore(out).part_files("trials")) or process.poll() is not None,
+            180,
+            "the first part file",
+        )
+        # Ctrl-C at a terminal reaches the whole process group: the local cluster's too.
+        os.killpg(process.pid, signal.SIGINT)
+        _, err = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    assert process.returncode == 130, err
+    lines = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(lines) == 1 and "points done and kept in" in lines[0], err
+    assert "Traceback" not in err
+    kept = load_sweep(out)
+    assert 0 < len(kept) < 16
+    assert kept.attrs["sweep"]["runs"][0]["status"] == "interrupted"
+
+    result = cli("sweep", plan, "--out", out, "--resume", *cluster)
+    assert result.code == 0, result.err
+    assert f"{16 - len(kept)} points run, {len(kept)} already done" in result.out
+    rows = pd.concat(pd.read_parquet(path) for path in SweepStore(out).part_files("trials"))
+    assert sorted(rows["point"]) == list(range(16))  # every point exactly once
+    assert set(load_sweep(out)["outcome"]) == {"success"}

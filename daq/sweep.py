@@ -112,7 +112,7 @@ class SweepPlan:
     source: str
     text: str
     base: Mapping[str, Any]
-    grid: Mapping[str, tuple[Value, ...]]
+    grid: Mapping[str, tuple[Value | dict[str, Value], ...]]
     random: Mapping[str, Distribution]
     samples: int
     draw_seed: int
@@ -120,7 +120,8 @@ class SweepPlan:
 
     @property
     def axes(self) -> tuple[str, ...]:
-        return (*self.grid, *self.random)
+        """The table's swept columns (a linked grid axis gives one per setting it sets)."""
+        return (*grid_columns(self), *self.random)
 
     @property
     def size(self) -> int:
@@ -225,20 +226,27 @@ def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> Swee
         raise InputFileError(
             source, f"[random] draw_seed must be a whole number >= 0, got {draw_seed!r}"
         )
-    grid: dict[str, tuple[Value, ...]] = {}
+    grid: dict[str, tuple[Value | dict[str, Value], ...]] = {}
     for axis, values in grid_in.items():
-        _check_axis(axis, source, "grid")
         if not isinstance(values, list) or not values:
             raise InputFileError(source, f"[grid] {axis} must be a non-empty list of values")
-        if any(isinstance(v, dict | list) for v in values):
-            raise InputFileError(source, f"[grid] {axis} must list plain values (numbers, text)")
+        if all(isinstance(v, dict) for v in values):
+            _check_linked(axis, values, source)
+        else:
+            _check_axis(axis, source, "grid")
+            if any(isinstance(v, dict | list) for v in values):
+                raise InputFileError(
+                    source, f"[grid] {axis} must list plain values (numbers, text) or tables"
+                )
         if len(set(map(repr, values))) != len(values):
             raise InputFileError(source, f"[grid] {axis} lists a value twice")
         grid[axis] = tuple(values)
     random: dict[str, Distribution] = {}
     for axis, spec in random_in.items():
         _check_axis(axis, source, "random")
-        if axis in grid:
+        if axis in grid or any(
+            isinstance(v, dict) and axis in v for values in grid.values() for v in values
+        ):
             raise InputFileError(source, f"{axis} is both a [grid] and a [random] axis")
         random[axis] = _distribution(axis, spec, source)
     plan = SweepPlan(
@@ -298,6 +306,29 @@ def _check_axis(axis: str, source: str, section: str) -> None:
         f"({', '.join(sorted(spec_fields - {'safety', 'driver_options'}))}), "
         "safety.LIMIT or plant.GROUP.NAME",
     )
+
+
+def _check_linked(name: str, tables: list[dict[str, Any]], source: str) -> None:
+    """A grid axis whose values are tables sets several settings together, e.g.
+    ``speed = [{ period_s = 60, duration_s = 61 }, { period_s = 30, duration_s = 31 }]``."""
+    keys = set(tables[0])
+    for table in tables:
+        if set(table) != keys or not keys:
+            raise InputFileError(
+                source, f"[grid] {name}: every table must set the same settings, and some"
+            )
+        for key, value in table.items():
+            _check_axis(key, source, "grid")
+            if isinstance(value, dict | list):
+                raise InputFileError(source, f"[grid] {name}: {key} must be a plain value")
+
+
+def grid_columns(plan: SweepPlan) -> list[str]:
+    """The table's columns for the grid axes: a linked axis gives one per setting."""
+    columns: list[str] = []
+    for axis, values in plan.grid.items():
+        columns.extend(values[0].keys() if isinstance(values[0], dict) else [axis])
+    return columns
 
 
 def _distribution(axis: str, spec: Any, source: str) -> Distribution:
@@ -363,7 +394,10 @@ def expand(plan: SweepPlan) -> list[Point]:
     points: list[Point] = []
     for draw, drawn in enumerate(draws):
         for combo in combos:
-            values = dict(zip(plan.grid, combo, strict=True)) | drawn
+            values: dict[str, Value] = {}
+            for axis, value in zip(plan.grid, combo, strict=True):
+                values |= value if isinstance(value, dict) else {axis: value}
+            values |= drawn
             points.append(_point(plan, len(points), draw, values))
     return points
 
@@ -714,7 +748,7 @@ class SweepStore:
             "plan_text": plan.text,
             "plan_sha256": plan.digest,
             "axes": list(plan.axes),
-            "grid_axes": list(plan.grid),
+            "grid_axes": grid_columns(plan),
             "points": plan.size,
             "created_utc": _now(),
             "runs": [],
@@ -833,8 +867,8 @@ def run_sweep(
     *,
     resume: bool = False,
     keep_recordings: bool = False,
-    batch_rows: int = 64,
-    flush_s: float = 2.0,
+    batch_rows: int = 256,
+    flush_s: float = 10.0,
     on_progress: Callable[[Progress], None] | None = None,
 ) -> SweepSummary:
     """Run every point of ``plan`` not yet in ``out`` and write the rows as they come.

@@ -128,6 +128,27 @@ def test_trial_settings_safety_limits_and_plant_parameters_are_axes(
             assert point.settings[axis] == value
 
 
+def test_a_grid_axis_of_tables_sets_several_settings_together() -> None:
+    text = (
+        BASE.replace("duration_s = 3\n", "")
+        + "[grid]\nkp = [0.5, 2.0]\n"
+        + "speed = [{ period_s = 20, duration_s = 21 }, { period_s = 10, duration_s = 11 }]\n"
+    )
+    plan = plan_of(text.replace('reference = "step"', 'reference = "paper"'))
+    assert plan.axes == ("kp", "period_s", "duration_s")
+    points = expand(plan)
+    assert [(p.values["kp"], p.settings["period_s"], p.settings["duration_s"]) for p in points] == [
+        (0.5, 20, 21),
+        (0.5, 10, 11),
+        (2.0, 20, 21),
+        (2.0, 10, 11),
+    ]
+    with pytest.raises(InputFileError, match="every table must set the same settings"):
+        plan_of(BASE + "[grid]\nspeed = [{ period_s = 20 }, { kp = 1.0 }]\n")
+    with pytest.raises(InputFileError, match="unknown axis 'periods'"):
+        plan_of(BASE + "[grid]\nspeed = [{ periods = 20 }]\n")
+
+
 def test_every_trial_spec_field_is_a_valid_axis_name() -> None:
     """Axes are checked against TrialSpec's own fields, so a new field (plant_sample) is an
     axis as soon as it lands."""
@@ -205,7 +226,7 @@ def test_a_real_limb_on_an_axis_is_refused_too() -> None:
 
 def test_the_built_in_plan_is_valid() -> None:
     plan = load_plan("robust-vs-measured")
-    assert {"kp", "ki", "period_s"} <= set(plan.grid)
+    assert {"kp", "ki", "period_s", "duration_s"} <= set(plan.axes)
     assert plan.size == len(expand(plan)) > 50
 
 

@@ -216,7 +216,7 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
     out = tmp_path / "sweep"
     cluster = ["--scheduler", scheduler] if where == "external" else ["--workers", "1"]
     process = subprocess.Popen(
-        [DAQ, "sweep", str(plan), "--out", str(out), *cluster],
+        [DAQ, "sweep", str(plan), "--out", str(out), "--flush-every", "0.5", *cluster],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -49,6 +49,10 @@ def sweep(
     keep_recordings: Annotated[
         bool, typer.Option(help="Keep every trial's MCAP in <out>/recordings/.")
     ] = False,
+    flush_every: Annotated[
+        float,
+        typer.Option(help="Write finished rows at least this often, seconds (and on any exit)."),
+    ] = 10.0,
     dry_run: Annotated[
         bool, typer.Option(help="Check every point and print the plan's size; run nothing.")
     ] = False,
@@ -71,6 +75,10 @@ def sweep(
         )
     if workers is not None and not 1 <= workers <= 256:
         raise ConfigError(f"--workers must be between 1 and 256, got {workers}")
+    if not 0.1 <= flush_every <= 3600:
+        raise ConfigError(
+            f"--flush-every must be between 0.1 and 3600 seconds, got {flush_every:g}"
+        )
     if resume and out is None:
         raise ConfigError("--resume needs the sweep's folder: --out DIR")
     plan = load_plan(plan_name)
@@ -91,6 +99,7 @@ def sweep(
                 executor,
                 resume=resume,
                 keep_recordings=keep_recordings,
+                flush_s=flush_every,
                 on_progress=display.update,
             )
         finally:

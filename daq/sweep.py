@@ -954,7 +954,7 @@ def run_sweep(
             rows = len(buffers["trials"]) + len(buffers["stability"])
             if rows >= batch_rows or (rows and time.monotonic() - last_flush >= flush_s):
                 flush()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interrupt:
         waiting = [h for h in handles if id(h) in pending]
         for handle, result in executor.finished(waiting):
             take(handle, result)
@@ -963,10 +963,13 @@ def run_sweep(
         run_info["ended_utc"] = _now()
         flush()
         finished = progress.skipped + progress.done
-        raise SweepInterruptedError(
+        error = SweepInterruptedError(
             f"interrupted: {finished} of {len(points)} points done and kept in {out}; "
             f"finish with --resume"
-        ) from None
+        )
+        if interrupt.args == ("SIGTERM",):
+            error.exit_code = 143
+        raise error from None
     except BaseException:
         run_info["status"] = "failed"
         run_info["ended_utc"] = _now()

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.errors import ConfigError, DaqError
+from daq.errors import ConfigError, DaqError, SweepInterruptedError
 
 if TYPE_CHECKING:
     from rich.progress import Progress as RichProgress
@@ -63,7 +63,7 @@ def sweep(
 
     Example: daq sweep robust-vs-measured --out runs/rvm --workers 2; daq plot runs/rvm -o map.png
     """
-    from daq.sweep import builtin_sweeps, load_plan, run_sweep
+    from daq.sweep import builtin_sweeps
 
     if list_builtin or plan_name is None:
         for name, about in builtin_sweeps().items():
@@ -81,6 +81,39 @@ def sweep(
         )
     if resume and out is None:
         raise ConfigError("--resume needs the sweep's folder: --out DIR")
+    try:
+        with _sigterm_as_interrupt():
+            _sweep(
+                plan_name,
+                out,
+                workers,
+                scheduler,
+                resume,
+                keep_recordings,
+                flush_every,
+                dry_run,
+                quiet,
+            )
+    except KeyboardInterrupt as exc:  # before the sweep started: nothing was written
+        error = SweepInterruptedError("interrupted before any trial ran")
+        if exc.args == ("SIGTERM",):
+            error.exit_code = 143
+        raise error from None
+
+
+def _sweep(
+    plan_name: str,
+    out: Path | None,
+    workers: int | None,
+    scheduler: str | None,
+    resume: bool,
+    keep_recordings: bool,
+    flush_every: float,
+    dry_run: bool,
+    quiet: bool,
+) -> None:
+    from daq.sweep import load_plan, run_sweep
+
     plan = load_plan(plan_name)
     if dry_run:
         axes = ", ".join(
@@ -164,6 +197,25 @@ class _Cluster:
                 self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt() -> Iterator[None]:
+    """SIGTERM stops a sweep the way Ctrl-C does: finished rows kept, workers stopped."""
+    import signal
+    import threading
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt("SIGTERM")
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager

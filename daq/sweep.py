@@ -44,7 +44,7 @@ import tempfile
 import time
 import tomllib
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -117,6 +117,8 @@ class SweepPlan:
     samples: int
     draw_seed: int
     stability: StabilitySettings = field(default_factory=StabilitySettings)
+    checked: bool = False
+    """Every point was built and checked (:func:`check_plan`) when the plan was parsed."""
 
     @property
     def axes(self) -> tuple[str, ...]:
@@ -262,6 +264,7 @@ def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> Swee
     )
     if check:
         check_plan(plan)
+        return replace(plan, checked=True)
     return plan
 
 
@@ -877,7 +880,7 @@ def run_sweep(
     any exit). A Ctrl-C (:class:`KeyboardInterrupt`) writes every finished row, cancels
     the rest and raises :class:`~daq.errors.SweepInterruptedError`.
     """
-    points = check_plan(plan)
+    points = expand(plan) if plan.checked else check_plan(plan)
     store = SweepStore(out)
     manifest = store.open(plan, resume=resume)
     done = store.finished_points() if resume else set()

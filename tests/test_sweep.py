@@ -470,3 +470,12 @@ def test_cli_dry_run_and_list(tmp_path: Path, cli: Callable[..., CliResult]) -> 
     assert listed.code == 0 and "robust-vs-measured" in listed.out
     missing = cli("sweep", tmp_path / "nope.toml")
     assert missing.code == 1 and "no such sweep plan" in missing.err
+
+
+def test_run_sweep_checks_a_plan_parsed_unchecked_before_writing_anything(tmp_path: Path) -> None:
+    plan = parse_plan(BASE + "[grid]\nkp = [0.5, -1.0]\n", "p", "p.toml", check=False)
+    assert not plan.checked
+    with pytest.raises(ConfigError, match="point 1: kp must be"):
+        run_sweep(plan, tmp_path / "s", InlineExecutor())
+    assert not (tmp_path / "s").exists()
+    assert plan_of(GRID).checked

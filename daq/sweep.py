@@ -454,12 +454,68 @@ def build_spec(point: Point, where: str) -> TrialSpec:
     return _check_trial({}, dict(point.settings), where)
 
 
-def run_spec(spec: TrialSpec, path: Path) -> tuple[str, str]:
-    """Run the trial to ``path``; its (exit status, reason)."""
+def run_spec(spec: TrialSpec, path: Path, collector: Collector) -> tuple[str, str]:
+    """Run the trial to ``path`` with ``collector`` listening; its (exit status, reason)."""
     from daq.trial import run_trial
 
-    outcome = run_trial(spec, path).outcome
+    outcome = run_trial(spec, path, subscribers=[collector]).outcome
     return outcome.exit_status, outcome.reason
+
+
+class Collector:
+    """A subscriber keeping what :func:`daq.metrics.summary` reads, so a worker scores its
+    trial from memory instead of reading the recording back: the same frame, columns and
+    ``attrs`` as :func:`daq.load` gives (a test holds them equal)."""
+
+    COLUMNS = (
+        "tick",
+        "time_s",
+        "reference_yaw_deg",
+        "reference_pitch_deg",
+        "yaw_deg",
+        "pitch_deg",
+        "u1",
+        "u2",
+        "saturated",
+    )
+
+    def __init__(self) -> None:
+        self.info: dict[str, Any] = {}
+        self.rows: list[tuple[Any, ...]] = []
+        self.outcome: dict[str, Any] | None = None
+
+    def start(self, info: dict[str, Any]) -> None:
+        self.info = json.loads(json.dumps(info))  # as the recording holds it
+
+    def sample(self, sample: Any) -> None:
+        self.rows.append(
+            (
+                sample.tick,
+                sample.time_s,
+                sample.reference_yaw_deg,
+                sample.reference_pitch_deg,
+                sample.yaw_deg,
+                sample.pitch_deg,
+                sample.u1,
+                sample.u2,
+                sample.saturated,
+            )
+        )
+
+    def event(self, time_s: float, kind: str, message: str) -> None:
+        pass
+
+    def stop(self, outcome: Any) -> None:
+        from dataclasses import asdict
+
+        self.outcome = asdict(outcome)
+
+    def frame(self) -> pd.DataFrame:
+        import pandas as pd
+
+        frame = pd.DataFrame(self.rows, columns=list(self.COLUMNS))
+        frame.attrs.update(trial=self.info, outcome=self.outcome)
+        return frame
 
 
 def _driver_kind(name: str) -> Any:
@@ -510,10 +566,11 @@ def run_point(task: Task) -> dict[str, Any]:
                 )
             folder = Path(task.recordings) if task.recordings else Path(scratch)
             path = folder / f"point-{point.index:06d}.mcap"
+            collector = Collector()
             trial_started = time.perf_counter()
-            status, reason = run_spec(spec, path)
+            status, reason = run_spec(spec, path, collector)
             trial_s = time.perf_counter() - trial_started
-            row |= _metrics(path)
+            row |= _metrics(collector.frame())
             row["outcome"], row["reason"] = status, reason
             if task.recordings:
                 row["recording"] = str(path)
@@ -528,11 +585,10 @@ def run_point(task: Task) -> dict[str, Any]:
     return row
 
 
-def _metrics(path: Path) -> dict[str, Any]:
+def _metrics(frame: pd.DataFrame) -> dict[str, Any]:
     from daq.metrics import summary
-    from daq.recording.reader import load
 
-    metrics = summary(load(path))
+    metrics = summary(frame)
     for key in SUMMARY_DROPPED:
         metrics.pop(key, None)
     return {SUMMARY_RENAMES.get(key, key): value for key, value in metrics.items()}

@@ -263,18 +263,28 @@ def test_a_sweep_writes_one_row_per_point_with_the_report_metrics(tmp_path: Path
     assert manifest["grid_axes"] == ["kp", "ki"]
 
 
+@pytest.mark.parametrize(
+    "change",
+    [
+        ("", ""),  # a step
+        ('reference = "step"', 'reference = "figure8"'),  # a trajectory
+        ("duration_s = 3", "duration_s = 3\nsafety = { angle_limit_deg = 1.0 }"),  # aborted
+    ],
+)
 def test_the_table_matches_daq_report_for_the_same_trial(
-    tmp_path: Path, cli: Callable[..., CliResult]
+    tmp_path: Path, change: tuple[str, str]
 ) -> None:
-    text = BASE + "[grid]\nkp = [0.5]\n[stability]\nbeta = 'off'\n"
+    text = BASE.replace(*change) + "[grid]\nkp = [0.5]\n[stability]\nbeta = 'off'\n"
     run_sweep(plan_of(text), tmp_path / "s", InlineExecutor(), keep_recordings=True)
     row = load_sweep(tmp_path / "s").iloc[0]
     recording = Path(row["recording"])
     assert recording.parent == tmp_path / "s" / "recordings" and recording.exists()
     report = daq.metrics.summary(daq.load(recording))
-    assert row["yaw_error_deg"] == pytest.approx(report["yaw_error_deg"])
-    assert row["pitch_error_deg"] == pytest.approx(report["pitch_error_deg"])
-    assert row["saturation_share"] == pytest.approx(report["saturation_share"])
+    # The worker scores from memory; daq report reads the recording: the same numbers.
+    for key in ("yaw_error_deg", "pitch_error_deg", "saturation_share", "samples", "metric"):
+        assert row[key] == report[key], key
+    assert row["overruns"] == report["overruns"] and row["outcome"] == report["exit_status"]
+    assert row["ran_s"] == report["duration_s"]
     assert daq.load(recording).attrs["trial"]["spec"]["kp"] == 0.5
 
 
@@ -331,10 +341,10 @@ def test_a_trial_that_raises_is_an_error_row_and_the_sweep_goes_on(
 ) -> None:
     real = sweep_module.run_spec
 
-    def flaky(spec: TrialSpec, path: Path) -> tuple[str, str]:
+    def flaky(spec: TrialSpec, path: Path, collector: sweep_module.Collector) -> tuple[str, str]:
         if spec.kp == 2.0 and spec.ki == 1.5:
             raise RuntimeError("the simulator fell over")
-        return real(spec, path)
+        return real(spec, path, collector)
 
     monkeypatch.setattr(sweep_module, "run_spec", flaky)
     summary = run_sweep(plan_of(GRID), tmp_path / "s", InlineExecutor())

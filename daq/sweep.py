@@ -513,7 +513,16 @@ class Collector:
     def frame(self) -> pd.DataFrame:
         import pandas as pd
 
-        frame = pd.DataFrame(self.rows, columns=list(self.COLUMNS))
+        import numpy as np
+
+        columns = list(zip(*self.rows, strict=True)) if self.rows else [()] * len(self.COLUMNS)
+        dtypes = ("u4", "f8", "f8", "f8", "f8", "f8", "f8", "f8", "?")
+        frame = pd.DataFrame(
+            {
+                name: np.asarray(values, dtype=dtype)
+                for name, values, dtype in zip(self.COLUMNS, columns, dtypes, strict=True)
+            }
+        )
         frame.attrs.update(trial=self.info, outcome=self.outcome)
         return frame
 

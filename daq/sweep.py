@@ -511,9 +511,8 @@ class Collector:
         self.outcome = asdict(outcome)
 
     def frame(self) -> pd.DataFrame:
-        import pandas as pd
-
         import numpy as np
+        import pandas as pd
 
         columns = list(zip(*self.rows, strict=True)) if self.rows else [()] * len(self.COLUMNS)
         dtypes = ("u4", "f8", "f8", "f8", "f8", "f8", "f8", "f8", "?")

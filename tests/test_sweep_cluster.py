@@ -207,10 +207,24 @@ beta = "off"
 """
 
 
-@pytest.mark.parametrize("where", ["external", "local"])
+@pytest.mark.parametrize(
+    ("where", "how", "code"),
+    [
+        ("external", "ctrl-c", 130),
+        ("local", "ctrl-c", 130),
+        ("local", "sigterm", 143),
+    ],
+)
 def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
-    tmp_path: Path, scheduler: str, where: str, cli: Callable[..., CliResult]
+    tmp_path: Path,
+    scheduler: str,
+    where: str,
+    how: str,
+    code: int,
+    cli: Callable[..., CliResult],
 ) -> None:
+    import psutil
+
     plan = tmp_path / "slow.toml"
     plan.write_text(SLOW_PLAN)
     out = tmp_path / "sweep"
@@ -229,14 +243,23 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
             180,
             "the first part file",
         )
-        # Ctrl-C at a terminal reaches the whole process group: the local cluster's too.
-        os.killpg(process.pid, signal.SIGINT)
+        children = psutil.Process(process.pid).children(recursive=True)
+        if where == "local":
+            assert children  # the local cluster's worker processes
+        if how == "ctrl-c":
+            # Ctrl-C at a terminal reaches the whole process group: the local workers too.
+            os.killpg(process.pid, signal.SIGINT)
+        else:
+            process.send_signal(signal.SIGTERM)  # as `kill PID` does: this process only
         _, err = process.communicate(timeout=120)
     finally:
         if process.poll() is None:
             process.kill()
             process.wait()
-    assert process.returncode == 130, err
+    assert process.returncode == code, err
+    # Every worker process was stopped with it.
+    _, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive, alive
     lines = [line for line in err.splitlines() if line.startswith("error: ")]
     assert len(lines) == 1 and "points done and kept in" in lines[0], err
     assert "Traceback" not in err

@@ -11,7 +11,7 @@ from collections.abc import Sequence
 
 import typer
 
-from daq.cli import golden, importing, links, model, report, run, schedule, stability
+from daq.cli import export, golden, importing, links, model, report, run, schedule, stability
 from daq.errors import DaqError
 
 app = typer.Typer(
@@ -32,6 +32,7 @@ app.command("scan")(links.scan)
 app.command("emulate")(links.emulate)
 app.add_typer(golden.app, name="golden")
 app.add_typer(model.app, name="model")
+app.add_typer(export.app, name="export")
 
 
 def main(argv: Sequence[str] | None = None) -> None:

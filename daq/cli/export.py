@@ -1,0 +1,156 @@
+"""``daq export controller``: the discretised controller as a C header for the firmware."""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from daq.errors import ConfigError
+
+app = typer.Typer(
+    help="Export what the limb's firmware runs (see firmware/README.md).",
+    no_args_is_help=True,
+)
+
+
+def _plant_matrix(
+    text: str | None, units: str
+) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    if units != "identified":
+        if text is not None:
+            raise ConfigError("--plant-matrix goes with --plant-units identified")
+        return None
+    if text is None:
+        raise ConfigError(
+            "--plant-units identified needs --plant-matrix 'a,b;c,d' (rows yaw, pitch): the "
+            "firmware runs on a real limb, so its gain matrix must be given"
+        )
+    try:
+        rows = [[float(cell) for cell in row.split(",")] for row in text.split(";")]
+    except ValueError:
+        rows = []
+    if [len(row) for row in rows] != [2, 2]:
+        raise ConfigError(
+            f"--plant-matrix {text!r} must be four numbers: 'a,b;c,d' (rows yaw, pitch)"
+        )
+    return ((rows[0][0], rows[0][1]), (rows[1][0], rows[1][1]))
+
+
+@app.command("controller")
+def controller(
+    name: Annotated[
+        str,
+        typer.Option("--controller", "-c", help="svd-hanus, svd-pi or diag-pi."),
+    ] = "svd-hanus",
+    kp: Annotated[float, typer.Option(help="Proportional gain K_P (steps of 0.001).")] = 2.0,
+    ki: Annotated[float, typer.Option(help="Integral gain K_I (steps of 0.001).")] = 1.5,
+    rate: Annotated[
+        float, typer.Option(help="The firmware's control rate, Hz: its sensor rate.")
+    ] = 100.0,
+    pi_form: Annotated[
+        str, typer.Option(help="standard: K_P(1 + K_I/s); parallel: K_P + K_I/s.")
+    ] = "standard",
+    plant_units: Annotated[
+        str, typer.Option(help="si, lab-mm or identified (with --plant-matrix).")
+    ] = "si",
+    plant_matrix: Annotated[
+        str | None,
+        typer.Option(help="identified: G in deg per unit duty, 'yaw_u1,yaw_u2;pitch_u1,pitch_u2'."),
+    ] = None,
+    plant_axes: Annotated[str, typer.Option(help="lab or paper (eq. 2's rows).")] = "lab",
+    pairing: Annotated[str, typer.Option(help="diag-pi: inputs driving yaw,pitch.")] = "u1,u2",
+    discretisation: Annotated[
+        str, typer.Option(help="c2d method: tustin, zoh, euler or backward_diff.")
+    ] = "tustin",
+    input_limit: Annotated[float, typer.Option(help="Largest duty magnitude.")] = 1.0,
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="The header to write (default: stdout).")
+    ] = None,
+) -> None:
+    """Write the discretised controller as a C header for the firmware's REFERENCE mode.
+
+    Example: daq export controller -c svd-hanus --kp 2 --ki 1.5 --rate 100 --out controller.h,
+    then build the firmware with -DFW_CONTROLLER=controller.h.
+    """
+    from controllers import ControllerSettings, PlantModel
+    from daq import export
+    from daq.environment import versions
+    from daq.trial import PAIRINGS
+
+    for option, value in (("--kp", kp), ("--ki", ki), ("--input-limit", input_limit)):
+        if not value >= 0 or value == float("inf"):
+            raise ConfigError(f"{option} must be a finite non-negative number, got {value:g}")
+    if not 0 < rate < float("inf"):
+        raise ConfigError(f"--rate must be a positive number of Hz, got {rate:g}")
+    if not 0 < input_limit <= 1:
+        raise ConfigError(f"--input-limit is a duty in (0, 1], got {input_limit:g}")
+    if pairing not in PAIRINGS:
+        raise ConfigError(f"--pairing {pairing!r}: choose one of {', '.join(PAIRINGS)}")
+    matrix = _plant_matrix(plant_matrix, plant_units)
+    try:
+        settings = ControllerSettings(
+            kp=kp,
+            ki=ki,
+            pi_form=pi_form,  # type: ignore[arg-type]
+            rate_hz=rate,
+            discretisation=discretisation,  # type: ignore[arg-type]
+            plant=PlantModel(
+                units=plant_units,  # type: ignore[arg-type]
+                axes=plant_axes,  # type: ignore[arg-type]
+                matrix_deg=matrix,
+            ),
+            input_limit=input_limit,
+            pairing=PAIRINGS[pairing],
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
+    exported = export.build(name, settings)
+    command = [
+        "daq export controller",
+        f"-c {name}",
+        f"--kp {kp:g}",
+        f"--ki {ki:g}",
+        f"--rate {rate:g}",
+        f"--pi-form {pi_form}",
+        f"--plant-units {plant_units}",
+        *([f"--plant-matrix '{plant_matrix}'"] if plant_matrix else []),
+        f"--plant-axes {plant_axes}",
+        *([f"--pairing {pairing}"] if name == "diag-pi" else []),
+        f"--discretisation {discretisation}",
+        f"--input-limit {input_limit:g}",
+    ]
+    text = export.header(exported, versions=versions(), command=command)
+    if out is None:
+        sys.stdout.write(text)
+        return
+    _write_whole(out, text)
+    print(
+        f"wrote {out}: {name}, K_P {kp:g}, K_I {ki:g} ({pi_form}), {rate:g} Hz, "
+        f"{discretisation}, plant {plant_units}/{plant_axes}",
+        file=sys.stderr,
+    )
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """All or nothing: a temporary file beside ``path``, renamed over it when complete."""
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise ConfigError(f"--out {path}: the folder {folder} does not exist")
+    if path.is_dir():
+        raise ConfigError(f"--out {path} is a folder; give the header's file name")
+    try:
+        handle, temporary = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        raise ConfigError(f"--out {path}: cannot write in {folder} ({exc.strerror})") from exc
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as file:
+            file.write(text)
+        os.replace(temporary, path)
+    except OSError as exc:
+        Path(temporary).unlink(missing_ok=True)
+        raise ConfigError(f"--out {path}: cannot write it ({exc.strerror})") from exc

@@ -130,8 +130,7 @@ static int start_limb(host *h, const char *python, const char *script, const cha
         } else {
             execlp(python, python, script, "--seed", seed, (char *)NULL);
         }
-        fprintf(stderr, "error: cannot run %s %s: %s\n", python, script, strerror(errno));
-        _exit(127);
+        _exit(127); /* the parent says so, in one line */
     }
     close(down[0]);
     close(up[1]);
@@ -142,7 +141,10 @@ static int start_limb(host *h, const char *python, const char *script, const cha
     unsigned hz = 0;
     if (!h->to_limb || !h->from_limb || fgets(line, sizeof line, h->from_limb) == NULL ||
         sscanf(line, "ready %u", &hz) != 1 || hz == 0 || hz > 1000) {
-        fprintf(stderr, "error: the simulated limb (%s %s) did not start\n", python, script);
+        fprintf(stderr,
+                "error: the simulated limb did not start: could not run %s %s (is --python a "
+                "Python with daq installed?)\n",
+                python, script);
         return -1;
     }
     *sensor_hz = (uint16_t)hz;

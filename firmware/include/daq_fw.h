@@ -158,6 +158,7 @@ typedef struct {
     uint32_t last_telemetry_ms;
     uint16_t decimate;
     fw_sample last_sample;
+    bool pending_fresh; /* the sample read at HELLO was new and is not sent yet */
     fw_real reference[2]; /* degrees */
 } fw_core;
 

@@ -292,6 +292,9 @@ static void hello(fw_core *fw, uint16_t seq, uint8_t version) {
         fw->last_rx_ms = fw->now_ms;
         fw->flags = 0;
         fw->last_telemetry_ms = fw->now_ms;
+        /* The newest reading now, so even a first STALE telemetry repeats a real one; a
+         * sample that is new is still sent as new at the next poll. */
+        fw->pending_fresh = fw->board->read_sensor(fw->board->context, &fw->last_sample);
         fw->session_bad_frames = 0;
         fw->session_watchdog_trips = 0;
     } else {
@@ -445,6 +448,11 @@ static void send_telemetry(fw_core *fw, const fw_sample *s, uint8_t extra) {
 static void stream_telemetry(fw_core *fw) {
     fw_sample sample;
     bool fresh = fw->board->read_sensor(fw->board->context, &sample);
+    if (!fresh && fw->pending_fresh) {
+        sample = fw->last_sample;
+        fresh = true;
+    }
+    fw->pending_fresh = false;
     if (fresh) {
         fw->last_sample = sample;
         if (sample.yaw == FW_ANGLE_INVALID || sample.pitch == FW_ANGLE_INVALID) {

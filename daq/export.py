@@ -50,15 +50,18 @@ class ExportedController:
         return round(self.settings.rate_hz * 1000)
 
 
-def _milli(option: str, value: float, low: float, high: float) -> None:
+def _text(value: float) -> str:
+    return f"{value:g}" if float(f"{value:g}") == value else repr(value)
+
+
+def _milli(option: str, value: float, low: int, high: int, why: str) -> None:
     scaled = value * 1000
     if not (math.isfinite(value) and abs(scaled - round(scaled)) < 1e-6):
-        raise ConfigError(
-            f"{option} {value:g} cannot be told to the limb: CONFIG carries it in steps of 0.001"
-        )
+        raise ConfigError(f"{option} {_text(value)} {why}")
     if not low <= round(scaled) <= high:
         raise ConfigError(
-            f"{option} {value:g} is outside what CONFIG carries ({low / 1000:g} to {high / 1000:g})"
+            f"{option} {_text(value)} is outside what the firmware takes "
+            f"({low / 1000:g} to {high / 1000:g})"
         )
 
 
@@ -69,9 +72,10 @@ def build(name: str, settings: ControllerSettings) -> ExportedController:
             f"controller {name!r} cannot run on the firmware; choose one of: "
             f"{', '.join(EXPORTABLE)}"
         )
-    _milli("--kp", settings.kp, *GAIN_RANGE_MILLI)
-    _milli("--ki", settings.ki, *GAIN_RANGE_MILLI)
-    _milli("--rate", settings.rate_hz, 1, 65_535_000)
+    carried = "cannot be told to the limb: CONFIG carries gains in steps of 0.001"
+    _milli("--kp", settings.kp, *GAIN_RANGE_MILLI, carried)
+    _milli("--ki", settings.ki, *GAIN_RANGE_MILLI, carried)
+    _milli("--rate", settings.rate_hz, 1, 1_000_000, "is not a whole number of millihertz")
     try:
         controller = make_controller(name, settings)
     except ValueError as exc:

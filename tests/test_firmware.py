@@ -153,11 +153,12 @@ class ControlStep(ctypes.Structure):
     ]
 
 
-STAT_FIELDS = (
-    "rx_bytes rx_frames rx_bad_frames bad_cobs bad_short bad_crc bad_overlong bad_unknown_type "
-    "bad_wrong_direction bad_length tx_frames commands watchdog_trips sessions stops "
-    "session_timeouts duty_limited thermal_cuts sensor_faults"
-).split()
+STAT_FIELDS = [
+    *("rx_bytes", "rx_frames", "rx_bad_frames"),
+    *("bad_cobs", "bad_short", "bad_crc", "bad_overlong", "bad_unknown_type"),
+    *("bad_wrong_direction", "bad_length", "tx_frames", "commands", "watchdog_trips"),
+    *("sessions", "stops", "session_timeouts", "duty_limited", "thermal_cuts", "sensor_faults"),
+]
 
 
 class Stats(ctypes.Structure):
@@ -636,9 +637,9 @@ class TieAvoider:
 
     def send(self, message: Any, seq: int | None = None) -> None:
         now = round(self.host.t * 1000)
-        if (self.last_command_ms is not None and now - self.last_command_ms == self.watchdog_ms) or (
-            self.last_frame_ms is not None and now - self.last_frame_ms == self.timeout_ms
-        ):
+        since_command = None if self.last_command_ms is None else now - self.last_command_ms
+        since_frame = None if self.last_frame_ms is None else now - self.last_frame_ms
+        if since_command == self.watchdog_ms or since_frame == self.timeout_ms:
             self.host.run(STEP_S)
             self.shifted += 1
             now += 1
@@ -683,7 +684,7 @@ def test_a_long_random_session_agrees_frame_for_frame(core: ctypes.CDLL) -> None
     for host in (python, c):
         ties = TieAvoider(host)
         host.send(L.Hello(1))
-        for step, (kind, item, wait_ms) in enumerate(plan):
+        for kind, item, wait_ms in plan:
             if kind == "msg":
                 ties.send(item)
             elif kind == "raw":
@@ -766,9 +767,7 @@ def check_trial(steps: list[ControlStep], seconds: float) -> None:
     assert abs(len(steps) - seconds * 100) <= 5  # every sensor sample, at 100 Hz
     applied = np.array([list(s.applied) for s in steps])
     proposed = np.array([list(s.proposed) for s in steps])
-    assert all(
-        quantised(p) == a for p, a in zip(proposed.ravel(), applied.ravel(), strict=True)
-    )
+    assert all(quantised(p) == a for p, a in zip(proposed.ravel(), applied.ravel(), strict=True))
     saturated = np.max(np.abs(proposed), axis=1) >= 1.0 - 1e-12
     print(f"saturated in {saturated.mean():.0%} of the steps")
     assert 0.05 < saturated.mean() < 0.95  # Hanus conditioning at work, and linear stretches
@@ -837,8 +836,11 @@ def test_single_precision_controller_agreement(tmp_path_factory: pytest.TempPath
 DAQ_RUN_SERIAL = (PYTHON, "-m", "daq", "run", "-t", "figure8", "--driver", "serial", "--port")
 
 
+StartLimb = Callable[..., tuple[subprocess.Popen[str], str]]
+
+
 @pytest.fixture
-def limb_process(firmware_build: Path) -> Iterator[Callable[..., tuple[subprocess.Popen[str], str]]]:
+def limb_process(firmware_build: Path) -> Iterator[StartLimb]:
     started: list[subprocess.Popen[str]] = []
 
     def start(*args: str) -> tuple[subprocess.Popen[str], str]:
@@ -876,7 +878,7 @@ def wait_for_samples(out: Path, proc: subprocess.Popen[str], at_least: int = 1) 
 
 
 def test_a_ten_second_trial_against_the_compiled_firmware(
-    limb_process: Callable[..., tuple[subprocess.Popen[str], str]], tmp_path: Path
+    limb_process: StartLimb, tmp_path: Path
 ) -> None:
     limb, port = limb_process("--seed", "3")
     out = tmp_path / "trial.mcap"
@@ -904,7 +906,7 @@ def test_a_ten_second_trial_against_the_compiled_firmware(
 
 
 def test_killing_the_firmware_mid_trial_is_link_lost_with_the_recording_kept(
-    limb_process: Callable[..., tuple[subprocess.Popen[str], str]], tmp_path: Path
+    limb_process: StartLimb, tmp_path: Path
 ) -> None:
     limb, port = limb_process()
     lost = tmp_path / "lost.mcap"
@@ -933,7 +935,7 @@ def test_killing_the_firmware_mid_trial_is_link_lost_with_the_recording_kept(
 
 
 def test_a_killed_host_leaves_the_coils_to_the_watchdog(
-    limb_process: Callable[..., tuple[subprocess.Popen[str], str]], tmp_path: Path
+    limb_process: StartLimb, tmp_path: Path
 ) -> None:
     limb, port = limb_process()
     out = tmp_path / "killed.mcap"

@@ -62,3 +62,46 @@ def bench(session: nox.Session) -> None:
     """Speed and memory benchmarks (on demand; prints the machine and the date)."""
     session.install("-e", ".")
     session.run("python", "-m", "benchmarks", *session.posargs)
+
+
+ARM_PACKAGES = ("gcc-arm-none-eabi", "libnewlib-arm-none-eabi")
+
+
+@nox.session
+def firmware(session: nox.Session) -> None:
+    """The limb's firmware in C: host build, C unit tests and sanitizer fuzz, the tests
+    against the Python emulator and daq run, and the Cortex-M4F cross-compile with its size."""
+    import shutil
+
+    for tool in ("cmake", "cc"):
+        if shutil.which(tool) is None:
+            session.error(f"the firmware needs {tool}, which is not on PATH")
+    session.install("-e", ".[test]")
+    build = Path(session.create_tmp()) / "firmware-host"
+    generator = ["-G", "Ninja"] if shutil.which("ninja") else []
+    session.run("cmake", "-S", "firmware", "-B", str(build), *generator, external=True)
+    session.run("cmake", "--build", str(build), external=True)
+    # The C unit tests, then the million-frame fuzz, both under AddressSanitizer and UBSan.
+    session.run("ctest", "--test-dir", str(build), "-V", external=True)
+    session.run(
+        "pytest",
+        "tests/test_firmware.py",
+        "tests/test_export.py",
+        *session.posargs,
+        env={"DAQ_FIRMWARE_BUILD": str(build)},
+    )
+    if shutil.which("arm-none-eabi-gcc") is None and shutil.which("apt-get") and os.geteuid() == 0:
+        session.log(f"arm-none-eabi-gcc is missing: installing {' '.join(ARM_PACKAGES)}")
+        install = ("apt-get", "install", "-y", "-q", "--no-install-recommends", *ARM_PACKAGES)
+        session.run(*install, external=True, success_codes=[0, 100])
+        if shutil.which("arm-none-eabi-gcc") is None:  # no package lists yet: fetch them once
+            session.run("apt-get", "update", "-q", external=True, success_codes=[0, 100])
+            session.run(*install, external=True, success_codes=[0, 100])
+    if shutil.which("arm-none-eabi-gcc") is None:
+        session.warn(
+            "skipping the Cortex-M4F build: arm-none-eabi-gcc is not installed and could not "
+            f"be installed here (Debian: apt-get install {' '.join(ARM_PACKAGES)})"
+        )
+        return
+    arm = Path(session.create_tmp()) / "firmware-arm"
+    session.run("sh", "firmware/arm/build.sh", str(arm), external=True)

@@ -905,26 +905,45 @@ def test_a_ten_second_trial_against_the_compiled_firmware(
     assert "frames received 0 " not in err
 
 
-def test_killing_the_firmware_mid_trial_is_link_lost_with_the_recording_kept(
+def test_hard_endings_firmware_killed_and_host_killed(
     limb_process: StartLimb, tmp_path: Path
 ) -> None:
-    limb, port = limb_process()
-    lost = tmp_path / "lost.mcap"
-    trial = subprocess.Popen(
-        [*DAQ_RUN_SERIAL, port, "-d", "10", "--quiet", "--out", str(lost)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    """Both at once, each host against its own compiled limb: the firmware killed mid-trial
+    (the run ends link-lost, its recording intact), and the host killed with the coils on
+    (the firmware's watchdog switches them off)."""
+    dying_limb, dying_port = limb_process()
+    lasting_limb, lasting_port = limb_process()
+    lost, killed = tmp_path / "lost.mcap", tmp_path / "killed.mcap"
+    step = ("-t", "step", "--step-on", "0")  # coils driven from the first tick
+    trials = {
+        "lost": subprocess.Popen(
+            [*DAQ_RUN_SERIAL, dying_port, "-d", "10", "--quiet", "--out", str(lost)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        ),
+        "killed": subprocess.Popen(
+            [*DAQ_RUN_SERIAL, lasting_port, *step, "-d", "30", "-q", "-o", str(killed)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        ),
+    }
     try:
-        wait_for_samples(lost, trial, at_least=100)
-        limb.kill()
-        _, err = trial.communicate(timeout=30)
+        wait_for_samples(lost, trials["lost"], at_least=100)
+        wait_for_samples(killed, trials["killed"], at_least=50)
+        dying_limb.kill()
+        trials["killed"].kill()
+        _, err = trials["lost"].communicate(timeout=30)
+        trials["killed"].communicate(timeout=10)
     finally:
-        if trial.poll() is None:
-            trial.kill()
-            trial.communicate()
-    assert trial.returncode == 1, err
+        for trial in trials.values():
+            if trial.poll() is None:
+                trial.kill()
+                trial.communicate()
+
+    # The firmware killed: link-lost, one clear line, the recording complete and loadable.
+    assert trials["lost"].returncode == 1, err
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and "Traceback" not in err
     assert lines[0].startswith("error: trial ended early (link-lost)") and str(lost) in lines[0]
@@ -933,26 +952,14 @@ def test_killing_the_firmware_mid_trial_is_link_lost_with_the_recording_kept(
     assert frame.attrs["outcome"]["exit_status"] == "link-lost"
     assert 100 <= len(frame) < 1000
 
-
-def test_a_killed_host_leaves_the_coils_to_the_watchdog(
-    limb_process: StartLimb, tmp_path: Path
-) -> None:
-    limb, port = limb_process()
-    out = tmp_path / "killed.mcap"
-    trial = subprocess.Popen(
-        [*DAQ_RUN_SERIAL, port, "-t", "step", "--step-on", "0", "-d", "30", "-q", "-o", str(out)],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    wait_for_samples(out, trial, at_least=50)
-    trial.kill()
-    trial.communicate(timeout=10)
+    # The host killed: no STOP ever came; the watchdog tripped and the coils are off.
+    assert trials["killed"].returncode == -signal.SIGKILL
+    assert (daq.load(killed)["u1"].abs() > 0).any()  # the coils were on when the host died
     time.sleep(1.0)  # well past the 250 ms watchdog
-    limb.send_signal(signal.SIGTERM)
-    _, err = limb.communicate(timeout=10)
-    assert "watchdog trips 1," in err and "stops 0," in err and "PWM at exit: off" in err
-    assert (daq.load(out)["u1"].abs() > 0).any()  # the coils were on when the host died
+    lasting_limb.send_signal(signal.SIGTERM)
+    _, limb_err = lasting_limb.communicate(timeout=10)
+    assert "watchdog trips 1," in limb_err and "stops 0," in limb_err, limb_err
+    assert "PWM at exit: off" in limb_err
 
 
 def test_daq_limb_refuses_bad_options_in_one_line(firmware_build: Path) -> None:

@@ -721,16 +721,25 @@ def test_where_the_c_core_is_stricter_than_the_emulator(core: ctypes.CDLL) -> No
 # -- firmware-side control: the C core's controller against the host's ----------------------
 
 
-def reference_trial(fw: CFirmware, seconds: float) -> list[ControlStep]:
+MILD = (30.0, 20.0, 20.0)
+"""Figure-eight amplitudes (yaw, pitch, degrees) and period (s): saturated now and then."""
+HARD = (60.0, 40.0, 10.0)
+"""Saturated nearly all the time: Hanus conditioning carries the trial."""
+
+
+def reference_trial(
+    fw: CFirmware, seconds: float, shape: tuple[float, float, float] = MILD
+) -> list[ControlStep]:
     """A figure-eight streamed as REFERENCE at 10 Hz (the paper's arrangement); every control
     step the C core ran, as it ran it."""
+    yaw, pitch, period = shape
     host = Host(fw)
     host.send(L.Hello(1))
     steps: list[ControlStep] = []
     seen = 0
     while host.t < seconds:
-        phase = 2 * math.pi * host.t / 20.0
-        host.send(L.Reference.from_degrees(30 * math.sin(phase), 20 * math.sin(2 * phase)))
+        phase = 2 * math.pi * host.t / period
+        host.send(L.Reference.from_degrees(yaw * math.sin(phase), pitch * math.sin(2 * phase)))
         for _ in range(100):  # 100 ms at 1 ms steps
             host.run(STEP_S)
             count, step = fw.control_step()
@@ -763,20 +772,24 @@ def quantised(duty: float) -> int:
     return int(math.copysign(math.floor(abs(duty) * 10_000 + 0.5), duty))
 
 
-def check_trial(steps: list[ControlStep], seconds: float) -> None:
+def check_trial(steps: list[ControlStep], seconds: float, saturation: tuple[float, float]) -> None:
     assert abs(len(steps) - seconds * 100) <= 5  # every sensor sample, at 100 Hz
     applied = np.array([list(s.applied) for s in steps])
     proposed = np.array([list(s.proposed) for s in steps])
     assert all(quantised(p) == a for p, a in zip(proposed.ravel(), applied.ravel(), strict=True))
     saturated = np.max(np.abs(proposed), axis=1) >= 1.0 - 1e-12
-    print(f"saturated in {saturated.mean():.0%} of the steps")
-    assert 0.05 < saturated.mean() < 0.95  # Hanus conditioning at work, and linear stretches
+    print(f"saturated in {saturated.mean():.1%} of the steps")
+    assert saturation[0] < saturated.mean() < saturation[1]
 
 
-def test_firmware_controller_agrees_with_the_host_over_a_whole_trial(core: ctypes.CDLL) -> None:
+@pytest.mark.parametrize("shape", [MILD, HARD], ids=["mild", "hard"])
+def test_firmware_controller_agrees_with_the_host_over_a_whole_trial(
+    core: ctypes.CDLL, shape: tuple[float, float, float]
+) -> None:
     seconds = 30.0
-    steps = reference_trial(CFirmware(core, seed=5), seconds)
-    check_trial(steps, seconds)
+    steps = reference_trial(CFirmware(core, seed=5), seconds, shape)
+    # Hanus conditioning at work, and (mild) linear stretches too
+    check_trial(steps, seconds, (0.05, 0.5) if shape == MILD else (0.9, 1.0))
     worst = host_agreement(steps, "svd-hanus", ControllerSettings(kp=2.0, ki=1.5, rate_hz=100))
     print(f"svd-hanus, double: {len(steps)} steps, largest difference {worst:.3g}")
     assert worst <= 1e-6
@@ -822,13 +835,14 @@ def test_an_exported_diag_pi_in_parallel_form_agrees_too(
 
 
 def test_single_precision_controller_agreement(tmp_path_factory: pytest.TempPathFactory) -> None:
-    """What float (the M4F's hardware FPU) would give: stated, not the default."""
+    """What float (the M4F's hardware FPU) would give: measured and stated, not the default."""
     lib = load_core(exported_build(tmp_path_factory, "f32", [], "-DFW_SINGLE_PRECISION=ON"))
-    seconds = 30.0
-    steps = reference_trial(CFirmware(lib, seed=5), seconds)
-    worst = host_agreement(steps, "svd-hanus", ControllerSettings())
-    print(f"svd-hanus, float: {len(steps)} steps, largest difference {worst:.3g}")
-    assert 1e-12 < worst <= 1e-5
+    worst = {}
+    for name, shape in (("mild", MILD), ("hard", HARD)):
+        steps = reference_trial(CFirmware(lib, seed=5), 30.0, shape)
+        worst[name] = host_agreement(steps, "svd-hanus", ControllerSettings())
+        print(f"svd-hanus, float, {name}: {len(steps)} steps, largest {worst[name]:.3g}")
+    assert all(1e-12 < w <= 1e-5 for w in worst.values())  # float's error, not double's
 
 
 # -- the compiled firmware on a pty, in real time --------------------------------------------

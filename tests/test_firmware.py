@@ -976,6 +976,38 @@ def test_hard_endings_firmware_killed_and_host_killed(
     assert "PWM at exit: off" in limb_err
 
 
+def test_firmware_side_control_over_the_pty_through_the_serial_driver(
+    limb_process: StartLimb,
+) -> None:
+    """REFERENCE streamed at 10 Hz by daq's own serial driver: the compiled firmware's
+    controller bends the limb towards it; closing sends STOP."""
+    import asyncio
+
+    from daq.clock import WallClock
+    from daq.drivers import make_driver
+
+    limb, port = limb_process("--seed", "4")
+
+    async def main() -> tuple[float, float]:
+        driver: Any = make_driver("serial", WallClock(), {"port": port})
+        await driver.connect()
+        start = (await driver.read()).yaw_deg
+        for _ in range(30):  # 3 s of references, as the paper's host streamed them
+            await driver.send_reference(20.0, -10.0)
+            await asyncio.sleep(0.1)
+        end = (await driver.read()).yaw_deg
+        await driver.close()
+        return start, end
+
+    start, end = asyncio.run(main())
+    assert end > start + 5.0  # towards +20° yaw, on the firmware's own commands
+    limb.send_signal(signal.SIGTERM)
+    _, err = limb.communicate(timeout=10)
+    # 30 references, then the driver's closing PWM(0, 0) and STOP
+    assert "commands 31," in err and "stops 1," in err and "watchdog trips 0," in err, err
+    assert "PWM at exit: off" in err
+
+
 def test_daq_limb_refuses_bad_options_in_one_line(firmware_build: Path) -> None:
     for args, words in [
         (["--seed", "x"], "--seed must be a whole number, got x"),

@@ -280,10 +280,11 @@ int main(int argc, char **argv) {
     const fw_stats *s = fw_get_stats(&fw);
     fprintf(stderr,
             "firmware stopped: sessions %" PRIu32 ", frames received %" PRIu32 " (bad %" PRIu32
-            "), sent %" PRIu32 ", watchdog trips %" PRIu32 ", stops %" PRIu32
+            "), sent %" PRIu32 ", commands %" PRIu32 ", watchdog trips %" PRIu32 ", stops %" PRIu32
             ", session timeouts %" PRIu32 ", thermal cuts %" PRIu32 ", tx overflow %lu; PWM at "
             "exit: %s\n",
-            s->sessions, s->rx_frames, s->rx_bad_frames, s->tx_frames, s->watchdog_trips,
+            s->sessions, s->rx_frames, s->rx_bad_frames, s->tx_frames, s->commands,
+            s->watchdog_trips,
             s->stops, s->session_timeouts, s->thermal_cuts, h.tx_overflow,
             applied[0] == 0 && applied[1] == 0 ? "off" : "ON");
     if (link) {

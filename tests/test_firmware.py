@@ -799,15 +799,14 @@ def test_firmware_controller_agrees_with_the_host_over_a_whole_trial(
 def exported_build(
     tmp_path_factory: pytest.TempPathFactory, name: str, args: list[str], *options: str
 ) -> Path:
+    """``daq export controller ARGS``, then the core built with that header."""
+    from daq.cli import main
+
     folder = tmp_path_factory.mktemp(name)
     header = folder / "controller.h"
-    result = subprocess.run(
-        [PYTHON, "-m", "daq", "export", "controller", *args, "--out", str(header)],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr
+    with pytest.raises(SystemExit) as done:
+        main(["export", "controller", *args, "--out", str(header)])
+    assert done.value.code in (0, None) and header.exists()
     return build_firmware(
         folder / "build",
         f"-DFW_CONTROLLER={header}",

@@ -893,7 +893,10 @@ def wait_for_samples(out: Path, proc: subprocess.Popen[str], at_least: int = 1) 
 def test_a_ten_second_trial_against_the_compiled_firmware(
     limb_process: StartLimb, tmp_path: Path
 ) -> None:
-    limb, port = limb_process("--seed", "3")
+    link = tmp_path / "limb"
+    limb, pts = limb_process("--seed", "3", "--link", str(link))
+    assert link.is_symlink() and os.path.realpath(link) == pts
+    port = str(link)
     out = tmp_path / "trial.mcap"
     run = subprocess.run(
         [*DAQ_RUN_SERIAL, port, "-c", "svd-hanus", "-d", "10", "-q", "--out", str(out)],
@@ -916,6 +919,7 @@ def test_a_ten_second_trial_against_the_compiled_firmware(
     assert limb.returncode == 0, err
     assert "sessions 1," in err and "stops 1," in err and "PWM at exit: off" in err
     assert "frames received 0 " not in err
+    assert not link.exists() and not link.is_symlink()  # its link goes with it
 
 
 def test_hard_endings_firmware_killed_and_host_killed(
@@ -1007,11 +1011,16 @@ def test_firmware_side_control_over_the_pty_through_the_serial_driver(
     assert "PWM at exit: off" in err
 
 
-def test_daq_limb_refuses_bad_options_in_one_line(firmware_build: Path) -> None:
+def test_daq_limb_refuses_bad_options_in_one_line(firmware_build: Path, tmp_path: Path) -> None:
+    precious = tmp_path / "precious.txt"
+    precious.write_text("keep me")
     for args, words in [
+        (["--link", str(precious)], f"--link {precious} exists and is not a symlink"),
         (["--seed", "x"], "--seed must be a whole number, got x"),
         (["--bogus", "1"], "unknown option --bogus"),
-        (["--python", "/nonexistent/python"], "the simulated limb"),
+        (["--python", "/nonexistent/python"], "could not run /nonexistent/python"),
+        (["--python", "/usr/bin/python3"], "/usr/bin/python3 cannot import"),
+        (["--python", PYTHON, "--plant", str(tmp_path / "none.json")], "none.json"),
     ]:
         result = subprocess.run(
             [str(firmware_build / "daq-limb"), *args],
@@ -1020,6 +1029,7 @@ def test_daq_limb_refuses_bad_options_in_one_line(firmware_build: Path) -> None:
             timeout=30,
             check=False,
         )
-        assert result.returncode != 0 and result.stdout == ""
+        assert result.returncode != 0 and result.stdout == "" and "Traceback" not in result.stderr
         errors = [line for line in result.stderr.splitlines() if line.startswith("error:")]
         assert len(errors) == 1 and words in errors[0], result.stderr
+    assert precious.read_text() == "keep me"

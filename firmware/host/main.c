@@ -17,6 +17,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/select.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 #include <termios.h>
 #include <time.h>
@@ -137,14 +138,21 @@ static int start_limb(host *h, const char *python, const char *script, const cha
     h->limb = pid;
     h->to_limb = fdopen(down[1], "w");
     h->from_limb = fdopen(up[0], "r");
-    char line[128];
+    char line[512];
     unsigned hz = 0;
-    if (!h->to_limb || !h->from_limb || fgets(line, sizeof line, h->from_limb) == NULL ||
-        sscanf(line, "ready %u", &hz) != 1 || hz == 0 || hz > 1000) {
+    if (!h->to_limb || !h->from_limb || fgets(line, sizeof line, h->from_limb) == NULL) {
         fprintf(stderr,
                 "error: the simulated limb did not start: could not run %s %s (is --python a "
                 "Python with daq installed?)\n",
                 python, script);
+        return -1;
+    }
+    if (strncmp(line, "error ", 6) == 0) {
+        fprintf(stderr, "error: the simulated limb did not start: %s", line + 6);
+        return -1;
+    }
+    if (sscanf(line, "ready %u", &hz) != 1 || hz == 0 || hz > 1000) {
+        fprintf(stderr, "error: the simulated limb (%s) said %s", script, line);
         return -1;
     }
     *sensor_hz = (uint16_t)hz;
@@ -215,6 +223,14 @@ int main(int argc, char **argv) {
     sigaction(SIGINT, &action, NULL);
     sigaction(SIGTERM, &action, NULL);
 
+    if (link) {
+        struct stat existing;
+        if (lstat(link, &existing) == 0 && !S_ISLNK(existing.st_mode)) {
+            fprintf(stderr, "error: --link %s exists and is not a symlink; choose another\n",
+                    link);
+            return 1;
+        }
+    }
     host h;
     memset(&h, 0, sizeof h);
     clock_gettime(CLOCK_MONOTONIC, &h.boot);
@@ -239,7 +255,7 @@ int main(int argc, char **argv) {
     fcntl(h.master, F_SETFL, fcntl(h.master, F_GETFL) | O_NONBLOCK);
     const char *path = ttyname(slave);
     if (link) {
-        unlink(link); /* a stale link from an earlier run */
+        unlink(link); /* a stale link from an earlier run (checked above: never a file) */
         if (symlink(path, link) != 0) {
             fprintf(stderr, "error: cannot make --link %s: %s\n", link, strerror(errno));
             stop_limb(&h);

@@ -18,11 +18,6 @@ import argparse
 import math
 import sys
 
-import numpy as np
-
-from daq.sim.limb import SimulatedLimb
-from daq.sim.params import LimbParams
-
 INVALID = -32768
 
 
@@ -38,10 +33,26 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--plant", help="a plant parameter file (JSON)")
     args = parser.parse_args()
-    params = LimbParams.load(args.plant) if args.plant else LimbParams()
+    out = sys.stdout
+    try:
+        import numpy as np
+
+        from daq.errors import DaqError
+        from daq.sim.limb import SimulatedLimb
+        from daq.sim.params import LimbParams
+    except ImportError as exc:  # told to daq-limb, which says it in one line
+        out.write(f"error {sys.executable} cannot import {exc.name} (is daq installed in it?)\n")
+        return 1
+    try:
+        params = LimbParams.load(args.plant) if args.plant else LimbParams()
+    except DaqError as exc:  # names the file already
+        out.write(f"error {exc}\n")
+        return 1
+    except (OSError, ValueError) as exc:
+        out.write(f"error --plant {args.plant}: {exc}\n")
+        return 1
     limb = SimulatedLimb(params, seed=args.seed)
     limb.reset(0.0)
-    out = sys.stdout
     out.write(f"ready {round(params.sensor.rate_hz)}\n")
     out.flush()
     for line in sys.stdin:

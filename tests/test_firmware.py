@@ -54,7 +54,7 @@ class Link:
     """daq's own implementation of the protocol: the frame codec, the messages, the emulator."""
 
     from daq.emulator.control import paper_controller
-    from daq.emulator.firmware import LimbFirmware
+    from daq.emulator.firmware import Faults, LimbFirmware
     from daq.link.framing import FrameDecoder, encode_frame
     from daq.link.messages import (
         MESSAGES,
@@ -459,9 +459,7 @@ def test_the_c_session_answers_as_the_document_shows(core: ctypes.CDLL) -> None:
 
 
 def both(core: ctypes.CDLL, seed: int = 1, **faults: float) -> tuple[Host, Host]:
-    from daq.emulator.firmware import Faults
-
-    emulator = L.LimbFirmware(seed=seed, faults=Faults(**faults), controller=L.paper_controller)
+    emulator = L.LimbFirmware(seed=seed, faults=L.Faults(**faults), controller=L.paper_controller)
     c = CFirmware(core, seed=seed, faults=SensorFaults(**faults))
     hosts = Host(emulator, between_ticks=True), Host(c, between_ticks=True)
     for host in hosts:

@@ -518,6 +518,27 @@ TEST(thermal_budget_keeps_each_coil_within_its_mean) {
     return ok;
 }
 
+TEST(thermal_budget_survives_a_new_session) {
+    rig r;
+    rig_init(&r);
+    rig_hello(&r);
+    rig_config(&r, FW_PARAM_WATCHDOG_MS, 10000);
+    for (int k = 0; k < 200; k++) { /* 20 s at full duty: the budget is spent */
+        rig_pwm(&r, 10000, 0);
+        rig_run(&r, 100);
+    }
+    CHECK(r.board_state.pwm[0] < 10000);
+    rig_hello(&r); /* a host reconnecting cannot reset a hot coil's history */
+    rig_pwm(&r, 10000, 0);
+    CHECK(r.board_state.pwm[0] < 10000);
+    fw_frame f;
+    rig_run(&r, 10);
+    CHECK(rig_last(&r, FW_MSG_TELEMETRY, &f) > 0 && (f.payload[12] & FW_FLAG_DUTY_LIMITED));
+    rig_pwm(&r, 0, -10000); /* the other coil of the pair is cold: full duty allowed */
+    CHECK(r.board_state.pwm[1] == -10000);
+    return ok;
+}
+
 TEST(clock_wraparound_keeps_the_watchdog) {
     rig r;
     memset(&r, 0, sizeof r);
@@ -602,6 +623,7 @@ int main(void) {
     RUN(bad_frames_are_counted_flagged_and_reported);
     RUN(sensor_fault_and_stale_telemetry);
     RUN(thermal_budget_keeps_each_coil_within_its_mean);
+    RUN(thermal_budget_survives_a_new_session);
     RUN(clock_wraparound_keeps_the_watchdog);
 #ifndef FW_NO_CONTROLLER
     RUN(reference_mode_runs_the_controller_and_the_watchdog_covers_it);

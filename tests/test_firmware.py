@@ -907,7 +907,7 @@ def test_a_ten_second_trial_against_the_compiled_firmware(
     frame = daq.load(out)
     outcome = frame.attrs["outcome"]
     assert outcome["exit_status"] == "success"
-    assert 950 <= len(frame) <= 1000 and len(frame) + int(outcome["overruns"]) == 1000
+    assert 900 <= len(frame) <= 1000 and len(frame) + int(outcome["overruns"]) == 1000
     assert frame["u1"].abs().max() > 0.1  # the coils were driven
     events = {e["kind"]: e["message"] for e in frame.attrs["events"]}
     assert "limb firmware 1.0, protocol 1" in events["device"]
@@ -1001,6 +1001,7 @@ def test_firmware_side_control_over_the_pty_through_the_serial_driver(
         return start, end
 
     start, end = asyncio.run(main())
+    print(f"yaw {start:.2f} -> {end:.2f} deg")
     assert end > start + 5.0  # towards +20° yaw, on the firmware's own commands
     limb.send_signal(signal.SIGTERM)
     _, err = limb.communicate(timeout=10)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from typing import Any
@@ -83,6 +84,52 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
         (metric, f"yaw {deg(row['yaw_error_deg'])}, pitch {deg(row['pitch_error_deg'])}"),
         ("saturated", percent(row["saturation_share"])),
         ("overruns", str(row["overruns"])),
-        ("exit status", row["exit_status"]),
     ]
+    link = row.get("link")
+    if link:
+        pairs.append(("link", ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in link.items())))
+    reason = row.get("reason")
+    status = row["exit_status"]
+    if reason and reason != "completed":
+        status = f"{status}: {reason}"
+    pairs.append(("exit status", status))
+    if "replay" in row:
+        pairs.append(("replay", row["replay"]["summary"]))
     return [f"{key:<15} {value}" for key, value in pairs]
+
+
+class _Prefixed(logging.Formatter):
+    """``warning: message`` — the level as a word, as ``error: …`` lines are printed."""
+
+    def format(self, record: logging.LogRecord) -> str:
+        message = record.getMessage()
+        if record.levelno >= logging.WARNING:
+            return f"{record.levelname.lower()}: {message}"
+        return message
+
+
+def setup_logging(verbose: int = 0) -> None:
+    """The ``daq`` loggers to stderr through rich: status (INFO) by default, DEBUG with
+    ``-v``, every library's DEBUG with ``-vv``. Idempotent: a second call replaces the
+    handler rather than adding one."""
+    from rich.logging import RichHandler
+
+    logger = logging.getLogger("daq")
+    for handler in [h for h in logger.handlers if getattr(h, "_daq", False)]:
+        logger.removeHandler(handler)
+    # A console per call: it writes to whatever sys.stderr is now (pytest swaps it).
+    handler = RichHandler(
+        console=Console(stderr=True, soft_wrap=True),
+        show_time=False,
+        show_level=False,
+        show_path=verbose > 0,
+        markup=False,
+        rich_tracebacks=False,
+    )
+    handler.setFormatter(_Prefixed())
+    handler._daq = True  # type: ignore[attr-defined]
+    logger.addHandler(handler)
+    logger.setLevel(logging.DEBUG if verbose else logging.INFO)
+    logger.propagate = False
+    if verbose > 1:
+        logging.getLogger().setLevel(logging.DEBUG)

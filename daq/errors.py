@@ -2,8 +2,27 @@
 
 Everything the harness raises on purpose derives from :class:`DaqError`; drivers turn
 transport errors (``SerialException``, ``BleakError``, ``OSError``) into these with
-``raise … from``. The CLI catches only :class:`DaqError` and prints ``str(error)`` as one
-line, so every message here must make sense on its own.
+``raise … from``. The CLI catches only :class:`DaqError`, prints ``error: str(error)`` as
+one line and exits with the class's ``exit_code``, so every message here must make sense on
+its own. The tree, with exit codes::
+
+    DaqError (1)
+    ├── ConfigError (1)              a setting is unknown, out of range or inconsistent
+    ├── InputFileError (1)           a file given as input is missing or malformed
+    │   └── RecordingError (1)       an MCAP recording is missing, corrupt or not ours
+    ├── DriverError (1)              the link to the limb failed
+    │   ├── DeviceNotFoundError (1)  no limb at the port, address or name
+    │   ├── LinkLostError (1)        the link dropped during a trial
+    │   └── ProtocolError (1)        the limb speaks another protocol version
+    ├── SafetyError (1)              a safety check stopped the trial
+    ├── AnalysisError (1)            a numerical analysis (the SDP solver) gave no answer
+    ├── TrialEndedError (1)          a trial ran but did not complete; its recording is kept
+    ├── ScheduleStoppedError (1)     a schedule stopped before its last trial
+    ├── GoldenMismatchError (1)      the golden recordings changed
+    ├── ReportError (1)              some recordings could not be reported
+    └── InterruptedByUserError (130) Ctrl-C (130) or SIGTERM (143) stopped a trial
+
+Usage errors (an unknown option, a bad choice) are typer's and exit 2.
 """
 
 from __future__ import annotations
@@ -13,6 +32,8 @@ from pathlib import Path
 
 class DaqError(Exception):
     """Root of every error the harness raises on purpose."""
+
+    exit_code: int = 1
 
 
 class ConfigError(DaqError):
@@ -52,3 +73,34 @@ class ProtocolError(DriverError):
 
 class SafetyError(DaqError):
     """A safety check stopped the trial: the reason is the message."""
+
+
+class AnalysisError(DaqError):
+    """A numerical analysis could not answer (the SDP solver failed)."""
+
+
+class TrialEndedError(DaqError):
+    """The trial ran but did not complete; its recording is kept."""
+
+
+class ScheduleStoppedError(DaqError):
+    """A trial of the schedule did not complete, so the rest were not run."""
+
+
+class GoldenMismatchError(DaqError):
+    """The golden check found differences."""
+
+
+class ReportError(DaqError):
+    """Some of the recordings asked for could not be read (the rest were reported)."""
+
+
+class InterruptedByUserError(DaqError):
+    """Ctrl-C or SIGTERM stopped the trial; exits 130 or 143 as shells expect."""
+
+    exit_code = 130
+
+    def __init__(self, by: str, message: str) -> None:
+        super().__init__(message)
+        self.by = by
+        self.exit_code = 143 if by == "SIGTERM" else 130

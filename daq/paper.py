@@ -52,7 +52,8 @@ def paper_value(run: Mapping[str, Any]) -> PaperValue | None:
 
     Like means: the paper's controller law (the standard PI form), its K_P and K_I, and for a
     trajectory the paper's trajectory (ours, or an imported log of the lab's command files)
-    of the same duration, run to its end; for a step, a 30° step.
+    of the same duration, run to its end; for a step, a 30° step whose error was measured
+    and does not exceed the step (a larger one means the limb went the other way).
     """
     kp, ki = run.get("kp"), run.get("ki")
     if kp is None or ki is None or not math.isclose(ki, PAPER_KI):
@@ -69,6 +70,9 @@ def paper_value(run: Mapping[str, Any]) -> PaperValue | None:
         amplitude = run.get("amplitude_deg")
         if amplitude is None or not math.isclose(abs(amplitude), PAPER_STEP_DEG):
             return None
+        errors = [run.get("yaw_error_deg"), run.get("pitch_error_deg")]
+        if any(e is None or not math.isfinite(e) or e > abs(amplitude) for e in errors):
+            return None  # no hold window in the trial, or a limb that went the other way
     for value in (*PAPER_TABLE1, *PAPER_STEPS):
         if value.kind != kind or not math.isclose(value.kp, kp):
             continue
@@ -80,24 +84,26 @@ def paper_value(run: Mapping[str, Any]) -> PaperValue | None:
 def comparison(report: pd.DataFrame) -> pd.DataFrame:
     """Our value, the paper's and the difference, in Table 1's order and then the steps.
 
-    ``report`` is the frame :func:`daq.report.report_frame` returns. Recordings the paper
-    has no number for are listed last, with an empty paper column.
+    ``report`` is the frame :func:`daq.report.read_reports` gives. Only recordings
+    comparable to one of the paper's runs (see :func:`paper_value`) are listed.
     """
     rows = []
     order = {v: i for i, v in enumerate((*PAPER_TABLE1, *PAPER_STEPS))}
     for record in report.to_dict(orient="records"):
         published = paper_value({str(key): value for key, value in record.items()})
+        if published is None:
+            continue
         row = {
             "table": "Table 1" if record["metric"] == "trajectory" else "steps",
             "kp": record["kp"],
             "duration_s": record["period_s"] if record["metric"] == "trajectory" else None,
             "recording": record["recording"],
             "source": record["source"],
-            "_order": order.get(published, len(order)) if published else len(order),
+            "_order": order[published],
         }
         for axis in ("yaw", "pitch"):
             ours = record[f"{axis}_error_deg"]
-            theirs = getattr(published, f"{axis}_deg") if published else math.nan
+            theirs = getattr(published, f"{axis}_deg")
             row[f"{axis}_ours_deg"] = ours
             row[f"{axis}_paper_deg"] = theirs
             row[f"{axis}_diff_deg"] = ours - theirs

@@ -24,8 +24,14 @@ COMMAND_FIELDS = ("u1", "u2", "u1_unsaturated", "u2_unsaturated")
 TOLERANCE = 1e-9
 
 
-def replay_spec(recording: Path, changes: Mapping[str, Any]) -> TrialSpec:
-    """The recording's spec, run on the replay driver, with ``changes`` applied."""
+def replay_spec(
+    recording: Path | str,
+    changes: Mapping[str, Any],
+    *,
+    safety: Mapping[str, float] | None = None,
+) -> TrialSpec:
+    """The recording's spec, run on the replay driver, with ``changes`` (spec fields) and
+    ``safety`` (safety limits by name) applied."""
     frame = load(recording)
     recorded = dict(frame.attrs["trial"].get("spec", {}))
     if not recorded:
@@ -34,10 +40,39 @@ def replay_spec(recording: Path, changes: Mapping[str, Any]) -> TrialSpec:
         raise ConfigError(f"{recording}: the recording holds no samples to replay")
     if recorded.get("rate_hz"):
         # As far as the recording went, which is short of the plan if it ended early.
-        recorded["duration_s"] = (int(frame["tick"].iloc[-1]) + 1) / recorded["rate_hz"]
+        recorded["duration_s"] = recorded_duration_s(frame, recorded["rate_hz"])
     recorded.update(driver="replay", driver_options={"recording": str(recording)}, realtime=False)
     recorded.update(changes)
+    if safety:
+        recorded["safety"] = dict(recorded.get("safety", {})) | dict(safety)
     return TrialSpec.from_mapping(recorded, where=str(recording))
+
+
+def recorded_duration_s(frame: pd.DataFrame, rate_hz: float) -> float:
+    """How much trial time a recording's samples cover."""
+    return (int(frame["tick"].iloc[-1]) + 1) / float(rate_hz)
+
+
+def replay_warnings(recording: Path | str, duration_s: float) -> list[str]:
+    """What a replay of ``recording`` for ``duration_s`` should be told up front: that the
+    recording was cut short, or that it ends before the replay would."""
+    frame = load(recording)
+    found = []
+    if frame.attrs.get("outcome") is None:
+        found.append(
+            f"{recording} was cut short (it has no recorded outcome): the replay covers only "
+            f"its {len(frame)} samples"
+        )
+    rate = frame.attrs["trial"].get("spec", {}).get("rate_hz")
+    if rate and not frame.empty:
+        covered = recorded_duration_s(frame, rate)
+        if duration_s > covered + 0.5 / float(rate):
+            found.append(
+                f"{recording} holds {covered:g} s of samples, shorter than the {duration_s:g} s "
+                "asked for: past its end the replay holds the last sample, and the safety "
+                "checks stop it as a silent sensor"
+            )
+    return found
 
 
 @dataclass(frozen=True)

@@ -1,9 +1,15 @@
-"""``daq report``: one row per recording, in the format asked for."""
+"""``daq report``: one row per recording, in the format asked for.
+
+A recording that cannot be read does not stop the others: :func:`read_reports` reports the
+readable ones and lists the rest with their reasons, and the CLI exits non-zero after
+printing the table.
+"""
 
 from __future__ import annotations
 
 import json
 import math
+import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,7 +17,7 @@ from typing import Any
 
 import pandas as pd
 
-from daq.errors import RecordingError
+from daq.errors import DaqError, RecordingError
 from daq.metrics import summary
 from daq.recording.reader import load
 
@@ -34,9 +40,97 @@ def find_recordings(paths: Iterable[Path]) -> list[Path]:
     return found
 
 
+def _shown_as(path: Path, given: Iterable[Path]) -> str:
+    """A recording's path relative to the folder named (``daq report runs`` shows
+    ``runs/a/x.mcap`` as ``a/x.mcap``); a recording named itself shows as given."""
+    for root in given:
+        if root.is_dir() and path.is_relative_to(root):
+            return str(path.relative_to(root))
+    return str(path)
+
+
+LINK_COUNTERS = ("tx_frames", "rx_frames", "bad_frames", "lost_frames")
+
+
+def link_stats(events: Iterable[dict[str, Any]]) -> dict[str, int] | None:
+    """The link driver's closing counters (its last ``link-stats`` event); None for drivers
+    with no link (sim, replay, imported logs)."""
+    message = None
+    for event in events:
+        if event.get("kind") == "link-stats":
+            message = str(event.get("message", ""))
+    if message is None:
+        return None
+    counts = {key: int(value) for key, value in re.findall(r"(\w+)=(\d+)", message)}
+    return {key: counts[key] for key in LINK_COUNTERS if key in counts}
+
+
+def report_row(frame: pd.DataFrame) -> dict[str, Any]:
+    """A recording's row: :func:`daq.metrics.summary`, plus why it ended (``reason``) and,
+    for a link driver, its frame counters (``link``)."""
+    row = summary(frame)
+    outcome = frame.attrs.get("outcome") or {}
+    row["reason"] = outcome.get("reason", "cut short: no outcome recorded")
+    row["link"] = link_stats(frame.attrs.get("events", []))
+    return row
+
+
+def row_warnings(row: dict[str, Any]) -> list[str]:
+    """What a report row says that its numbers alone do not."""
+    found = []
+    amplitude = row.get("amplitude_deg")
+    if row.get("metric") == "step" and amplitude:
+        for axis in ("yaw", "pitch"):
+            error = row.get(f"{axis}_error_deg")
+            if error is not None and not math.isnan(error) and error > abs(amplitude):
+                found.append(
+                    f"{row['recording']}: {axis} went the opposite way: its step error "
+                    f"{error:.1f} deg exceeds the {abs(amplitude):g} deg step "
+                    "(a wrong sign or axis convention?)"
+                )
+    link = row.get("link") or {}
+    if link.get("bad_frames") or link.get("lost_frames"):
+        found.append(
+            f"{row['recording']}: the link had {link.get('bad_frames', 0)} bad and "
+            f"{link.get('lost_frames', 0)} lost frames"
+        )
+    return found
+
+
+@dataclass(frozen=True)
+class Unreadable:
+    path: Path
+    reason: str
+
+
+def read_reports(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[Unreadable]]:
+    """A row per readable recording, and the unreadable ones with their reasons."""
+    given = list(paths)
+    rows, unreadable = [], []
+    for path in find_recordings(given):
+        try:
+            row = report_row(load(path))
+        except DaqError as exc:
+            problem = exc.problem if isinstance(exc, RecordingError) else str(exc)
+            unreadable.append(Unreadable(path, problem))
+            continue
+        except (KeyError, ValueError, TypeError, IndexError) as exc:
+            # Readable MCAP, but metadata this version cannot make sense of.
+            unreadable.append(
+                Unreadable(path, f"cannot be summarised ({type(exc).__name__}: {exc})")
+            )
+            continue
+        row["recording"] = _shown_as(path, given)
+        rows.append(row)
+    return pd.DataFrame(rows), unreadable
+
+
 def report_frame(paths: Iterable[Path]) -> pd.DataFrame:
-    rows = [summary(load(path)) for path in find_recordings(paths)]
-    return pd.DataFrame(rows)
+    """A row per recording; the first unreadable one is an error."""
+    frame, unreadable = read_reports(paths)
+    if unreadable:
+        raise RecordingError(unreadable[0].path, unreadable[0].reason)
+    return frame
 
 
 @dataclass(frozen=True)
@@ -81,8 +175,6 @@ PAPER_COLUMNS: dict[str, Column] = {
 def _cell(key: str, value: object, column: Column) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
-    if key == "recording":
-        return Path(str(value)).name
     if key == "saturation_share":
         value = 100 * float(value)  # type: ignore[arg-type]
     return column.pattern.format(value)

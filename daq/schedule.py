@@ -15,18 +15,33 @@ duration_s = 61
 
 Keys are :class:`~daq.trial.TrialSpec` fields; ``safety`` is a table of safety limits.
 A name without ``.toml`` picks a schedule shipped with daq (``daq schedule --list``).
+:func:`run_schedule` runs one: a trial that ends early stops it unless asked to keep going,
+and on a real limb it rests between trials so the coils cool.
 """
 
 from __future__ import annotations
 
+import logging
+import math
+import time
 import tomllib
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from daq.errors import ConfigError, InputFileError
+from daq.errors import ConfigError, InputFileError, ScheduleStoppedError, TrialEndedError
+from daq.samples import Subscriber
 from daq.trial import TrialSpec
+
+if TYPE_CHECKING:
+    from daq.runner import RunReport
+
+log = logging.getLogger(__name__)
+
+HARDWARE_REST_S = 30.0
+"""Between trials on a real limb: several of the coils' cooling time constants (1-5 s)."""
 
 
 @dataclass(frozen=True)
@@ -133,3 +148,74 @@ def _check_trial(defaults: dict[str, Any], entry: Any, where: str) -> TrialSpec:
     except InputFileError as exc:
         raise ConfigError(f"{where}: {exc}") from None
     return spec
+
+
+@dataclass
+class ScheduleRun:
+    """What running a schedule gave: a report per trial run, and the trials that ended early."""
+
+    folder: Path
+    reports: list[RunReport] = field(default_factory=list)
+    failures: list[str] = field(default_factory=list)
+
+    def raise_for_failures(self) -> None:
+        if self.failures:
+            raise ScheduleStoppedError(
+                f"{len(self.failures)} trial(s) ended early: {'; '.join(self.failures)}"
+            )
+
+
+def run_schedule(
+    plan: Schedule,
+    folder: Path,
+    *,
+    rest_s: float | None = None,
+    keep_going: bool = False,
+    subscribers: Callable[[], Sequence[Subscriber]] = tuple,
+    on_trial: Callable[[int, RunReport], None] | None = None,
+    sleep: Callable[[float], None] = time.sleep,
+) -> ScheduleRun:
+    """Run every trial of ``plan`` into ``folder``, in order.
+
+    Between trials it rests ``rest_s`` (default: :data:`HARDWARE_REST_S` on a real limb, none
+    on the simulated one). A trial that ends early raises :class:`ScheduleStoppedError` at
+    once, unless ``keep_going``; then it is listed in the result's ``failures``. A Ctrl-C or
+    SIGTERM stops the schedule with :class:`~daq.errors.InterruptedByUserError`.
+    ``subscribers`` makes each trial's extra subscribers (a progress display).
+    """
+    from daq.runner import execute, prepare
+
+    if rest_s is not None and not (math.isfinite(rest_s) and rest_s >= 0):
+        raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest_s:g}")
+    run = ScheduleRun(folder)
+    total = len(plan.trials)
+    for number, spec in enumerate(plan.trials, start=1):
+        if number > 1:
+            _rest(
+                rest_s if rest_s is not None else HARDWARE_REST_S if spec.uses_wall_clock else 0.0,
+                sleep,
+            )
+        log.info("[%d/%d] %s", number, total, spec.label or spec.reference)
+        report = execute(spec, prepare(spec, folder), subscribers=subscribers())
+        run.reports.append(report)
+        if on_trial is not None:
+            on_trial(number, report)
+        try:
+            report.raise_for_outcome()
+        except TrialEndedError as exc:
+            run.failures.append(f"trial {number}: {exc}")
+            if not keep_going:
+                raise ScheduleStoppedError(
+                    f"stopped after trial {number} of {total}: {exc}"
+                ) from None
+    return run
+
+
+def _rest(seconds: float, sleep: Callable[[float], None]) -> None:
+    if seconds <= 0:
+        return
+    log.info("resting %g s so the coils cool", seconds)
+    try:
+        sleep(seconds)
+    except KeyboardInterrupt:
+        raise ScheduleStoppedError("interrupted between trials; the coils were off") from None

@@ -8,14 +8,17 @@ whole, so a recording always says how to run it again.
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import datetime as dt
 import math
 import re
 import signal
-from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import msgspec
 
 from controllers import (
     CONTROLLERS,
@@ -29,12 +32,12 @@ from controllers import (
 )
 from controllers.plant import AXES, UNITS
 from daq.clock import Clock, VirtualClock, WallClock
-from daq.drivers import driver_kind, make_driver
+from daq.drivers import Driver, driver_kind, make_driver
 from daq.environment import git_revision, versions
 from daq.errors import ConfigError
 from daq.loop import EXIT_STATUSES, OVERRUN_POLICY, LoopSettings, TimingLoop
 from daq.recording.writer import McapRecorder
-from daq.references import Reference, make_reference
+from daq.references import PaperTrajectory, Reference, Step, make_reference
 from daq.safety import SafetyLimits, SafetyMonitor
 from daq.samples import Outcome, Subscriber
 
@@ -44,8 +47,31 @@ PAIRINGS = {"u1,u2": (0, 1), "u2,u1": (1, 0)}
 """diag-pi: the inputs that drive (yaw, pitch)."""
 
 
-@dataclass(frozen=True)
-class TrialSpec:
+TICK_LIMIT = 2**32 - 1
+"""Ticks are counted in a uint32 (the recording's ``tick`` field): a trial has at most this many."""
+
+GAIN_LIMIT = 1000.0
+"""K_P and K_I beyond this are typing mistakes, not gains (the limb's loop fails far below)."""
+
+LABEL_LIMIT = 100
+"""A label becomes part of a file name: keep it well inside a file system's 255 bytes."""
+
+_KINDS = {
+    "float": "a number",
+    "int": "a whole number",
+    "str": "text",
+    "bool": "true or false",
+    "object": "a table",
+    "array": "a list",
+    "null": "empty",
+}
+
+
+class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Everything about one trial. Built by the CLI from its options, or from a schedule
+    entry or a recording with :meth:`from_mapping` (strict: unknown keys and wrong types are
+    errors); either way the settings are checked here, before anything runs."""
+
     controller: str = "svd-hanus"
     kp: float = 2.0
     ki: float = 1.5
@@ -65,14 +91,14 @@ class TrialSpec:
     duration_s: float = 60.0
     rate_hz: float = 100.0
     driver: str = "sim"
-    driver_options: Mapping[str, Any] = field(default_factory=dict)
+    driver_options: dict[str, Any] = msgspec.field(default_factory=dict)
     seed: int = 0
     realtime: bool = False
-    safety: SafetyLimits = field(default_factory=SafetyLimits)
+    safety: SafetyLimits = msgspec.field(default_factory=SafetyLimits)
     label: str = ""
 
     def __post_init__(self) -> None:
-        self._check_types()
+        self._check_ranges()
         if self.controller not in CONTROLLERS:
             raise ConfigError(str(UnknownControllerError(self.controller)))
         for name, choices in (
@@ -90,56 +116,43 @@ class TrialSpec:
                 )
         if (self.plant_units == "identified") != (self.plant_matrix_deg is not None):
             raise ConfigError("a plant matrix is given exactly when plant units are 'identified'")
-        for name in ("kp", "ki"):
-            value = getattr(self, name)
-            if not math.isfinite(value) or value < 0:
-                raise ConfigError(f"{name} must be a finite number >= 0, got {value:g}")
         if self.controller == "svd-hanus" and self.kp == 0:
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
-        LoopSettings(self.rate_hz, self.duration_s)
+        settings = LoopSettings(self.rate_hz, self.duration_s)
+        if settings.ticks > TICK_LIMIT:
+            raise ConfigError(
+                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is {settings.ticks} "
+                f"ticks; the tick counter holds at most {TICK_LIMIT} "
+                f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)"
+            )
         driver_kind(self.driver)
         try:
             self.make_controller()
         except (ValueError, ArithmeticError) as exc:
             raise ConfigError(f"controller settings: {exc}") from None
 
-    def _check_types(self) -> None:
-        """Schedules and recordings hand in whatever TOML or JSON held: check it by name."""
-        hints = {f.name: f.type for f in fields(self)}
-        for name, hint in hints.items():
+    def _check_ranges(self) -> None:
+        """What types cannot say: finite numbers, gains and seeds in range, a usable label.
+        (Types themselves are checked by :meth:`from_mapping`.)"""
+        for info in msgspec.structs.fields(self):
+            value = getattr(self, info.name)
+            if isinstance(value, float) and not math.isfinite(value):
+                raise ConfigError(f"{info.name} must be finite, got {value!r}")
+        for name in ("kp", "ki"):
             value = getattr(self, name)
-            if hint == "str" and not isinstance(value, str):
-                raise ConfigError(f"{name} must be text, got {value!r}")
-            if hint in ("float", "float | None") and value is not None:
-                if isinstance(value, bool) or not isinstance(value, int | float):
-                    raise ConfigError(f"{name} must be a number, got {value!r}")
-                if not math.isfinite(value):
-                    raise ConfigError(f"{name} must be finite, got {value!r}")
-        if not isinstance(self.realtime, bool):
-            raise ConfigError(f"realtime must be true or false, got {self.realtime!r}")
-        if (
-            isinstance(self.seed, bool)
-            or not isinstance(self.seed, int)
-            or not 0 <= self.seed < 2**63
-        ):
+            if not 0 <= value <= GAIN_LIMIT:
+                raise ConfigError(
+                    f"{name} must be a number from 0 to {GAIN_LIMIT:g}, got {value:g}"
+                )
+        if not 0 <= self.seed < 2**63:
             raise ConfigError(f"seed must be a whole number >= 0, got {self.seed!r}")
-        if not isinstance(self.driver_options, Mapping):
-            raise ConfigError(f"driver_options must be a table, got {self.driver_options!r}")
-        if not isinstance(self.safety, SafetyLimits):
-            raise ConfigError("safety must be a table of safety limits")
-        if not LABEL.fullmatch(self.label):
+        if not LABEL.fullmatch(self.label) or len(self.label) > LABEL_LIMIT:
             raise ConfigError(
-                f"label {self.label!r} may hold only letters, digits, '.', '_' and '-' "
-                "(it becomes part of a file name)"
+                f"label {self.label!r} may hold only letters, digits, '.', '_' and '-', at most "
+                f"{LABEL_LIMIT} of them (it becomes part of a file name)"
             )
         matrix = self.plant_matrix_deg
-        if matrix is not None and (
-            len(matrix) != 2
-            or any(len(row) != 2 for row in matrix)
-            or not all(
-                isinstance(v, int | float) and math.isfinite(v) for row in matrix for v in row
-            )
-        ):
+        if matrix is not None and not all(math.isfinite(v) for row in matrix for v in row):
             raise ConfigError(f"plant_matrix_deg must be 2x2 finite numbers, got {matrix!r}")
 
     # -- building the pieces --------------------------------------------------------------
@@ -191,40 +204,137 @@ class TrialSpec:
         return self.realtime or driver_kind(self.driver).realtime
 
     def to_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out["driver_options"] = dict(self.driver_options)
+        """Plain JSON-able values (tables as dicts, tuples as lists), as recordings keep it."""
+        out: dict[str, Any] = msgspec.to_builtins(self, enc_hook=str)
         return out
 
     @classmethod
     def from_mapping(cls, data: Mapping[str, Any], *, where: str = "trial") -> TrialSpec:
-        """A spec from a schedule entry or a recording; unknown keys are errors."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ConfigError(f"{where}: unknown setting {unknown[0]!r}")
+        """A spec from a schedule entry or a recording: msgspec's strict conversion, so an
+        unknown key or a value of the wrong type is an error, named as the file names it."""
         values = dict(data)
-        if isinstance(values.get("plant_matrix_deg"), list):  # JSON and TOML give lists
-            values["plant_matrix_deg"] = tuple(tuple(row) for row in values["plant_matrix_deg"])
-        if "safety" in values:
-            if not isinstance(values["safety"], Mapping):
+        safety = values.get("safety")
+        if safety is not None:
+            if not isinstance(safety, Mapping):
                 raise ConfigError(f"{where}: safety must be a table of limits")
-            try:
-                values["safety"] = SafetyLimits(**values["safety"])
-            except TypeError as exc:
-                raise ConfigError(f"{where}: bad safety limits ({exc})") from None
+            known = {f.name for f in dataclasses.fields(SafetyLimits)}
+            unknown = sorted(set(safety) - known)
+            if unknown:
+                raise ConfigError(f"{where}: unknown safety limit {unknown[0]!r}")
         try:
-            return cls(**values)
-        except TypeError as exc:
-            raise ConfigError(f"{where}: {exc}") from None
+            return msgspec.convert(values, cls, strict=True)
+        except msgspec.ValidationError as exc:
+            raise ConfigError(f"{where}: {_in_user_terms(exc, values)}") from None
+        except ConfigError as exc:
+            message = str(exc)
+            raise ConfigError(
+                message if message.startswith(where) else f"{where}: {message}"
+            ) from None
 
     def with_changes(self, **changes: Any) -> TrialSpec:
-        return replace(self, **changes)
+        """A copy with ``changes``, checked again."""
+        return msgspec.structs.replace(self, **changes)
+
+
+def _in_user_terms(error: msgspec.ValidationError, data: Mapping[str, Any]) -> str:
+    """msgspec's "Expected `int`, got `float` - at `$.seed`" as "seed must be a whole
+    number, got 1.5"."""
+    text = str(error)
+    unknown = re.fullmatch(r"Object contains unknown field `(.+)`(?: - at `\$(.*)`)?", text)
+    if unknown:
+        return f"unknown setting {unknown.group(1)!r}"
+    typed = re.fullmatch(r"Expected `([^`]+)`(?:[^-]*)?, got `?([^`]+?)`? - at `\$\.?(.*)`", text)
+    if typed:
+        expected, path = typed.group(1), typed.group(3)
+        value: Any = data
+        for part in re.findall(r"[^.\[\]]+", path):
+            try:
+                value = value[int(part)] if part.isdigit() else value[part]
+            except (KeyError, IndexError, TypeError, ValueError):
+                value = typed.group(2)
+                break
+        kinds = " or ".join(_KINDS.get(kind.strip(), kind.strip()) for kind in expected.split("|"))
+        name = path.split(".")[0].split("[")[0] or "the trial"
+        if name == "plant_matrix_deg":
+            return f"plant_matrix_deg must be 2x2 finite numbers, got {data.get(name)!r}"
+        return f"{path or name} must be {kinds}, got {value!r}"
+    at = re.search(r" - at `\$\.?(.*)`", text)
+    return f"{at.group(1)}: {text[: at.start()]}" if at else text
+
+
+Matrix = tuple[tuple[float, float], tuple[float, float]]
+
+
+def parse_plant_matrix(text: str) -> Matrix:
+    """``'a,b;c,d'`` (rows yaw, pitch; degrees per unit duty) as a 2x2 matrix."""
+    problem = f"--plant-matrix {text!r} must be four numbers: 'a,b;c,d' (rows yaw, pitch)"
+    try:
+        values = [[float(cell) for cell in row.split(",")] for row in text.split(";")]
+    except ValueError:
+        raise ConfigError(problem) from None
+    if [len(row) for row in values] != [2, 2]:
+        raise ConfigError(problem)
+    return ((values[0][0], values[0][1]), (values[1][0], values[1][1]))
+
+
+def identified_plant_matrix(plant: Path | str | None = None) -> Matrix:
+    """The simulated limb's own gain matrix (degrees per unit duty), from its parameters
+    (``plant``, a parameter file, or the calibrated default), rounded as ``daq model show``
+    prints it."""
+    from daq.sim.model import identified_gain_matrix
+    from daq.sim.params import LimbParams
+
+    g = identified_gain_matrix(LimbParams.load(plant) if plant else LimbParams())
+    return ((round(g[0][0], 3), round(g[0][1], 3)), (round(g[1][0], 3), round(g[1][1], 3)))
+
+
+def trial_warnings(spec: TrialSpec) -> list[str]:
+    """What will run but cannot give the number one would expect from it."""
+    found = []
+    reference = spec.make_reference()
+    if isinstance(reference, Step) and spec.duration_s <= reference.on_s:
+        found.append(
+            f"the trial ends at {spec.duration_s:g} s, before the step comes on at "
+            f"{reference.on_s:g} s: it has no step error"
+        )
+    elif isinstance(reference, Step) and spec.duration_s < reference.window[1]:
+        found.append(
+            f"the trial ends at {spec.duration_s:g} s, before the step's hold window ends at "
+            f"{reference.window[1]:g} s: its step error covers only part of the window"
+        )
+    if isinstance(reference, PaperTrajectory) and spec.duration_s < reference.period_s:
+        found.append(
+            f"the trial ends at {spec.duration_s:g} s, before the paper trajectory's "
+            f"{reference.period_s:g} s: its error is not comparable to the paper's"
+        )
+    return found
 
 
 @dataclass(frozen=True)
 class TrialResult:
+    """How a trial went, like bluesky's ``RunEngineResult``: returned, not raised."""
+
     path: Path
     outcome: Outcome
+    interrupted: str | None = None
+    """``"Ctrl-C"`` or ``"SIGTERM"`` if a signal stopped the trial, else None."""
+
+    @property
+    def exit_status(self) -> str:
+        return self.outcome.exit_status
+
+    @property
+    def reason(self) -> str:
+        return self.outcome.reason
+
+    @property
+    def ok(self) -> bool:
+        return self.outcome.ok and self.interrupted is None
+
+    @property
+    def recorded(self) -> bool:
+        """A recording exists (not so if the trial was interrupted before it started)."""
+        return self.path.exists()
 
 
 def default_recording_name(spec: TrialSpec, now: dt.datetime | None = None) -> str:
@@ -234,19 +344,37 @@ def default_recording_name(spec: TrialSpec, now: dt.datetime | None = None) -> s
     return f"{now:%Y%m%d-%H%M%S}_{spec.controller}_{reference}{label}.mcap"
 
 
+def output_target(out: Path | None, *, option: str = "--out") -> tuple[Path, bool]:
+    """(path, is a file) for an output option: a ``.mcap`` file, or a folder (``runs/`` if
+    unset). An existing folder is a folder whatever its name; a name with any other suffix
+    is refused, so ``-o out.txt`` never silently becomes a folder called ``out.txt``."""
+    target = out if out is not None else Path("runs")
+    if target.is_dir():
+        return target, False
+    if target.exists():
+        if target.suffix == ".mcap":
+            return target, True
+        raise ConfigError(f"{option} {target} is neither a folder nor a .mcap file")
+    if target.suffix == ".mcap":
+        return target, True
+    if target.suffix:
+        raise ConfigError(
+            f"{option} {target}: a recording is a .mcap file; give a .mcap name, "
+            "or a folder (an existing one, or a name without a suffix)"
+        )
+    return target, False
+
+
 def resolve_output(out: Path | None, name: str, *, overwrite: bool = False) -> Path:
     """The file to record to: ``out`` itself if it names a ``.mcap`` file, else ``name`` in
     the folder ``out`` (``runs/`` by default), numbered ``~1``, ``~2``… if taken. Never
     clobbers a recording unless asked."""
-    folder_or_file = out if out is not None else Path("runs")
-    if folder_or_file.suffix == ".mcap":
-        path = folder_or_file
-        if path.exists() and not overwrite:
-            raise ConfigError(f"{path} exists; choose another --out or pass --overwrite")
-        return path
-    if folder_or_file.exists() and not folder_or_file.is_dir():
-        raise ConfigError(f"--out {folder_or_file} is neither a folder nor a .mcap file")
-    path = folder_or_file / name
+    target, is_file = output_target(out)
+    if is_file:
+        if target.exists() and not overwrite:
+            raise ConfigError(f"{target} exists; choose another --out or pass --overwrite")
+        return target
+    path = target / name
     counter = 1
     while path.exists():
         path = path.with_name(f"{path.stem.rsplit('~', 1)[0]}~{counter}.mcap")
@@ -287,20 +415,27 @@ def run_trial(
     spec: TrialSpec,
     path: Path,
     *,
-    subscribers: Sequence[Subscriber] = (),
+    driver: Driver | None = None,
     clock: Clock | None = None,
-    on_built: Callable[[TimingLoop], None] | None = None,
+    subscribers: Sequence[Subscriber] = (),
     overwrite: bool = False,
 ) -> TrialResult:
-    """Run one trial to ``path``. Bad settings fail before any file is created.
+    """Run one trial to ``path`` and say how it went. Bad settings fail before any file is
+    created.
 
-    A Ctrl-C or SIGTERM ends the trial safely (actuators off, recording closed) and then
-    surfaces as :class:`KeyboardInterrupt`; the loop's outcome is on the loop object.
+    Every piece is built from ``spec`` unless given: pass a ``driver`` already built (a test
+    double, a link with an injected transport) together with the ``clock`` it runs on (else
+    its ``clock`` attribute is used). Ctrl-C and SIGTERM end the trial safely (actuators off,
+    recording closed) and come back as ``interrupted``; a limb that cannot be reached raises
+    its :class:`~daq.errors.DriverError` and leaves no recording.
     """
     controller = spec.make_controller()
     reference = spec.make_reference()
+    if clock is None and driver is not None:
+        clock = getattr(driver, "clock", None)
     clock = clock or (WallClock() if spec.uses_wall_clock else VirtualClock())
-    driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
+    if driver is None:
+        driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
     safety = SafetyMonitor(spec.safety, spec.loop_settings().period_s)
     recorder = McapRecorder(path, overwrite=overwrite)
     loop = TimingLoop(
@@ -312,15 +447,20 @@ def run_trial(
         safety,
         [recorder, *subscribers],
     )
-    if on_built is not None:
-        on_built(loop)
     info = trial_info(spec, controller, reference, driver.describe(), type(clock).__name__)
+    interrupted: str | None = None
     try:
-        outcome = asyncio.run(_run_with_signals(loop, info))
+        asyncio.run(_run_with_signals(loop, info))
     except asyncio.CancelledError:
-        # SIGTERM cancels the trial like Ctrl-C does; surface both the same way.
-        raise KeyboardInterrupt("SIGTERM") from None
-    return TrialResult(path, outcome)
+        interrupted = "SIGTERM"  # SIGTERM cancels the trial as Ctrl-C does
+    except KeyboardInterrupt:
+        interrupted = "Ctrl-C"
+    outcome = loop.outcome
+    if outcome is None:  # interrupted while connecting: nothing ran, nothing was recorded
+        outcome = Outcome(
+            "abort", f"interrupted by {interrupted} before the first tick", 0, 0, 0.0, 0.0
+        )
+    return TrialResult(path, outcome, interrupted)
 
 
 async def _run_with_signals(loop: TimingLoop, info: dict[str, Any]) -> Outcome:

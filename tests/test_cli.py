@@ -90,16 +90,13 @@ def test_dry_run_touches_nothing(cli, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "fragments"),
     [
-        (["-c", "pid-deluxe"], ["pid-deluxe", *CONTROLLERS]),
         (["-t", "spiral"], ["spiral", "step", "figure8", "circle", "paper", "CSV"]),
         (["-d", "0"], ["duration", "positive"]),
         (["-d", "-3"], ["duration"]),
         (["--rate", "0"], ["rate", "positive"]),
         (["--rate", "-100"], ["rate"]),
         (["--kp", "-1"], ["kp"]),
-        (["--pi-form", "series"], ["series", "standard", "parallel"]),
-        (["--driver", "warp"], ["warp", "sim"]),
-        (["--max-duty", "2"], ["input_limit"]),
+        (["--max-duty", "2"], ["--max-duty", "cannot exceed 1"]),
         (["-t", "missing.csv"], ["missing.csv", "no such file"]),
     ],
 )
@@ -110,6 +107,34 @@ def test_bad_run_options_give_one_line_and_no_file(
     result = cli("run", "--out", tmp_path / "out", *args)
     assert_one_clear_line(result, *fragments)
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["-c", "pid-deluxe"], ["pid-deluxe", *CONTROLLERS]),
+        (["--pi-form", "series"], ["series", "standard", "parallel"]),
+        (["--driver", "warp"], ["warp", "sim", "replay", "serial", "ble"]),
+        (["--plant-units", "furlongs"], ["furlongs", "si", "lab-mm", "identified"]),
+    ],
+)
+def test_a_choice_not_offered_is_a_usage_error_naming_the_choices(
+    cli, tmp_path: Path, args: list[str], fragments: list[str]
+) -> None:
+    result = cli("run", "--out", tmp_path / "out", *args)
+    assert result.code == 2, result.err
+    assert "Traceback" not in result.err
+    text = " ".join(result.err.split())
+    for fragment in fragments:
+        assert fragment in text, text
+    assert not (tmp_path / "out").exists()
+
+
+def test_help_lists_the_real_choices(cli, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+    monkeypatch.setenv("COLUMNS", "200")
+    out = cli("run", "--help").out
+    assert "<svd-hanus|svd-pi|diag-pi|open-loop>" in out
+    assert "<sim|replay|serial|ble>" in out
 
 
 def test_malformed_command_file(cli, tmp_path: Path) -> None:
@@ -135,7 +160,8 @@ def test_report_on_missing_or_corrupt_recordings(cli, tmp_path: Path) -> None:
     bad = tmp_path / "bad.mcap"
     bad.write_bytes(b"\x89MCAP0\r\n" + os.urandom(300))
     assert_one_clear_line(cli("report", bad), str(bad))
-    assert_one_clear_line(cli("report", tmp_path, "-f", "yaml"), "yaml", "json")
+    usage = cli("report", tmp_path, "-f", "yaml")
+    assert usage.code == 2 and "yaml" in usage.err and "markdown" in usage.err
 
 
 def test_a_trial_of_a_plant_file(cli, tmp_path: Path) -> None:

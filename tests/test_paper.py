@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -82,6 +83,8 @@ def run(**changes: object) -> dict[str, object]:
         "period_s": 30.0,
         "duration_s": 31.0,
         "amplitude_deg": 90.0,
+        "yaw_error_deg": 2.0,
+        "pitch_error_deg": 2.0,
     }
     return row | changes
 
@@ -97,3 +100,8 @@ def test_paper_values_are_looked_up_for_runs_like_the_papers() -> None:
     assert paper_value(run(reference="figure8", period_s=30.0)) is None
     assert paper_value(run(duration_s=5.0)) is None  # stopped before the trajectory's end
     assert paper_value(run(metric="step", amplitude_deg=5.0)) is None
+    step = {"metric": "step", "amplitude_deg": -30.0}
+    # No hold window in the trial (no step error), or a limb that went the opposite way.
+    assert paper_value(run(**step, yaw_error_deg=math.nan)) is None
+    assert paper_value(run(**step, pitch_error_deg=None)) is None
+    assert paper_value(run(**step, yaw_error_deg=31.0)) is None

@@ -101,7 +101,7 @@ def test_schedule_runs_every_trial_and_reports(cli, tmp_path: Path) -> None:
     assert not (tmp_path / "runs").exists()
     result = cli("schedule", path, "--out", tmp_path / "runs", "--rest", "0.05")
     assert result.code == 0, result.err
-    assert result.out.count("resting 0.05 s so the coils cool") == 1  # between the two trials
+    assert result.err.count("resting 0.05 s so the coils cool") == 1  # between the two trials
     recordings = sorted((tmp_path / "runs").glob("*.mcap"))
     assert len(recordings) == 2
     assert {daq.load(r).attrs["trial"]["spec"]["label"] for r in recordings} == {"a", "b"}

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from daq.errors import DaqError
+from daq.errors import GoldenMismatchError
 
 app = typer.Typer(
     help="Check the controllers and the simulator against the golden recordings.",
@@ -15,10 +15,6 @@ app = typer.Typer(
 )
 
 FOLDER = Path("data/golden")
-
-
-class GoldenMismatchError(DaqError):
-    """The golden check found differences."""
 
 
 @app.command()

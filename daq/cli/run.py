@@ -3,15 +3,29 @@
 from __future__ import annotations
 
 import json
+import logging
+import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.errors import ConfigError, DaqError
+from daq.cli.choices import (
+    ControllerName,
+    Discretisation,
+    DriverName,
+    Pairing,
+    PIForm,
+    PlantAxes,
+    PlantUnits,
+)
+from daq.errors import ConfigError
 
 if TYPE_CHECKING:
-    from daq.trial import TrialSpec
+    from daq.runner import RunReport
+    from daq.trial import Matrix, TrialSpec
+
+log = logging.getLogger(__name__)
 
 CONTROL = "Controller"
 REFERENCE = "Reference"
@@ -44,6 +58,45 @@ SAFETY_FIELDS = {
 REPLAY_OPTIONS = {"driver", "replay_from", "out", "overwrite", "as_json", "quiet", "dry_run"}
 """What a replay takes besides the controller and safety settings it may change."""
 
+OPTION_NAMES = {
+    **{field: "--" + param.replace("_", "-") for param, field in SPEC_FIELDS.items()},
+    **{field: "--" + param.replace("_", "-") for param, field in SAFETY_FIELDS.items()},
+    "amplitude_deg": "--amplitude",
+    "period_s": "--period",
+    "step_on_s": "--step-on",
+    "step_off_s": "--step-off",
+    "step_window_start_s": "--step-window",
+    "plant_matrix_deg": "--plant-matrix",
+    "reference": "--traj",
+    "seed": "--seed",
+    "duration": "--duration",
+    "rate": "--rate",
+    "period": "--period",
+    "amplitude": "--amplitude",
+}
+"""The settings' own names, as the options the user typed (for error messages)."""
+
+_SETTING = re.compile(
+    r"(?<![-\w])(?:safety limit )?("
+    + "|".join(sorted(map(re.escape, OPTION_NAMES), key=len, reverse=True))
+    + r")(?![-\w])"
+)
+
+
+def in_option_terms(message: str) -> str:
+    """An error message with the settings' internal names (``input_limit``, ``duration_s``)
+    replaced by the options the user typed (``--max-duty``, ``--duration``). Plain words
+    (``rate``, ``duration``) are option names only where they start the message."""
+
+    def option(match: re.Match[str]) -> str:
+        name = match.group(1)
+        plain = "_" not in name and name not in ("kp", "ki", "seed")
+        if plain and match.start() != 0:
+            return match.group(0)
+        return OPTION_NAMES[name]
+
+    return _SETTING.sub(option, message)
+
 
 def given_on_command_line(ctx: typer.Context) -> set[str]:
     # By name: typer may carry its own copy of click's ParameterSource enum.
@@ -58,33 +111,28 @@ def given_on_command_line(ctx: typer.Context) -> set[str]:
 def run(
     ctx: typer.Context,
     controller: Annotated[
-        str,
-        typer.Option(
-            "--controller",
-            "-c",
-            help="svd-hanus, svd-pi, diag-pi or open-loop.",
-            rich_help_panel=CONTROL,
-        ),
-    ] = "svd-hanus",
+        ControllerName,
+        typer.Option("--controller", "-c", help="The control law.", rich_help_panel=CONTROL),
+    ] = ControllerName.SVD_HANUS,
     kp: Annotated[
         float, typer.Option(help="Proportional gain K_P.", rich_help_panel=CONTROL)
     ] = 2.0,
     ki: Annotated[float, typer.Option(help="Integral gain K_I.", rich_help_panel=CONTROL)] = 1.5,
     pi_form: Annotated[
-        str,
+        PIForm,
         typer.Option(
             help="standard: K_P(1 + K_I/s), the paper's; parallel: K_P + K_I/s, the lab scripts'.",
             rich_help_panel=CONTROL,
         ),
-    ] = "standard",
+    ] = PIForm.STANDARD,
     plant_units: Annotated[
-        str,
+        PlantUnits,
         typer.Option(
             help="Units of the gain matrix the controller inverts: si, lab-mm (1000x larger G), "
             "or identified (--plant-matrix, or the simulated limb's own).",
             rich_help_panel=CONTROL,
         ),
-    ] = "si",
+    ] = PlantUnits.SI,
     plant_matrix: Annotated[
         str | None,
         typer.Option(
@@ -94,24 +142,20 @@ def run(
         ),
     ] = None,
     plant_axes: Annotated[
-        str,
+        PlantAxes,
         typer.Option(
             help="lab: yaw follows u1+u2 (as the limb does); paper: eq. 2's rows.",
             rich_help_panel=CONTROL,
         ),
-    ] = "lab",
+    ] = PlantAxes.LAB,
     pairing: Annotated[
-        str,
-        typer.Option(
-            help="diag-pi: inputs driving yaw,pitch (u1,u2 or u2,u1).", rich_help_panel=CONTROL
-        ),
-    ] = "u1,u2",
+        Pairing,
+        typer.Option(help="diag-pi: the inputs driving yaw,pitch.", rich_help_panel=CONTROL),
+    ] = Pairing.U1_U2,
     discretisation: Annotated[
-        str,
-        typer.Option(
-            help="c2d method: tustin, zoh, euler or backward_diff.", rich_help_panel=CONTROL
-        ),
-    ] = "tustin",
+        Discretisation,
+        typer.Option(help="python-control's c2d method.", rich_help_panel=CONTROL),
+    ] = Discretisation.TUSTIN,
     traj: Annotated[
         str,
         typer.Option(
@@ -152,8 +196,9 @@ def run(
     ] = 60.0,
     rate: Annotated[float, typer.Option(help="Loop rate, Hz.", rich_help_panel=LIMB)] = 100.0,
     driver: Annotated[
-        str, typer.Option(help="sim (default), replay, serial or ble.", rich_help_panel=LIMB)
-    ] = "sim",
+        DriverName,
+        typer.Option(help="The limb: simulated, replayed or real.", rich_help_panel=LIMB),
+    ] = DriverName.SIM,
     plant: Annotated[
         Path | None, typer.Option(help="sim: a plant parameter file (JSON).", rich_help_panel=LIMB)
     ] = None,
@@ -240,90 +285,85 @@ def run(
 
     Example: daq run --controller svd-hanus --traj figure8 --duration 60
     """
+    try:
+        spec = _spec(
+            controller=controller.value,
+            kp=kp,
+            ki=ki,
+            pi_form=pi_form.value,
+            discretisation=discretisation.value,
+            plant_units=plant_units.value,
+            plant_axes=plant_axes.value,
+            plant_matrix_deg=_plant_matrix(plant_units, plant_matrix, driver, plant),
+            pairing=pairing.value,
+            reference=traj,
+            amplitude_deg=amplitude,
+            period_s=period,
+            step_on_s=step_on,
+            step_off_s=step_off,
+            step_window_start_s=step_window,
+            duration_s=duration,
+            rate_hz=rate,
+            driver=driver.value,
+            driver_options={
+                "plant": str(plant) if plant else None,
+                "faults": list(fault) if fault else None,
+                "port": port,
+                "baudrate": baud,
+                "address": address,
+                "name": device_name,
+                "recording": str(replay_from) if replay_from else None,
+            },
+            seed=seed,
+            realtime=realtime,
+            safety={
+                "input_limit": max_duty,
+                "angle_limit_deg": angle_limit,
+                "thermal_window_s": thermal_window,
+                "thermal_max_mean_duty": thermal_max_duty,
+            },
+            label=label,
+        )
+        if driver == DriverName.REPLAY:
+            spec = _replay_of(spec, replay_from, ctx)
+    except ConfigError as exc:
+        raise ConfigError(in_option_terms(str(exc))) from None
+    report = execute(
+        spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run
+    )
+    if report is not None:
+        report.raise_for_outcome()
+
+
+def _spec(*, safety: dict[str, float], **settings: Any) -> TrialSpec:
     from daq.safety import SafetyLimits
     from daq.trial import TrialSpec
 
-    matrix = _plant_matrix(plant_units, plant_matrix, driver, plant)
-    spec = TrialSpec(
-        controller=controller,
-        kp=kp,
-        ki=ki,
-        pi_form=pi_form,
-        discretisation=discretisation,
-        plant_units=plant_units,
-        plant_axes=plant_axes,
-        plant_matrix_deg=matrix,
-        pairing=pairing,
-        reference=traj,
-        amplitude_deg=amplitude,
-        period_s=period,
-        step_on_s=step_on,
-        step_off_s=step_off,
-        step_window_start_s=step_window,
-        duration_s=duration,
-        rate_hz=rate,
-        driver=driver,
-        driver_options={
-            "plant": str(plant) if plant else None,
-            "faults": list(fault) if fault else None,
-            "port": port,
-            "baudrate": baud,
-            "address": address,
-            "name": device_name,
-            "recording": str(replay_from) if replay_from else None,
-        },
-        seed=seed,
-        realtime=realtime,
-        safety=SafetyLimits(
-            input_limit=max_duty,
-            angle_limit_deg=angle_limit,
-            thermal_window_s=thermal_window,
-            thermal_max_mean_duty=thermal_max_duty,
-        ),
-        label=label,
-    )
-    if driver == "replay":
-        spec = _replay_of(spec, replay_from, ctx)
-    execute(spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run)
+    return TrialSpec(safety=SafetyLimits(**safety), **settings)
 
 
 def _plant_matrix(
-    units: str, text: str | None, driver: str, plant: Path | None
-) -> tuple[tuple[float, float], tuple[float, float]] | None:
+    units: PlantUnits, text: str | None, driver: DriverName, plant: Path | None
+) -> Matrix | None:
     """The identified gain matrix: given as text, or identified from the simulated limb."""
-    if units != "identified":
+    from daq.trial import identified_plant_matrix, parse_plant_matrix
+
+    if units != PlantUnits.IDENTIFIED:
         if text is not None:
             raise ConfigError("--plant-matrix goes with --plant-units identified")
         return None
     if text is not None:
-        rows = [row.split(",") for row in text.split(";")]
-        try:
-            values = [[float(cell) for cell in row] for row in rows]
-        except ValueError:
-            raise ConfigError(
-                f"--plant-matrix {text!r} must be four numbers: 'a,b;c,d' (rows yaw, pitch)"
-            ) from None
-        if [len(row) for row in values] != [2, 2]:
-            raise ConfigError(
-                f"--plant-matrix {text!r} must be four numbers: 'a,b;c,d' (rows yaw, pitch)"
-            )
-        return ((values[0][0], values[0][1]), (values[1][0], values[1][1]))
-    if driver != "sim":
+        return parse_plant_matrix(text)
+    if driver != DriverName.SIM:
         raise ConfigError(
             "--plant-units identified on a real limb needs --plant-matrix "
             "(e.g. from daq model show on a plant fitted to its logs)"
         )
-    from daq.sim.model import identified_gain_matrix
-    from daq.sim.params import LimbParams
-
-    g = identified_gain_matrix(LimbParams.load(plant) if plant else LimbParams())
-    return ((round(g[0][0], 3), round(g[0][1], 3)), (round(g[1][0], 3), round(g[1][1], 3)))
+    return identified_plant_matrix(plant)
 
 
 def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> TrialSpec:
     """The recording's own spec, with only the options given on the command line changed."""
-    from dataclasses import replace
-
     from daq.replay import replay_spec
 
     if recording is None:
@@ -343,8 +383,7 @@ def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> T
         for param, field in SAFETY_FIELDS.items()
         if param in given
     }
-    base = replay_spec(recording, {})
-    return base.with_changes(**changes, safety=replace(base.safety, **safety))
+    return replay_spec(recording, changes, safety=safety)
 
 
 def execute(
@@ -355,60 +394,24 @@ def execute(
     as_json: bool = False,
     quiet: bool = False,
     dry_run: bool = False,
-) -> dict[str, Any]:
-    """Run a :class:`~daq.trial.TrialSpec` as the CLI does and print its summary."""
+) -> RunReport | None:
+    """Run a spec as ``daq run`` does and print its summary (the spec itself for a dry
+    run, which returns None). The caller decides what an unfinished trial means."""
+    from daq import runner
     from daq.console import ProgressDisplay, stdout, summary_lines
-    from daq.loop import TimingLoop
-    from daq.metrics import summary
-    from daq.recording.reader import load
     from daq.report import jsonable
-    from daq.trial import default_recording_name, resolve_output, run_trial
 
-    spec.check()  # a bad reference, plant file or driver option fails here, before any file
-    path = resolve_output(out, default_recording_name(spec), overwrite=overwrite)
+    path = runner.prepare(spec, out, overwrite=overwrite)
     if dry_run:
+        for message in runner.spec_warnings(spec):
+            log.warning(message)
         stdout.print_json(json.dumps(spec.to_dict()))
-        return {}
-    loops: list[TimingLoop] = []
+        return None
     subscribers = [] if quiet or as_json else [ProgressDisplay()]
-    try:
-        result = run_trial(
-            spec, path, subscribers=subscribers, on_built=loops.append, overwrite=overwrite
-        )
-        outcome = result.outcome
-    except KeyboardInterrupt as exc:
-        by = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
-        if loops and loops[0].outcome is not None:
-            raise TrialInterruptedError(
-                by, f"{loops[0].outcome.reason}; recording kept: {path}"
-            ) from None
-        raise TrialInterruptedError(by, f"interrupted by {by}") from None
-    row = summary(load(path))
-    if spec.driver == "replay":
-        from daq.replay import compare_commands
-
-        diff = compare_commands(load(spec.driver_options["recording"]), load(path))
-        row["replay"] = diff.to_dict()
-    if as_json:
-        print(json.dumps(jsonable(row)))
-    else:
-        print("\n".join(summary_lines(row)))
-        if "replay" in row:
-            print(f"{'replay':<15} {row['replay']['summary']}")
-    if not outcome.ok:
-        raise TrialEndedError(
-            f"trial ended early ({outcome.exit_status}): {outcome.reason}; recording kept: {path}"
-        )
-    return row
-
-
-class TrialEndedError(DaqError):
-    """The trial ran but did not complete."""
-
-
-class TrialInterruptedError(DaqError):
-    """Ctrl-C or SIGTERM stopped the trial; exits 130 or 143 as shells expect."""
-
-    def __init__(self, by: str, message: str) -> None:
-        super().__init__(message)
-        self.exit_code = 143 if by == "SIGTERM" else 130
+    report = runner.execute(spec, path, overwrite=overwrite, subscribers=subscribers)
+    if report.row:
+        if as_json:
+            print(json.dumps(jsonable(report.row)))
+        else:
+            print("\n".join(summary_lines(report.row)))
+    return report

@@ -3,31 +3,13 @@
 from __future__ import annotations
 
 import datetime as dt
-import math
-import time
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from daq.errors import ConfigError, DaqError
-
-HARDWARE_REST_S = 30.0
-"""Between trials on a real limb: several of the coils' cooling time constants (1-5 s)."""
-
-
-class ScheduleStoppedError(DaqError):
-    """A trial of the schedule did not complete, so the rest were not run."""
-
-
-def _rest(seconds: float) -> None:
-    if seconds <= 0:
-        return
-    print(f"resting {seconds:g} s so the coils cool")
-    try:
-        time.sleep(seconds)
-    except KeyboardInterrupt:
-        raise ScheduleStoppedError("interrupted between trials; the coils were off") from None
+from daq.cli.choices import DriverName
+from daq.schedule import HARDWARE_REST_S
 
 
 def schedule(
@@ -50,7 +32,7 @@ def schedule(
         bool, typer.Option("--list", help="List the shipped schedules.")
     ] = False,
     driver: Annotated[
-        str | None, typer.Option(help="Run every trial on this driver instead.")
+        DriverName | None, typer.Option(help="Run every trial on this driver instead.")
     ] = None,
     port: Annotated[str | None, typer.Option(help="serial: the port.")] = None,
     address: Annotated[str | None, typer.Option(help="ble: the limb's address.")] = None,
@@ -65,9 +47,9 @@ def schedule(
     ] = None,
 ) -> None:
     """Run every trial of a schedule in order (each checked before the first starts)."""
-    from daq.cli.run import TrialEndedError, execute
+    from daq.console import ProgressDisplay, summary_lines
     from daq.report import render, report_frame
-    from daq.schedule import builtin_schedules, load_schedule
+    from daq.schedule import builtin_schedules, load_schedule, run_schedule
 
     if list_builtin or name is None:
         for builtin, summary in builtin_schedules().items():
@@ -83,9 +65,7 @@ def schedule(
         }.items()
         if value is not None
     }
-    if rest is not None and not (math.isfinite(rest) and rest >= 0):
-        raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest:g}")
-    plan = load_schedule(name, driver=driver, driver_options=overrides)
+    plan = load_schedule(name, driver=driver.value if driver else None, driver_options=overrides)
     if dry_run:
         print(f"{plan.source}: {len(plan.trials)} trials, all valid")
         for number, spec in enumerate(plan.trials, start=1):
@@ -97,20 +77,16 @@ def schedule(
             )
         return
     folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
-    failures = []
-    for number, spec in enumerate(plan.trials, start=1):
-        if number > 1:
-            _rest(rest if rest is not None else HARDWARE_REST_S if spec.uses_wall_clock else 0.0)
-        print(f"\n[{number}/{len(plan.trials)}] {spec.label or spec.reference}")
-        try:
-            execute(spec, out=folder, quiet=False)
-        except TrialEndedError as exc:
-            failures.append(f"trial {number}: {exc}")
-            if not keep_going:
-                raise ScheduleStoppedError(
-                    f"stopped after trial {number} of {len(plan.trials)}: {exc}"
-                ) from None
+    done = run_schedule(
+        plan,
+        folder,
+        rest_s=rest,
+        keep_going=keep_going,
+        subscribers=lambda: [ProgressDisplay()],
+        on_trial=lambda number, report: (
+            print("\n".join(summary_lines(report.row))) if report.row else None
+        ),
+    )
     print(f"\n{folder}")
     print(render(report_frame([folder]), "table"))
-    if failures:
-        raise ScheduleStoppedError(f"{len(failures)} trial(s) ended early: {'; '.join(failures)}")
+    done.raise_for_failures()

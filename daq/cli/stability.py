@@ -8,35 +8,34 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.errors import ConfigError, DaqError
+from daq.cli.choices import Discretisation, PIForm, PlantAxes, PlantUnits, StabilityFormat
+from daq.errors import AnalysisError, ConfigError
 
 if TYPE_CHECKING:
     from controllers import ControllerSettings
     from controllers.stability import Analysis, GainLimit, UncertaintyWeight
 
-FORMATS: tuple[str, ...] = ("table", "json")
 BOUNDARY = 1e-3
 """|β − 1| below this is reported as on the boundary, neither proven nor disproven."""
-
-
-class StabilityAnalysisFailedError(DaqError):
-    """The SDP solver could not answer."""
 
 
 def stability(
     kp: Annotated[float, typer.Option(help="Proportional gain K_P (> 0).")] = 2.0,
     ki: Annotated[float, typer.Option(help="Integral gain K_I (>= 0).")] = 1.5,
     pi_form: Annotated[
-        str, typer.Option(help="standard: K_P(1 + K_I/s), the paper's; parallel: K_P + K_I/s.")
-    ] = "standard",
+        PIForm, typer.Option(help="standard: K_P(1 + K_I/s), the paper's; parallel: K_P + K_I/s.")
+    ] = PIForm.STANDARD,
     plant_units: Annotated[
-        str, typer.Option(help="Units of the inverted gain matrix: si or lab-mm (β ignores G).")
-    ] = "si",
-    plant_axes: Annotated[str, typer.Option(help="lab or paper (β ignores G).")] = "lab",
+        PlantUnits,
+        typer.Option(help="Units of the inverted gain matrix: si or lab-mm (β ignores G)."),
+    ] = PlantUnits.SI,
+    plant_axes: Annotated[
+        PlantAxes, typer.Option(help="Axes of the inverted gain matrix (β ignores G).")
+    ] = PlantAxes.LAB,
     rate: Annotated[float, typer.Option(help="Loop rate for --discrete, Hz.")] = 100.0,
     discretisation: Annotated[
-        str, typer.Option(help="c2d method for --discrete: tustin, zoh, euler, backward_diff.")
-    ] = "tustin",
+        Discretisation, typer.Option(help="c2d method for --discrete.")
+    ] = Discretisation.TUSTIN,
     dyn: Annotated[
         str | None,
         typer.Option(
@@ -55,21 +54,23 @@ def stability(
             "--discrete", help="Also analyse the sampled loop, with and without a one-tick delay."
         ),
     ] = False,
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    fmt: Annotated[
+        StabilityFormat, typer.Option("--format", "-f", help="How to print the result.")
+    ] = StabilityFormat.TABLE,
 ) -> None:
     """β = inf_W ‖W·M·W⁻¹‖∞ for svd-hanus with saturation (and unmodelled dynamics): < 1 passes.
 
     Example: daq stability --kp 2 --ki 1.5 --dyn 0.1,1.5,0.1 --limit
     """
-    if fmt not in FORMATS:
-        raise ConfigError(f"unknown format {fmt!r}; choose one of: {', '.join(FORMATS)}")
     if not math.isfinite(kp) or kp <= 0:
         raise ConfigError(
             f"--kp must be a positive number (Hanus conditioning inverts it), got {kp:g}"
         )
     if not math.isfinite(kp_max) or kp_max <= 0.01:
         raise ConfigError(f"--kp-max must be a number above 0.01, got {kp_max:g}")
-    settings = _settings(kp, ki, pi_form, plant_units, plant_axes, rate, discretisation)
+    settings = _settings(
+        kp, ki, pi_form.value, plant_units.value, plant_axes.value, rate, discretisation.value
+    )
     weight = _weight(dyn)
     timings = ("continuous", "discrete", "discrete+delay") if discrete else ("continuous",)
     results = [_run(settings, weight, timing, limit, kp_max) for timing in timings]
@@ -143,7 +144,7 @@ def _run(
         analysis = analyse(settings, weight, timing)  # type: ignore[arg-type]
         found = kp_limit(settings, weight, timing, kp_max=kp_max) if limit else None  # type: ignore[arg-type]
     except StabilityAnalysisError as exc:
-        raise StabilityAnalysisFailedError(f"stability analysis ({timing}) failed: {exc}") from None
+        raise AnalysisError(f"stability analysis ({timing}) failed: {exc}") from None
     except (ValueError, ArithmeticError) as exc:
         # Gains or weights so extreme the loop cannot even be built (say K_P = 1e-300).
         raise ConfigError(f"these settings cannot be analysed: {exc}") from None

@@ -1,0 +1,94 @@
+"""Running a trial spec as ``daq run`` and ``daq schedule`` do, without the printing.
+
+:func:`prepare` checks a spec and picks its recording's path, touching no hardware;
+:func:`execute` runs it and gathers what a person wants to know after: the report row
+(errors, link statistics, how it ended), the replay comparison for a replay, and warnings.
+The CLI prints what comes back and turns an outcome that is not a success into an error
+with :meth:`RunReport.raise_for_outcome` (the way httpx's ``raise_for_status`` does).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from daq.errors import InterruptedByUserError, TrialEndedError
+from daq.samples import Subscriber
+from daq.trial import TrialResult, TrialSpec, default_recording_name, resolve_output, run_trial
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunReport:
+    result: TrialResult
+    row: dict[str, Any] = field(default_factory=dict)
+    """The recording's report row (see :func:`daq.report.report_row`), with ``replay`` for a
+    replay: how far its commands moved from the recorded ones."""
+    warnings: tuple[str, ...] = ()
+
+    def raise_for_outcome(self) -> None:
+        """Raise :class:`InterruptedByUserError` or :class:`TrialEndedError` unless the
+        trial completed."""
+        result = self.result
+        kept = f"; recording kept: {result.path}" if result.recorded else ""
+        if result.interrupted is not None:
+            raise InterruptedByUserError(result.interrupted, f"{result.reason}{kept}")
+        if not result.outcome.ok:
+            raise TrialEndedError(
+                f"trial ended early ({result.exit_status}): {result.reason}{kept}"
+            )
+
+
+def prepare(spec: TrialSpec, out: Path | None, *, overwrite: bool = False) -> Path:
+    """Check everything the trial will use (no hardware touched) and pick its recording's
+    path; a bad reference, plant file, driver option or ``--out`` fails here."""
+    spec.check()
+    return resolve_output(out, default_recording_name(spec), overwrite=overwrite)
+
+
+def execute(
+    spec: TrialSpec,
+    path: Path,
+    *,
+    overwrite: bool = False,
+    subscribers: Sequence[Subscriber] = (),
+) -> RunReport:
+    """Run ``spec`` to ``path`` and report on it. Warnings are logged before the trial
+    starts (what it cannot measure) and after (what the result says)."""
+    from daq.recording.reader import load
+    from daq.report import report_row, row_warnings
+
+    before = spec_warnings(spec)
+    for message in before:
+        log.warning(message)
+    result = run_trial(spec, path, subscribers=subscribers, overwrite=overwrite)
+    if not result.recorded:
+        return RunReport(result, {}, tuple(before))
+    frame = load(path)
+    row = report_row(frame)
+    if spec.driver == "replay":
+        from daq.replay import compare_commands
+
+        diff = compare_commands(load(spec.driver_options["recording"]), frame)
+        row["replay"] = diff.to_dict()
+    after = row_warnings(row)
+    for message in after:
+        log.warning(message)
+    return RunReport(result, row, tuple(before + after))
+
+
+def spec_warnings(spec: TrialSpec) -> list[str]:
+    """A spec's warnings: what the trial will run but cannot measure, and for a replay
+    whether the recording covers what is asked of it."""
+    from daq.trial import trial_warnings
+
+    found = trial_warnings(spec)
+    if spec.driver == "replay":
+        from daq.replay import replay_warnings
+
+        found += replay_warnings(Path(spec.driver_options["recording"]), spec.duration_s)
+    return found

@@ -40,8 +40,19 @@ COMMAND_COLUMNS = ("time_s", "yaw_deg", "pitch_deg")
 SPEEDS_S = {"slow": 120.0, "fast": 60.0, "vfast": 30.0, "vvfast": 15.0}
 """The lab's names for the trajectory durations."""
 
-_GAINS = re.compile(r"(?:^|[_-])(\d+)_(\d+)-(\d+)(?=[_-]|\.|$)")
-_SPEED = re.compile(r"[_-](slow|fast|vfast|vvfast)(?=[_-]|\.|$)")
+_GAIN_TOKEN = r"(?P<kp>\d+)_(?P<ki_whole>\d+)-(?P<ki_frac>\d+)"
+_SPEED_TOKEN = r"(?P<speed>slow|fast|vfast|vvfast)"
+_LAB_NAMES = (
+    # trajectory-test-output-2_1-5_fast_08-10-2021_13-56-05.csv
+    re.compile(rf"trajectory-test-output-{_GAIN_TOKEN}_{_SPEED_TOKEN}(?:[_-].*)?\.csv", re.I),
+    # step_05_1-5.csv
+    re.compile(rf"step_{_GAIN_TOKEN}(?:[_-].*)?\.csv", re.I),
+)
+"""The lab's two naming schemes, with the gain token at its place: only there does it count
+(a date elsewhere in a name, ``30-09-2021_12-24-55``, is not a gain)."""
+
+IMPORT_GAIN_LIMIT = 100.0
+"""Gains beyond this are not the lab's (they ran K_P 0.5 and 2, K_I 1.5): refused."""
 
 
 @dataclass(frozen=True)
@@ -54,19 +65,19 @@ class LabRun:
 
 
 def parse_lab_name(name: str) -> LabRun:
-    """Gains and duration from a lab log's file name, where present."""
+    """Gains and duration from a lab log's file name, if it follows the lab's scheme."""
     stem = Path(name).name
-    kp = ki = period = None
-    gains = _GAINS.search(stem)
-    if gains:
-        whole, frac_i, frac_d = gains.groups()
+    for pattern in _LAB_NAMES:
+        match = pattern.fullmatch(stem)
+        if match is None:
+            continue
+        whole = match.group("kp")
         # "05" is 0.5 and "2" is 2: a leading zero marks a decimal point after it.
         kp = float(f"0.{whole[1:]}") if whole.startswith("0") and len(whole) > 1 else float(whole)
-        ki = float(f"{frac_i}.{frac_d}")
-    speed = _SPEED.search(stem)
-    if speed:
-        period = SPEEDS_S[speed.group(1)]
-    return LabRun(kp, ki, period)
+        ki = float(f"{match.group('ki_whole')}.{match.group('ki_frac')}")
+        speed = match.groupdict().get("speed")
+        return LabRun(kp, ki, SPEEDS_S[speed.lower()] if speed else None)
+    return LabRun()
 
 
 def held_reference(
@@ -100,6 +111,10 @@ class ImportRequest:
 
     def resolved(self) -> ImportRequest:
         """Gains and period from the options, else from the file name; errors if unknown."""
+        for given in (self.log, self.commands):
+            if given is not None and not given.is_file():
+                problem = "is a folder, not a CSV file" if given.is_dir() else "no such file"
+                raise InputFileError(given, problem)
         if (self.commands is None) == (self.step is None):
             raise ConfigError(
                 "give the reference as a command file or as step timing (exactly one)"
@@ -109,12 +124,18 @@ class ImportRequest:
         ki = self.ki if self.ki is not None else named.ki
         if kp is None or ki is None:
             raise ConfigError(
-                f"{self.log.name}: gains are not in the file name; pass --kp and --ki"
+                f"{self.log.name}: the gains are not in the file name (the lab's names carry "
+                "them as 2_1-5 or 05_1-5 after 'trajectory-test-output-' or 'step_'); "
+                "pass --kp and --ki"
             )
         period = self.period_s if self.period_s is not None else named.period_s
-        for label, value in (("kp", kp), ("ki", ki), ("period", period)):
-            if value is not None and (not math.isfinite(value) or value < 0):
-                raise ConfigError(f"{label} must be a finite number >= 0, got {value}")
+        for label, value in (("--kp", kp), ("--ki", ki)):
+            if not math.isfinite(value) or not 0 <= value <= IMPORT_GAIN_LIMIT:
+                raise ConfigError(
+                    f"{label} {value:g} is not a plausible gain (0 to {IMPORT_GAIN_LIMIT:g})"
+                )
+        if period is not None and (not math.isfinite(period) or period <= 0):
+            raise ConfigError(f"--period must be a positive number of seconds, got {period:g}")
         return ImportRequest(self.log, self.commands, self.step, kp, ki, period, self.controller)
 
 
@@ -263,12 +284,13 @@ def paper_requests(paper_data: Path) -> list[ImportRequest]:
         )
     requests = []
     for log in sorted(trajectories.glob("trajectory-test-output-*.csv")):
-        speed = _SPEED.search(log.name)
-        if speed is None:
-            raise InputFileError(log, "names no trajectory speed (slow, fast, vfast, vvfast)")
-        requests.append(
-            ImportRequest(log, commands=trajectories / PAPER_TRAJECTORY_COMMANDS[speed.group(1)])
-        )
+        match = _LAB_NAMES[0].fullmatch(log.name)
+        if match is None:
+            raise InputFileError(
+                log, "is not named as the lab's logs are (…-output-2_1-5_fast_….csv)"
+            )
+        commands = PAPER_TRAJECTORY_COMMANDS[match.group("speed").lower()]
+        requests.append(ImportRequest(log, commands=trajectories / commands))
     for name, timing in PAPER_STEPS.items():
         requests.append(ImportRequest(steps / name, step=timing))
     return requests

@@ -23,6 +23,10 @@ from daq.trial import TrialSpec, run_trial
         ("step_05_1-5.csv", 0.5, 1.5, None),
         ("step_2_1-5.csv", 2.0, 1.5, None),
         ("my_log.csv", None, None, None),
+        # A date is not a gain token: only the lab's token at its place counts.
+        ("trajectory-test-output-run-1-30-09-2021_12-24-55.csv", None, None, None),
+        ("run_2_1-5.csv", None, None, None),
+        ("trajectory-test-output-fast_2_1-5.csv", None, None, None),
     ],
 )
 def test_gains_and_duration_from_lab_file_names(
@@ -107,7 +111,11 @@ def test_an_imported_step_gives_the_signed_step_error(tmp_path: Path) -> None:
 def test_bad_logs_are_refused_and_leave_no_file(
     tmp_path: Path, command_file: Path, rows: list[str], message: str
 ) -> None:
-    log = write_log(tmp_path / "bad_2_1-5.csv", rows) if rows else tmp_path / "bad_2_1-5.csv"
+    log = (
+        write_log(tmp_path / "step_2_1-5_bad.csv", rows)
+        if rows
+        else tmp_path / "step_2_1-5_bad.csv"
+    )
     if not rows:
         log.write_text("")
     out = tmp_path / "out" / "bad.mcap"
@@ -146,7 +154,44 @@ def test_the_import_command(cli, tmp_path: Path, lab_log: Path, command_file: Pa
         tmp_path / "b.mcap",
     )
     assert both.code == 1 and "exactly one" in both.err
-    bad = write_log(tmp_path / "x_2_1-5.csv", ["0,1,2", "0.1,1"])
+    bad = write_log(tmp_path / "step_2_1-5_x.csv", ["0,1,2", "0.1,1"])
     failed = cli("import", bad, "--commands", command_file, "--out", tmp_path / "x.mcap")
     assert failed.code == 1 and f"{bad}:2" in failed.err and "Traceback" not in failed.err
     assert not (tmp_path / "x.mcap").exists()
+
+
+def test_a_date_in_the_name_is_not_read_as_gains(cli, tmp_path: Path, command_file: Path) -> None:
+    log = write_log(
+        tmp_path / "trajectory-test-output-run-1-30-09-2021_12-24-55.csv", ["0,1,2", "0.1,1,2"]
+    )
+    result = cli("import", log, "--commands", command_file, "--out", tmp_path / "d.mcap")
+    assert result.code == 1 and "--kp and --ki" in result.err, result.err
+    assert not (tmp_path / "d.mcap").exists()
+
+
+@pytest.mark.parametrize(("kp", "ki"), [(2021.0, 12.24), (2.0, 1e6), (-1.0, 1.5)])
+def test_implausible_gains_are_refused(
+    tmp_path: Path, command_file: Path, kp: float, ki: float
+) -> None:
+    log = write_log(tmp_path / "mystery.csv", ["0,1,2", "0.1,1,2"])
+    with pytest.raises(ConfigError, match="not a plausible gain"):
+        import_log(ImportRequest(log, commands=command_file, kp=kp, ki=ki), tmp_path / "m.mcap")
+    assert not (tmp_path / "m.mcap").exists()
+
+
+def test_a_missing_log_is_no_such_file(cli, tmp_path: Path, command_file: Path) -> None:
+    result = cli("import", tmp_path / "nosuch.csv", "--commands", command_file)
+    lines = result.err.strip().splitlines()
+    assert result.code == 1 and len(lines) == 1, result.err
+    assert "nosuch.csv: no such file" in lines[0] and "gains" not in lines[0]
+    log = write_log(tmp_path / "step_2_1-5.csv", ["0,1,2", "0.1,1,2"])
+    missing = cli("import", log, "--commands", tmp_path / "gone.csv")
+    assert missing.code == 1 and "gone.csv: no such file" in missing.err
+
+
+def test_an_out_with_another_suffix_is_refused(
+    cli, tmp_path: Path, lab_log: Path, command_file: Path
+) -> None:
+    result = cli("import", lab_log, "--commands", command_file, "--out", tmp_path / "out.txt")
+    assert result.code == 1 and "--out" in result.err and ".mcap" in result.err, result.err
+    assert not (tmp_path / "out.txt").exists()

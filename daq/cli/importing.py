@@ -92,9 +92,7 @@ def import_paper(
 def _output(out: Path | None, log: Path) -> Path:
     """``out`` if it names a ``.mcap`` file, else the log's own name in the folder ``out``:
     importing the same log twice is refused rather than numbered."""
-    folder_or_file = out if out is not None else Path("runs")
-    if folder_or_file.suffix == ".mcap":
-        return folder_or_file
-    if folder_or_file.exists() and not folder_or_file.is_dir():
-        raise ConfigError(f"--out {folder_or_file} is neither a folder nor a .mcap file")
-    return folder_or_file / f"{log.stem}.mcap"
+    from daq.trial import output_target
+
+    target, is_file = output_target(out)
+    return target if is_file else target / f"{log.stem}.mcap"

@@ -30,7 +30,7 @@ from daq.environment import git_revision, versions
 from daq.errors import ConfigError, InputFileError
 from daq.loop import OVERRUN_POLICY
 from daq.recording.writer import McapRecorder
-from daq.references import Step
+from daq.references import COMMAND_LIMITS, Step
 from daq.samples import Outcome, TickSample
 from daq.trial import TrialSpec
 
@@ -148,7 +148,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
     t = log[:, 0] - log[0, 0]
     reference_info: dict[str, Any]
     if request.commands is not None:
-        commands = read_numeric_csv(request.commands, COMMAND_COLUMNS)
+        commands = read_numeric_csv(request.commands, COMMAND_COLUMNS, limits=COMMAND_LIMITS)
         reference = held_reference(t, commands)
         reference_info = {
             "kind": "csv",

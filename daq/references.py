@@ -26,6 +26,11 @@ PAPER_PITCH_DEG = (0.0, 0.0, -90.0, -90.0, 0.0, 0.0, 0.0)
 PAPER_COMMAND_PERIOD_S = 0.2
 """The lab's host streamed a new desired angle every 0.2 s."""
 
+COMMAND_LIMIT_DEG = 180.0
+"""The largest commanded angle, from a command file or ``--amplitude``: the sensor's range."""
+
+COMMAND_LIMITS = {"yaw_deg": COMMAND_LIMIT_DEG, "pitch_deg": COMMAND_LIMIT_DEG}
+
 
 class Reference(Protocol):
     @property
@@ -190,7 +195,7 @@ class HeldCommands:
 
     @classmethod
     def from_csv(cls, path: Path | str) -> HeldCommands:
-        table = read_numeric_csv(path, ("time_s", "yaw_deg", "pitch_deg"))
+        table = read_numeric_csv(path, ("time_s", "yaw_deg", "pitch_deg"), limits=COMMAND_LIMITS)
         return cls(table[:, 0], table[:, 1:], source=str(path))
 
     def __call__(self, t: float) -> Vector:

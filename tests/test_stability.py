@@ -201,7 +201,7 @@ def test_done_when_with_the_paper_weight(cli) -> None:  # type: ignore[no-untype
     assert out["paper_printed"]["with_dynamics"]["beta_at_kp_2"] == 4.7793
 
 
-def test_done_when_saturation_only_says_no_finite_limit(cli) -> None:  # type: ignore[no-untyped-def]
+def test_done_when_saturation_only_finds_no_limit(cli) -> None:  # type: ignore[no-untyped-def]
     result = cli("stability", "--kp", "2", "--ki", "1.5", "--limit", "--format", "json")
     assert result.code == 0, result.err
     out = json.loads(result.out)
@@ -210,7 +210,8 @@ def test_done_when_saturation_only_says_no_finite_limit(cli) -> None:  # type: i
     assert out["limit_search"]["finding"] == "passes-everywhere"
     table = cli("stability", "--kp", "2", "--ki", "1.5", "--limit")
     assert table.code == 0, table.err
-    assert "no finite limit" in table.out and "passes (β < 1)" in table.out
+    assert "no limit found" in table.out and "K_P 0.01 to 100" in table.out
+    assert "passes (β < 1)" in table.out
     assert "paper's printed numbers" in table.out and "4.7793" in table.out
 
 
@@ -232,9 +233,32 @@ def test_discrete_adds_the_sampled_loop_with_and_without_delay(cli) -> None:  # 
         (["--dyn", "0.1,1.5"], "--dyn takes three positive numbers"),
         (["--dyn", "0,1.5,0.1"], "--dyn takes three positive numbers"),
         (["--kp", "-1"], "--kp must be a positive number"),
-        (["--format", "xml"], "unknown format 'xml'"),
-        (["--pi-form", "serial"], "unknown PI form 'serial'"),
     ],
 )
 def test_bad_input_is_one_clear_line(cli, args: list[str], fragment: str) -> None:  # type: ignore[no-untyped-def]
     assert_one_clear_line(cli("stability", *args), fragment)
+
+
+@pytest.mark.parametrize(
+    ("args", "fragments"),
+    [
+        (["--format", "xml"], ["xml", "table", "json"]),
+        (["--pi-form", "serial"], ["serial", "standard", "parallel"]),
+    ],
+)
+def test_a_choice_not_offered_is_a_usage_error(cli, args: list[str], fragments: list[str]) -> None:  # type: ignore[no-untyped-def]
+    result = cli("stability", *args)
+    assert result.code == 2 and "Traceback" not in result.err
+    for fragment in fragments:
+        assert fragment in result.err
+
+
+def test_a_short_limit_search_says_what_it_searched(cli) -> None:  # type: ignore[no-untyped-def]
+    # Issue 13, item 6: K_P up to 0.1 all pass, which says nothing about larger gains.
+    result = cli("stability", "--limit", "--kp-max", "0.1")
+    assert result.code == 0, result.err
+    line = next(line for line in result.out.splitlines() if "continuous:" in line)
+    assert "no finite limit" not in line
+    assert "no limit found" in line and "K_P 0.01 to 0.1 (--kp-max)" in line
+    assert "above 0.1" in line
+    assert "--kp 2 is above --kp-max 0.1" in result.err

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import math
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -14,6 +15,8 @@ from daq.errors import AnalysisError, ConfigError
 if TYPE_CHECKING:
     from controllers import ControllerSettings
     from controllers.stability import Analysis, GainLimit, UncertaintyWeight
+
+log = logging.getLogger(__name__)
 
 BOUNDARY = 1e-3
 """|β − 1| below this is reported as on the boundary, neither proven nor disproven."""
@@ -68,6 +71,8 @@ def stability(
         )
     if not math.isfinite(kp_max) or kp_max <= 0.01:
         raise ConfigError(f"--kp-max must be a number above 0.01, got {kp_max:g}")
+    if limit and kp > kp_max:
+        log.warning("--kp %g is above --kp-max %g: the limit search does not reach it", kp, kp_max)
     settings = _settings(
         kp, ki, pi_form.value, plant_units.value, plant_axes.value, rate, discretisation.value
     )
@@ -167,12 +172,16 @@ def _limit_text(found: GainLimit) -> str:
         if found.passes_again_at is not None:
             text += f" (passes again at K_P = {found.passes_again_at:.3g}: not an interval)"
         return text
+    searched = f"K_P {found.kp_min:g} to {found.kp_max:g} (--kp-max)"
     if found.finding == "passes-everywhere":
-        beta = "" if found.beta_at_kp_max is None else f"; β = {found.beta_at_kp_max:.4f} there"
-        return (
-            f"no finite limit: β < 1 at every K_P from {found.kp_min:g} to {found.kp_max:g}{beta}"
+        beta = (
+            "" if found.beta_at_kp_max is None else f" (β = {found.beta_at_kp_max:.4f} at the top)"
         )
-    return f"none: fails at every K_P down to {found.kp_min:g}"
+        return (
+            f"no limit found: β < 1 at every K_P searched, {searched}{beta}; "
+            f"a limit, if there is one, lies above {found.kp_max:g}"
+        )
+    return f"none: fails at every K_P searched, {searched}"
 
 
 def _label(timing: str, rate_hz: float) -> str:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from typing import Any
+from typing import Any, ClassVar
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
@@ -98,38 +98,53 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
     return [f"{key:<15} {value}" for key, value in pairs]
 
 
-class _Prefixed(logging.Formatter):
-    """``warning: message`` — the level as a word, as ``error: …`` lines are printed."""
+class RichLineHandler(logging.Handler):
+    """Log records as single lines through rich: ``warning: …`` in colour on a terminal,
+    plain text otherwise, never wrapped (a path in a message stays whole and greppable).
+    rich's own ``RichHandler`` lays records out in a table that wraps at the console width."""
 
-    def format(self, record: logging.LogRecord) -> str:
-        message = record.getMessage()
-        if record.levelno >= logging.WARNING:
-            return f"{record.levelname.lower()}: {message}"
-        return message
+    STYLES: ClassVar[dict[str, str]] = {
+        "warning": "yellow",
+        "error": "bold red",
+        "critical": "bold red",
+        "debug": "dim",
+    }
+
+    def __init__(self, *, show_source: bool = False) -> None:
+        super().__init__()
+        self.show_source = show_source
+
+    def emit(self, record: logging.LogRecord) -> None:
+        from rich.text import Text
+
+        try:
+            level = record.levelname.lower()
+            line = Text()
+            if record.levelno >= logging.WARNING:
+                line.append(f"{level}: ", style=self.STYLES.get(level, ""))
+            line.append(
+                record.getMessage(), style=self.STYLES.get(level, "") if level == "debug" else ""
+            )
+            if self.show_source:
+                line.append(f"  ({record.name}:{record.lineno})", style="dim")
+            # A console per record: it writes to whatever sys.stderr is now (pytest swaps it).
+            Console(stderr=True, soft_wrap=True, highlight=False).print(line)
+        except Exception:
+            self.handleError(record)
 
 
 def setup_logging(verbose: int = 0) -> None:
     """The ``daq`` loggers to stderr through rich: status (INFO) by default, DEBUG with
-    ``-v``, every library's DEBUG with ``-vv``. Idempotent: a second call replaces the
+    ``-v``, every library's DEBUG too with ``-vv``. Idempotent: a second call replaces the
     handler rather than adding one."""
-    from rich.logging import RichHandler
-
     logger = logging.getLogger("daq")
-    for handler in [h for h in logger.handlers if getattr(h, "_daq", False)]:
-        logger.removeHandler(handler)
-    # A console per call: it writes to whatever sys.stderr is now (pytest swaps it).
-    handler = RichHandler(
-        console=Console(stderr=True, soft_wrap=True),
-        show_time=False,
-        show_level=False,
-        show_path=verbose > 0,
-        markup=False,
-        rich_tracebacks=False,
-    )
-    handler.setFormatter(_Prefixed())
-    handler._daq = True  # type: ignore[attr-defined]
-    logger.addHandler(handler)
+    for old in [h for h in logger.handlers if isinstance(h, RichLineHandler)]:
+        logger.removeHandler(old)
+    logger.addHandler(RichLineHandler(show_source=verbose > 0))
     logger.setLevel(logging.DEBUG if verbose else logging.INFO)
     logger.propagate = False
+    root = logging.getLogger()
     if verbose > 1:
-        logging.getLogger().setLevel(logging.DEBUG)
+        root.setLevel(logging.DEBUG)
+        if not any(isinstance(h, RichLineHandler) for h in root.handlers):
+            root.addHandler(RichLineHandler(show_source=True))

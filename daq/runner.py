@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from daq.clock import Clock
+from daq.drivers.base import Driver
 from daq.errors import InterruptedByUserError, TrialEndedError
 from daq.samples import Subscriber
 from daq.trial import TrialResult, TrialSpec, default_recording_name, resolve_output, run_trial
@@ -56,16 +58,21 @@ def execute(
     *,
     overwrite: bool = False,
     subscribers: Sequence[Subscriber] = (),
+    driver: Driver | None = None,
+    clock: Clock | None = None,
 ) -> RunReport:
-    """Run ``spec`` to ``path`` and report on it. Warnings are logged before the trial
-    starts (what it cannot measure) and after (what the result says)."""
+    """Run ``spec`` to ``path`` and report on it (``driver`` and ``clock``, if given, as
+    :func:`~daq.trial.run_trial` takes them). Warnings are logged before the trial starts
+    (what it cannot measure) and after (what the result says)."""
     from daq.recording.reader import load
     from daq.report import report_row, row_warnings
 
     before = spec_warnings(spec)
     for message in before:
         log.warning(message)
-    result = run_trial(spec, path, subscribers=subscribers, overwrite=overwrite)
+    result = run_trial(
+        spec, path, driver=driver, clock=clock, subscribers=subscribers, overwrite=overwrite
+    )
     if not result.recorded:
         return RunReport(result, {}, tuple(before))
     frame = load(path)

@@ -37,9 +37,12 @@ def report(
     command then exits 1.
     """
     from daq.paper import comparison
-    from daq.report import PAPER_COLUMNS, SUMMARY_COLUMNS, read_reports, render
+    from daq.report import PAPER_COLUMNS, SUMMARY_COLUMNS, read_reports, render, row_warnings
 
     frame, unreadable = read_reports(paths or [Path("runs")])
+    for row in frame.to_dict(orient="records"):
+        for message in row_warnings({str(key): value for key, value in row.items()}):
+            log.warning(message)
     if paper:
         table = comparison(frame)
         left_out = len(frame) - len(table)

@@ -7,6 +7,7 @@ with the file is a :class:`RecordingError` naming it.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import struct
 import zlib
@@ -37,7 +38,7 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 class RawRecording:
     path: Path
     trial: dict[str, Any] = field(default_factory=dict)
-    outcome: dict[str, str] | None = None
+    outcome: dict[str, Any] | None = None
     sample_data: list[bytes] = field(default_factory=list)
     events: list[dict[str, Any]] = field(default_factory=list)
     complete: bool = False
@@ -77,7 +78,7 @@ def read_raw(path: Path | str) -> RawRecording:
                     if record.name == TRIAL_METADATA:
                         raw.trial = _parse_trial(path, record.metadata)
                     elif record.name == OUTCOME_METADATA:
-                        raw.outcome = dict(record.metadata)
+                        raw.outcome = _parse_outcome(record.metadata)
                 elif isinstance(record, Footer):
                     raw.complete = True
     except InvalidMagic:
@@ -97,6 +98,24 @@ def read_raw(path: Path | str) -> RawRecording:
     if not raw.trial:
         raise RecordingError(path, "is an MCAP file but not a daq recording (no trial metadata)")
     return raw
+
+
+OUTCOME_NUMBERS: dict[str, type[int] | type[float]] = {
+    "ticks": int,
+    "overruns": int,
+    "max_lateness_s": float,
+    "end_time_s": float,
+}
+
+
+def _parse_outcome(metadata: dict[str, str]) -> dict[str, Any]:
+    """MCAP metadata holds text only: the outcome's counts and times as numbers again."""
+    outcome: dict[str, Any] = dict(metadata)
+    for key, kind in OUTCOME_NUMBERS.items():
+        if key in outcome:
+            with contextlib.suppress(ValueError):  # else left as written
+                outcome[key] = kind(outcome[key])
+    return outcome
 
 
 def _parse_trial(path: Path, metadata: dict[str, str]) -> dict[str, Any]:

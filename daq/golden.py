@@ -20,11 +20,11 @@ from pathlib import Path
 from typing import Any
 
 from controllers import CONTROLLERS
-from daq.errors import InputFileError
+from daq.errors import InputFileError, InterruptedByUserError
 from daq.metrics import summary
 from daq.recording.reader import load
 from daq.replay import compare_commands, replay_spec
-from daq.trial import TrialSpec, run_trial
+from daq.trial import TrialResult, TrialSpec, run_trial
 
 EXPECTED_FILE = "expected.json"
 CHECKED_FIELDS = (
@@ -64,7 +64,7 @@ def update(folder: Path) -> dict[str, dict[str, Any]]:
     for name, spec in golden_specs().items():
         path = folder / f"{name}.mcap"
         path.unlink(missing_ok=True)
-        run_trial(spec, path)
+        _completed(run_trial(spec, path))
         row = summary(load(path))
         expected[name] = {field: row[field] for field in CHECKED_FIELDS}
     (folder / EXPECTED_FILE).write_text(json.dumps(expected, indent=2, sort_keys=True) + "\n")
@@ -110,13 +110,13 @@ def check(folder: Path, *, kp_scale: float = 1.0) -> list[Finding]:
             changes: dict[str, Any] = {"kp": spec.kp * kp_scale} if kp_scale != 1.0 else {}
 
             replayed_path = Path(scratch) / f"{name}.replay.mcap"
-            run_trial(replay_spec(recording, changes), replayed_path)
+            _completed(run_trial(replay_spec(recording, changes), replayed_path))
             diff = compare_commands(recorded, load(replayed_path))
             if not diff.identical:
                 findings.append(Finding(name, diff.first_field or "commands", diff.describe()))
 
             rerun_path = Path(scratch) / f"{name}.rerun.mcap"
-            run_trial(spec.with_changes(**changes), rerun_path)
+            _completed(run_trial(spec.with_changes(**changes), rerun_path))
             row = summary(load(rerun_path))
             for field in CHECKED_FIELDS:
                 if not _same(row[field], expected[field]):
@@ -136,3 +136,10 @@ def _same(actual: Any, expected: Any) -> bool:
             float(actual), float(expected), rel_tol=METRIC_TOLERANCE, abs_tol=METRIC_TOLERANCE
         )
     return bool(actual == expected)
+
+
+def _completed(result: TrialResult) -> TrialResult:
+    """A golden trial that a signal stopped stops the whole check."""
+    if result.interrupted is not None:
+        raise InterruptedByUserError(result.interrupted, f"interrupted by {result.interrupted}")
+    return result

@@ -71,8 +71,13 @@ def import_log(
 
 def import_paper(
     paper_data: Annotated[
-        Path, typer.Argument(help="The folder holding trajectories/ and steps/.")
-    ],
+        Path | None,
+        typer.Argument(
+            help="The folder of the paper's logs (trajectories/ and steps/).",
+            envvar="DAQ_PAPER_DATA",
+            show_default="$DAQ_PAPER_DATA",
+        ),
+    ] = None,
     out: Annotated[Path, typer.Option("--out", "-o", help="Folder for the recordings.")] = Path(
         "runs/paper"
     ),
@@ -82,6 +87,11 @@ def import_paper(
     from daq.importer import import_log as run_import
     from daq.importer import paper_requests
 
+    if paper_data is None:
+        raise ConfigError(
+            "give the folder of the paper's logs (trajectories/ and steps/), "
+            "or set DAQ_PAPER_DATA to it"
+        )
     requests = paper_requests(paper_data)
     for request in requests:
         request.resolved()  # every log's settings are known before anything is written

@@ -195,3 +195,14 @@ def test_an_out_with_another_suffix_is_refused(
     result = cli("import", lab_log, "--commands", command_file, "--out", tmp_path / "out.txt")
     assert result.code == 1 and "--out" in result.err and ".mcap" in result.err, result.err
     assert not (tmp_path / "out.txt").exists()
+
+
+def test_import_paper_finds_the_logs_through_daq_paper_data(
+    cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("DAQ_PAPER_DATA", str(tmp_path / "elsewhere"))
+    result = cli("import-paper", "--out", tmp_path / "runs")
+    assert result.code == 1 and "elsewhere: has no trajectories/ and steps/" in result.err
+    monkeypatch.delenv("DAQ_PAPER_DATA")
+    unset = cli("import-paper", "--out", tmp_path / "runs")
+    assert unset.code == 1 and "set DAQ_PAPER_DATA" in unset.err, unset.err

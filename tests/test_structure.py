@@ -7,6 +7,7 @@ import inspect
 import pkgutil
 import re
 from enum import StrEnum
+from typing import Any
 
 import pytest
 
@@ -73,7 +74,7 @@ def test_the_cli_choices_are_the_registries(enum: type[StrEnum], registry: tuple
 
 def test_spec_from_a_mapping_is_strict_and_speaks_the_files_terms() -> None:
     assert TrialSpec.from_mapping({"kp": 1, "duration_s": 2}).kp == 1.0
-    cases = {
+    cases: dict[str, dict[str, Any]] = {
         "unknown setting 'kpp'": {"kpp": 1.0},
         "kp must be a number, got 'fast'": {"kp": "fast"},
         "realtime must be true or false, got 'yes'": {"realtime": "yes"},

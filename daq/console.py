@@ -12,6 +12,8 @@ from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedCo
 
 from daq.samples import Outcome, TickSample
 
+log = logging.getLogger(__name__)
+
 stderr = Console(stderr=True)
 stdout = Console()
 
@@ -31,7 +33,7 @@ class ProgressDisplay:
         spec = info["spec"]
         label = f"{spec['controller']} · {spec['reference']} · {spec['driver']}"
         if not self.console.is_terminal:
-            self.console.print(f"running {label} for {duration:g} s", highlight=False)
+            log.info("running %s for %g s", label, duration)
             return
         self._progress = Progress(
             TextColumn("[bold]{task.description}"),
@@ -58,8 +60,12 @@ class ProgressDisplay:
         self._progress.update(self._task, completed=sample.time_s, error=error)
 
     def event(self, time_s: float, kind: str, message: str) -> None:
-        if kind in ("safety", "link"):
+        if kind not in ("safety", "link"):
+            return
+        if self._progress is not None:  # above the live bar, which logging would tear
             self.console.print(f"[yellow]{kind}[/] at {time_s:.2f} s: {message}", highlight=False)
+        else:
+            log.warning("%s at %.2f s: %s", kind, time_s, message)
 
     def stop(self, outcome: Outcome) -> None:
         if self._progress is not None:

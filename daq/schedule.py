@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 
 from daq.errors import ConfigError, InputFileError, ScheduleStoppedError, TrialEndedError
 from daq.samples import Subscriber
-from daq.trial import TrialSpec
+from daq.trial import TrialSpec, output_target
 
 if TYPE_CHECKING:
     from daq.runner import RunReport
@@ -187,6 +187,8 @@ def run_schedule(
 
     if rest_s is not None and not (math.isfinite(rest_s) and rest_s >= 0):
         raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest_s:g}")
+    if output_target(folder)[1]:
+        raise ConfigError(f"--out {folder}: a schedule records to a folder, not one .mcap file")
     run = ScheduleRun(folder)
     total = len(plan.trials)
     for number, spec in enumerate(plan.trials, start=1):

@@ -271,3 +271,17 @@ def test_verbose_and_quiet_logging(cli: Cli, tmp_path: Path) -> None:
     assert result.code == 0, result.err
     assert "[1/2]" in result.err and "[2/2]" in result.err
     assert os.path.isdir(tmp_path / "runs")
+
+
+@pytest.mark.parametrize("name", ["one.mcap", "runs.txt"])
+def test_a_schedule_records_to_a_folder(cli: Cli, tmp_path: Path, name: str) -> None:
+    plan = tmp_path / "p.toml"
+    plan.write_text("[[trial]]\nduration_s = 0.5\n[[trial]]\nduration_s = 0.5\n")
+    line = one_error_line(cli("schedule", plan, "--out", tmp_path / name))
+    assert "--out" in line and ("folder" in line or ".mcap" in line), line
+    assert not (tmp_path / name).exists()
+
+
+def test_shell_completion_is_offered(cli: Cli) -> None:
+    out = cli("--help").out
+    assert "--install-completion" in out and "--version" in out and "--verbose" in out

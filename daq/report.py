@@ -97,6 +97,28 @@ def row_warnings(row: dict[str, Any]) -> list[str]:
     return found
 
 
+def coverage_warnings(row: dict[str, Any]) -> list[str]:
+    """For a recording reported later: a trial too short for the number it was run for
+    (``daq run`` says so before it starts)."""
+    found = []
+    errors = [row.get("yaw_error_deg"), row.get("pitch_error_deg")]
+    if row.get("metric") == "step" and all(e is None or math.isnan(e) for e in errors):
+        found.append(f"{row['recording']}: no step error: the trial ended before its hold window")
+    period, duration = row.get("period_s"), row.get("duration_s")
+    if (
+        row.get("reference") == "paper"
+        and period is not None
+        and duration is not None
+        and not math.isnan(period)
+        and duration < period
+    ):
+        found.append(
+            f"{row['recording']}: ended at {duration:g} s, before its paper trajectory's "
+            f"{period:g} s: not comparable to the paper's"
+        )
+    return found
+
+
 @dataclass(frozen=True)
 class Unreadable:
     path: Path

@@ -109,6 +109,8 @@ def test_a_step_trial_shorter_than_its_step_on_time_warns(cli: Cli, tmp_path: Pa
     assert "warning: the trial ends at 3 s, before the step comes on at 6.2 s" in result.err
     dry = cli("run", "-t", "step", "-d", "3", "--out", tmp_path, "--dry-run")
     assert "before the step comes on" in dry.err
+    later = cli("report", tmp_path / "s.mcap")
+    assert later.code == 0 and "no step error: the trial ended before its hold window" in later.err
 
 
 def test_a_paper_trial_shorter_than_its_period_warns(cli: Cli, tmp_path: Path) -> None:
@@ -117,6 +119,9 @@ def test_a_paper_trial_shorter_than_its_period_warns(cli: Cli, tmp_path: Path) -
     assert "warning:" in result.err and "before the paper trajectory's 30 s" in result.err
     full = cli("run", "-t", "paper", "--period", "2", "-d", "2", "--out", tmp_path / "q.mcap")
     assert "warning" not in full.err
+    later = cli("report", tmp_path)
+    assert "p.mcap: ended at 2 s, before its paper trajectory's 30 s" in later.err
+    assert "q.mcap" not in later.err
 
 
 def _step_log(tmp_path: Path, level: float, name: str) -> Path:

@@ -37,11 +37,19 @@ def report(
     command then exits 1.
     """
     from daq.paper import comparison
-    from daq.report import PAPER_COLUMNS, SUMMARY_COLUMNS, read_reports, render, row_warnings
+    from daq.report import (
+        PAPER_COLUMNS,
+        SUMMARY_COLUMNS,
+        coverage_warnings,
+        read_reports,
+        render,
+        row_warnings,
+    )
 
     frame, unreadable = read_reports(paths or [Path("runs")])
     for row in frame.to_dict(orient="records"):
-        for message in row_warnings({str(key): value for key, value in row.items()}):
+        record = {str(key): value for key, value in row.items()}
+        for message in coverage_warnings(record) + row_warnings(record):
             log.warning(message)
     if paper:
         table = comparison(frame)

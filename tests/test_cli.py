@@ -123,11 +123,20 @@ def test_a_choice_not_offered_is_a_usage_error_naming_the_choices(
 ) -> None:
     result = cli("run", "--out", tmp_path / "out", *args)
     assert result.code == 2, result.err
-    assert "Traceback" not in result.err
-    text = " ".join(result.err.split())
+    lines = result.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.err
     for fragment in fragments:
-        assert fragment in text, text
+        assert fragment in lines[0], lines[0]
+    assert "daq run --help" in lines[0]
     assert not (tmp_path / "out").exists()
+
+
+def test_an_unknown_option_is_one_line_too(cli) -> None:  # type: ignore[no-untyped-def]
+    result = cli("run", "--nope")
+    assert result.code == 2 and result.err.count("\n") == 1, result.err
+    assert result.err.startswith("error: No such option: --nope")
+    bare = cli()
+    assert bare.code == 2 and "Usage: daq" in bare.out and bare.err == ""
 
 
 def test_help_lists_the_real_choices(cli, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
@@ -162,6 +171,7 @@ def test_report_on_missing_or_corrupt_recordings(cli, tmp_path: Path) -> None:
     assert_one_clear_line(cli("report", bad), str(bad))
     usage = cli("report", tmp_path, "-f", "yaml")
     assert usage.code == 2 and "yaml" in usage.err and "markdown" in usage.err
+    assert usage.err.count("\n") == 1
 
 
 def test_a_trial_of_a_plant_file(cli, tmp_path: Path) -> None:

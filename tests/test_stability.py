@@ -248,7 +248,7 @@ def test_bad_input_is_one_clear_line(cli, args: list[str], fragment: str) -> Non
 )
 def test_a_choice_not_offered_is_a_usage_error(cli, args: list[str], fragments: list[str]) -> None:  # type: ignore[no-untyped-def]
     result = cli("stability", *args)
-    assert result.code == 2 and "Traceback" not in result.err
+    assert result.code == 2 and result.err.count("\n") == 1, result.err
     for fragment in fragments:
         assert fragment in result.err
 

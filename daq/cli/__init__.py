@@ -2,7 +2,8 @@
 
 Every command raises :class:`~daq.errors.DaqError` for anything the user can fix; ``main``
 prints it as one ``error: …`` line and exits with its ``exit_code`` (1; 130 for Ctrl-C and
-143 for SIGTERM). Usage errors (unknown options, a choice not offered) exit 2. Status and
+143 for SIGTERM). Usage errors (unknown options, a choice not offered) are one such line
+too, and exit 2. Status and
 warnings go through :mod:`logging` to stderr (``-v`` for more); results go to stdout.
 """
 
@@ -10,12 +11,18 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
 from daq.cli import golden, importing, links, model, report, run, schedule, stability
 from daq.errors import DaqError
+
+_CliError: type[Exception]
+try:  # recent typer carries its own copy of click; older typer uses click's
+    from typer import TyperException as _CliError
+except ImportError:  # pragma: no cover
+    from click import ClickException as _CliError
 
 app = typer.Typer(
     name="daq",
@@ -68,9 +75,26 @@ app.add_typer(model.app, name="model")
 
 
 def main(argv: Sequence[str] | None = None) -> None:
-    """Console entry point."""
+    """Console entry point: every failure is one ``error: …`` line and an exit code."""
     try:
-        app(args=list(argv) if argv is not None else None, prog_name="daq")
+        code = app(
+            args=list(argv) if argv is not None else None, prog_name="daq", standalone_mode=False
+        )
     except DaqError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
+    except _CliError as exc:  # typer's (click's) usage errors: a bad option or choice
+        error: Any = exc
+        context = getattr(error, "ctx", None)
+        if type(error).__name__ == "NoArgsIsHelpError" and context is not None:
+            print(context.get_help())  # a bare group prints its help, as for -h
+        else:
+            command = getattr(context, "command_path", None)
+            hint = f" (see '{command} --help')" if command else ""
+            print(f"error: {error.format_message()}{hint}", file=sys.stderr)
+        raise SystemExit(getattr(error, "exit_code", 2)) from None
+    except typer.Abort:
+        print("error: interrupted", file=sys.stderr)
+        raise SystemExit(130) from None
+    if isinstance(code, int) and code:
+        raise SystemExit(code)

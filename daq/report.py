@@ -219,7 +219,13 @@ def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_C
     if fmt == "json":
         return json.dumps(jsonable(frame.to_dict(orient="records")), indent=2)
     if fmt == "csv":
-        return str(frame.to_csv(index=False)).rstrip("\n")
+        # Nested values (the link counters) as JSON in their cell, not as Python reprs.
+        flat = frame.apply(
+            lambda column: column.map(
+                lambda v: json.dumps(v, sort_keys=True) if isinstance(v, dict) else v
+            )
+        )
+        return str(flat.to_csv(index=False)).rstrip("\n")
     keys = [key for key in columns if key in frame.columns]
     headings = [columns[key].heading for key in keys]
     rows = [

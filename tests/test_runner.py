@@ -114,3 +114,17 @@ def test_an_early_end_raises_only_when_asked(tmp_path: Path) -> None:
     assert report.row["exit_status"] == "link-lost" and report.row["reason"] == "gone"
     with pytest.raises(TrialEndedError, match="trial ended early \\(link-lost\\): gone"):
         report.raise_for_outcome()
+
+
+def test_link_counters_are_json_in_a_csv_report(tmp_path: Path) -> None:
+    import csv
+    import io
+    import json
+
+    from daq.report import read_reports, render
+
+    execute(SPEC, tmp_path / "t.mcap", driver=LinkyDriver(VirtualClock()))
+    frame, unreadable = read_reports([tmp_path])
+    assert unreadable == []
+    (row,) = csv.DictReader(io.StringIO(render(frame, "csv")))
+    assert json.loads(row["link"])["bad_frames"] == 48

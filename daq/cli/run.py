@@ -328,7 +328,7 @@ def run(
             spec = _replay_of(spec, replay_from, ctx)
     except ConfigError as exc:
         raise ConfigError(in_option_terms(str(exc))) from None
-    report = execute(
+    report = run_and_print(
         spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run
     )
     if report is not None:
@@ -386,7 +386,7 @@ def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> T
     return replay_spec(recording, changes, safety=safety)
 
 
-def execute(
+def run_and_print(
     spec: TrialSpec,
     *,
     out: Path | None,

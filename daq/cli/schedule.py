@@ -9,7 +9,6 @@ from typing import Annotated
 import typer
 
 from daq.cli.choices import DriverName
-from daq.schedule import HARDWARE_REST_S
 
 
 def schedule(
@@ -42,7 +41,8 @@ def schedule(
         float | None,
         typer.Option(
             help="Seconds between trials for the coils to cool.",
-            show_default=f"{HARDWARE_REST_S:g} on a real limb, 0 on the simulated one",
+            # daq.schedule.HARDWARE_REST_S, not imported here: the CLI starts fast.
+            show_default="30 on a real limb, 0 on the simulated one",
         ),
     ] = None,
 ) -> None:

@@ -1,8 +1,9 @@
 """Trials are data: a :class:`TrialSpec` says everything about a run, and :func:`run_trial`
-builds the driver, controller, reference, clock and subscribers from it and runs the loop.
+builds the driver, controller, reference, clock and subscribers from it (or takes a driver
+already built) and runs the loop, returning a :class:`TrialResult` rather than raising.
 
-Specs come from the CLI's options or from a schedule file, and go into the recording
-whole, so a recording always says how to run it again.
+Specs come from the CLI's options, a schedule file or a recording (strictly converted by
+msgspec), and go into the recording whole, so a recording always says how to run it again.
 """
 
 from __future__ import annotations

@@ -3,13 +3,26 @@
 A clock has a monotonic ``now()`` in seconds and an awaitable ``sleep_until(deadline)``.
 The loop schedules tick k at ``t0 + k·period`` on it: absolute deadlines, so the work done
 in a tick never stretches the period.
+
+The wall clock sleeps, then spins. ``asyncio.sleep`` wakes late: Linux's ``epoll_wait``
+takes whole milliseconds and asyncio rounds the timeout up, and the scheduler adds its own
+delay. So :class:`WallClock` sleeps until a *margin* before the deadline and spends the
+rest yielding to the event loop (``asyncio.sleep(0)``), checking the time after each turn,
+so link callbacks and signals are still served while it waits. The margin adapts to the
+oversleep it measures (:class:`SleepMargin`): a decaying peak of recent oversleeps plus a
+guard, kept between a floor and a ceiling.
 """
 
 from __future__ import annotations
 
 import asyncio
+import os
 import time
+from collections.abc import Awaitable, Callable
+from dataclasses import dataclass
 from typing import Protocol
+
+from daq.errors import ConfigError
 
 
 class Clock(Protocol):
@@ -51,13 +64,135 @@ class VirtualClock:
             await asyncio.sleep(0)
 
 
+class SleepMargin:
+    """How long before a deadline the wall clock stops sleeping and starts spinning.
+
+    ``observe`` is told each oversleep (how much later than asked a sleep returned). The
+    margin is the decaying peak of those, plus ``guard_s``, within ``[floor_s, ceiling_s]``:
+    one long oversleep widens it at once, and it narrows again slowly (``decay`` per sleep)
+    when sleeps are punctual, so the loop spins no longer than it has to.
+    """
+
+    def __init__(
+        self,
+        initial_s: float = 2e-3,
+        *,
+        floor_s: float = 1.2e-3,
+        ceiling_s: float = 10e-3,
+        guard_s: float = 0.3e-3,
+        decay: float = 0.995,
+    ) -> None:
+        if not 0 < floor_s <= ceiling_s:
+            raise ValueError("the margin's floor must be positive and at most its ceiling")
+        self.floor_s = floor_s
+        self.ceiling_s = ceiling_s
+        self.guard_s = guard_s
+        self.decay = decay
+        self._peak = max(initial_s - guard_s, 0.0)
+        self.value = self._clamped()
+
+    def _clamped(self) -> float:
+        return min(max(self._peak + self.guard_s, self.floor_s), self.ceiling_s)
+
+    def observe(self, oversleep_s: float) -> None:
+        self._peak = max(oversleep_s, self._peak * self.decay)
+        self.value = self._clamped()
+
+
+async def _yield() -> None:
+    await asyncio.sleep(0)
+
+
 class WallClock:
-    """The host's monotonic clock, for hardware and ``--realtime`` trials."""
+    """The host's monotonic clock, for hardware and ``--realtime`` trials: sleeps to a margin
+    before each deadline, then spins on the event loop (see the module's docstring).
+
+    ``monotonic`` and ``sleep`` are injectable so the sleep-then-spin logic can be tested on
+    simulated time.
+    """
+
+    def __init__(
+        self,
+        margin: SleepMargin | None = None,
+        *,
+        monotonic: Callable[[], float] = time.monotonic,
+        sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
+        yield_: Callable[[], Awaitable[None]] = _yield,
+    ) -> None:
+        self.margin = margin or SleepMargin()
+        self._monotonic = monotonic
+        self._sleep = sleep
+        self._yield = yield_
+        self.spins = 0
+        """Event-loop turns spent spinning, over the clock's life."""
 
     def now(self) -> float:
-        return time.monotonic()
+        return self._monotonic()
 
     async def sleep_until(self, deadline: float) -> None:
-        delay = deadline - time.monotonic()
-        # Always yield, even when late, so link callbacks and signals are served each tick.
-        await asyncio.sleep(max(delay, 0.0))
+        now = self._monotonic()
+        wake = deadline - self.margin.value
+        if wake > now:
+            await self._sleep(wake - now)
+            self.margin.observe(self._monotonic() - wake)
+        else:
+            # Always yield, even when late, so link callbacks and signals are served each tick.
+            await self._yield()
+        while self._monotonic() < deadline:
+            await self._yield()
+            self.spins += 1
+
+
+@dataclass(frozen=True)
+class RealtimeState:
+    """What :func:`enter_realtime` changed, so :func:`leave_realtime` can put it back."""
+
+    policy: int
+    priority: int
+    affinity: frozenset[int] | None
+    description: str
+
+
+RT_PRIORITY = 50
+"""SCHED_FIFO priority: above ordinary work, below the kernel's own threads (99)."""
+
+
+def enter_realtime(priority: int = RT_PRIORITY) -> RealtimeState:
+    """Run this process under SCHED_FIFO at ``priority``, pinned to one CPU (the last one,
+    away from CPU 0's interrupts), where the OS allows; a clear error where it does not.
+
+    Affinity is best effort (one line in the description says if it was refused); the
+    real-time policy is what ``--rt-priority`` asks for, so failing to get it is an error.
+    """
+    if not hasattr(os, "sched_setscheduler"):
+        raise ConfigError("--rt-priority needs SCHED_FIFO, which this platform does not offer")
+    policy = os.sched_getscheduler(0)
+    old_priority = os.sched_getparam(0).sched_priority
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except PermissionError:
+        raise ConfigError(
+            "--rt-priority: not permitted to use SCHED_FIFO (needs CAP_SYS_NICE, or an "
+            "rtprio limit for this user, e.g. in /etc/security/limits.conf)"
+        ) from None
+    except OSError as exc:
+        raise ConfigError(f"--rt-priority: SCHED_FIFO refused: {exc.strerror}") from None
+    affinity: frozenset[int] | None = None
+    where = ""
+    try:
+        allowed = os.sched_getaffinity(0)
+        if len(allowed) > 1:
+            cpu = max(allowed)
+            os.sched_setaffinity(0, {cpu})
+            affinity = frozenset(allowed)
+            where = f", pinned to CPU {cpu}"
+    except OSError as exc:
+        where = f", CPU affinity refused ({exc.strerror})"
+    return RealtimeState(policy, old_priority, affinity, f"SCHED_FIFO priority {priority}{where}")
+
+
+def leave_realtime(state: RealtimeState) -> None:
+    """Back to the scheduling policy and CPUs the process had before."""
+    os.sched_setscheduler(0, state.policy, os.sched_param(state.priority))
+    if state.affinity is not None:
+        os.sched_setaffinity(0, state.affinity)

@@ -21,6 +21,13 @@ commands the actuators off, closes the driver and sends every subscriber an
 :class:`Outcome`. A second interrupt during that shutdown cuts it short (a limb's own
 watchdog covers whatever was not sent) but the outcome is still published.
 
+Real time: on a wall clock the loop collects garbage once before the first tick and then
+freezes the heap (``gc.freeze()``), so the collections that still happen during the trial
+look only at what the trial itself allocates, never at the whole program (tens of
+milliseconds); the heap is unfrozen after the last tick. ``LoopSettings.rt_priority`` runs
+the trial under SCHED_FIFO pinned to one CPU (see :func:`daq.clock.enter_realtime`), and
+is refused with a clear error where the OS does not allow it, before anything starts.
+
 A driver may also have things to say for the recording (bad frames, link statistics, the
 device it found): if it has a ``drain_events() -> list[(kind, message)]`` method, the loop
 publishes what it returns after connecting, after every read and after closing.
@@ -30,6 +37,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import gc
 import math
 import signal
 import threading
@@ -40,7 +48,7 @@ from typing import Any
 import numpy as np
 
 from controllers import Controller
-from daq.clock import Clock
+from daq.clock import Clock, RealtimeState, VirtualClock, enter_realtime, leave_realtime
 from daq.drivers.base import Driver
 from daq.errors import ConfigError, DaqError, DriverError, LinkLostError, SafetyError
 from daq.references import Reference
@@ -56,6 +64,8 @@ EXIT_STATUSES = ("success", "abort", "link-lost", "fail")
 class LoopSettings:
     rate_hz: float = 100.0
     duration_s: float = 60.0
+    rt_priority: bool = False
+    """Run the ticks under SCHED_FIFO, pinned to one CPU (an error where not allowed)."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.rate_hz) or self.rate_hz <= 0:
@@ -118,6 +128,17 @@ class TimingLoop:
         so callers see it too. A driver that cannot connect raises before any subscriber
         starts: a failed connect leaves no recording behind.
         """
+        realtime: RealtimeState | None = None
+        if self.settings.rt_priority:
+            realtime = enter_realtime()  # refused: an error before anything has started
+        try:
+            return await self._run(info, realtime)
+        finally:
+            if realtime is not None:
+                with contextlib.suppress(OSError):
+                    leave_realtime(realtime)
+
+    async def _run(self, info: dict[str, Any], realtime: RealtimeState | None) -> Outcome:
         await self._connect()
         started: list[Subscriber] = []
         try:
@@ -144,9 +165,17 @@ class TimingLoop:
         time_s = 0.0
         status, reason = "success", "completed"
         pending: BaseException | None = None
+        frozen = False
         try:
             self._event(0.0, "start", f"driver {driver.name} connected")
             self._driver_events(0.0)
+            if realtime is not None:
+                self._event(0.0, "realtime", realtime.description)
+            if not isinstance(clock, VirtualClock):
+                # The setup's garbage goes now; what is left stays out of every collection.
+                gc.collect()
+            gc.freeze()
+            frozen = True
             t0 = clock.now()
             k = 0
             while k < n_ticks:
@@ -170,24 +199,30 @@ class TimingLoop:
                 safety.check(measurement, time_s)
                 target = reference(time_s)
                 command = controller.compute(target, measurement.vector())
-                applied, flags = safety.limit(command.proposed, time_s)
+                proposed, unsaturated = command.proposed, command.unsaturated
+                applied, flags = safety.limit(proposed, time_s)
                 await driver.send(applied)
                 controller.update(applied)
+                r_yaw, r_pitch = target.tolist()
+                c1, c2 = unsaturated.tolist()
+                p1, p2 = proposed.tolist()
+                u1, u2 = applied.tolist()
                 sample = TickSample(
                     tick=k,
                     time_s=time_s,
                     lateness_s=lateness,
-                    reference_yaw_deg=float(target[0]),
-                    reference_pitch_deg=float(target[1]),
+                    reference_yaw_deg=r_yaw,
+                    reference_pitch_deg=r_pitch,
                     yaw_deg=measurement.yaw_deg,
                     pitch_deg=measurement.pitch_deg,
                     sensor_time_s=measurement.time_s,
                     sensor_sequence=measurement.sequence,
-                    u1_unsaturated=float(command.unsaturated[0]),
-                    u2_unsaturated=float(command.unsaturated[1]),
-                    u1=float(applied[0]),
-                    u2=float(applied[1]),
-                    saturated=not np.array_equal(command.proposed, command.unsaturated),
+                    u1_unsaturated=c1,
+                    u2_unsaturated=c2,
+                    u1=u1,
+                    u2=u2,
+                    # As np.array_equal: NaN differs from everything, itself included.
+                    saturated=not (p1 == c1 and p2 == c2),
                     limit_flags=int(flags),
                 )
                 for subscriber in self.subscribers:
@@ -213,6 +248,8 @@ class TimingLoop:
             status, reason = "fail", f"internal error: {type(exc).__name__}: {exc}"
             pending = exc
         finally:
+            if frozen:
+                gc.unfreeze()
             try:
                 await self._shutdown(time_s)
             except BaseException as exc:

@@ -62,7 +62,7 @@ class ThermalBudget:
     was really held — until the next one — so ticks the loop skipped still count in full;
     the room for a new command assumes it is held for the nominal period. A stretch of
     history leaves the window only once all of it is older than the window (errs warm).
-    Plain floats: this runs on every tick.
+    Plain floats and running sums: this runs on every tick.
     """
 
     def __init__(self, window_s: float, max_mean_duty: float) -> None:
@@ -75,27 +75,42 @@ class ThermalBudget:
         """(since, duties) of the command in force."""
 
     def _charge(self, t: float) -> None:
+        total = self._total
         if self._held is not None:
-            since, duties = self._held
+            since, (d1, d2, d3, d4) = self._held
             held = max(t - since, 0.0)
-            energy = tuple(d * held for d in duties)
+            energy = (d1 * held, d2 * held, d3 * held, d4 * held)
             self._history.append((t, energy))
-            self._total = [a + b for a, b in zip(self._total, energy, strict=True)]
+            total = [
+                total[0] + energy[0],
+                total[1] + energy[1],
+                total[2] + energy[2],
+                total[3] + energy[3],
+            ]
             self._held = None
-        while self._history and self._history[0][0] <= t - self.window_s:
-            old = self._history.popleft()[1]
-            self._total = [max(a - b, 0.0) for a, b in zip(self._total, old, strict=True)]
+        history, horizon = self._history, t - self.window_s
+        while history and history[0][0] <= horizon:
+            o1, o2, o3, o4 = history.popleft()[1]
+            total = [
+                max(total[0] - o1, 0.0),
+                max(total[1] - o2, 0.0),
+                max(total[2] - o3, 0.0),
+                max(total[3] - o4, 0.0),
+            ]
+        self._total = total
 
     def limit(self, u: Vector, t: float, dt: float) -> tuple[Vector, bool]:
         """The command allowed from ``t`` on (expected to hold ``dt`` s), and whether it was cut."""
         self._charge(t)
-        u1, u2 = float(u[0]), float(u[1])
+        u1, u2 = u.tolist()
         duties: tuple[float, ...] = (max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0))
         scale = 1.0
+        capacity = self.capacity
         for duty, used in zip(duties, self._total, strict=True):
-            allowed = max(self.capacity - used, 0.0) / dt
-            if duty > allowed:
-                scale = min(scale, allowed / duty)
+            if duty > 0.0:
+                allowed = max(capacity - used, 0.0) / dt
+                if duty > allowed:
+                    scale = min(scale, allowed / duty)
         if scale < 1.0:
             u = u * scale
             duties = tuple(d * scale for d in duties)
@@ -152,11 +167,12 @@ class SafetyMonitor:
 
     def limit(self, u: Vector, t: float) -> tuple[Vector, LimitFlag]:
         """The command to send instead of ``u``, and why it differs."""
-        if not np.all(np.isfinite(u)):
+        u1, u2 = u.tolist()
+        if not (math.isfinite(u1) and math.isfinite(u2)):
             # NaN passes every comparison below; it must never reach a coil driver.
             raise SafetyError(f"controller produced a non-finite command {u.tolist()}")
         flags = LimitFlag.NONE
-        peak = float(np.max(np.abs(u)))
+        peak = max(abs(u1), abs(u2))
         if peak > self.limits.input_limit:
             u = u * (self.limits.input_limit / peak)
             flags |= LimitFlag.INPUT_LIMIT

@@ -65,7 +65,8 @@ class LoopSettings:
     rate_hz: float = 100.0
     duration_s: float = 60.0
     rt_priority: bool = False
-    """Run the ticks under SCHED_FIFO, pinned to one CPU (an error where not allowed)."""
+    """On a wall clock, run the ticks under SCHED_FIFO pinned to one CPU (an error where
+    the OS does not allow it); simulated time has no use for it and ignores it."""
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.rate_hz) or self.rate_hz <= 0:
@@ -129,7 +130,7 @@ class TimingLoop:
         starts: a failed connect leaves no recording behind.
         """
         realtime: RealtimeState | None = None
-        if self.settings.rt_priority:
+        if self.settings.rt_priority and not isinstance(self.clock, VirtualClock):
             realtime = enter_realtime()  # refused: an error before anything has started
         try:
             return await self._run(info, realtime)

@@ -68,6 +68,8 @@ class TrialSpec:
     driver_options: Mapping[str, Any] = field(default_factory=dict)
     seed: int = 0
     realtime: bool = False
+    rt_priority: bool = False
+    """Run the loop under SCHED_FIFO on one CPU (see ``daq.clock.enter_realtime``)."""
     safety: SafetyLimits = field(default_factory=SafetyLimits)
     label: str = ""
 
@@ -117,6 +119,8 @@ class TrialSpec:
                     raise ConfigError(f"{name} must be finite, got {value!r}")
         if not isinstance(self.realtime, bool):
             raise ConfigError(f"realtime must be true or false, got {self.realtime!r}")
+        if not isinstance(self.rt_priority, bool):
+            raise ConfigError(f"rt_priority must be true or false, got {self.rt_priority!r}")
         if (
             isinstance(self.seed, bool)
             or not isinstance(self.seed, int)
@@ -144,7 +148,7 @@ class TrialSpec:
 
     # -- building the pieces --------------------------------------------------------------
     def loop_settings(self) -> LoopSettings:
-        return LoopSettings(self.rate_hz, self.duration_s)
+        return LoopSettings(self.rate_hz, self.duration_s, rt_priority=self.rt_priority)
 
     def controller_settings(self) -> ControllerSettings:
         return ControllerSettings(

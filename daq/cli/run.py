@@ -191,6 +191,14 @@ def run(
             rich_help_panel=LIMB,
         ),
     ] = False,
+    rt_priority: Annotated[
+        bool,
+        typer.Option(
+            help="Real-time trials: run the loop under SCHED_FIFO pinned to one CPU "
+            "(an error where the OS does not allow it).",
+            rich_help_panel=LIMB,
+        ),
+    ] = False,
     max_duty: Annotated[
         float, typer.Option(help="Largest PWM duty sent.", rich_help_panel=LIMB)
     ] = 1.0,
@@ -274,6 +282,7 @@ def run(
         },
         seed=seed,
         realtime=realtime,
+        rt_priority=rt_priority,
         safety=SafetyLimits(
             input_limit=max_duty,
             angle_limit_deg=angle_limit,

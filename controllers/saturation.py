@@ -34,8 +34,9 @@ def preserve_direction(u: Vector, limit: float = 1.0) -> Vector:
         if a1 <= limit and a2 <= limit:
             return u
         # max(|u|) as numpy takes it: NaN wins.
-        peak = a1 + a2 if a1 != a1 or a2 != a2 else max(a1, a2)
-        return u * (limit / peak)
+        peak: float = a1 + a2 if a1 != a1 or a2 != a2 else max(a1, a2)
+        scaled: Vector = u * (limit / peak)
+        return scaled
     peak = float(np.max(np.abs(u)))
     if peak <= limit:
         return u

@@ -3,32 +3,47 @@
 The file is read in one sequential pass, so a recording cut short by a crash still loads
 up to its last complete chunk (``attrs["complete"]`` is then False). Anything else wrong
 with the file is a :class:`RecordingError` naming it.
+
+Speed: a chunk that holds only samples (what :mod:`daq.recording.chunked` writes) is an
+array of identical records, decoded with one ``numpy.frombuffer`` after its CRC is checked;
+no Python work per message. Any other chunk (events; recordings written by mcap's own
+``Writer``) is taken apart record by record by mcap.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import struct
 import zlib
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import pandas as pd
+import zstandard
+from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, InvalidMagic, McapError
-from mcap.records import Channel, Footer, Message, Metadata, Schema
-from mcap.stream_reader import StreamReader
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
 
 from daq.errors import RecordingError
 from daq.recording.schema import (
     CDR_LE_HEADER,
     EVENT_TOPIC,
+    MESSAGE_OPCODE,
     SAMPLE_DTYPE,
+    SAMPLE_RECORD_DTYPE,
+    SAMPLE_RECORD_LENGTH,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
 )
 from daq.recording.writer import OUTCOME_METADATA, TRIAL_METADATA
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 
@@ -38,7 +53,8 @@ class RawRecording:
     path: Path
     trial: dict[str, Any] = field(default_factory=dict)
     outcome: dict[str, str] | None = None
-    sample_data: list[bytes] = field(default_factory=list)
+    sample_blocks: list[bytes | list[bytes]] = field(default_factory=list)
+    """In file order: whole chunks of sample records (bytes), or single sample messages."""
     events: list[dict[str, Any]] = field(default_factory=list)
     complete: bool = False
 
@@ -55,22 +71,45 @@ def read_raw(path: Path | str) -> RawRecording:
     raw = RawRecording(path)
     channels: dict[int, str] = {}
     schemas: dict[int, str] = {}
+    sample_channel: list[int] = []
+
+    def message(record: Message) -> None:
+        topic = channels.get(record.channel_id)
+        if topic == SAMPLE_TOPIC:
+            if not raw.sample_blocks or not isinstance(raw.sample_blocks[-1], list):
+                raw.sample_blocks.append([])
+            block = raw.sample_blocks[-1]
+            assert isinstance(block, list)
+            block.append(record.data)
+        elif topic == EVENT_TOPIC:
+            raw.events.append(json.loads(record.data))
+
+    def channel(record: Channel) -> None:
+        channels[record.id] = record.topic
+        if record.topic == SAMPLE_TOPIC:
+            if schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME:
+                raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
+            sample_channel[:] = [record.id]
+
     try:
         with open(path, "rb") as stream:
-            for record in StreamReader(stream, validate_crcs=True).records:
-                if isinstance(record, Message):
-                    topic = channels.get(record.channel_id)
-                    if topic == SAMPLE_TOPIC:
-                        raw.sample_data.append(record.data)
-                    elif topic == EVENT_TOPIC:
-                        raw.events.append(json.loads(record.data))
+            for record in _records(stream.read()):
+                if isinstance(record, Chunk):
+                    block = _sample_chunk(path, record, sample_channel)
+                    if block is not None:
+                        raw.sample_blocks.append(block)
+                        continue
+                    for inner in breakup_chunk(record, validate_crc=True):
+                        if isinstance(inner, Message):
+                            message(inner)
+                        elif isinstance(inner, Channel):
+                            channel(inner)
+                        elif isinstance(inner, Schema):
+                            schemas[inner.id] = inner.name
+                elif isinstance(record, Message):
+                    message(record)
                 elif isinstance(record, Channel):
-                    channels[record.id] = record.topic
-                    if (
-                        record.topic == SAMPLE_TOPIC
-                        and schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME
-                    ):
-                        raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
+                    channel(record)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record.name
                 elif isinstance(record, Metadata):
@@ -112,14 +151,108 @@ def _parse_trial(path: Path, metadata: dict[str, str]) -> dict[str, Any]:
     return trial
 
 
-def decode_samples(path: Path, data: list[bytes]) -> pd.DataFrame:
+_READERS: dict[int, Any] = {
+    Opcode.SCHEMA: Schema.read,
+    Opcode.CHANNEL: Channel.read,
+    Opcode.METADATA: Metadata.read,
+    Opcode.CHUNK: Chunk.read,
+    Opcode.FOOTER: Footer.read,
+}
+_LENGTH = struct.Struct("<Q")
+
+
+def _records(data: bytes) -> Iterator[McapRecord]:
+    """The file's top-level records that a recording is made of, parsed by mcap; the rest
+    (message indexes, statistics, summary) are skipped unread."""
+    if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
+        raise InvalidMagic(data[: len(MCAP_MAGIC)])
+    position, size = len(MCAP_MAGIC), len(data)
+    while position < size:
+        if position + 9 > size:
+            raise EndOfFile()
+        opcode = data[position]
+        (length,) = _LENGTH.unpack_from(data, position + 1)
+        start = position + 9
+        end = start + length
+        if end > size:
+            raise EndOfFile()
+        if opcode == Opcode.MESSAGE:
+            yield Message.read(ReadDataStream(io.BytesIO(data[start:end])), length)
+        elif opcode in _READERS:
+            record = _READERS[opcode](ReadDataStream(io.BytesIO(data[start:end])))
+            yield record
+            if opcode == Opcode.FOOTER:
+                if data[end:] != MCAP_MAGIC:
+                    raise McapError("no closing magic after the footer")
+                return
+        position = end
+    raise EndOfFile()
+
+
+def _sample_chunk(path: Path, chunk: Chunk, sample_channel: list[int]) -> bytes | None:
+    """The chunk's records, checked, if it holds nothing but samples; else None."""
+    size = SAMPLE_RECORD_DTYPE.itemsize
+    if (
+        not sample_channel
+        or chunk.compression not in ("zstd", "")
+        or chunk.uncompressed_size % size
+        or not chunk.uncompressed_size
+    ):
+        return None
+    data = (
+        zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        if chunk.compression == "zstd"
+        else chunk.data
+    )
+    if len(data) != chunk.uncompressed_size:
+        raise RecordingError(path, "is corrupt: a chunk's size does not match its header")
+    if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise RecordingError(path, "is corrupt: a chunk's CRC does not match its data")
+    records = np.frombuffer(data, dtype=SAMPLE_RECORD_DTYPE)
+    if not (
+        np.all(records["_opcode"] == MESSAGE_OPCODE)
+        and np.all(records["_length"] == SAMPLE_RECORD_LENGTH)
+        and np.all(records["_channel"] == sample_channel[0])
+    ):
+        return None
+    if not np.all(records["_cdr_header"] == np.void(CDR_LE_HEADER)):
+        raise RecordingError(path, f"a sample is not a {SAMPLE_SCHEMA_NAME} message")
+    return data
+
+
+def decode_samples(
+    path: Path, blocks: list[bytes | list[bytes]]
+) -> dict[str, np.ndarray[Any, Any]]:
+    """One array per sample field, in file order. Runs of whole chunks are joined and
+    decoded at once; single messages (other writers' files) are checked one by one."""
     size = SAMPLE_DTYPE.itemsize
-    for index, message in enumerate(data):
-        if len(message) != size or message[:4] != CDR_LE_HEADER:
-            raise RecordingError(path, f"sample {index} is not a {SAMPLE_SCHEMA_NAME} message")
-    array = np.frombuffer(b"".join(data), dtype=SAMPLE_DTYPE)
+    runs: list[np.ndarray[Any, Any]] = []
+    chunks: list[bytes] = []
+    index = 0
+
+    def close_chunks() -> None:
+        if chunks:
+            runs.append(np.frombuffer(b"".join(chunks), dtype=SAMPLE_RECORD_DTYPE))
+            chunks.clear()
+
+    for block in blocks:
+        if isinstance(block, bytes):
+            chunks.append(block)
+            index += len(block) // SAMPLE_RECORD_DTYPE.itemsize
+            continue
+        close_chunks()
+        for message in block:
+            if len(message) != size or message[:4] != CDR_LE_HEADER:
+                raise RecordingError(path, f"sample {index} is not a {SAMPLE_SCHEMA_NAME} message")
+            index += 1
+        runs.append(np.frombuffer(b"".join(block), dtype=SAMPLE_DTYPE))
+    close_chunks()
     names = [name for name in SAMPLE_DTYPE.names or () if not name.startswith("_")]
-    return pd.DataFrame({name: array[name] for name in names})
+    if not runs:
+        return {name: np.zeros(0, dtype=SAMPLE_DTYPE[name]) for name in names}
+    if len(runs) == 1:
+        return {name: runs[0][name] for name in names}
+    return {name: np.concatenate([run[name] for run in runs]) for name in names}
 
 
 def load(path: Path | str) -> pd.DataFrame:
@@ -129,8 +262,10 @@ def load(path: Path | str) -> pd.DataFrame:
     reason, overruns; None if the recording was cut short), ``events``, ``complete`` and
     ``path``.
     """
+    import pandas as pd
+
     raw = read_raw(path)
-    frame = decode_samples(raw.path, raw.sample_data)
+    frame = pd.DataFrame(decode_samples(raw.path, raw.sample_blocks), copy=False)
     frame.attrs.update(
         path=str(raw.path),
         trial=raw.trial,

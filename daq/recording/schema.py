@@ -52,6 +52,26 @@ SAMPLE_DTYPE = np.dtype(
 )
 assert SAMPLE_DTYPE.itemsize == SAMPLE_STRUCT.size
 
+MESSAGE_OPCODE = 0x05
+SAMPLE_RECORD = struct.Struct("<BQHIQQ" + SAMPLE_STRUCT.format.removeprefix("<"))
+"""A whole MCAP Message record carrying one sample: opcode, record length, channel id,
+sequence (the tick), log time, publish time, then the CDR message itself."""
+SAMPLE_RECORD_LENGTH = SAMPLE_RECORD.size - 9
+"""The record's length field: everything after the opcode and the length itself."""
+SAMPLE_RECORD_DTYPE = np.dtype(
+    [
+        ("_opcode", "u1"),
+        ("_length", "<u8"),
+        ("_channel", "<u2"),
+        ("_sequence", "<u4"),
+        ("_log_time", "<u8"),
+        ("_publish_time", "<u8"),
+    ]
+    + [(name, SAMPLE_DTYPE.fields[name][0]) for name in SAMPLE_DTYPE.names or ()],
+    align=False,
+)
+assert SAMPLE_RECORD_DTYPE.itemsize == SAMPLE_RECORD.size
+
 SAMPLE_MSGDEF = "# One tick of a daq trial.\n" + "".join(
     f"{ros_type} {name}{'  # ' + comment if comment else ''}\n"
     for name, ros_type, _, _, comment in SAMPLE_FIELDS
@@ -73,6 +93,34 @@ EVENT_JSONSCHEMA = json.dumps(
 
 def encode_sample(s: TickSample) -> bytes:
     return SAMPLE_STRUCT.pack(
+        CDR_LE_HEADER,
+        s.time_s,
+        s.lateness_s,
+        s.reference_yaw_deg,
+        s.reference_pitch_deg,
+        s.yaw_deg,
+        s.pitch_deg,
+        s.sensor_time_s,
+        s.u1_unsaturated,
+        s.u2_unsaturated,
+        s.u1,
+        s.u2,
+        s.tick,
+        s.sensor_sequence,
+        s.saturated,
+        s.limit_flags,
+    )
+
+
+def sample_record(s: TickSample, channel_id: int, log_time: int) -> bytes:
+    """The MCAP Message record of one sample (see :data:`SAMPLE_RECORD`)."""
+    return SAMPLE_RECORD.pack(
+        MESSAGE_OPCODE,
+        SAMPLE_RECORD_LENGTH,
+        channel_id,
+        s.tick,
+        log_time,
+        log_time,
         CDR_LE_HEADER,
         s.time_s,
         s.lateness_s,

@@ -4,6 +4,10 @@ The file is valid MCAP from the first flush on: chunks are closed and flushed at
 a second (of trial time or of wall time, whichever comes first), so a crash loses at most
 about a second. The trial's description is written as metadata before the first sample,
 the outcome as metadata after the last.
+
+Speed: a sample is one ``struct.pack`` of its whole MCAP record, appended to the chunk in
+the making (:class:`~daq.recording.chunked.ChunkedWriter`); the time check that decides a
+flush is one comparison per sample, and the wall clock is looked at every 32nd sample.
 """
 
 from __future__ import annotations
@@ -14,9 +18,8 @@ import time
 from pathlib import Path
 from typing import IO, Any
 
-from mcap.writer import CompressionType, Writer
-
 from daq.errors import RecordingError
+from daq.recording.chunked import ChunkedWriter
 from daq.recording.schema import (
     EVENT_JSONSCHEMA,
     EVENT_SCHEMA_NAME,
@@ -26,7 +29,7 @@ from daq.recording.schema import (
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
     encode_event,
-    encode_sample,
+    sample_record,
 )
 from daq.samples import Outcome, TickSample
 
@@ -51,7 +54,7 @@ class McapRecorder:
         self._given_epoch_ns = epoch_ns
         self.samples = 0
         self._stream: IO[bytes] | None = None
-        self._writer: Writer | None = None
+        self._writer: ChunkedWriter | None = None
         self._epoch_ns = 0
         self._last_flush_t = 0.0
         self._last_flush_wall = 0.0
@@ -81,12 +84,13 @@ class McapRecorder:
     def _start_writer(self, info: dict[str, Any]) -> None:
         assert self._stream is not None
         self._epoch_ns = time.time_ns() if self._given_epoch_ns is None else self._given_epoch_ns
-        writer = Writer(self._stream, compression=CompressionType.ZSTD)
+        writer = ChunkedWriter(self._stream)
         writer.start(profile="", library=f"daq {info.get('versions', {}).get('daq', '')}".strip())
         sample_schema = writer.register_schema(
             SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_MSGDEF.encode()
         )
         self._sample_channel = writer.register_channel(SAMPLE_TOPIC, "cdr", sample_schema)
+        writer.set_fast_channel(self._sample_channel)
         event_schema = writer.register_schema(
             EVENT_SCHEMA_NAME, "jsonschema", EVENT_JSONSCHEMA.encode()
         )
@@ -106,10 +110,8 @@ class McapRecorder:
     def sample(self, sample: TickSample) -> None:
         writer = self._writer
         assert writer is not None, "start() first"
-        log_time = self._log_time(sample.time_s)
-        writer.add_message(
-            self._sample_channel, log_time, encode_sample(sample), log_time, sample.tick
-        )
+        log_time = self._epoch_ns + round(sample.time_s * 1e9)
+        writer.add_record(log_time, sample_record(sample, self._sample_channel, log_time))
         self.samples += 1
         if sample.time_s - self._last_flush_t >= self.flush_period_s or (
             self.samples % 32 == 0

@@ -67,7 +67,8 @@ SAMPLE_RECORD_DTYPE = np.dtype(
         ("_log_time", "<u8"),
         ("_publish_time", "<u8"),
     ]
-    + [(name, SAMPLE_DTYPE.fields[name][0]) for name in SAMPLE_DTYPE.names or ()],
+    + [("_cdr_header", "V4")]
+    + [(name, dtype) for name, _, _, dtype, _ in SAMPLE_FIELDS],
     align=False,
 )
 assert SAMPLE_RECORD_DTYPE.itemsize == SAMPLE_RECORD.size

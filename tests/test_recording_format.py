@@ -145,23 +145,26 @@ def test_older_recordings_written_by_mcaps_writer_load_the_same(
     assert old.equals(new)
 
 
-@pytest.mark.parametrize("fraction", [0.05, 0.3, 0.5, 0.77, 0.99])
+@pytest.mark.parametrize("fraction", [0.3, 0.5, 0.77, 0.99])
 def test_a_file_cut_anywhere_loads_its_whole_chunks(
     tmp_path: Path, ours: Path, ticks: list[TickSample], fraction: float
 ) -> None:
     data = ours.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: int(len(data) * fraction)])
-    try:
-        frame = daq.load(cut)
-    except RecordingError as exc:
-        assert "truncated" in str(exc)  # cut before the trial description
-        return
+    frame = daq.load(cut)
     assert frame.attrs["complete"] is False
     n = len(frame)
     assert n <= N  # a cut in the summary keeps every sample
     np.testing.assert_array_equal(frame["tick"].to_numpy(), [s.tick for s in ticks[:n]])
     np.testing.assert_array_equal(frame["u1"].to_numpy(), [s.u1 for s in ticks[:n]])
+
+
+def test_a_file_cut_before_its_trial_description_says_so(tmp_path: Path, ours: Path) -> None:
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(ours.read_bytes()[:200])
+    with pytest.raises(RecordingError, match="truncated before its trial description"):
+        daq.load(cut)
 
 
 def test_a_damaged_chunk_is_a_clear_error(tmp_path: Path, ours: Path) -> None:

@@ -54,14 +54,14 @@ class DiscretePI:
         self._saturation = saturation
         self._extra = extra or {}
         n = 2
-        self._continuous = (
+        self.continuous_abcd: tuple[Vector, Vector, Vector, Vector] = (
             np.zeros((n, n)),
             settings.integral_gain * self.mixing,
             np.eye(n),
             settings.kp * self.mixing,
         )
         self.a, self.b, self.c, self.d = discretise(
-            *self._continuous, 1.0 / settings.rate_hz, settings.discretisation
+            *self.continuous_abcd, 1.0 / settings.rate_hz, settings.discretisation
         )
         if anti_windup:
             if settings.kp <= 0 or not np.isfinite(np.linalg.cond(self.d)):
@@ -85,7 +85,7 @@ class DiscretePI:
         """The continuous design as a python-control state-space system (imports it)."""
         import control
 
-        return control.ss(*self._continuous)
+        return control.ss(*self.continuous_abcd)
 
     @property
     def state(self) -> Vector:

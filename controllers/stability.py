@@ -25,7 +25,7 @@ from typing import Any, Literal
 import numpy as np
 
 from controllers.base import ControllerSettings
-from controllers.linear import svd_pi
+from controllers.linear import discretise, svd_pi
 from controllers.stability_lmi import (
     Matrix,
     Realisation,
@@ -77,12 +77,16 @@ class UncertaintyWeight:
 
     def realisation(self, dt: float | None = None) -> Realisation:
         """w(s)·I₂ in state space; at a sample time, by Tustin, which keeps its peak gain."""
-        import control
-
-        weight = control.ss(control.tf([self.tau, self.r0], [self.tau / self.r_inf, 1.0]))
+        # python-control's ss(tf(...)) and c2d(..., "tustin"), the same operations without
+        # importing it: den monic, then D = num0 and C = num1 − num0·den1 (scipy's tf2ss).
+        den0 = self.tau / self.r_inf
+        num0, num1, den1 = self.tau / den0, self.r0 / den0, 1.0 / den0
+        a, b, c, d = -den1, 1.0, num1 - num0 * den1, num0
         if dt is not None:
-            weight = control.c2d(weight, dt, method="tustin")
-        a, b, c, d = (float(np.asarray(m).item()) for m in (weight.A, weight.B, weight.C, weight.D))
+            matrices = discretise(
+                np.array([[a]]), np.array([[b]]), np.array([[c]]), np.array([[d]]), dt, "tustin"
+            )
+            a, b, c, d = (float(m.item()) for m in matrices)
         eye = np.eye(INPUTS)
         return Realisation(a * eye, b * eye, c * eye, d * eye, dt)
 
@@ -373,8 +377,7 @@ def _controller(
     if discrete:
         a, b, c, d = controller.a, controller.b, controller.c, controller.d
     else:
-        system = controller.continuous
-        a, b, c, d = (np.asarray(m, dtype=float) for m in (system.A, system.B, system.C, system.D))
+        a, b, c, d = controller.continuous_abcd
     if settings.integral_gain == 0:
         empty = np.zeros((0, 0))
         return empty, np.zeros((0, INPUTS)), np.zeros((INPUTS, 0)), d, np.zeros((0, INPUTS))

@@ -9,7 +9,20 @@ The Python API in one breath::
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from daq.errors import DaqError
-from daq.recording.reader import load
+
+if TYPE_CHECKING:
+    from daq.recording.reader import load
 
 __all__ = ["DaqError", "load"]
+
+
+def __getattr__(name: str) -> Any:
+    # Imported on first use, so that the command line starts without the recording stack.
+    if name == "load":
+        from daq.recording.reader import load
+
+        return load
+    raise AttributeError(f"module 'daq' has no attribute {name!r}")

@@ -7,13 +7,14 @@ import math
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from daq.errors import RecordingError
 from daq.metrics import summary
 from daq.recording.reader import load
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 FORMATS = ("table", "csv", "markdown", "json")
 
@@ -35,6 +36,8 @@ def find_recordings(paths: Iterable[Path]) -> list[Path]:
 
 
 def report_frame(paths: Iterable[Path]) -> pd.DataFrame:
+    import pandas as pd
+
     rows = [summary(load(path)) for path in find_recordings(paths)]
     return pd.DataFrame(rows)
 

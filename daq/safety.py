@@ -68,58 +68,51 @@ class ThermalBudget:
     def __init__(self, window_s: float, max_mean_duty: float) -> None:
         self.window_s = window_s
         self.capacity = window_s * max_mean_duty
-        self._history: deque[tuple[float, tuple[float, ...]]] = deque()
+        self._history: deque[tuple[float, float, float, float, float]] = deque()
         """(end time, duty-seconds per coil) of each command, oldest first."""
-        self._total = [0.0, 0.0, 0.0, 0.0]
-        self._held: tuple[float, tuple[float, ...]] | None = None
-        """(since, duties) of the command in force."""
+        self._t1 = self._t2 = self._t3 = self._t4 = 0.0
+        """The running sums: duty-seconds per coil in the window."""
+        self._held: tuple[float, float, float, float, float] | None = None
+        """(since, duty per coil) of the command in force."""
 
     def _charge(self, t: float) -> None:
-        total = self._total
+        t1, t2, t3, t4 = self._t1, self._t2, self._t3, self._t4
+        history = self._history
         if self._held is not None:
-            since, (d1, d2, d3, d4) = self._held
+            since, d1, d2, d3, d4 = self._held
             held = max(t - since, 0.0)
-            energy = (d1 * held, d2 * held, d3 * held, d4 * held)
-            self._history.append((t, energy))
-            total = [
-                total[0] + energy[0],
-                total[1] + energy[1],
-                total[2] + energy[2],
-                total[3] + energy[3],
-            ]
+            e1, e2, e3, e4 = d1 * held, d2 * held, d3 * held, d4 * held
+            history.append((t, e1, e2, e3, e4))
+            t1, t2, t3, t4 = t1 + e1, t2 + e2, t3 + e3, t4 + e4
             self._held = None
-        history, horizon = self._history, t - self.window_s
+        horizon = t - self.window_s
         while history and history[0][0] <= horizon:
-            o1, o2, o3, o4 = history.popleft()[1]
-            total = [
-                max(total[0] - o1, 0.0),
-                max(total[1] - o2, 0.0),
-                max(total[2] - o3, 0.0),
-                max(total[3] - o4, 0.0),
-            ]
-        self._total = total
+            _, o1, o2, o3, o4 = history.popleft()
+            t1, t2 = max(t1 - o1, 0.0), max(t2 - o2, 0.0)
+            t3, t4 = max(t3 - o3, 0.0), max(t4 - o4, 0.0)
+        self._t1, self._t2, self._t3, self._t4 = t1, t2, t3, t4
 
     def limit(self, u: Vector, t: float, dt: float) -> tuple[Vector, bool]:
         """The command allowed from ``t`` on (expected to hold ``dt`` s), and whether it was cut."""
         self._charge(t)
         u1, u2 = u.tolist()
-        duties: tuple[float, ...] = (max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0))
+        d1, d2, d3, d4 = max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0)
         scale = 1.0
         capacity = self.capacity
-        for duty, used in zip(duties, self._total, strict=True):
+        for duty, used in ((d1, self._t1), (d2, self._t2), (d3, self._t3), (d4, self._t4)):
             if duty > 0.0:
                 allowed = max(capacity - used, 0.0) / dt
                 if duty > allowed:
                     scale = min(scale, allowed / duty)
         if scale < 1.0:
             u = u * scale
-            duties = tuple(d * scale for d in duties)
-        self._held = (t, duties)
+            d1, d2, d3, d4 = d1 * scale, d2 * scale, d3 * scale, d4 * scale
+        self._held = (t, d1, d2, d3, d4)
         return u, scale < 1.0
 
     def mean_duties(self) -> Vector:
         """Mean duty per coil over the window, as charged so far."""
-        return np.array(self._total) / self.window_s
+        return np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
 
 
 class SafetyMonitor:
@@ -171,13 +164,13 @@ class SafetyMonitor:
         if not (math.isfinite(u1) and math.isfinite(u2)):
             # NaN passes every comparison below; it must never reach a coil driver.
             raise SafetyError(f"controller produced a non-finite command {u.tolist()}")
-        flags = LimitFlag.NONE
+        flags = 0
         peak = max(abs(u1), abs(u2))
         if peak > self.limits.input_limit:
             u = u * (self.limits.input_limit / peak)
-            flags |= LimitFlag.INPUT_LIMIT
+            flags = LimitFlag.INPUT_LIMIT.value
         if self._thermal is not None:
             u, cut = self._thermal.limit(u, t, self.period_s)
             if cut:
-                flags |= LimitFlag.THERMAL
-        return u, flags
+                flags |= LimitFlag.THERMAL.value
+        return u, (LimitFlag(flags) if flags else LimitFlag.NONE)

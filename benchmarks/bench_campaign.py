@@ -1,0 +1,129 @@
+"""Campaign throughput on the simulated limb: the paper's campaign, whole and per tick.
+
+python -m benchmarks campaign
+
+* ``daq schedule paper-campaign`` with full MCAP recording, as a user runs it (a fresh
+  process, so imports count), and the sum of its trials run in one process;
+* the reference: python-control's ``input_output_response`` simulating the same closed loop
+  (the same simulated limb, the same discrete svd-hanus with Hanus anti-windup and N(u),
+  the same references) without recording, for the same trials;
+* what a tick costs: the whole trial per tick, and the simulated limb's own share of it
+  (``daq/sim``), so a miss says what limits it.
+"""
+
+from __future__ import annotations
+
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks import Result
+from daq.schedule import load_schedule
+from daq.sim.limb import SimulatedLimb
+from daq.trial import TrialSpec, run_trial
+
+REPEATS = 3
+
+
+def _command() -> float:
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        subprocess.run(
+            [sys.executable, "-m", "daq", "schedule", "paper-campaign", "--out", folder],
+            check=True,
+            stdout=subprocess.DEVNULL,
+        )
+        return time.perf_counter() - start
+
+
+def _trials(specs: list[TrialSpec]) -> tuple[float, int]:
+    ticks = 0
+    with tempfile.TemporaryDirectory() as folder:
+        start = time.perf_counter()
+        for number, spec in enumerate(specs):
+            result = run_trial(spec, Path(folder) / f"{number}.mcap")
+            ticks += result.outcome.ticks
+        return time.perf_counter() - start, ticks
+
+
+def _limb_only(specs: list[TrialSpec]) -> float:
+    """The simulated limb's own work for the campaign's ticks, commands from a fixed law."""
+    start = time.perf_counter()
+    for spec in specs:
+        limb = SimulatedLimb(None, seed=spec.seed)
+        limb.reset(0.0)
+        period = 1.0 / spec.rate_hz
+        u = np.zeros(2)
+        for k in range(spec.loop_settings().ticks):
+            t = k * period
+            limb.advance(t)
+            m = limb.latest()
+            u = np.array([np.tanh(m.yaw_deg / 90.0), np.tanh(m.pitch_deg / 90.0)]) * 0.5
+            limb.advance(t)
+            limb.send(t, u)
+    return time.perf_counter() - start
+
+
+def _python_control(specs: list[TrialSpec]) -> float:
+    """The same closed loops as discrete-time python-control systems, no recording."""
+    import control
+
+    start = time.perf_counter()
+    for spec in specs:
+        ctrl = spec.make_controller()
+        reference = spec.make_reference()
+        limb = SimulatedLimb(None, seed=spec.seed)
+        limb.reset(0.0)
+        a, b, c, d, h = ctrl.a, ctrl.b, ctrl.c, ctrl.d, ctrl.h  # type: ignore[attr-defined]
+        limit = spec.safety.input_limit
+        period = 1.0 / spec.rate_hz
+
+        def update(
+            t: float, x: np.ndarray, u: np.ndarray, params: object, limb: SimulatedLimb = limb
+        ) -> np.ndarray:
+            limb.advance(t)
+            m = limb.latest()
+            error = reference(t) - np.array([m.yaw_deg, m.pitch_deg])
+            unsaturated = c @ x + d @ error
+            peak = float(np.max(np.abs(unsaturated)))
+            applied = unsaturated if peak <= limit else unsaturated * (limit / peak)
+            limb.send(t, applied)
+            following = a @ x + b @ error
+            if h is not None:
+                following = following + h @ (applied - unsaturated)
+            return np.asarray(following)
+
+        loop = control.nlsys(update, None, inputs=0, outputs=2, states=2, dt=period)
+        n = spec.loop_settings().ticks
+        control.input_output_response(loop, np.arange(n) * period, 0, np.zeros(2))
+    return time.perf_counter() - start
+
+
+def run() -> list[Result]:
+    specs = load_schedule("paper-campaign").trials
+    simulated = sum(spec.duration_s for spec in specs)
+    command = statistics.median(_command() for _ in range(REPEATS))
+    runs = [_trials(specs) for _ in range(REPEATS)]
+    trials = statistics.median(wall for wall, _ in runs)
+    ticks = runs[0][1]
+    limb = statistics.median(_limb_only(specs) for _ in range(REPEATS))
+    reference = _python_control(specs)
+    return [
+        Result(
+            "daq schedule paper-campaign, whole command",
+            command,
+            "s",
+            f"{simulated:g} s simulated, {ticks} ticks; target 1.5",
+        ),
+        Result("paper-campaign trials, in one process", trials, "s", "target 1.0"),
+        Result("python-control input_output_response, same loops", reference, "s", "reference"),
+        Result("ratio: python-control / daq trials", reference / trials, "x", "target > 1"),
+        Result("per tick, whole trial (recording included)", trials / ticks * 1e6, "us"),
+        Result("per tick, the simulated limb alone (daq/sim)", limb / ticks * 1e6, "us"),
+        Result("per tick, everything else", (trials - limb) / ticks * 1e6, "us"),
+    ]

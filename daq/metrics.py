@@ -21,13 +21,35 @@ if TYPE_CHECKING:
 AXES = ("yaw", "pitch")
 
 
+def _columns(frame: pd.DataFrame, *names: str) -> list[np.ndarray[Any, Any]]:
+    """The columns as numpy arrays. pandas deep-copies ``attrs`` (the whole trial
+    description) into every Series it derives, which costs more than the arithmetic, so
+    they are set aside while the columns are taken."""
+    attrs = frame.attrs
+    frame.attrs = {}
+    try:
+        return [frame[name].to_numpy() for name in names]
+    finally:
+        frame.attrs = attrs
+
+
+def _mean(values: np.ndarray[Any, Any]) -> float:
+    """The mean of the values that are not NaN, as pandas' ``Series.mean`` takes it."""
+    missing = np.isnan(values)
+    count = len(values) - int(missing.sum())
+    if count == 0:
+        return math.nan
+    return float(np.where(missing, 0.0, values).sum() / count)
+
+
 def tracking_error(frame: pd.DataFrame) -> tuple[float, float]:
     """Mean |y − r| per axis, in degrees."""
     if frame.empty:
         return (math.nan, math.nan)
-    yaw = float((frame["yaw_deg"] - frame["reference_yaw_deg"]).abs().mean())
-    pitch = float((frame["pitch_deg"] - frame["reference_pitch_deg"]).abs().mean())
-    return (yaw, pitch)
+    yaw, pitch, ref_yaw, ref_pitch = _columns(
+        frame, "yaw_deg", "pitch_deg", "reference_yaw_deg", "reference_pitch_deg"
+    )
+    return (_mean(np.abs(yaw - ref_yaw)), _mean(np.abs(pitch - ref_pitch)))
 
 
 def step_error(
@@ -35,21 +57,25 @@ def step_error(
 ) -> tuple[float, float]:
     """Signed mean shortfall per axis over ``window_s`` (both ends included), in degrees."""
     start, end = window_s
-    held = frame[(frame["time_s"] >= start) & (frame["time_s"] <= end)]
-    if held.empty:
+    time_s, yaw, pitch = _columns(frame, "time_s", "yaw_deg", "pitch_deg")
+    held = (time_s >= start) & (time_s <= end)
+    if not held.any():
         return (math.nan, math.nan)
     errors = []
-    for axis, target in zip(AXES, target_deg, strict=True):
-        errors.append(float(((target - held[f"{axis}_deg"]) * np.sign(target)).mean()))
+    for values, target in zip((yaw, pitch), target_deg, strict=True):
+        errors.append(_mean((target - values[held]) * np.sign(target)))
     return (errors[0], errors[1])
 
 
 def saturation_share(frame: pd.DataFrame) -> float:
     """Fraction of ticks in which the controller's saturation changed its command; NaN
     where the commands are unknown (imported logs)."""
-    if frame.empty or frame["u1"].isna().all():
+    if frame.empty:
         return math.nan
-    return float(frame["saturated"].mean())
+    u1, saturated = _columns(frame, "u1", "saturated")
+    if np.isnan(u1).all():
+        return math.nan
+    return float(saturated.mean())
 
 
 def trial_errors(frame: pd.DataFrame) -> tuple[str, float, float]:
@@ -75,10 +101,11 @@ def summary(frame: pd.DataFrame) -> dict[str, Any]:
         status = outcome.get("exit_status", "unknown")
     else:
         # Cut short, so no outcome: the skipped ticks are the gaps in the tick column.
-        ticks = frame["tick"].to_numpy().astype(np.int64)
+        ticks = _columns(frame, "tick")[0].astype(np.int64)
         overruns = int(ticks[-1] - ticks[0] + 1 - len(ticks)) if len(ticks) else 0
         status = "incomplete"
-    duration = float(frame["time_s"].iloc[-1] - frame["time_s"].iloc[0]) if len(frame) else 0.0
+    (time_s,) = _columns(frame, "time_s")
+    duration = float(time_s[-1] - time_s[0]) if len(time_s) else 0.0
     if math.isfinite(rate) and len(frame):
         duration += 1.0 / rate
     return {

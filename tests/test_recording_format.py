@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 import daq
@@ -23,6 +24,7 @@ from daq.recording.schema import (
     EVENT_JSONSCHEMA,
     EVENT_SCHEMA_NAME,
     EVENT_TOPIC,
+    SAMPLE_DTYPE,
     SAMPLE_FIELDS,
     SAMPLE_MSGDEF,
     SAMPLE_SCHEMA_NAME,
@@ -110,6 +112,28 @@ def test_load_gives_every_field_of_every_sample(ours: Path, ticks: list[TickSamp
         np.testing.assert_array_equal(frame[name].to_numpy(), values, err_msg=name)
     assert frame.attrs["complete"] is True
     assert len(frame.attrs["events"]) == len(range(0, N, 170)) + 1  # and the stop event
+
+
+def test_sample_chunks_are_decoded_whole_never_message_by_message(
+    ours: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import daq.recording.reader as reader
+
+    taken_apart: list[list[object]] = []
+
+    def counting(chunk: object, validate_crc: bool = False) -> list[object]:
+        records = breakup_chunk(chunk, validate_crc)  # type: ignore[arg-type]
+        taken_apart.append(records)
+        return records  # type: ignore[no-any-return]
+
+    monkeypatch.setattr(reader, "breakup_chunk", counting)
+    frame = daq.load(ours)
+    assert len(frame) == N
+    assert taken_apart  # the event chunks
+    for records in taken_apart:
+        assert all(
+            not isinstance(r, Message) or len(r.data) != SAMPLE_DTYPE.itemsize for r in records
+        )
 
 
 def test_mcaps_indexed_reader_sees_every_message_in_time_order(ours: Path) -> None:

@@ -71,7 +71,8 @@ def read_raw(path: Path | str) -> RawRecording:
     raw = RawRecording(path)
     channels: dict[int, str] = {}
     schemas: dict[int, str] = {}
-    sample_channel: list[int] = []
+    template: list[np.ndarray[Any, Any]] = []
+    decompressor = zstandard.ZstdDecompressor()
 
     def message(record: Message) -> None:
         topic = channels.get(record.channel_id)
@@ -89,13 +90,15 @@ def read_raw(path: Path | str) -> RawRecording:
         if record.topic == SAMPLE_TOPIC:
             if schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME:
                 raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
-            sample_channel[:] = [record.id]
+            template[:] = [_sample_template(record.id)]
 
     try:
         with open(path, "rb") as stream:
             for record in _records(stream.read()):
                 if isinstance(record, Chunk):
-                    block = _sample_chunk(path, record, sample_channel)
+                    block = _sample_chunk(
+                        path, record, template[0] if template else None, decompressor
+                    )
                     if block is not None:
                         raw.sample_blocks.append(block)
                         continue
@@ -189,18 +192,39 @@ def _records(data: bytes) -> Iterator[McapRecord]:
     raise EndOfFile()
 
 
-def _sample_chunk(path: Path, chunk: Chunk, sample_channel: list[int]) -> bytes | None:
+_CDR_AT = SAMPLE_RECORD_DTYPE.fields["_cdr_header"][1]  # type: ignore[index]
+_HEAD = np.r_[0 : SAMPLE_RECORD_DTYPE.fields["_sequence"][1], _CDR_AT : _CDR_AT + 4]  # type: ignore[index]
+"""The bytes every sample record shares: opcode, length, channel id, CDR header."""
+
+
+def _sample_template(channel_id: int) -> np.ndarray[Any, Any]:
+    record = np.zeros(1, dtype=SAMPLE_RECORD_DTYPE)
+    record["_opcode"], record["_length"], record["_channel"] = (
+        MESSAGE_OPCODE,
+        SAMPLE_RECORD_LENGTH,
+        channel_id,
+    )
+    record["_cdr_header"] = np.void(CDR_LE_HEADER)
+    return record.view(np.uint8)[_HEAD]
+
+
+def _sample_chunk(
+    path: Path,
+    chunk: Chunk,
+    template: np.ndarray[Any, Any] | None,
+    decompressor: zstandard.ZstdDecompressor,
+) -> bytes | None:
     """The chunk's records, checked, if it holds nothing but samples; else None."""
     size = SAMPLE_RECORD_DTYPE.itemsize
     if (
-        not sample_channel
+        template is None
         or chunk.compression not in ("zstd", "")
         or chunk.uncompressed_size % size
         or not chunk.uncompressed_size
     ):
         return None
     data = (
-        zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        decompressor.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
         if chunk.compression == "zstd"
         else chunk.data
     )
@@ -208,15 +232,9 @@ def _sample_chunk(path: Path, chunk: Chunk, sample_channel: list[int]) -> bytes 
         raise RecordingError(path, "is corrupt: a chunk's size does not match its header")
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise RecordingError(path, "is corrupt: a chunk's CRC does not match its data")
-    records = np.frombuffer(data, dtype=SAMPLE_RECORD_DTYPE)
-    if not (
-        np.all(records["_opcode"] == MESSAGE_OPCODE)
-        and np.all(records["_length"] == SAMPLE_RECORD_LENGTH)
-        and np.all(records["_channel"] == sample_channel[0])
-    ):
+    heads = np.frombuffer(data, dtype=np.uint8).reshape(-1, size)[:, _HEAD]
+    if not (heads == template).all():
         return None
-    if not np.all(records["_cdr_header"] == np.void(CDR_LE_HEADER)):
-        raise RecordingError(path, f"a sample is not a {SAMPLE_SCHEMA_NAME} message")
     return data
 
 

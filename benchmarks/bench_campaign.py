@@ -19,6 +19,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -37,6 +38,7 @@ def _command() -> float:
             [sys.executable, "-m", "daq", "schedule", "paper-campaign", "--out", folder],
             check=True,
             stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
         )
         return time.perf_counter() - start
 
@@ -69,36 +71,41 @@ def _limb_only(specs: list[TrialSpec]) -> float:
     return time.perf_counter() - start
 
 
+def _control_system(spec: TrialSpec, limb: SimulatedLimb) -> Any:
+    """One trial's closed loop as a discrete-time python-control system."""
+    import control
+
+    ctrl = spec.make_controller()
+    reference = spec.make_reference()
+    a, b, c, d, h = ctrl.a, ctrl.b, ctrl.c, ctrl.d, ctrl.h  # type: ignore[attr-defined]
+    limit = spec.safety.input_limit
+
+    def update(t: float, x: np.ndarray, u: np.ndarray, params: object) -> np.ndarray:
+        limb.advance(t)
+        m = limb.latest()
+        error = reference(t) - np.array([m.yaw_deg, m.pitch_deg])
+        unsaturated = c @ x + d @ error
+        peak = float(np.max(np.abs(unsaturated)))
+        applied = unsaturated if peak <= limit else unsaturated * (limit / peak)
+        limb.send(t, applied)
+        following = a @ x + b @ error
+        if h is not None:
+            following = following + h @ (applied - unsaturated)
+        return np.asarray(following)
+
+    return control.nlsys(update, None, inputs=0, outputs=2, states=2, dt=1.0 / spec.rate_hz)
+
+
 def _python_control(specs: list[TrialSpec]) -> float:
     """The same closed loops as discrete-time python-control systems, no recording."""
     import control
 
     start = time.perf_counter()
     for spec in specs:
-        ctrl = spec.make_controller()
-        reference = spec.make_reference()
         limb = SimulatedLimb(None, seed=spec.seed)
         limb.reset(0.0)
-        a, b, c, d, h = ctrl.a, ctrl.b, ctrl.c, ctrl.d, ctrl.h  # type: ignore[attr-defined]
-        limit = spec.safety.input_limit
+        loop = _control_system(spec, limb)
         period = 1.0 / spec.rate_hz
-
-        def update(
-            t: float, x: np.ndarray, u: np.ndarray, params: object, limb: SimulatedLimb = limb
-        ) -> np.ndarray:
-            limb.advance(t)
-            m = limb.latest()
-            error = reference(t) - np.array([m.yaw_deg, m.pitch_deg])
-            unsaturated = c @ x + d @ error
-            peak = float(np.max(np.abs(unsaturated)))
-            applied = unsaturated if peak <= limit else unsaturated * (limit / peak)
-            limb.send(t, applied)
-            following = a @ x + b @ error
-            if h is not None:
-                following = following + h @ (applied - unsaturated)
-            return np.asarray(following)
-
-        loop = control.nlsys(update, None, inputs=0, outputs=2, states=2, dt=period)
         n = spec.loop_settings().ticks
         control.input_output_response(loop, np.arange(n) * period, 0, np.zeros(2))
     return time.perf_counter() - start

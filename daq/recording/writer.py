@@ -16,10 +16,9 @@ import contextlib
 import json
 import time
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 from daq.errors import RecordingError
-from daq.recording.chunked import ChunkedWriter
 from daq.recording.schema import (
     EVENT_JSONSCHEMA,
     EVENT_SCHEMA_NAME,
@@ -32,6 +31,9 @@ from daq.recording.schema import (
     sample_record,
 )
 from daq.samples import Outcome, TickSample
+
+if TYPE_CHECKING:
+    from daq.recording.chunked import ChunkedWriter
 
 TRIAL_METADATA = "daq.trial"
 OUTCOME_METADATA = "daq.outcome"
@@ -84,6 +86,8 @@ class McapRecorder:
     def _start_writer(self, info: dict[str, Any]) -> None:
         assert self._stream is not None
         self._epoch_ns = time.time_ns() if self._given_epoch_ns is None else self._given_epoch_ns
+        from daq.recording.chunked import ChunkedWriter  # mcap and zstd: on the first trial
+
         writer = ChunkedWriter(self._stream)
         writer.start(profile="", library=f"daq {info.get('versions', {}).get('daq', '')}".strip())
         sample_schema = writer.register_schema(

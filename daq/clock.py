@@ -10,7 +10,9 @@ delay. So :class:`WallClock` sleeps until a *margin* before the deadline and spe
 rest yielding to the event loop (``asyncio.sleep(0)``), checking the time after each turn,
 so link callbacks and signals are still served while it waits. The margin adapts to the
 oversleep it measures (:class:`SleepMargin`): a decaying peak of recent oversleeps plus a
-guard, kept between a floor and a ceiling.
+guard, kept between a floor and a ceiling. It never spins for more than half the interval
+between deadlines (but at least the floor): on a busy machine a loop that spins all the
+time is the one the scheduler sets aside, and it then misses more ticks, not fewer.
 """
 
 from __future__ import annotations
@@ -125,13 +127,22 @@ class WallClock:
         self._yield = yield_
         self.spins = 0
         """Event-loop turns spent spinning, over the clock's life."""
+        self._last_deadline: float | None = None
+
+    SPIN_SHARE = 0.5
+    """The largest share of the interval between deadlines spent spinning."""
 
     def now(self) -> float:
         return self._monotonic()
 
     async def sleep_until(self, deadline: float) -> None:
         now = self._monotonic()
-        wake = deadline - self.margin.value
+        margin = self.margin.value
+        if self._last_deadline is not None and deadline > self._last_deadline:
+            interval = deadline - self._last_deadline
+            margin = min(margin, max(self.margin.floor_s, self.SPIN_SHARE * interval))
+        self._last_deadline = deadline
+        wake = deadline - margin
         if wake > now:
             await self._sleep(wake - now)
             self.margin.observe(self._monotonic() - wake)

@@ -120,6 +120,37 @@ def test_the_clock_learns_a_larger_oversleep_and_stops_being_late() -> None:
     assert clock.margin.value >= 3e-3
 
 
+def test_it_spins_at_most_half_the_period_however_wide_the_margin() -> None:
+    # A few 4 ms oversleeps (a busy moment) widen the margin beyond a 500 Hz period; spinning
+    # that long would mean spinning all the time, which a busy machine punishes. It spins
+    # at most half the period (but at least the margin's floor) and still meets the
+    # deadlines once the sleeps are punctual again.
+    def oversleeps() -> Iterator[float]:
+        yield from [4e-3] * 5
+        while True:
+            yield 0.1e-3
+
+    host = SimulatedHost(oversleeps())
+    clock = host.clock()
+    period = 0.002
+    spin_limit = max(clock.margin.floor_s, 0.5 * period)
+
+    async def ticks() -> list[tuple[float, int]]:
+        out = []
+        for k in range(1, 101):
+            deadline = 100.0 + k * period
+            before = host.yields
+            await clock.sleep_until(deadline)
+            out.append((host.t - deadline, host.yields - before))
+        return out
+
+    late_and_turns = asyncio.run(ticks())
+    assert clock.margin.value > period  # the margin itself is still wide
+    for lateness, turns in late_and_turns[20:]:
+        assert lateness <= SPIN_STEP_S
+        assert turns * SPIN_STEP_S <= spin_limit + SPIN_STEP_S
+
+
 def test_a_late_call_still_yields_to_the_event_loop_once() -> None:
     host = SimulatedHost(constant(0.0))
     clock = host.clock()

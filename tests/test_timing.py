@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import json
 import os
 from collections.abc import Iterator
 from typing import Any
@@ -262,3 +263,10 @@ def test_rt_priority_is_ignored_on_simulated_time(scheduler: dict[str, Any]) -> 
     loop, _ = build(VirtualClock(), sub, rt_priority=True)
     assert asyncio.run(loop.run({})).ok
     assert scheduler["calls"] == []
+
+
+def test_rt_priority_is_a_trial_setting_the_dry_run_shows(cli: Any, tmp_path: Any) -> None:
+    result = cli("run", "--dry-run", "--realtime", "--rt-priority", "--out", tmp_path)
+    assert result.code == 0
+    assert json.loads(result.out)["rt_priority"] is True
+    assert list(tmp_path.iterdir()) == []

@@ -72,7 +72,9 @@ class SleepMargin:
     ``observe`` is told each oversleep (how much later than asked a sleep returned). The
     margin is the decaying peak of those, plus ``guard_s``, within ``[floor_s, ceiling_s]``:
     one long oversleep widens it at once, and it narrows again slowly (``decay`` per sleep)
-    when sleeps are punctual, so the loop spins no longer than it has to.
+    when sleeps are punctual, so the loop spins no longer than it has to. The ceiling is
+    low on purpose: oversleeps beyond a couple of milliseconds are the scheduler handing
+    the CPU to someone else, which no margin cures and a long spin makes worse.
     """
 
     def __init__(
@@ -80,7 +82,7 @@ class SleepMargin:
         initial_s: float = 2e-3,
         *,
         floor_s: float = 1.2e-3,
-        ceiling_s: float = 10e-3,
+        ceiling_s: float = 2.5e-3,
         guard_s: float = 0.3e-3,
         decay: float = 0.995,
     ) -> None:

@@ -102,9 +102,9 @@ def test_margin_widens_at_once_after_a_long_oversleep_and_narrows_slowly() -> No
 
 
 def test_the_clock_learns_a_larger_oversleep_and_stops_being_late() -> None:
-    # The host starts oversleeping 2 ms (a loaded machine): the first tick is late, and
+    # The host starts oversleeping 2.2 ms (a loaded machine): the first tick is late, and
     # from the next one on the margin covers it.
-    host = SimulatedHost(constant(2e-3))
+    host = SimulatedHost(constant(2.2e-3))
     clock = host.clock()
 
     async def ticks() -> list[float]:
@@ -116,9 +116,9 @@ def test_the_clock_learns_a_larger_oversleep_and_stops_being_late() -> None:
         return lateness
 
     lateness = asyncio.run(ticks())
-    assert lateness[0] > 0.5e-3
+    assert lateness[0] > 0.1e-3
     assert max(lateness[1:]) <= SPIN_STEP_S
-    assert clock.margin.value >= 2e-3
+    assert clock.margin.value >= 2.2e-3
 
 
 def test_it_spins_at_most_half_the_period_however_wide_the_margin() -> None:

@@ -167,6 +167,7 @@ class TimingLoop:
         status, reason = "success", "completed"
         pending: BaseException | None = None
         frozen = False
+        publishers = [subscriber.sample for subscriber in self.subscribers]
         try:
             self._event(0.0, "start", f"driver {driver.name} connected")
             self._driver_events(0.0)
@@ -226,8 +227,8 @@ class TimingLoop:
                     saturated=not (p1 == c1 and p2 == c2),
                     limit_flags=int(flags),
                 )
-                for subscriber in self.subscribers:
-                    subscriber.sample(sample)
+                for publish in publishers:
+                    publish(sample)
                 ticks += 1
                 max_lateness = max(max_lateness, lateness)
                 k += 1

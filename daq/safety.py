@@ -115,6 +115,9 @@ class ThermalBudget:
         return np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
 
 
+_INPUT_LIMIT, _THERMAL = int(LimitFlag.INPUT_LIMIT), int(LimitFlag.THERMAL)
+
+
 class SafetyMonitor:
     """Applies :class:`SafetyLimits` tick by tick for one trial."""
 
@@ -126,6 +129,7 @@ class SafetyMonitor:
             if limits.thermal_max_mean_duty < 1.0
             else None
         )
+        self._bound = min(limits.sensor_range_deg, limits.angle_limit_deg)
         self._last_sequence: int | None = None
         self._last_new_t = 0.0
         self._last_values: tuple[float, float] | None = None
@@ -134,7 +138,10 @@ class SafetyMonitor:
     def check(self, m: Measurement, t: float) -> None:
         """Raise :class:`SafetyError` if this measurement means the trial must stop."""
         lim = self.limits
-        for axis, value in (("yaw", m.yaw_deg), ("pitch", m.pitch_deg)):
+        yaw, pitch, bound = m.yaw_deg, m.pitch_deg, self._bound
+        # The common case in one test (NaN fails it): both readings well within every limit.
+        in_bounds = -bound <= yaw <= bound and -bound <= pitch <= bound
+        for axis, value in () if in_bounds else (("yaw", yaw), ("pitch", pitch)):
             if not math.isfinite(value):
                 raise SafetyError(f"sensor fault: {axis} reading is {value}")
             if abs(value) > lim.sensor_range_deg:
@@ -168,9 +175,9 @@ class SafetyMonitor:
         peak = max(abs(u1), abs(u2))
         if peak > self.limits.input_limit:
             u = u * (self.limits.input_limit / peak)
-            flags = LimitFlag.INPUT_LIMIT.value
+            flags = _INPUT_LIMIT
         if self._thermal is not None:
             u, cut = self._thermal.limit(u, t, self.period_s)
             if cut:
-                flags |= LimitFlag.THERMAL.value
+                flags |= _THERMAL
         return u, (LimitFlag(flags) if flags else LimitFlag.NONE)

@@ -29,6 +29,7 @@ from daq.sim.limb import SimulatedLimb
 from daq.trial import TrialSpec, run_trial
 
 REPEATS = 3
+"""Each measure is the median of this many runs, the trials and the reference in turn."""
 
 
 def _command() -> float:
@@ -115,11 +116,17 @@ def run() -> list[Result]:
     specs = load_schedule("paper-campaign").trials
     simulated = sum(spec.duration_s for spec in specs)
     command = statistics.median(_command() for _ in range(REPEATS))
-    runs = [_trials(specs) for _ in range(REPEATS)]
+    # Interleaved, so that both see the same moments of a busy machine.
+    runs, references, limbs = [], [], []
+    for _ in range(REPEATS):
+        runs.append(_trials(specs))
+        references.append(_python_control(specs))
+        limbs.append(_limb_only(specs))
     trials = statistics.median(wall for wall, _ in runs)
     ticks = runs[0][1]
-    limb = statistics.median(_limb_only(specs) for _ in range(REPEATS))
-    reference = _python_control(specs)
+    limb = statistics.median(limbs)
+    reference = statistics.median(references)
+    ratios = sorted(r / wall for r, (wall, _) in zip(references, runs, strict=True))
     return [
         Result(
             "daq schedule paper-campaign, whole command",
@@ -129,7 +136,12 @@ def run() -> list[Result]:
         ),
         Result("paper-campaign trials, in one process", trials, "s", "target 1.0"),
         Result("python-control input_output_response, same loops", reference, "s", "reference"),
-        Result("ratio: python-control / daq trials", reference / trials, "x", "target > 1"),
+        Result(
+            "ratio: python-control / daq trials",
+            statistics.median(ratios),
+            "x",
+            f"target > 1; per pair {', '.join(f'{r:.2f}' for r in ratios)}",
+        ),
         Result("per tick, whole trial (recording included)", trials / ticks * 1e6, "us"),
         Result("per tick, the simulated limb alone (daq/sim)", limb / ticks * 1e6, "us"),
         Result("per tick, everything else", (trials - limb) / ticks * 1e6, "us"),

@@ -13,13 +13,14 @@ import re
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
-
-import pandas as pd
+from typing import TYPE_CHECKING, Any
 
 from daq.errors import DaqError, RecordingError
 from daq.metrics import summary
 from daq.recording.reader import load
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 FORMATS = ("table", "csv", "markdown", "json")
 
@@ -127,6 +128,8 @@ class Unreadable:
 
 def read_reports(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[Unreadable]]:
     """A row per readable recording, and the unreadable ones with their reasons."""
+    import pandas as pd
+
     given = list(paths)
     rows, unreadable = [], []
     for path in find_recordings(given):

@@ -95,6 +95,8 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     driver_options: dict[str, Any] = msgspec.field(default_factory=dict)
     seed: int = 0
     realtime: bool = False
+    rt_priority: bool = False
+    """Run the loop under SCHED_FIFO on one CPU (see ``daq.clock.enter_realtime``)."""
     safety: SafetyLimits = msgspec.field(default_factory=SafetyLimits)
     label: str = ""
 
@@ -158,7 +160,7 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     # -- building the pieces --------------------------------------------------------------
     def loop_settings(self) -> LoopSettings:
-        return LoopSettings(self.rate_hz, self.duration_s)
+        return LoopSettings(self.rate_hz, self.duration_s, rt_priority=self.rt_priority)
 
     def controller_settings(self) -> ControllerSettings:
         return ControllerSettings(

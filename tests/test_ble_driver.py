@@ -17,10 +17,10 @@ import daq.emulator.ble as emulated_ble
 from daq.clock import WallClock
 from daq.drivers import make_driver
 from daq.drivers.ble import BACKEND_ENV, NUS_SERVICE, BleDriver, scan
+from daq.drivers.link import LinkSettings
 from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
 from daq.emulator.firmware import Faults, LimbFirmware
 from daq.errors import ConfigError, DeviceNotFoundError, LinkLostError, ProtocolError
-from daq.link.host import LinkSettings
 from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
 from daq.safety import SafetyMonitor

@@ -8,10 +8,10 @@ from dataclasses import fields
 from pathlib import Path
 
 import pytest
+from cobs import cobs
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from daq.link import cobs
 from daq.link.crc import crc16
 from daq.link.framing import (
     BAD_FRAME_KINDS,
@@ -44,9 +44,12 @@ from daq.link.nus import DEFAULT_PAYLOAD
 
 PROTOCOL_MD = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 
+i16 = st.integers(-0x8000, 0x7FFF)
+u8, u16, u32 = st.integers(0, 0xFF), st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF)
+
 
 def crc_bitwise(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE straight from its definition, to check the table-driven one."""
+    """CRC-16/CCITT-FALSE straight from its definition, to check the standard library's."""
     crc = 0xFFFF
     for byte in data:
         crc ^= byte << 8
@@ -64,6 +67,33 @@ def test_crc_check_value_and_definition() -> None:
     assert crc16(b"6789", crc16(b"12345")) == 0x29B1  # continuable, as crc16_compute is
 
 
+@settings(deadline=None)
+@given(st.binary(max_size=300))
+def test_crc_is_the_definition_for_any_bytes(data: bytes) -> None:
+    assert crc16(data) == crc_bitwise(data)
+
+
+def cobs_by_definition(data: bytes) -> bytes:
+    """COBS as Cheshire and Baker define it, written out plainly: split at each 0x00, prefix
+    each piece with its length + 1; a run of 254 non-zero bytes is a piece of its own (code
+    0xFF, no implied zero), and a run that ends the data gets no empty piece after it."""
+    out = bytearray()
+    piece = bytearray()
+    for index, byte in enumerate(data):
+        if byte == 0:
+            out += bytes([len(piece) + 1]) + piece
+            piece.clear()
+            continue
+        piece.append(byte)
+        if len(piece) == 254:
+            out += b"\xff" + piece
+            piece.clear()
+            if index == len(data) - 1:
+                return bytes(out)  # the canonical form: no trailing 0x01
+    out += bytes([len(piece) + 1]) + piece
+    return bytes(out)
+
+
 @pytest.mark.parametrize(
     ("data", "encoded"),
     [  # The examples of Cheshire and Baker's paper, as tabulated on Wikipedia.
@@ -78,39 +108,59 @@ def test_crc_check_value_and_definition() -> None:
 )
 def test_cobs_reference_examples(data: str, encoded: str) -> None:
     raw, wire = bytes.fromhex(data), bytes.fromhex(encoded)
+    assert cobs_by_definition(raw) == wire
     assert cobs.encode(raw) == wire
     assert cobs.decode(wire) == raw
 
 
 def test_cobs_long_blocks() -> None:
     run = bytes(range(1, 255))  # 254 non-zero bytes: one full block, no trailing code
-    assert cobs.encode(run) == b"\xff" + run
+    assert cobs.encode(run) == b"\xff" + run == cobs_by_definition(run)
     assert cobs.encode(b"\x00" + run) == b"\x01\xff" + run
     assert cobs.encode(run + b"\xff") == b"\xff" + run + b"\x02\xff"
     for data in (run, b"\x00" + run, run + b"\xff", run + b"\x00"):
+        assert cobs.encode(data) == cobs_by_definition(data)
         assert cobs.decode(cobs.encode(data)) == data
 
 
 @settings(deadline=None)
 @given(st.binary(max_size=600))
-def test_cobs_round_trip_and_no_zero(data: bytes) -> None:
+def test_the_cobs_package_is_cobs_by_its_definition(data: bytes) -> None:
     encoded = cobs.encode(data)
+    assert encoded == cobs_by_definition(data)
     assert 0 not in encoded
     assert cobs.decode(encoded) == data
     if len(data) < 254:
         assert len(encoded) == len(data) + 1
 
 
-@pytest.mark.parametrize("bad", ["", "00", "05 11 22", "02 11 00"])
+@settings(deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 0x7F), u16), min_size=1, max_size=4))
+def test_frames_are_cobs_of_header_payload_crc(headers: list[tuple[int, int]]) -> None:
+    """What encode_frame puts on the wire is the definition's COBS of body + CRC, then 0x00."""
+    for type_id, seq in headers:
+        message = Config(type_id, seq)
+        wire = encode_frame(message, seq)
+        body = bytes([MsgType.CONFIG]) + seq.to_bytes(2, "little") + message.payload()
+        body += crc_bitwise(body).to_bytes(2, "little")
+        assert wire == cobs_by_definition(body) + b"\x00"
+
+
+@pytest.mark.parametrize("bad", ["00", "05 11 22", "02 11 00"])
 def test_cobs_rejects_invalid_blocks(bad: str) -> None:
-    with pytest.raises(cobs.CobsError):
+    with pytest.raises(cobs.DecodeError):
         cobs.decode(bytes.fromhex(bad))
+
+
+def test_the_decoder_counts_invalid_cobs_as_bad_frames() -> None:
+    decoder = FrameDecoder("device")
+    assert decoder.feed(b"\x05\x11\x22\x00") == []
+    (error,) = decoder.take_errors()
+    assert error.kind == "cobs" and decoder.stats.bad_frames == 1
 
 
 # -- messages -------------------------------------------------------------------------------
 
-i16 = st.integers(-0x8000, 0x7FFF)
-u8, u16, u32 = st.integers(0, 0xFF), st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF)
 MESSAGE_STRATEGIES: dict[type[Message], st.SearchStrategy[Message]] = {
     Hello: st.builds(Hello, u8),
     Pwm: st.builds(Pwm, i16, i16),

@@ -16,6 +16,7 @@ import serial
 import daq
 from daq.clock import WallClock
 from daq.drivers import make_driver
+from daq.drivers.link import LinkSettings
 from daq.drivers.serial import SerialDriver
 from daq.emulator.control import paper_controller
 from daq.emulator.firmware import Faults, LimbFirmware
@@ -27,7 +28,6 @@ from daq.errors import (
     ProtocolError,
     SafetyError,
 )
-from daq.link.host import LinkSettings
 from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
 from daq.safety import SafetyLimits, SafetyMonitor

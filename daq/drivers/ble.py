@@ -32,9 +32,9 @@ from bleak.backends.scanner import BaseBleakScanner
 from bleak.exc import BleakDeviceNotFoundError, BleakError
 
 from daq.clock import Clock
+from daq.drivers.link import LinkDriver, LinkSettings
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link import nus
-from daq.link.host import LinkDriver, LinkSettings
 
 NUS_SERVICE = nus.SERVICE
 BACKEND_ENV = "DAQ_BLE_BACKEND"

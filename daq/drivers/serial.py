@@ -11,7 +11,7 @@ waiting: commands are state, the latest wins. A port that takes nothing for
 ``STALLED_LIMIT_S`` means the limb stopped reading. Every ``SerialException`` (and
 ``OSError``) becomes one of :mod:`daq.errors`.
 
-Reconnect policy: see :mod:`daq.link.host` — HELLO is retried at connect, a link lost during
+Reconnect policy: see :mod:`daq.drivers.link` — HELLO is retried at connect, a link lost during
 a trial ends it with ``link-lost``. A port that does not exist or is busy is not retried: it
 needs a person.
 """
@@ -28,8 +28,8 @@ from typing import Any, Protocol, cast
 import serial
 
 from daq.clock import Clock
+from daq.drivers.link import LinkDriver, LinkSettings
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError
-from daq.link.host import LinkDriver, LinkSettings
 
 DEFAULT_BAUDRATE = 115_200
 WRITE_TIMEOUT_S = 1.0

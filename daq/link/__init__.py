@@ -1,12 +1,14 @@
-"""The daq link protocol (``docs/protocol.md``): framing, messages, and the host's side.
+"""The daq link protocol (``docs/protocol.md``): bytes only, for both ends.
 
-* :mod:`daq.link.crc`, :mod:`daq.link.cobs` — error detection and framing primitives;
+* :mod:`daq.link.crc` — the frame check, CRC-16/CCITT-FALSE (``binascii.crc_hqx``);
 * :mod:`daq.link.messages` — message types and byte layouts;
-* :mod:`daq.link.framing` — frames on the wire and a decoder that counts every bad one;
-* :mod:`daq.link.host` — the host's session over any byte transport (serial, BLE), as a
-  :class:`~daq.drivers.base.Driver`.
+* :mod:`daq.link.framing` — frames on the wire (COBS by the ``cobs`` package) and a decoder
+  that counts every bad one;
+* :mod:`daq.link.nus` — the Nordic UART Service's UUIDs.
 
-The same bytes travel over UART and over BLE (Nordic UART Service).
+The host's session over a byte transport is a driver, :mod:`daq.drivers.link`; the
+firmware's side is played by :mod:`daq.emulator`. The same bytes travel over UART and over
+BLE (Nordic UART Service).
 """
 
 from __future__ import annotations

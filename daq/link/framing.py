@@ -3,6 +3,9 @@
 The decoder takes bytes as they come (any chunking: UART reads, BLE notifications) and
 returns the frames it completes. Anything that is not a good frame is counted by kind and
 kept as a :class:`FrameError` for the caller to record; nothing raises.
+
+COBS (Cheshire and Baker, 1999) is the ``cobs`` package's C implementation: a block of 254
+non-zero bytes that ends the data gets no trailing code byte (the canonical form).
 """
 
 from __future__ import annotations
@@ -12,7 +15,8 @@ from collections import Counter
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from daq.link import cobs
+from cobs import cobs
+
 from daq.link.crc import crc16
 from daq.link.messages import MESSAGES, Message, MsgType, decode_payload
 
@@ -40,7 +44,7 @@ def encode_frame(message: Message, seq: int) -> bytes:
     """The bytes on the wire for ``message`` with sequence number ``seq``, delimiter included."""
     body = HEADER.pack(message.TYPE, seq % SEQ_MODULUS) + message.payload()
     body += CRC.pack(crc16(body))
-    return cobs.encode(body) + DELIMITER
+    return bytes(cobs.encode(body)) + DELIMITER
 
 
 @dataclass(frozen=True)
@@ -144,8 +148,8 @@ class FrameDecoder:
             self.stats.empty += 1
             return None
         try:
-            body = cobs.decode(raw)
-        except cobs.CobsError as exc:
+            body: bytes = cobs.decode(raw)
+        except cobs.DecodeError as exc:
             self._bad("cobs", str(exc), raw)
             return None
         if len(body) < HEADER.size + CRC.size:

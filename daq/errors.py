@@ -52,3 +52,12 @@ class ProtocolError(DriverError):
 
 class SafetyError(DaqError):
     """A safety check stopped the trial: the reason is the message."""
+
+
+class LinkPathInUseError(ConfigError):
+    """A path asked for as a stable name of an emulator's pty belongs to a running emulator."""
+
+    def __init__(self, path: Path | str, target: str) -> None:
+        self.path = Path(path)
+        self.target = target
+        super().__init__(f"{self.path} is in use: another emulator serves {target} through it")

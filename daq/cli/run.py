@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
+from daq.cli.links import ble_driver_options
 from daq.errors import ConfigError, DaqError
 
 if TYPE_CHECKING:
@@ -271,6 +272,7 @@ def run(
             "address": address,
             "name": device_name,
             "recording": str(replay_from) if replay_from else None,
+            **ble_driver_options(driver),  # DAQ_BLE_BACKEND, mapped at the edge
         },
         seed=seed,
         realtime=realtime,

@@ -10,6 +10,7 @@ from typing import Annotated
 
 import typer
 
+from daq.cli.links import ble_driver_options
 from daq.errors import ConfigError, DaqError
 
 HARDWARE_REST_S = 30.0
@@ -80,6 +81,7 @@ def schedule(
             "address": address,
             "name": device_name,
             "plant": str(plant) if plant else None,
+            **ble_driver_options(driver),  # DAQ_BLE_BACKEND, mapped at the edge
         }.items()
         if value is not None
     }

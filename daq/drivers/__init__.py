@@ -70,7 +70,7 @@ DRIVERS: dict[str, DriverKind] = {
     "ble": DriverKind(
         _ble,
         realtime=True,
-        options=("address", "name"),
+        options=("address", "name", "backend"),
         summary="a limb over BLE, Nordic UART Service (docs/protocol.md)",
     ),
 }

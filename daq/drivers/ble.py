@@ -11,16 +11,18 @@ The disconnect callback marks the link lost: the next ``read()`` or ``send()`` r
 switches PWM off the moment the BLE link drops. Every ``BleakError`` (and the ``OSError``
 of a machine without Bluetooth) becomes one of :mod:`daq.errors`.
 
-``DAQ_BLE_BACKEND=emulator`` swaps the platform's Bluetooth for the in-process emulated
-limb (:mod:`daq.emulator.ble`) so ``daq scan`` and ``daq run --driver ble`` can be tried,
-and tested, without a radio.
+The bleak backends are injected: :class:`BleDriver` takes ``client_backend`` and
+``scanner_backend`` (bleak's own ``backend=``), and the registry's factory takes a
+``backend`` option naming one of :data:`BACKENDS` — ``platform`` (the machine's Bluetooth)
+or ``emulator``, the in-process emulated limb (:mod:`daq.emulator.ble`), so a trial can be
+tried, and tested, without a radio. Nothing here reads the environment: the CLI maps
+``DAQ_BLE_BACKEND`` to that option at its edge.
 """
 
 from __future__ import annotations
 
 import asyncio
-import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,13 +33,12 @@ from bleak.backends.device import BLEDevice
 from bleak.backends.scanner import BaseBleakScanner
 from bleak.exc import BleakDeviceNotFoundError, BleakError
 
-from daq.clock import Clock
+from daq.clock import Clock, WallClock
 from daq.drivers.link import LinkDriver, LinkSettings
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link import nus
 
 NUS_SERVICE = nus.SERVICE
-BACKEND_ENV = "DAQ_BLE_BACKEND"
 WRITE_TIMEOUT_S = 0.5
 QUEUE_LIMIT = 4096
 """Notifications held between two reads; beyond this new ones are dropped (and counted)."""
@@ -45,16 +46,29 @@ QUEUE_LIMIT = 4096
 Backends = tuple[type[BaseBleakClient] | None, type[BaseBleakScanner] | None]
 
 
-def backends_from_environment() -> Backends:
-    """The bleak backends to use: the platform's, or the emulator's if asked for."""
-    choice = os.environ.get(BACKEND_ENV, "").strip()
-    if not choice:
-        return None, None
-    if choice == "emulator":
-        from daq.emulator.ble import default_air
+def _platform() -> Backends:
+    return None, None
 
-        return default_air().backends()
-    raise ConfigError(f"{BACKEND_ENV} must be 'emulator' or unset, got {choice!r}")
+
+def _emulator() -> Backends:
+    from daq.emulator.ble import default_air
+
+    return default_air().backends()
+
+
+BACKENDS: dict[str, Callable[[], Backends]] = {"platform": _platform, "emulator": _emulator}
+"""The bleak backends by name, for the ``backend`` driver option."""
+
+
+def backends(name: str) -> Backends:
+    """The (client, scanner) backend classes called ``name`` (None, None: the platform's)."""
+    try:
+        make = BACKENDS[name]
+    except KeyError:
+        raise ConfigError(
+            f"unknown BLE backend {name!r}; choose one of: {', '.join(BACKENDS)}"
+        ) from None
+    return make()
 
 
 def _bluetooth_error(action: str, exc: BaseException) -> DriverError:
@@ -260,6 +274,7 @@ class BleDriver(LinkDriver):
         client_backend: type[BaseBleakClient] | None = None,
         scanner_backend: type[BaseBleakScanner] | None = None,
         scan_timeout_s: float = 5.0,
+        clock: Clock | None = None,
     ) -> None:
         super().__init__(
             BleTransport(
@@ -270,17 +285,22 @@ class BleDriver(LinkDriver):
                 scan_timeout_s=scan_timeout_s,
             ),
             settings,
+            clock=clock if clock is not None else WallClock(),
         )
 
 
 def build(clock: Clock, options: Mapping[str, Any], seed: int) -> BleDriver:
-    """The registry's factory: ``address`` or ``name``."""
-    client_backend, scanner_backend = backends_from_environment()
+    """The registry's factory: ``address`` or ``name``, and ``backend`` (:data:`BACKENDS`)."""
+    backend = options.get("backend", "platform")
+    if not isinstance(backend, str):
+        raise ConfigError(f"the BLE backend must be a name, got {backend!r}")
+    client_backend, scanner_backend = backends(backend)
     return BleDriver(
         address=options.get("address"),
         name=options.get("name"),
         client_backend=client_backend,
         scanner_backend=scanner_backend,
+        clock=clock,
     )
 
 

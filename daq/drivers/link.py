@@ -1,10 +1,20 @@
 """The host's side of the link protocol over any byte transport, as a :class:`Driver`.
 
-A :class:`Transport` moves bytes (a serial port, a BLE Nordic UART Service); a
-:class:`LinkDriver` speaks the protocol over it: the HELLO handshake with its version check,
-the command watchdog's setting, one PWM frame per tick, the telemetry stream turned into
-:class:`Measurement` s, and a STOP on close. It never blocks the timing loop waiting for
-data: ``read()`` takes whatever bytes have arrived and returns the newest sample.
+A :class:`Transport` moves bytes (a serial port, a BLE Nordic UART Service, or the emulated
+limb in memory: :class:`daq.emulator.memory.MemoryTransport`); a :class:`LinkDriver` speaks
+the protocol over it: the HELLO handshake with its version check, the command watchdog's
+setting, one PWM frame per tick, the telemetry stream turned into :class:`Measurement` s,
+and a zero command and STOP on close. It never blocks the timing loop waiting for data:
+``read()`` takes whatever bytes have arrived and returns the newest sample.
+
+Every timeout (the handshake's, the link's, STOP's) runs on the injected :class:`Clock`, the
+trial's own: the wall clock for a real limb, a virtual one for the in-memory emulator, so
+tests of the whole protocol are deterministic under any load.
+
+A limb that has gone quiet (no frame for ``link_timeout_s``) ends the trial, but the
+host-to-limb direction may still work: the final zero and STOP are always tried, with a
+short timeout. Only a transport that has failed outright (a port gone, a BLE disconnect)
+gets nothing more.
 
 Reconnect policy: ``connect()`` sends HELLO up to ``hello_attempts`` times (a limb that
 has just been reset may miss the first); once the trial runs, a lost link is never
@@ -15,14 +25,14 @@ limb's command watchdog has switched the coils off by then. The next trial conne
 
 from __future__ import annotations
 
-import asyncio
-import time
+import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from typing import Any, Protocol
 
 import numpy as np
 
+from daq.clock import Clock, WallClock
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link.framing import DELIMITER, Frame, FrameDecoder, SequenceTracker, encode_frame
 from daq.link.messages import (
@@ -90,10 +100,11 @@ class LinkSettings:
     """No frame at all from the limb for this long during a trial: the link is lost."""
     hello_attempts: int = 3
     hello_timeout_s: float = 0.5
-    """How long each HELLO (and each CONFIG) waits for its answer."""
+    """How long each HELLO (and each CONFIG) waits for its answer; both are sent up to
+    ``hello_attempts`` times, so one lost frame never fails a connect."""
     first_sample_timeout_s: float = 1.0
     stop_timeout_s: float = 0.3
-    """How long close() waits for the limb to acknowledge STOP."""
+    """How long close() waits for the limb to acknowledge STOP (also after a lost link)."""
     max_frame_events: int = 10_000
     """Bad frames recorded one by one (about 150 bytes each); beyond this, only counted, so a
     wrong baud rate's flood of noise cannot swell a recording without bound."""
@@ -101,9 +112,15 @@ class LinkSettings:
     def __post_init__(self) -> None:
         if not 20 <= self.watchdog_ms <= 10_000:
             raise ConfigError(f"watchdog_ms must be within 20..10000, got {self.watchdog_ms}")
-        for name in ("link_timeout_s", "hello_timeout_s", "first_sample_timeout_s"):
-            if not getattr(self, name) > 0:
-                raise ConfigError(f"{name} must be positive")
+        for name in (
+            "link_timeout_s",
+            "hello_timeout_s",
+            "first_sample_timeout_s",
+            "stop_timeout_s",
+        ):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
+                raise ConfigError(f"{name} must be a positive number of seconds, got {value!r}")
         if self.hello_attempts < 1:
             raise ConfigError("hello_attempts must be at least 1")
 
@@ -143,7 +160,11 @@ class LinkStats:
 
 
 class LinkDriver:
-    """A limb behind the link protocol; subclasses supply the transport and the name."""
+    """A limb behind the link protocol over ``transport``, timed by ``clock``.
+
+    Subclasses (serial, BLE) build their transport; any other transport, such as the
+    in-memory emulator, is used by this class as it is.
+    """
 
     name = "link"
 
@@ -152,11 +173,12 @@ class LinkDriver:
         transport: Transport,
         settings: LinkSettings | None = None,
         *,
-        monotonic: Callable[[], float] = time.monotonic,
+        clock: Clock | None = None,
     ) -> None:
         self.transport = transport
         self.settings = settings or LinkSettings()
-        self._monotonic = monotonic
+        self.clock: Clock = clock if clock is not None else WallClock()
+        self._monotonic = self.clock.now
         self.stats = LinkStats()
         self.device: HelloReply | None = None
         self.last_command: Vector | None = None
@@ -172,6 +194,9 @@ class LinkDriver:
         self._last_rx = 0.0
         self._session = False
         self._lost: str | None = None
+        """Why the link counts as lost (the trial must end); None while it is up."""
+        self._dead = False
+        """The transport itself failed: nothing more can be sent."""
         self._connected = False
         self._closed = False
         self._hello_reply: HelloReply | None = None
@@ -209,10 +234,15 @@ class LinkDriver:
     async def send(self, command: Vector) -> None:
         u = np.asarray(command, dtype=float)
         self.last_command = u.copy()
-        if self._lost is not None:
-            raise LinkLostError(self._lost)
         if not self._connected:
             raise DriverError(f"{self.transport.where}: not connected")
+        if self._lost is not None:
+            # The limb is quiet or out of session, but the bytes may still reach it: a zero
+            # command is always worth trying; anything else would drive coils blind.
+            if self._dead or u.any():
+                raise LinkLostError(self._lost)
+            await self._send(Pwm(0, 0))
+            return
         await self._send(Pwm.from_duty(float(u[0]), float(u[1])))
 
     async def close(self) -> None:
@@ -222,8 +252,8 @@ class LinkDriver:
         if not self._connected:
             return
         try:
-            if self._lost is None and self._session:
-                await self._stop_limb()
+            if self._session and not self._dead:
+                await self._stop_limb(lost=self._lost is not None)
             elif self._lost is not None:
                 self._event(
                     "link",
@@ -282,7 +312,7 @@ class LinkDriver:
         try:
             await self.transport.write(encode_frame(message, seq))
         except LinkLostError as exc:
-            self._lost = str(exc)
+            self._lost, self._dead = str(exc), True
             raise
         self.stats.tx_frames += 1
         return seq
@@ -291,7 +321,7 @@ class LinkDriver:
         try:
             data = self.transport.receive()
         except LinkLostError as exc:
-            self._lost = str(exc)
+            self._lost, self._dead = str(exc), True
             raise
         if not data:
             return
@@ -366,15 +396,23 @@ class LinkDriver:
             self._pump()
             if done():
                 return True
-            if self._monotonic() >= deadline:
+            now = self._monotonic()
+            if now >= deadline:
                 return False
-            await asyncio.sleep(POLL_S)
+            await self.clock.sleep_until(min(now + POLL_S, deadline))
 
-    async def _request(self, message: Message, replies: dict[int, Any]) -> Any:
-        """Send ``message`` and wait for the reply keyed by its sequence number, or None."""
-        seq = await self._send(message)
-        if await self._wait_for(lambda: seq in replies, self.settings.hello_timeout_s):
-            return replies.pop(seq)
+    async def _request(self, message: Message, replies: dict[int, Any], attempts: int = 1) -> Any:
+        """Send ``message`` (up to ``attempts`` times) and wait for the reply keyed by the
+        sequence number of any of the copies sent; None if none came."""
+        sent: list[int] = []
+
+        def answered() -> bool:
+            return any(seq in replies for seq in sent)
+
+        for _ in range(attempts):
+            sent.append(await self._send(message))
+            if await self._wait_for(answered, self.settings.hello_timeout_s):
+                return next(replies.pop(seq) for seq in sent if seq in replies)
         return None
 
     async def _handshake(self) -> None:
@@ -415,11 +453,13 @@ class LinkDriver:
             raise ProtocolError(f"the limb on {where} does not take PWM commands")
         self.device = reply
         self._session = True
-        ack = await self._request(Config(Param.WATCHDOG_MS, s.watchdog_ms), self._acks)
+        config = Config(Param.WATCHDOG_MS, s.watchdog_ms)
+        ack = await self._request(config, self._acks, s.hello_attempts)
         if ack is None:
             raise DriverError(
-                f"the limb on {where} did not acknowledge the watchdog setting within "
-                f"{s.hello_timeout_s:g} s (a link this slow cannot carry a trial)"
+                f"the limb on {where} did not acknowledge the watchdog setting: "
+                f"{s.hello_attempts} CONFIGs in {waited:g} s got no answer (a link this slow "
+                "or lossy cannot carry a trial)"
             )
         if ack.result != Result.OK:
             raise ProtocolError(
@@ -447,13 +487,23 @@ class LinkDriver:
     def _take_hello_reply(self) -> HelloReply | None:
         return self._hello_reply
 
-    async def _stop_limb(self) -> None:
-        """Zero, then STOP, then the limb's counters; a failure here is an event, not an error."""
+    async def _stop_limb(self, *, lost: bool) -> None:
+        """Zero, then the limb's counters, then STOP; a failure here is an event, not an error.
+
+        After a lost link the heartbeat is skipped (nobody may answer it): zero and STOP go
+        out anyway, and STOP's acknowledgement is awaited for ``stop_timeout_s`` only.
+        """
         try:
             await self._send(Pwm(0, 0))
-            beat = await self._request(Heartbeat(), self._heartbeats)
-            if beat is None:
-                self._event("link", "the limb did not answer the closing heartbeat")
+            if lost:
+                self._event(
+                    "link",
+                    "link lost: sent the zero command and STOP anyway (the limb may still hear)",
+                )
+            else:
+                beat = await self._request(Heartbeat(), self._heartbeats)
+                if beat is None:
+                    self._event("link", "the limb did not answer the closing heartbeat")
             seq = await self._send(Stop())
             acked = await self._wait_for(lambda: seq in self._acks, self.settings.stop_timeout_s)
             if acked and self._acks[seq].result == Result.OK:

@@ -8,8 +8,8 @@ the OS has buffered, and writes go straight to the port's file descriptor withou
 descheduled, and with a zero timeout it spins on a full buffer). A frame the OS cannot take
 yet is finished first on the next write, and a newer command replaces any older one still
 waiting: commands are state, the latest wins. A port that takes nothing for
-``STALLED_LIMIT_S`` means the limb stopped reading. Every ``SerialException`` (and
-``OSError``) becomes one of :mod:`daq.errors`.
+``STALLED_LIMIT_S`` (on the trial's clock) means the limb stopped reading. Every
+``SerialException`` (and ``OSError``) becomes one of :mod:`daq.errors`.
 
 Reconnect policy: see :mod:`daq.drivers.link` — HELLO is retried at connect, a link lost during
 a trial ends it with ``link-lost``. A port that does not exist or is busy is not retried: it
@@ -21,13 +21,12 @@ from __future__ import annotations
 import errno
 import io
 import os
-import time
 from collections.abc import Mapping
 from typing import Any, Protocol, cast
 
 import serial
 
-from daq.clock import Clock
+from daq.clock import Clock, WallClock
 from daq.drivers.link import LinkDriver, LinkSettings
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError
 
@@ -55,7 +54,13 @@ class _Port(Protocol):
 
 
 class SerialTransport:
-    def __init__(self, port: str | serial.SerialBase, baudrate: int = DEFAULT_BAUDRATE) -> None:
+    def __init__(
+        self,
+        port: str | serial.SerialBase,
+        baudrate: int = DEFAULT_BAUDRATE,
+        *,
+        clock: Clock | None = None,
+    ) -> None:
         if isinstance(port, str):
             if not port:
                 raise ConfigError("the serial port path is empty")
@@ -67,6 +72,7 @@ class SerialTransport:
         if isinstance(baudrate, bool) or not isinstance(baudrate, int) or baudrate <= 0:
             raise ConfigError(f"baud rate must be a positive whole number, got {baudrate!r}")
         self.baudrate = baudrate
+        self.clock: Clock = clock if clock is not None else WallClock()
         self.where = f"serial port {self._path}"
         self._port: _Port | None = None
         self._fd: int | None = None
@@ -159,7 +165,7 @@ class SerialTransport:
             raise LinkLostError(f"{self.where} lost: {_reason(exc)}") from exc
 
     def _check_stalled(self) -> None:
-        now = time.monotonic()
+        now = self.clock.now()
         if self._stalled_since is None:
             self._stalled_since = now
         elif now - self._stalled_since > STALLED_LIMIT_S:
@@ -239,8 +245,10 @@ class SerialDriver(LinkDriver):
         *,
         baudrate: int = DEFAULT_BAUDRATE,
         settings: LinkSettings | None = None,
+        clock: Clock | None = None,
     ) -> None:
-        super().__init__(SerialTransport(port, baudrate), settings)
+        clock = clock if clock is not None else WallClock()
+        super().__init__(SerialTransport(port, baudrate, clock=clock), settings, clock=clock)
 
 
 def build(clock: Clock, options: Mapping[str, Any], seed: int) -> SerialDriver:
@@ -250,4 +258,4 @@ def build(clock: Clock, options: Mapping[str, Any], seed: int) -> SerialDriver:
         raise ConfigError(
             "driver 'serial' needs --port (e.g. /dev/ttyACM0; `daq emulate` prints one)"
         )
-    return SerialDriver(str(port), baudrate=options.get("baudrate", DEFAULT_BAUDRATE))
+    return SerialDriver(str(port), baudrate=options.get("baudrate", DEFAULT_BAUDRATE), clock=clock)

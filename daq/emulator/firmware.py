@@ -12,6 +12,7 @@ Its safety duties are the firmware's:
   WATCHDOG flag is set until the next command);
 * a session that hears nothing at all for ``SESSION_TIMEOUT_MS`` ends, PWM off;
 * PWM off on HELLO, on STOP and on a BLE disconnect;
+* PWM off on every exit of the program that plays it (:meth:`LimbFirmware.power_off`);
 * its own duty limit (``MAX_DUTY``).
 
 Firmware-side control (REFERENCE) needs a control law, passed in as ``controller``; without
@@ -24,6 +25,7 @@ drivers, which may load this emulator, never depend on the ``controllers`` packa
 
 from __future__ import annotations
 
+import math
 import random
 from collections import deque
 from collections.abc import Callable
@@ -60,6 +62,8 @@ from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
 
 FIRMWARE_VERSION = (1, 0)
+AFTER_FIELDS = ("freeze_after_s", "sensor_fault_after_s", "sensor_stop_after_s", "mute_after_s")
+"""The :class:`Faults` that start some time after the host's connection."""
 
 
 class ControlCommand(Protocol):
@@ -91,7 +95,11 @@ PARAMS: dict[Param, tuple[int, int, int]] = {
 
 @dataclass
 class Faults:
-    """What goes wrong, on purpose. Times are seconds since the firmware booted."""
+    """What goes wrong, on purpose.
+
+    The ``*_after_s`` times count from the host's connection (the last HELLO), so a fault
+    lands at the same point of every trial, however long the emulator ran before it.
+    """
 
     protocol_version: int = PROTOCOL_VERSION
     """The version this firmware claims in HELLO_REPLY (and the only one it accepts)."""
@@ -114,6 +122,24 @@ class Faults:
     legacy_ascii: bool = False
     """Behave like the lab's old firmware: newline-terminated ASCII ``yaw,pitch``, no frames."""
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        for name in ("corrupt_rate", "drop_rate"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ValueError(f"{name} is a share between 0 and 1, got {value!r}")
+        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
+            raise ValueError(f"latency_s must be finite and not negative, got {self.latency_s!r}")
+        if self.garbage_every_s is not None and not (
+            math.isfinite(self.garbage_every_s) and self.garbage_every_s > 0
+        ):
+            raise ValueError(f"garbage_every_s must be positive, got {self.garbage_every_s!r}")
+        for name in AFTER_FIELDS:
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and not negative, got {value!r}")
+        if not 0 <= self.protocol_version <= 0xFF:
+            raise ValueError(f"protocol_version is a byte, got {self.protocol_version!r}")
 
 
 @dataclass
@@ -182,6 +208,8 @@ class LimbFirmware:
         self._last_sample_seq = self.limb.latest().sequence
         self._last_sample: Measurement = self.limb.latest()
         self._frozen: tuple[float, float] | None = None
+        self._connected_at: float | None = None
+        """When the host last said HELLO: the fault times count from here."""
         self._last_telemetry_t = 0.0
         self._decimate = 0
         self._rx_error_pending = False
@@ -236,6 +264,15 @@ class LimbFirmware:
         self.advance_time(now)
         self._off(now)
         self.session = False
+
+    def power_off(self, now: float) -> bool:
+        """The program playing this firmware exits: PWM off, as real firmware does on every
+        exit path. True if the coils were driven until now."""
+        was_on = bool(np.any(self.applied != 0))
+        self.advance_time(now)
+        self._off(now)
+        self.session = False
+        return was_on
 
     def advance_time(self, now: float) -> None:
         """Physics, the watchdog and the session timeout up to ``now``."""
@@ -340,6 +377,8 @@ class LimbFirmware:
         self._off(now)
         self._tx_seq = 0
         version = self.faults.protocol_version
+        self._connected_at = now
+        self._frozen = None
         if hello.protocol_version == version:
             self.session = True
             self.stats.sessions += 1
@@ -413,13 +452,13 @@ class LimbFirmware:
         fresh = sample.sequence != self._last_sample_seq
         if fresh:
             self._last_sample_seq = sample.sequence
-        if f.sensor_stop_after_s is not None and now >= f.sensor_stop_after_s:
+        if self._after(f.sensor_stop_after_s, now):
             return self._last_sample, False
-        if f.freeze_after_s is not None and now >= f.freeze_after_s:
+        if self._after(f.freeze_after_s, now):
             if self._frozen is None:
                 self._frozen = (self._last_sample.yaw_deg, self._last_sample.pitch_deg)
             sample = Measurement(sample.time_s, *self._frozen, sample.sequence)
-        if f.sensor_fault_after_s is not None and now >= f.sensor_fault_after_s:
+        if self._after(f.sensor_fault_after_s, now):
             sample = Measurement(sample.time_s, float("nan"), float("nan"), sample.sequence)
         if fresh:
             self._last_sample = sample
@@ -468,8 +507,14 @@ class LimbFirmware:
         self._apply(now, np.asarray(command.proposed, dtype=float))
         controller.update(self.applied)
 
+    def _after(self, delay_s: float | None, now: float) -> bool:
+        """Whether a fault set to start ``delay_s`` after the host's connection is on."""
+        if delay_s is None or self._connected_at is None:
+            return False
+        return now >= self._connected_at + delay_s
+
     def _muted(self, now: float) -> bool:
-        return self.faults.mute_after_s is not None and now >= self.faults.mute_after_s
+        return self._after(self.faults.mute_after_s, now)
 
     def _legacy(self, now: float) -> list[bytes]:
         if now < self._next_ascii_t:

@@ -4,14 +4,24 @@ The emulator owns the pty's master side and keeps the slave side open too, so a 
 closing its port (between trials) is not an error here; the next ``daq run`` connects
 afresh with HELLO. Both sides are raw (no echo, no line editing, no Ctrl-C byte turned into
 a signal), as a USB CDC ACM port is.
+
+The optional ``link`` is a symlink to the pty, a stable name for ``--port``. While an
+emulator runs it holds a claim on that path (on Linux, an abstract-namespace socket named
+after it, which the kernel releases however the process ends), so a second emulator asked
+for the same path is refused instead of taking it over; a link left behind by an emulator
+that was killed is replaced. On exit the emulator removes the link only if it still points
+to its own pty, and switches the firmware's PWM off (:meth:`LimbFirmware.power_off`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import errno
+import hashlib
 import os
 import select
+import socket
+import sys
 import threading
 import time
 import tty
@@ -19,6 +29,7 @@ from pathlib import Path
 from types import TracebackType
 
 from daq.emulator.firmware import LimbFirmware
+from daq.errors import LinkPathInUseError
 
 STEP_S = 0.001
 """Longest wait between two looks at the port and the limb."""
@@ -35,12 +46,15 @@ class PtyEmulator:
         os.set_blocking(self._master, False)
         self.path = os.ttyname(self._slave)
         self.link = link
+        self._claim: socket.socket | None = None
         if link is not None:
-            if link.is_symlink():
-                link.unlink()  # a stale link from an earlier run; never a real file
             try:
+                self._claim = _claim(link)
+                if link.is_symlink():
+                    link.unlink()  # a stale link from an emulator that died; never a file
                 link.symlink_to(self.path)
-            except OSError:
+            except BaseException:
+                self._release()
                 self._close_all()
                 raise
         self._stop = threading.Event()
@@ -48,6 +62,8 @@ class PtyEmulator:
         self._boot = time.monotonic()
         self._cut_requested = False
         self._fds_closed = threading.Event()
+        self.switched_off_at_exit = False
+        """The coils were still driven when the emulator stopped, and it switched them off."""
         self.tx_overflow = 0
         """Frames dropped because nobody read the port and its buffer was full."""
 
@@ -56,6 +72,18 @@ class PtyEmulator:
 
     def run(self) -> None:
         """Serve until :meth:`stop` (from another thread or a signal handler)."""
+        try:
+            self._serve()
+        finally:
+            self.power_off()
+
+    def power_off(self) -> bool:
+        """PWM off, as the firmware does on every exit path; True if it was on."""
+        was_on = self.firmware.power_off(self.now())
+        self.switched_off_at_exit |= was_on
+        return was_on
+
+    def _serve(self) -> None:
         firmware = self.firmware
         while not self._stop.is_set():
             if self._cut_requested:
@@ -128,11 +156,18 @@ class PtyEmulator:
         self._stop.set()
         if self._thread is not None and self._thread is not threading.current_thread():
             self._thread.join(timeout=5)
+        self.power_off()
         self._close_fds()
         if self.link is not None:
             with contextlib.suppress(OSError):
-                if self.link.is_symlink():
+                if self.link.is_symlink() and os.readlink(self.link) == self.path:
                     self.link.unlink()
+        self._release()
+
+    def _release(self) -> None:
+        claim, self._claim = self._claim, None
+        if claim is not None:
+            claim.close()
 
     def __enter__(self) -> PtyEmulator:
         return self.start()
@@ -144,3 +179,24 @@ class PtyEmulator:
         tb: TracebackType | None,
     ) -> None:
         self.stop()
+
+
+def _claim(link: Path) -> socket.socket | None:
+    """Hold ``link`` for this process, or raise :class:`LinkPathInUseError` if another has it.
+
+    Linux only (abstract sockets); elsewhere no claim is made and the last emulator wins.
+    """
+    if not sys.platform.startswith("linux"):
+        return None
+    absolute = Path(os.path.abspath(link.parent)) / link.name
+    digest = hashlib.sha256(os.fsencode(absolute)).hexdigest()[:40]
+    claim = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+    try:
+        claim.bind(f"\0daq-emulate-link-{digest}")
+    except OSError as exc:
+        claim.close()
+        if exc.errno != errno.EADDRINUSE:
+            raise
+        target = os.readlink(link) if link.is_symlink() else "a pseudo-terminal"
+        raise LinkPathInUseError(link, target) from None
+    return claim

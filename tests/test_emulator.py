@@ -295,6 +295,88 @@ def test_latency_delays_every_frame() -> None:
     assert any(isinstance(m, HelloReply) for m in host.run(0.002))
 
 
+def test_fault_times_count_from_the_hosts_connection() -> None:
+    host = Host(LimbFirmware(faults=Faults(mute_after_s=0.5, sensor_fault_after_s=0.2)))
+    host.run(3.0)  # the emulator has been up a while before the host connects
+    host.hello()
+    early = telemetry(host.run(0.15))
+    assert len(early) > 10 and not any(f.flags & Status.SENSOR_FAULT for f in early)
+    later = telemetry(host.run(0.3))  # 0.45 s into the session: the sensor failed at 0.2 s
+    assert later and later[-1].flags & Status.SENSOR_FAULT
+    assert telemetry(host.run(0.06))  # until 0.5 s after the connection
+    assert telemetry(host.run(0.5)) == []  # then mute
+    host.hello()  # the next trial's connection: the faults start over
+    again = telemetry(host.run(0.15))
+    assert len(again) > 10 and not any(f.flags & Status.SENSOR_FAULT for f in again)
+
+
+def test_power_off_ends_pwm_and_the_session(host: Host) -> None:
+    host.hello()
+    host.send(Pwm(5000, -5000))
+    host.run(0.01)
+    assert host.firmware.applied.any()
+    assert host.firmware.power_off(host.t) is True
+    assert not host.firmware.applied.any() and not host.firmware.session
+    assert host.firmware.power_off(host.t) is False  # already off
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {"latency_s": float("nan")},
+        {"latency_s": float("inf")},
+        {"latency_s": -0.1},
+        {"corrupt_rate": float("nan")},
+        {"drop_rate": 1.5},
+        {"garbage_every_s": 0.0},
+        {"garbage_every_s": float("nan")},
+        {"freeze_after_s": -1.0},
+        {"mute_after_s": float("nan")},
+        {"sensor_stop_after_s": float("inf")},
+        {"protocol_version": 256},
+    ],
+    ids=str,
+)
+def test_faults_refuse_values_that_mean_nothing(changes: dict[str, float]) -> None:
+    with pytest.raises(ValueError, match=next(iter(changes))):
+        Faults(**changes)  # type: ignore[arg-type]
+
+
+@pytest.mark.timeout(60)  # an option that slipped through would start serving, and hang
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--latency-ms", "nan"),
+        ("--latency-ms", "inf"),
+        ("--latency-ms", "-1"),
+        ("--latency-ms", "1e9"),
+        ("--corrupt-rate", "nan"),
+        ("--drop-rate", "-0.1"),
+        ("--drop-rate", "inf"),
+        ("--garbage-every", "0"),
+        ("--garbage-every", "nan"),
+        ("--garbage-every", "-inf"),
+        ("--freeze-after", "-1"),
+        ("--sensor-fault-after", "nan"),
+        ("--sensor-stop-after", "inf"),
+        ("--mute-after", "nan"),
+        ("--mute-after", "-2"),
+        ("--protocol-version", "256"),
+        ("--protocol-version", "-1"),
+        ("--seed", "-1"),
+    ],
+)
+def test_emulate_refuses_every_bad_option(
+    cli: Callable[..., CliResult], tmp_path: Path, option: str, value: str
+) -> None:
+    result = cli("emulate", "--link", tmp_path / "limb", option, value)
+    assert result.code == 1, (result.code, result.err)
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith(f"error: {option} "), result.err
+    assert "Traceback" not in result.err and result.out == ""
+    assert not (tmp_path / "limb").exists() and not (tmp_path / "limb").is_symlink()
+
+
 # -- the pty, and `daq emulate` as a process ------------------------------------------------
 
 
@@ -304,6 +386,7 @@ def pty_limb() -> Iterator[PtyEmulator]:
         yield emulator
 
 
+@pytest.mark.system
 def test_the_pty_is_a_raw_serial_device(pty_limb: PtyEmulator) -> None:
     import serial
 
@@ -353,6 +436,7 @@ def wait_for_samples(out: Path, proc: subprocess.Popen[str]) -> None:
         time.sleep(0.2)
 
 
+@pytest.mark.system
 def test_daq_run_over_daq_emulate_then_the_emulator_dies(
     tmp_path: Path, cli: Callable[..., CliResult]
 ) -> None:
@@ -401,6 +485,7 @@ def test_daq_run_over_daq_emulate_then_the_emulator_dies(
     assert any("watchdog" in m for m in messages)
 
 
+@pytest.mark.system
 def test_pwm_ends_off_however_the_host_ends(tmp_path: Path) -> None:
     """SIGTERM, SIGKILL and Ctrl-C twice, each host against its own limb, all at once."""
     ways = ("sigterm", "sigkill", "double-ctrl-c")
@@ -460,6 +545,7 @@ def wait_until(done: Callable[[], bool], timeout_s: float = 10.0) -> bool:
     return True
 
 
+@pytest.mark.system
 def test_emulate_reports_its_state_on_exit(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
     precious = tmp_path / "precious.txt"
     precious.write_text("keep me")
@@ -472,3 +558,75 @@ def test_emulate_reports_its_state_on_exit(tmp_path: Path, cli: Callable[..., Cl
     _, err = proc.communicate(timeout=10)
     assert proc.returncode == 0, err
     assert "emulator stopped: sessions 0" in err and "PWM at exit: off" in err
+
+
+@pytest.mark.system
+def test_emulate_switches_pwm_off_when_it_exits() -> None:
+    """SIGTERM while a host drives the coils: the emulator, like firmware, ends with PWM off."""
+    import serial
+
+    proc, path = start_emulator()
+    port = serial.Serial(path, 115200, timeout=0)
+    try:
+        decoder = FrameDecoder("device")
+        port.write(encode_frame(Hello(1), 0))
+        port.write(encode_frame(Config(Param.WATCHDOG_MS, 10_000), 1))  # no watchdog help
+        driven = False
+        deadline = time.monotonic() + 30
+        seq = 2
+        while not driven:
+            assert time.monotonic() < deadline, "the emulator never applied the command"
+            port.write(encode_frame(Pwm(5000, 0), seq))
+            seq += 1
+            time.sleep(0.02)
+            driven = any(
+                isinstance(f.message, Telemetry) and f.message.u1 == 5000
+                for f in decoder.feed(port.read(4096))
+            )
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    finally:
+        port.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert "PWM at exit: off (the coils were driven: switched off at exit)" in err
+
+
+@pytest.mark.system
+def test_a_link_in_use_is_refused_and_a_stale_one_replaced(tmp_path: Path) -> None:
+    link = tmp_path / "limb"
+    first, first_path = start_emulator("--link", str(link))
+    try:
+        second = subprocess.run(
+            [PYTHON, "-m", "daq", "emulate", "--link", str(link)],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        assert second.returncode == 1, second.stderr
+        lines = [line for line in second.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and lines[0].startswith(f"error: --link {link} is in use")
+        assert first_path in lines[0] and second.stdout == ""
+        assert os.readlink(link) == first_path  # the first one keeps its link
+        first.send_signal(signal.SIGTERM)
+        first.communicate(timeout=30)
+    finally:
+        if first.poll() is None:
+            first.kill()
+            first.communicate()
+    assert not link.is_symlink()  # removed by its owner on exit
+
+    # An emulator killed outright leaves its link behind: the next one takes it over.
+    killed, _ = start_emulator("--link", str(link))
+    killed.kill()
+    killed.communicate(timeout=30)
+    assert link.is_symlink()
+    again, again_path = start_emulator("--link", str(link))
+    try:
+        assert os.readlink(link) == again_path
+    finally:
+        again.send_signal(signal.SIGTERM)
+        again.communicate(timeout=30)
+    assert not link.is_symlink()

@@ -1,5 +1,7 @@
 """The serial driver against the emulated limb on real pseudo-terminals (and pyserial's
-``loop://``): trials, faults, link loss and every way a port can be wrong."""
+``loop://``): trials, link loss and every way a port can be wrong. The protocol's logic —
+faults, timeouts, safety stops — is tested on the virtual clock in ``test_link_driver.py``;
+what is here needs real I/O, so most of it is marked ``system``."""
 
 from __future__ import annotations
 
@@ -14,16 +16,14 @@ import pytest
 import serial
 
 import daq
-from daq.clock import WallClock
+from daq.clock import VirtualClock, WallClock
 from daq.drivers import make_driver
 from daq.drivers.link import LinkSettings
-from daq.drivers.serial import SerialDriver
-from daq.emulator.control import paper_controller
+from daq.drivers.serial import STALLED_LIMIT_S, SerialDriver, SerialTransport
 from daq.emulator.firmware import Faults, LimbFirmware
 from daq.emulator.pty import PtyEmulator
 from daq.errors import (
     ConfigError,
-    DeviceNotFoundError,
     LinkLostError,
     ProtocolError,
     SafetyError,
@@ -74,6 +74,7 @@ def assert_one_clear_line(result: CliResult, *fragments: str) -> str:
     return lines[0]
 
 
+@pytest.mark.system
 def test_a_trial_over_a_pty(emulated: EmulatorFactory, tmp_path: Path) -> None:
     limb = emulated()
     trial(limb.path, tmp_path)
@@ -97,23 +98,54 @@ def test_a_trial_over_a_pty(emulated: EmulatorFactory, tmp_path: Path) -> None:
     )
 
 
-def test_corrupted_and_garbage_bytes_are_counted_and_recorded(
+@pytest.mark.system
+def test_a_mute_limb_on_a_pty_still_gets_its_final_zero_and_stop(
     emulated: EmulatorFactory, tmp_path: Path
 ) -> None:
-    limb = emulated(Faults(corrupt_rate=0.05, garbage_every_s=0.2, seed=5))
-    trial(limb.path, tmp_path, duration=1.5)
+    limb = emulated(Faults(mute_after_s=1.0))  # 1 s after the host's HELLO
+    trial(limb.path, tmp_path, duration=30.0)
     frame = daq.load(tmp_path / "t.mcap")
-    assert frame.attrs["outcome"]["exit_status"] == "success"
-    bad_events = [e for e in frame.attrs["events"] if e["kind"] == "frame"]
-    stats = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "link-stats")
-    counted = int(stats.split("bad_frames=")[1].split()[0])
-    assert counted > 0 and len(bad_events) == counted  # each counted one is in the recording
-    assert all(e["message"].startswith("bad frame (") for e in bad_events)
-    # Every frame the limb corrupted is counted as bad; the garbage bursts add to that.
-    assert limb.firmware.stats.corrupted >= 1
-    assert counted >= limb.firmware.stats.corrupted
+    assert frame.attrs["outcome"]["exit_status"] == "link-lost"
+    assert "no frame from the limb" in frame.attrs["outcome"]["reason"]
+    messages = [e["message"] for e in frame.attrs["events"]]
+    assert not any("could not send the final zero command" in m for m in messages)
+    assert "commanded off" in messages
+    # STOP travelled over the real port: the firmware closed the session by command.
+    assert asyncio.run(_wait(lambda: limb.firmware.stats.stops == 1))
+    assert not limb.firmware.applied.any() and not limb.firmware.session
 
 
+@pytest.mark.system
+def test_the_stall_check_runs_on_the_trials_clock() -> None:
+    """Nobody reads the pty: the OS buffer fills, and only the trial's clock says for how long."""
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    tty.setraw(master)
+    clock = VirtualClock()
+    transport = SerialTransport(os.ttyname(slave), clock=clock)
+
+    async def main() -> None:
+        await transport.open()
+        frame = bytes(range(1, 21))
+        for _ in range(100_000):  # until the kernel's buffer is full
+            await transport.write(frame)
+            if transport.superseded:
+                break
+        assert transport.superseded, "the pty never filled"
+        await transport.write(frame)  # still full, but no time has passed on the clock
+        clock.advance(STALLED_LIMIT_S + 0.1)
+        with pytest.raises(LinkLostError, match="stopped reading commands"):
+            await transport.write(frame)
+        await transport.close()
+
+    try:
+        asyncio.run(main())
+    finally:
+        os.close(master)
+        os.close(slave)
+
+
+@pytest.mark.system
 def test_link_loss_mid_trial_keeps_the_recording_and_the_limb_switches_off(
     emulated: EmulatorFactory, tmp_path: Path
 ) -> None:
@@ -180,55 +212,7 @@ async def _wait(done: Callable[[], bool], timeout_s: float = 10.0) -> bool:
     return True
 
 
-def test_a_limb_that_goes_quiet_is_a_lost_link(emulated: EmulatorFactory, tmp_path: Path) -> None:
-    limb = emulated(Faults(mute_after_s=0.0))
-    driver = SerialDriver(limb.path, settings=LinkSettings(hello_attempts=1, hello_timeout_s=0.2))
-    with pytest.raises(DeviceNotFoundError, match="no limb answered"):
-        asyncio.run(driver.connect())
-
-
-def test_silence_after_connect_is_link_loss(emulated: EmulatorFactory) -> None:
-    limb = emulated()
-
-    async def main() -> None:
-        driver = SerialDriver(limb.path, settings=LinkSettings(link_timeout_s=0.2))
-        await driver.connect()
-        limb.firmware.faults.mute_after_s = 0.0  # the radio hangs; the port stays open
-
-        async def ticks() -> None:
-            for _ in range(500):
-                await driver.read()
-                await driver.send(np.zeros(2))
-                await asyncio.sleep(0.01)
-
-        with pytest.raises(LinkLostError, match="no frame from the limb"):
-            await ticks()
-        await driver.close()
-
-    asyncio.run(main())
-
-
-def test_a_limb_that_reboots_mid_trial_is_a_lost_link(
-    emulated: EmulatorFactory, tmp_path: Path
-) -> None:
-    limb = emulated()
-    limb.firmware.faults.mute_after_s = None
-    original = limb.firmware.advance
-
-    def advance(now: float) -> list[bytes]:
-        if limb.firmware.stats.kinds.get("PWM", 0) == 50 and limb.firmware.session:
-            limb.firmware.disconnected(now)  # a reset: PWM off, no session, no telemetry
-        return original(now)
-
-    limb.firmware.advance = advance  # type: ignore[method-assign]
-    trial(limb.path, tmp_path, duration=10.0)
-    frame = daq.load(tmp_path / "t.mcap")
-    assert frame.attrs["outcome"]["exit_status"] == "link-lost"
-    assert "the limb has left the session" in frame.attrs["outcome"]["reason"]
-    assert 40 <= len(frame) < 100 and not limb.firmware.applied.any()
-    assert limb.firmware.stats.sessions == 1  # never silently re-established
-
-
+@pytest.mark.system
 def test_a_port_passed_in_is_used_and_left_open(emulated: EmulatorFactory) -> None:
     limb = emulated()
     port = serial.Serial(limb.path, 115200)
@@ -258,6 +242,7 @@ def test_a_port_passed_in_is_used_and_left_open(emulated: EmulatorFactory) -> No
         port.close()
 
 
+@pytest.mark.system
 def test_loop_url_echoes_our_own_frames_and_is_refused() -> None:
     # pyserial's loop:// hands every byte written back: the host hears its own HELLOs.
     driver = SerialDriver("loop://", settings=LinkSettings(hello_attempts=2, hello_timeout_s=0.1))
@@ -266,6 +251,7 @@ def test_loop_url_echoes_our_own_frames_and_is_refused() -> None:
     assert "wrong-direction 2" in str(caught.value)
 
 
+@pytest.mark.system
 def test_a_built_loop_port_is_accepted_too() -> None:
     port = serial.serial_for_url("loop://", timeout=0)
     driver = SerialDriver(port, settings=LinkSettings(hello_attempts=1, hello_timeout_s=0.05))
@@ -298,6 +284,7 @@ def test_cli_absent_port(cli: Callable[..., CliResult], tmp_path: Path) -> None:
     assert_one_clear_line(result, "does not exist", "ttyNOPE")
 
 
+@pytest.mark.system
 def test_cli_busy_port(
     cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
 ) -> None:
@@ -309,6 +296,7 @@ def test_cli_busy_port(
         holder.close()
 
 
+@pytest.mark.system
 def test_cli_wrong_protocol_version(
     cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
 ) -> None:
@@ -318,6 +306,7 @@ def test_cli_wrong_protocol_version(
     assert not limb.firmware.session and not limb.firmware.applied.any()
 
 
+@pytest.mark.system
 def test_cli_legacy_firmware_is_a_protocol_error(
     cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
 ) -> None:
@@ -327,6 +316,7 @@ def test_cli_legacy_firmware_is_a_protocol_error(
     )
 
 
+@pytest.mark.system
 def test_cli_nothing_behind_the_port(cli: Callable[..., CliResult], tmp_path: Path) -> None:
     master, slave = os.openpty()  # a real tty that nobody answers on
     tty.setraw(slave)
@@ -352,70 +342,7 @@ def test_cli_dry_run_does_no_io(cli: Callable[..., CliResult], tmp_path: Path) -
     assert list(tmp_path.iterdir()) == []
 
 
-def test_safety_abort_on_a_frozen_sensor_over_the_link(
-    emulated: EmulatorFactory, tmp_path: Path
-) -> None:
-    limb = emulated(Faults(freeze_after_s=0.0))
-    trial(limb.path, tmp_path, duration=10.0, safety=SafetyLimits(stall_s=0.5))
-    frame = daq.load(tmp_path / "t.mcap")
-    assert frame.attrs["outcome"]["exit_status"] == "abort"
-    assert "sensor stalled" in frame.attrs["outcome"]["reason"]
-    assert limb.firmware.stats.stops == 1 and not limb.firmware.applied.any()
-
-
-def test_safety_abort_on_a_sensor_fault_over_the_link(
-    emulated: EmulatorFactory, tmp_path: Path
-) -> None:
-    limb = emulated()
-    limb.firmware.faults.sensor_fault_after_s = limb.now() + 1.0
-    trial(limb.path, tmp_path, duration=10.0)
-    frame = daq.load(tmp_path / "t.mcap")
-    assert frame.attrs["outcome"]["exit_status"] == "abort"
-    assert "sensor fault: yaw reading is nan" in frame.attrs["outcome"]["reason"]
-    assert not limb.firmware.applied.any()
-
-
-def test_safety_abort_when_the_sensor_stops_but_the_link_lives(
-    emulated: EmulatorFactory, tmp_path: Path
-) -> None:
-    limb = emulated()
-    limb.firmware.faults.sensor_stop_after_s = limb.now() + 0.5
-    trial(limb.path, tmp_path, duration=10.0, safety=SafetyLimits(silence_s=0.3))
-    frame = daq.load(tmp_path / "t.mcap")
-    assert frame.attrs["outcome"]["exit_status"] == "abort"
-    assert "sensor silent" in frame.attrs["outcome"]["reason"]
-    stats = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "link-stats")
-    assert int(stats.split("stale_telemetry=")[1].split()[0]) > 0
-
-
-def test_firmware_side_control_through_the_driver(emulated: EmulatorFactory) -> None:
-    plain = emulated()
-    with_law = PtyEmulator(LimbFirmware(controller=paper_controller)).start()
-
-    async def main() -> None:
-        driver = SerialDriver(plain.path)
-        await driver.connect()
-        with pytest.raises(ProtocolError, match="no firmware controller"):
-            await driver.send_reference(10.0, 0.0)
-        await driver.close()
-
-        driver = SerialDriver(with_law.path)
-        await driver.connect()
-        for _ in range(20):  # streamed references, as the paper's host did at 10 Hz
-            await driver.send_reference(20.0, -10.0)
-            await driver.read()
-            await asyncio.sleep(0.05)
-        assert with_law.firmware.mode == "reference" and with_law.firmware.applied.any()
-        await driver.close()
-
-    try:
-        asyncio.run(main())
-        assert with_law.firmware.stats.kinds["REFERENCE"] == 20
-        assert not with_law.firmware.applied.any() and with_law.firmware.stats.stops == 1
-    finally:
-        with_law.stop()
-
-
+@pytest.mark.system
 def test_a_second_interrupt_during_shutdown_stops_at_once_with_pwm_off(
     emulated: EmulatorFactory, tmp_path: Path
 ) -> None:

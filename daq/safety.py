@@ -49,11 +49,6 @@ class SafetyLimits:
         return asdict(self)
 
 
-def coil_duties(u: Vector) -> Vector:
-    """The four coils' duties from the two pair commands: (u1+, u1−, u2+, u2−)."""
-    return np.array([max(u[0], 0.0), max(-u[0], 0.0), max(u[1], 0.0), max(-u[1], 0.0)])
-
-
 class ThermalBudget:
     """Each coil's duty integrated over a sliding window must stay within a budget.
 

@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from daq.safety import coil_duties
 from daq.samples import Measurement, Vector
 from daq.sim.faults import STALL_RAMP_S, STALL_VALUE_DEG, Faults
-from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, lag_factors, ramp
+from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, coil_duties, lag_factors, ramp
 from daq.sim.params import LimbParams
 
 MAX_STEP_S = 0.01

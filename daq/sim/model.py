@@ -53,12 +53,14 @@ def ramp_array(x: Array) -> Array:
     return out
 
 
-def coil_duties_array(u: Array) -> Array:
-    """(N, 2) pair commands to (N, 4) coil duties."""
+def coil_duties(u: Array) -> Array:
+    """Pair commands (u1, u2) to the four coils' duties (u1+, u1−, u2+, u2−): shape (..., 2)
+    to (..., 4), so one command or a whole series. The one place this mapping lives."""
+    u = np.asarray(u, dtype=float)
     return np.stack(
-        [np.maximum(u[:, 0], 0), np.maximum(-u[:, 0], 0), np.maximum(u[:, 1], 0),
-         np.maximum(-u[:, 1], 0)],
-        axis=1,
+        [np.maximum(u[..., 0], 0.0), np.maximum(-u[..., 0], 0.0), np.maximum(u[..., 1], 0.0),
+         np.maximum(-u[..., 1], 0.0)],
+        axis=-1,
     )  # fmt: skip
 
 
@@ -122,7 +124,7 @@ def simulate(
     end = float(max(output_times.max(), 0.0)) + dt
     grid = np.arange(0.0, end + dt, dt)
     edges = np.concatenate([grid, [grid[-1] + dt]])
-    power = shared_power(coil_duties_array(commands), a.supply_share)
+    power = shared_power(coil_duties(commands), a.supply_share)
     mean_power = held_average(command_times + delay, power, edges)[: len(grid)]
     # Exact thermal step for each interval's mean power: T_k+1 = e·T_k + (1 − e)·T∞.
     decay = math.exp(-dt / a.cooling_time_s)

@@ -181,6 +181,24 @@ def test_the_disconnect_callback_ends_the_trial_safely(
 
 
 @pytest.mark.system
+def test_a_write_that_finds_the_link_gone_is_a_disconnect(
+    air: EmulatedAir, limb: EmulatedPeripheral
+) -> None:
+    """The link drops and a write fails before the disconnect callback has run: the same
+    loss, said the same way (this raced under load)."""
+
+    async def main() -> None:
+        driver = driver_for(air)
+        await driver.connect()
+        limb.drop_link()  # the callback is scheduled on the event loop, not yet run
+        with pytest.raises(LinkLostError, match=r"disconnected \(BLE link lost\)"):
+            await driver.send(np.array([0.1, 0.1]))
+        await driver.close()
+
+    asyncio.run(main())
+
+
+@pytest.mark.system
 def test_a_slow_link_is_late_and_the_overrun_policy_holds(
     air: EmulatedAir, limb: EmulatedPeripheral, tmp_path: Path
 ) -> None:

@@ -188,9 +188,12 @@ class BleTransport:
         except asyncio.QueueFull:
             self.dropped_notifications += 1
 
+    def _disconnected(self) -> str:
+        return f"{self.where} disconnected (BLE link lost)"
+
     def _on_disconnect(self, _client: BleakClient) -> None:
-        if not self._closing:
-            self._lost = f"{self.where} disconnected (BLE link lost)"
+        if not self._closing and self._lost is None:
+            self._lost = self._disconnected()
 
     def receive(self) -> bytes:
         chunks = []
@@ -224,6 +227,9 @@ class BleTransport:
                 f"{self.where}: a write took longer than {WRITE_TIMEOUT_S:g} s"
             ) from exc
         except (BleakError, OSError) as exc:
+            if self._lost is None and not client.is_connected:
+                # The link dropped and the write noticed before the disconnect callback ran.
+                self._lost = self._disconnected()
             if self._lost is not None:
                 raise LinkLostError(self._lost) from exc
             raise LinkLostError(f"{self.where}: write failed: {exc}") from exc

@@ -268,8 +268,8 @@ class LimbFirmware:
     def power_off(self, now: float) -> bool:
         """The program playing this firmware exits: PWM off, as real firmware does on every
         exit path. True if the coils were driven until now."""
+        self.advance_time(now)  # the watchdog acts first, if its time has come
         was_on = bool(np.any(self.applied != 0))
-        self.advance_time(now)
         self._off(now)
         self.session = False
         return was_on

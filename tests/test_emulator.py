@@ -4,7 +4,6 @@ a process on a real pty, with `daq run --driver serial` against it."""
 from __future__ import annotations
 
 import os
-import re
 import signal
 import subprocess
 import time
@@ -486,90 +485,71 @@ def test_daq_run_over_daq_emulate_then_the_emulator_dies(
     assert any("watchdog" in m for m in messages)
 
 
-def wait_for_drive(out: Path, proc: subprocess.Popen[str]) -> None:
-    """Until the recording shows a command that drives the coils."""
-    deadline = time.monotonic() + 60
-    while True:
-        assert proc.poll() is None, proc.communicate()
-        assert time.monotonic() < deadline, "the coils were never driven"
-        if out.exists():
-            try:
-                frame = daq.load(out)
-                if len(frame) and (frame["u1"].abs() + frame["u2"].abs()).max() > 0:
-                    return
-            except daq.DaqError:
-                pass  # not even one chunk yet
-        time.sleep(0.2)
-
-
-def emulator_report(proc: subprocess.Popen[str]) -> tuple[dict[str, int], str]:
-    """SIGTERM an emulator; its closing counters and its exit line."""
-    proc.send_signal(signal.SIGTERM)
-    _, err = proc.communicate(timeout=30)
-    assert proc.returncode == 0, err
-    line = next(line for line in err.splitlines() if line.startswith("emulator stopped:"))
-
-    def count(pattern: str) -> int:
-        found = re.search(pattern, line)
-        assert found is not None, line
-        return int(found.group(1))
-
-    counters = {"watchdog_trips": count(r"watchdog trips (\d+)"), "stops": count(r"stops (\d+)")}
-    return counters, line
-
-
 @pytest.mark.system
 def test_pwm_ends_off_however_the_host_ends(tmp_path: Path) -> None:
-    """SIGTERM, SIGKILL and Ctrl-C twice, each host against its own `daq emulate`, all at
-    once. Every emulator is its own process, so a loaded machine slows them but no test
-    thread competes with them for the interpreter."""
+    """SIGTERM, SIGKILL and Ctrl-C twice, each host against its own limb, all at once.
+
+    Each host is signalled the moment its limb's coils are driven, so a heavily loaded
+    machine has as little time as possible to starve a link past its 0.5 s timeout."""
     ways = ("sigterm", "sigkill", "double-ctrl-c")
-    limbs: dict[str, subprocess.Popen[str]] = {}
+    limbs = {how: PtyEmulator(LimbFirmware(seed=5)).start() for how in ways}
     trials: dict[str, subprocess.Popen[str]] = {}
+    signals = {
+        "sigterm": lambda trial: trial.terminate(),
+        "sigkill": lambda trial: trial.kill(),
+        "double-ctrl-c": lambda trial: (
+            trial.send_signal(signal.SIGINT),
+            trial.send_signal(signal.SIGINT),
+        ),
+    }
     try:
-        for how in ways:
-            limbs[how], path = start_emulator("--seed", "5")
+        for how, limb in limbs.items():
             trials[how] = subprocess.Popen(
-                [*DAQ_RUN_SERIAL, path, "-d", "60", "-q", "-o", str(tmp_path / f"{how}.mcap")],
+                [*DAQ_RUN_SERIAL, limb.path, "-d", "60", "-q", "-o", str(tmp_path / f"{how}.mcap")],
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
                 text=True,
                 preexec_fn=default_sigint,
             )
-        for how, trial in trials.items():
-            wait_for_drive(tmp_path / f"{how}.mcap", trial)
-        trials["sigterm"].terminate()
-        trials["sigkill"].kill()
-        trials["double-ctrl-c"].send_signal(signal.SIGINT)
-        trials["double-ctrl-c"].send_signal(signal.SIGINT)
+        pending = set(ways)
+        deadline = time.monotonic() + 120
+        while pending:
+            assert time.monotonic() < deadline, f"coils never driven: {sorted(pending)}"
+            for how in sorted(pending):
+                assert trials[how].poll() is None, (how, trials[how].communicate())
+                if limbs[how].firmware.applied.any():
+                    signals[how](trials[how])
+                    pending.discard(how)
+            time.sleep(0.005)
         errors = {how: trial.communicate(timeout=60)[1] for how, trial in trials.items()}
-        time.sleep(1.0)  # the killed host's limb: its 250 ms watchdog, with room to spare
-        reports = {how: emulator_report(limb) for how, limb in limbs.items()}
+        for how, limb in limbs.items():
+            assert wait_until(lambda f=limb.firmware: not f.applied.any()), f"{how}: PWM stayed on"
     finally:
-        for proc in [*trials.values(), *limbs.values()]:
-            if proc.poll() is None:
-                proc.kill()
-                proc.communicate()
+        for trial in trials.values():
+            if trial.poll() is None:
+                trial.kill()
+                trial.communicate()
+        for limb in limbs.values():
+            limb.stop()
 
-    for how, (_, line) in reports.items():
-        # PWM was already off when the emulator stopped: the host or the watchdog did it.
-        assert line.endswith("PWM at exit: off"), (how, line)
     # SIGTERM: a clean stop — the final zero, STOP acknowledged, the recording closed.
     assert trials["sigterm"].returncode == 143, errors["sigterm"]
-    assert reports["sigterm"][0]["stops"] == 1
+    assert limbs["sigterm"].firmware.stats.stops == 1
     frame = daq.load(tmp_path / "sigterm.mcap")
     assert frame.attrs["complete"] is True
     assert "interrupted (SIGTERM)" in frame.attrs["outcome"]["reason"]
     assert "the limb acknowledged STOP: PWM off" in [e["message"] for e in frame.attrs["events"]]
     # SIGKILL: no cleanup at all — the firmware's watchdog switched the coils off.
     assert trials["sigkill"].returncode == -signal.SIGKILL
-    killed = reports["sigkill"][0]
-    assert killed["watchdog_trips"] >= 1 and killed["stops"] == 0
+    killed = limbs["sigkill"].firmware.stats
+    assert killed.watchdog_trips >= 1 and killed.stops == 0
     # Ctrl-C twice: stops at once, no traceback; the final zero, STOP or the watchdog did it.
     assert trials["double-ctrl-c"].returncode in (130, -signal.SIGINT), errors["double-ctrl-c"]
     assert "Traceback" not in errors["double-ctrl-c"]
-    twice = reports["double-ctrl-c"][0]
-    assert twice["stops"] + twice["watchdog_trips"] >= 1
+    twice = limbs["double-ctrl-c"].firmware.stats
+    assert twice.stops + twice.watchdog_trips >= 1
+    # None of them needed the emulator's own switch-off at exit.
+    assert not any(limb.switched_off_at_exit for limb in limbs.values())
 
 
 def wait_until(done: Callable[[], bool], timeout_s: float = 10.0) -> bool:

@@ -3,7 +3,9 @@
 * :mod:`daq.emulator.firmware` — :class:`LimbFirmware`, the device's side of the link
   protocol around the simulated limb, with the firmware's safety duties and fault injection;
 * :mod:`daq.emulator.pty` — on a pseudo-terminal, for ``daq emulate`` and serial tests;
-* :mod:`daq.emulator.ble` — as a BLE peripheral behind bleak's ``backend=`` argument.
+* :mod:`daq.emulator.ble` — as a BLE peripheral behind bleak's ``backend=`` argument;
+* :mod:`daq.emulator.memory` — in memory, as a link transport on the trial's own clock
+  (httpx's ``MockTransport`` is the model), for deterministic tests of the whole protocol.
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ its own. The tree, with exit codes::
 
     DaqError (1)
     ├── ConfigError (1)              a setting is unknown, out of range or inconsistent
+    │   └── LinkPathInUseError (1)   an emulator's --link path is served by another emulator
     ├── InputFileError (1)           a file given as input is missing or malformed
     │   └── RecordingError (1)       an MCAP recording is missing, corrupt or not ours
     ├── DriverError (1)              the link to the limb failed
@@ -104,3 +105,12 @@ class InterruptedByUserError(DaqError):
         super().__init__(message)
         self.by = by
         self.exit_code = 143 if by == "SIGTERM" else 130
+
+
+class LinkPathInUseError(ConfigError):
+    """A path asked for as a stable name of an emulator's pty belongs to a running emulator."""
+
+    def __init__(self, path: Path | str, target: str) -> None:
+        self.path = Path(path)
+        self.target = target
+        super().__init__(f"{self.path} is in use: another emulator serves {target} through it")

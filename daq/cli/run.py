@@ -10,7 +10,6 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.cli.links import ble_driver_options
 from daq.cli.choices import (
     ControllerName,
     Discretisation,
@@ -20,6 +19,7 @@ from daq.cli.choices import (
     PlantAxes,
     PlantUnits,
 )
+from daq.cli.links import ble_driver_options
 from daq.errors import ConfigError
 
 if TYPE_CHECKING:

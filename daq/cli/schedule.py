@@ -8,8 +8,8 @@ from typing import Annotated
 
 import typer
 
-from daq.cli.links import ble_driver_options
 from daq.cli.choices import DriverName
+from daq.cli.links import ble_driver_options
 
 
 def schedule(

@@ -10,8 +10,25 @@ The Python API in one breath::
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from daq.errors import DaqError
-from daq.recording.reader import load
-from daq.sweep import load_sweep
+
+if TYPE_CHECKING:
+    from daq.recording.reader import load
+    from daq.sweep import load_sweep
 
 __all__ = ["DaqError", "load", "load_sweep"]
+
+
+def __getattr__(name: str) -> Any:
+    # Imported on first use, so that the command line starts without the recording stack.
+    if name == "load":
+        from daq.recording.reader import load
+
+        return load
+    if name == "load_sweep":
+        from daq.sweep import load_sweep
+
+        return load_sweep
+    raise AttributeError(f"module 'daq' has no attribute {name!r}")

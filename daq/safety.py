@@ -49,11 +49,6 @@ class SafetyLimits:
         return asdict(self)
 
 
-def coil_duties(u: Vector) -> Vector:
-    """The four coils' duties from the two pair commands: (u1+, u1−, u2+, u2−)."""
-    return np.array([max(u[0], 0.0), max(-u[0], 0.0), max(u[1], 0.0), max(-u[1], 0.0)])
-
-
 class ThermalBudget:
     """Each coil's duty integrated over a sliding window must stay within a budget.
 
@@ -62,49 +57,60 @@ class ThermalBudget:
     was really held — until the next one — so ticks the loop skipped still count in full;
     the room for a new command assumes it is held for the nominal period. A stretch of
     history leaves the window only once all of it is older than the window (errs warm).
-    Plain floats: this runs on every tick.
+    Plain floats and running sums: this runs on every tick.
     """
 
     def __init__(self, window_s: float, max_mean_duty: float) -> None:
         self.window_s = window_s
         self.capacity = window_s * max_mean_duty
-        self._history: deque[tuple[float, tuple[float, ...]]] = deque()
+        self._history: deque[tuple[float, float, float, float, float]] = deque()
         """(end time, duty-seconds per coil) of each command, oldest first."""
-        self._total = [0.0, 0.0, 0.0, 0.0]
-        self._held: tuple[float, tuple[float, ...]] | None = None
-        """(since, duties) of the command in force."""
+        self._t1 = self._t2 = self._t3 = self._t4 = 0.0
+        """The running sums: duty-seconds per coil in the window."""
+        self._held: tuple[float, float, float, float, float] | None = None
+        """(since, duty per coil) of the command in force."""
 
     def _charge(self, t: float) -> None:
+        t1, t2, t3, t4 = self._t1, self._t2, self._t3, self._t4
+        history = self._history
         if self._held is not None:
-            since, duties = self._held
+            since, d1, d2, d3, d4 = self._held
             held = max(t - since, 0.0)
-            energy = tuple(d * held for d in duties)
-            self._history.append((t, energy))
-            self._total = [a + b for a, b in zip(self._total, energy, strict=True)]
+            e1, e2, e3, e4 = d1 * held, d2 * held, d3 * held, d4 * held
+            history.append((t, e1, e2, e3, e4))
+            t1, t2, t3, t4 = t1 + e1, t2 + e2, t3 + e3, t4 + e4
             self._held = None
-        while self._history and self._history[0][0] <= t - self.window_s:
-            old = self._history.popleft()[1]
-            self._total = [max(a - b, 0.0) for a, b in zip(self._total, old, strict=True)]
+        horizon = t - self.window_s
+        while history and history[0][0] <= horizon:
+            _, o1, o2, o3, o4 = history.popleft()
+            t1, t2 = max(t1 - o1, 0.0), max(t2 - o2, 0.0)
+            t3, t4 = max(t3 - o3, 0.0), max(t4 - o4, 0.0)
+        self._t1, self._t2, self._t3, self._t4 = t1, t2, t3, t4
 
     def limit(self, u: Vector, t: float, dt: float) -> tuple[Vector, bool]:
         """The command allowed from ``t`` on (expected to hold ``dt`` s), and whether it was cut."""
         self._charge(t)
-        u1, u2 = float(u[0]), float(u[1])
-        duties: tuple[float, ...] = (max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0))
+        u1, u2 = u.tolist()
+        d1, d2, d3, d4 = max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0)
         scale = 1.0
-        for duty, used in zip(duties, self._total, strict=True):
-            allowed = max(self.capacity - used, 0.0) / dt
-            if duty > allowed:
-                scale = min(scale, allowed / duty)
+        capacity = self.capacity
+        for duty, used in ((d1, self._t1), (d2, self._t2), (d3, self._t3), (d4, self._t4)):
+            if duty > 0.0:
+                allowed = max(capacity - used, 0.0) / dt
+                if duty > allowed:
+                    scale = min(scale, allowed / duty)
         if scale < 1.0:
             u = u * scale
-            duties = tuple(d * scale for d in duties)
-        self._held = (t, duties)
+            d1, d2, d3, d4 = d1 * scale, d2 * scale, d3 * scale, d4 * scale
+        self._held = (t, d1, d2, d3, d4)
         return u, scale < 1.0
 
     def mean_duties(self) -> Vector:
         """Mean duty per coil over the window, as charged so far."""
-        return np.array(self._total) / self.window_s
+        return np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
+
+
+_INPUT_LIMIT, _THERMAL = int(LimitFlag.INPUT_LIMIT), int(LimitFlag.THERMAL)
 
 
 class SafetyMonitor:
@@ -118,6 +124,7 @@ class SafetyMonitor:
             if limits.thermal_max_mean_duty < 1.0
             else None
         )
+        self._bound = min(limits.sensor_range_deg, limits.angle_limit_deg)
         self._last_sequence: int | None = None
         self._last_new_t = 0.0
         self._last_values: tuple[float, float] | None = None
@@ -126,7 +133,10 @@ class SafetyMonitor:
     def check(self, m: Measurement, t: float) -> None:
         """Raise :class:`SafetyError` if this measurement means the trial must stop."""
         lim = self.limits
-        for axis, value in (("yaw", m.yaw_deg), ("pitch", m.pitch_deg)):
+        yaw, pitch, bound = m.yaw_deg, m.pitch_deg, self._bound
+        # The common case in one test (NaN fails it): both readings well within every limit.
+        in_bounds = -bound <= yaw <= bound and -bound <= pitch <= bound
+        for axis, value in () if in_bounds else (("yaw", yaw), ("pitch", pitch)):
             if not math.isfinite(value):
                 raise SafetyError(f"sensor fault: {axis} reading is {value}")
             if abs(value) > lim.sensor_range_deg:
@@ -152,16 +162,17 @@ class SafetyMonitor:
 
     def limit(self, u: Vector, t: float) -> tuple[Vector, LimitFlag]:
         """The command to send instead of ``u``, and why it differs."""
-        if not np.all(np.isfinite(u)):
+        u1, u2 = u.tolist()
+        if not (math.isfinite(u1) and math.isfinite(u2)):
             # NaN passes every comparison below; it must never reach a coil driver.
             raise SafetyError(f"controller produced a non-finite command {u.tolist()}")
-        flags = LimitFlag.NONE
-        peak = float(np.max(np.abs(u)))
+        flags = 0
+        peak = max(abs(u1), abs(u2))
         if peak > self.limits.input_limit:
             u = u * (self.limits.input_limit / peak)
-            flags |= LimitFlag.INPUT_LIMIT
+            flags = _INPUT_LIMIT
         if self._thermal is not None:
             u, cut = self._thermal.limit(u, t, self.period_s)
             if cut:
-                flags |= LimitFlag.THERMAL
-        return u, flags
+                flags |= _THERMAL
+        return u, (LimitFlag(flags) if flags else LimitFlag.NONE)

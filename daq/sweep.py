@@ -48,7 +48,7 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
-from daq.errors import ConfigError, DaqError, InputFileError, SweepInterruptedError
+from daq.errors import ConfigError, DaqError, InputFileError, InterruptedByUserError
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -276,9 +276,8 @@ def _check_axis(axis: str, source: str, section: str) -> None:
     """An axis names a TrialSpec field, ``safety.LIMIT`` or ``plant.GROUP.NAME``."""
     from daq.safety import SafetyLimits
     from daq.sim.params import GROUPS, LimbParams
-    from daq.trial import TrialSpec
 
-    spec_fields = {f.name for f in fields(TrialSpec)}
+    spec_fields = set(trial_fields())
     if axis in ("safety", "driver_options"):
         raise InputFileError(
             source, f"[{section}] {axis} is a table; sweep one entry of it ({axis}.NAME)"
@@ -524,6 +523,15 @@ class Collector:
         )
         frame.attrs.update(trial=self.info, outcome=self.outcome)
         return frame
+
+
+def trial_fields() -> tuple[str, ...]:
+    """The names of :class:`~daq.trial.TrialSpec`'s fields: every one is a sweep axis."""
+    import msgspec
+
+    from daq.trial import TrialSpec
+
+    return tuple(f.name for f in msgspec.structs.fields(TrialSpec))
 
 
 def _driver_kind(name: str) -> Any:
@@ -942,7 +950,8 @@ def run_sweep(
 
     Rows are written in batches (every ``batch_rows`` rows or ``flush_s`` seconds, and on
     any exit). A Ctrl-C (:class:`KeyboardInterrupt`) writes every finished row, cancels
-    the rest and raises :class:`~daq.errors.SweepInterruptedError`.
+    the rest and raises :class:`~daq.errors.InterruptedByUserError` (exit 130, or 143 for
+    SIGTERM).
     """
     points = expand(plan) if plan.checked else check_plan(plan)
     store = SweepStore(out)
@@ -1030,13 +1039,11 @@ def run_sweep(
         run_info["ended_utc"] = _now()
         flush()
         finished = progress.skipped + progress.done
-        error = SweepInterruptedError(
+        raise InterruptedByUserError(
+            "SIGTERM" if interrupt.args == ("SIGTERM",) else "Ctrl-C",
             f"interrupted: {finished} of {len(points)} points done and kept in {out}; "
-            f"finish with --resume"
-        )
-        if interrupt.args == ("SIGTERM",):
-            error.exit_code = 143
-        raise error from None
+            f"finish with --resume",
+        ) from None
     except BaseException:
         run_info["status"] = "failed"
         run_info["ended_utc"] = _now()

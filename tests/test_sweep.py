@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import fields
 from pathlib import Path
 
 import pandas as pd
@@ -16,7 +15,7 @@ import pytest
 
 import daq
 from daq import sweep as sweep_module
-from daq.errors import ConfigError, InputFileError, SweepInterruptedError
+from daq.errors import ConfigError, InputFileError, InterruptedByUserError
 from daq.sweep import (
     ERROR,
     InlineExecutor,
@@ -152,10 +151,12 @@ def test_a_grid_axis_of_tables_sets_several_settings_together() -> None:
 def test_every_trial_spec_field_is_a_valid_axis_name() -> None:
     """Axes are checked against TrialSpec's own fields, so a new field (plant_sample) is an
     axis as soon as it lands."""
-    for f in fields(TrialSpec):
-        if f.name in ("safety", "driver_options"):
+    names = sweep_module.trial_fields()
+    assert {"kp", "ki", "pi_form", "controller", "period_s", "rate_hz", "seed"} <= set(names)
+    for name in names:
+        if name in ("safety", "driver_options"):
             continue
-        sweep_module._check_axis(f.name, "plan.toml", "grid")
+        sweep_module._check_axis(name, "plan.toml", "grid")
     with pytest.raises(InputFileError, match="unknown axis 'plant_sampel'"):
         sweep_module._check_axis("plant_sampel", "plan.toml", "grid")
 
@@ -192,7 +193,7 @@ def test_bad_plans_name_the_problem(text: str, problem: str) -> None:
 @pytest.mark.parametrize(
     ("text", "problem"),
     [
-        (BASE + "[grid]\nkp = [0.5, -1.0]\n", "point 1: kp must be a finite number >= 0"),
+        (BASE + "[grid]\nkp = [0.5, -1.0]\n", "point 1: kp must be a number from 0 to 1000"),
         (BASE + '[grid]\ncontroller = ["svd-pi", "pid"]\n', "point 1: unknown controller"),
         (BASE + "label = 'a b'\n", "label 'a b' may hold only"),
         (BASE + "colour = 'red'\n", "unknown setting 'colour'"),
@@ -379,7 +380,7 @@ def test_an_interrupted_sweep_keeps_every_finished_row_and_resume_runs_only_the_
 ) -> None:
     plan = plan_of(GRID)
     out = tmp_path / "s"
-    with pytest.raises(SweepInterruptedError, match="3 of 6 points done") as caught:
+    with pytest.raises(InterruptedByUserError, match="3 of 6 points done") as caught:
         run_sweep(plan, out, InlineExecutor(), batch_rows=100, on_progress=interrupt_after(3))
     assert caught.value.exit_code == 130
     kept = load_sweep(out)

@@ -10,16 +10,12 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.errors import ConfigError, DaqError, SweepInterruptedError
+from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
 
 if TYPE_CHECKING:
     from rich.progress import Progress as RichProgress
 
     from daq.sweep import Progress
-
-
-class SchedulerError(DaqError):
-    """The Dask scheduler could not be reached or the local cluster did not start."""
 
 
 def sweep(
@@ -95,10 +91,8 @@ def sweep(
                 quiet,
             )
     except KeyboardInterrupt as exc:  # before the sweep started: nothing was written
-        error = SweepInterruptedError("interrupted before any trial ran")
-        if exc.args == ("SIGTERM",):
-            error.exit_code = 143
-        raise error from None
+        by = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
+        raise InterruptedByUserError(by, "interrupted before any trial ran") from None
 
 
 def _sweep(

@@ -475,8 +475,9 @@ class LimbFirmware:
                 return
             self._decimate = 0
             self._send_telemetry(sample, sample.time_s, Status.NONE)
-        elif now - self._last_telemetry_t >= 2.0 / rate:
+        elif now - self._last_telemetry_t >= 2.0 / rate - 1e-9:
             # Nothing new for two periods: say so, repeating the last sample and its time.
+            # Exactly two periods count, whatever binary rounding says (0.42 - 0.40 < 0.02).
             self._send_telemetry(self._last_sample, self._last_sample.time_s, Status.STALE)
 
     def _send_telemetry(self, sample: Measurement, time_s: float, extra: Status) -> None:

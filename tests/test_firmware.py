@@ -58,6 +58,7 @@ class Link:
     from daq.link.framing import FrameDecoder, encode_frame
     from daq.link.messages import (
         MESSAGES,
+        PROTOCOL_VERSION,
         Ack,
         Config,
         Heartbeat,
@@ -196,7 +197,8 @@ def core(firmware_build: Path) -> ctypes.CDLL:
 
 @dataclass
 class SensorFaults:
-    """What the sensor does wrong, as the emulator's faults of the same names (seconds)."""
+    """What the sensor does wrong, as the emulator's faults of the same names: seconds after
+    the host's connection (its last HELLO), starting over at each one."""
 
     freeze_after_s: float | None = None
     sensor_fault_after_s: float | None = None
@@ -223,6 +225,9 @@ class CFirmware:
         self._last_seq = self.limb.latest().sequence
         self._last_sample: Measurement = self.limb.latest()
         self._frozen: tuple[float, float] | None = None
+        self._connected_at: float | None = None
+        """When the host last said HELLO: the fault times count from here, as the emulator's."""
+        self._line = L.FrameDecoder("host")  # the board's ear on the host's bytes, for HELLO
         self._now = 0.0
         self._ms = 0
         self._out: list[bytes] = []
@@ -247,19 +252,19 @@ class CFirmware:
         self.limb.send(self._now, np.array([u1, u2]) / 10_000.0)
 
     def _read_sensor(self, _: Any, out: Any) -> bool:
-        f, now = self.faults, self._now
+        f = self.faults
         sample = self.limb.latest()
         fresh = sample.sequence != self._last_seq
         if fresh:
             self._last_seq = sample.sequence
-        if f.sensor_stop_after_s is not None and now >= f.sensor_stop_after_s:
+        if self._after(f.sensor_stop_after_s):
             sample, fresh = self._last_sample, False
         else:
-            if f.freeze_after_s is not None and now >= f.freeze_after_s:
+            if self._after(f.freeze_after_s):
                 if self._frozen is None:
                     self._frozen = (self._last_sample.yaw_deg, self._last_sample.pitch_deg)
                 sample = Measurement(sample.time_s, *self._frozen, sample.sequence)
-            if f.sensor_fault_after_s is not None and now >= f.sensor_fault_after_s:
+            if self._after(f.sensor_fault_after_s):
                 sample = Measurement(sample.time_s, math.nan, math.nan, sample.sequence)
             if fresh:
                 self._last_sample = sample
@@ -271,6 +276,25 @@ class CFirmware:
     def _write(self, _: Any, data: Any, length: int) -> None:
         self._out.append(ctypes.string_at(data, length))
 
+    # -- the sensor's faults, timed from the host's connection as in the emulator -----------
+    def _after(self, delay_s: float | None) -> bool:
+        """Whether a fault set to start ``delay_s`` after the host's connection is on."""
+        if delay_s is None or self._connected_at is None:
+            return False
+        return self._now >= self._connected_at + delay_s
+
+    def _hear(self, data: bytes) -> None:
+        """Every HELLO on the line, well formed as the core's decoder sees it, starts the
+        fault times over (before the core handles it: its HELLO reads the sensor)."""
+        frames = self._line.feed(data)
+        self._line.take_errors()
+        for frame in frames:
+            if isinstance(frame.message, L.Hello):
+                self._connected_at = self._now
+                self._frozen = None
+                if frame.message.protocol_version == L.PROTOCOL_VERSION:
+                    self._last_sample = self.limb.latest()
+
     # -- what a transport calls ---------------------------------------------------------------
     def _at(self, now: float) -> None:
         if now < self._now:
@@ -281,6 +305,7 @@ class CFirmware:
 
     def receive(self, data: bytes, now: float) -> None:
         self._at(now)
+        self._hear(data)
         self.lib.fw_rx(self.core, data, len(data))
 
     def advance(self, now: float) -> list[bytes]:
@@ -600,24 +625,35 @@ def test_c_core_and_emulator_send_the_same_bytes(core: ctypes.CDLL, name: str) -
 
 @pytest.mark.parametrize(
     "faults",
-    [{"sensor_fault_after_s": 0.4}, {"freeze_after_s": 0.4}, {"sensor_stop_after_s": 0.4}],
+    [{"sensor_fault_after_s": 0.3}, {"freeze_after_s": 0.3}, {"sensor_stop_after_s": 0.3}],
     ids=lambda f: next(iter(f)),
 )
 def test_sensor_faults_look_the_same_from_both(core: ctypes.CDLL, faults: dict[str, float]) -> None:
-    python, c = both(core, seed=2, **faults)
+    """The fault times count from the host's HELLO and start over at each one (the
+    emulator's documented behaviour, which the C board's faults follow): two connections,
+    each well for 0.3 s and then faulty, the same stream from both."""
+    python, c = both(core, seed=2, **faults)  # up for 0.1 s before the host connects
+    marks = []
     for host in (python, c):
-        host.send(L.Hello(1))
-        host.send(L.Pwm(3000, -2000))
-        host.run(0.4)
+        for _ in range(2):
+            host.send(L.Hello(1))
+            host.send(L.Pwm(3000, -2000))
+            well = telemetry(host.run(0.25))
+            faulty = telemetry(host.run(0.15))[-5:]
+            marks.append((well, faulty))
     assert_same_stream(python, c)
-    last = telemetry(c.received)[-5:]
-    if "sensor_fault_after_s" in faults:
-        assert all(t.flags & L.Status.SENSOR_FAULT and t.yaw == -32768 for t in last)
-    elif "freeze_after_s" in faults:
-        assert len({(t.yaw, t.pitch) for t in last}) == 1
-        assert len({t.device_time_us for t in last}) == 5
-    else:
-        assert all(t.flags & L.Status.STALE for t in last)
+    for well, faulty in marks[2:]:  # the C core's, at each connection
+        assert len(faulty) == 5
+        if "sensor_fault_after_s" in faults:
+            assert not any(t.flags & L.Status.SENSOR_FAULT for t in well)
+            assert all(t.flags & L.Status.SENSOR_FAULT and t.yaw == -32768 for t in faulty)
+        elif "freeze_after_s" in faults:
+            assert len({(t.yaw, t.pitch) for t in well}) > 1
+            assert len({(t.yaw, t.pitch) for t in faulty}) == 1
+            assert len({t.device_time_us for t in faulty}) == 5
+        else:
+            assert not any(t.flags & L.Status.STALE for t in well)
+            assert all(t.flags & L.Status.STALE for t in faulty)
 
 
 class TieAvoider:

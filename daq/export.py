@@ -2,9 +2,10 @@
 
 The firmware (``firmware/``) runs the PI family of :mod:`controllers.linear` — svd-hanus,
 svd-pi and diag-pi — from the matrices the host itself uses: the header carries A, B, C, D
-and the Hanus gain H exactly as python-control discretised them (every double written so
-that it reads back bit for bit), the saturation, the input limit, the rate and gains, and
-every setting that produced them, so a firmware build says what it runs.
+and the Hanus gain H exactly as :mod:`controllers.linear` discretised them (in closed form,
+bit for bit python-control's ``c2d``; every double written so that it reads back bit for
+bit), the saturation, the input limit, the rate and gains, and every setting that produced
+them, so a firmware build says what it runs.
 """
 
 from __future__ import annotations

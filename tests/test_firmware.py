@@ -838,9 +838,8 @@ def exported_build(
 
     folder = tmp_path_factory.mktemp(name)
     header = folder / "controller.h"
-    with pytest.raises(SystemExit) as done:
-        main(["export", "controller", *args, "--out", str(header)])
-    assert done.value.code in (0, None) and header.exists()
+    main(["export", "controller", *args, "--out", str(header)])  # SystemExit only on failure
+    assert header.exists()
     return build_firmware(
         folder / "build",
         f"-DFW_CONTROLLER={header}",

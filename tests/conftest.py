@@ -1,22 +1,41 @@
+"""Fixtures shared by ``tests/unit/`` and ``tests/system/``, and the hook that keeps the two
+apart: every test under ``system/`` is marked ``system``, and a unit test may not be."""
+
 from __future__ import annotations
 
 import os
-import signal
-import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from daq.cli import main
+from tests.support import CliResult, daq_cli, paper_data_dir
 
-REPO = Path(__file__).resolve().parents[1]
+TESTS = Path(__file__).resolve().parent
+UNIT, SYSTEM = TESTS / "unit", TESTS / "system"
 
 
-def paper_data_dir() -> Path:
-    """The lab's raw logs: $DAQ_PAPER_DATA, else ../shared/paper-data beside the checkout."""
-    return Path(os.environ.get("DAQ_PAPER_DATA", REPO.parent / "shared" / "paper-data"))
+@pytest.hookimpl(tryfirst=True)  # before -m deselects by the marker this adds
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """The folder is the marker: ``system/`` tests need real time, pseudo-terminals,
+    subprocesses, signals, a C build or a real network process; ``unit/`` tests need none."""
+    wrong: list[str] = []
+    for item in items:
+        path = item.path.resolve()
+        if path.is_relative_to(SYSTEM):
+            item.add_marker(pytest.mark.system)
+        elif path.is_relative_to(UNIT):
+            if item.get_closest_marker("system") is not None:
+                wrong.append(f"{item.nodeid}: marked system but under tests/unit/ (move it)")
+        elif path.is_relative_to(TESTS):
+            wrong.append(f"{item.nodeid}: put the file in tests/unit/ or tests/system/")
+    if wrong:
+        raise pytest.UsageError(
+            "tests in the wrong folder (system tests go in tests/system/, which marks them):\n  "
+            + "\n  ".join(wrong)
+        )
 
 
 @pytest.fixture
@@ -25,13 +44,6 @@ def paper_data() -> Path:
     if not (path / "trajectories").is_dir():
         pytest.skip(f"the paper's raw logs are not at {path} (set DAQ_PAPER_DATA to point at them)")
     return path
-
-
-@dataclass
-class CliResult:
-    code: int
-    out: str
-    err: str
 
 
 @pytest.fixture
@@ -51,10 +63,34 @@ def cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., CliResult]:
     return invoke
 
 
-PYTHON = sys.executable
-
-
-def default_sigint() -> None:
-    """For ``Popen(preexec_fn=...)``: a suite started in the background has SIGINT ignored,
-    and a child would inherit that and never see the Ctrl-C a test sends it."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+@pytest.fixture(scope="module")
+def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """For ``daq plot``'s tests: a figure eight, a step, a trial a sensor stall aborted, one
+    cut short by a "crash", and an imported lab log (made up here), each a few seconds long,
+    made once per module with ``daq run`` in-process on the virtual clock."""
+    folder = tmp_path_factory.mktemp("recordings")
+    made = {
+        "figure8": folder / "campaign" / "a_figure8.mcap",
+        "step": folder / "campaign" / "b_step.mcap",
+        "stalled": folder / "campaign" / "c_stalled.mcap",
+        "cut": folder / "cut.mcap",
+        "imported": folder / "imported.mcap",
+    }
+    quiet = ("--quiet", "--out")
+    assert daq_cli("run", "-t", "figure8", "-d", "4", *quiet, made["figure8"]) == 0
+    step = ("-t", "step", "--step-on", "1", "--step-off", "3", "-d", "4")
+    assert daq_cli("run", *step, "--kp", "0.5", *quiet, made["step"]) == 0
+    stall = ("-t", "figure8", "-d", "6", "--fault", "stall@1")
+    assert daq_cli("run", *stall, *quiet, made["stalled"]) == 1  # aborted, recording kept
+    # A recording whose writer died mid-trial: the first two thirds of a complete one.
+    whole = made["figure8"].read_bytes()
+    made["cut"].write_bytes(whole[: 2 * len(whole) // 3])
+    # A lab log in the format `daq import` reads: ~10 Hz, no commands, no lateness.
+    t = np.arange(0.0, 4.0, 0.1)
+    log = folder / "lab-log.csv"
+    log.write_text("".join(f"{x:.2f},{-20 * x / 4:.3f},{10 * x / 4:.3f}\n" for x in t))
+    commands = folder / "commands.csv"
+    commands.write_text("".join(f"{x:.1f},{-20 * x / 4:.1f},{10 * x / 4:.1f}\n" for x in t[::2]))
+    imported = ("--commands", commands, "--kp", "2", "--ki", "1.5", "--period", "4")
+    assert daq_cli("import", log, *imported, "--out", made["imported"]) == 0
+    return made

@@ -15,7 +15,7 @@ import pytest
 import daq
 from daq.importer import ImportRequest, import_log
 from daq.references import Step
-from tests.conftest import CliResult
+from tests.support import CliResult
 
 Cli = Callable[..., CliResult]
 

@@ -1,7 +1,7 @@
 """The BLE driver through bleak's real ``BleakClient`` and ``BleakScanner``, with the
-emulated limb as their ``backend=``. The bleak-backend tests run on real asyncio time and
-are marked ``system``; the protocol's logic is tested on the virtual clock in
-``test_link_driver.py``."""
+emulated limb as their ``backend=``. These run on real asyncio time; the driver's options
+are tested in ``tests/unit/test_ble_driver.py``, the protocol's logic on the virtual clock in
+``tests/unit/test_link_driver.py``."""
 
 from __future__ import annotations
 
@@ -18,17 +18,15 @@ import daq
 import daq.emulator.ble as emulated_ble
 from daq.cli.links import BLE_BACKEND_ENV
 from daq.clock import WallClock
-from daq.drivers import make_driver
 from daq.drivers.ble import NUS_SERVICE, BleDriver, scan
-from daq.drivers.link import LinkSettings
 from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
 from daq.emulator.firmware import Faults, LimbFirmware
-from daq.errors import ConfigError, DeviceNotFoundError, LinkLostError, ProtocolError
+from daq.errors import DeviceNotFoundError, LinkLostError, ProtocolError
 from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
 from daq.safety import SafetyMonitor
 from daq.trial import TrialSpec, run_trial, trial_info
-from tests.conftest import CliResult
+from tests.support import CliResult
 
 
 @pytest.fixture
@@ -80,7 +78,6 @@ def run_loop(driver: BleDriver, out: Path, duration: float, **spec_changes: obje
     return loop
 
 
-@pytest.mark.system
 def test_the_backend_plugs_into_bleak(air: EmulatedAir, limb: EmulatedPeripheral) -> None:
     client_backend, scanner_backend = air.backends()
 
@@ -98,7 +95,6 @@ def test_the_backend_plugs_into_bleak(air: EmulatedAir, limb: EmulatedPeripheral
     asyncio.run(main())
 
 
-@pytest.mark.system
 def test_scan_lists_limbs(air: EmulatedAir) -> None:
     air.add(EmulatedPeripheral(address="EE:00:00:00:00:02", name="headphones", advertise_nus=False))
     _, scanner_backend = air.backends()
@@ -108,14 +104,12 @@ def test_scan_lists_limbs(air: EmulatedAir) -> None:
     assert sorted(d.name or "" for d in everything) == ["daq-limb-emu", "headphones"]
 
 
-@pytest.mark.system
 def test_daq_scan(cli: Callable[..., CliResult], default_air: EmulatedAir) -> None:
     result = cli("scan", "--timeout", "0.3")
     assert result.code == 0, result.err
     assert "EE:00:00:00:DA:01" in result.out and "daq-limb-emu" in result.out
 
 
-@pytest.mark.system
 def test_a_trial_by_name_through_run_trial(default_air: EmulatedAir, tmp_path: Path) -> None:
     limb = default_air.find(emulated_ble.DEFAULT_ADDRESS)
     assert limb is not None
@@ -141,7 +135,6 @@ def test_a_trial_by_name_through_run_trial(default_air: EmulatedAir, tmp_path: P
     assert "bad_frames=0 " in stats and "notifications_dropped=0" in stats
 
 
-@pytest.mark.system
 def test_a_trial_by_address_from_the_cli(
     cli: Callable[..., CliResult], default_air: EmulatedAir, tmp_path: Path
 ) -> None:
@@ -152,7 +145,6 @@ def test_a_trial_by_address_from_the_cli(
     assert daq.load(out).attrs["outcome"]["exit_status"] == "success"
 
 
-@pytest.mark.system
 def test_the_disconnect_callback_ends_the_trial_safely(
     air: EmulatedAir, limb: EmulatedPeripheral, tmp_path: Path
 ) -> None:
@@ -180,7 +172,6 @@ def test_the_disconnect_callback_ends_the_trial_safely(
     assert not limb.firmware.applied.any()
 
 
-@pytest.mark.system
 def test_a_write_that_finds_the_link_gone_is_a_disconnect(
     air: EmulatedAir, limb: EmulatedPeripheral
 ) -> None:
@@ -198,7 +189,6 @@ def test_a_write_that_finds_the_link_gone_is_a_disconnect(
     asyncio.run(main())
 
 
-@pytest.mark.system
 def test_a_slow_link_is_late_and_the_overrun_policy_holds(
     air: EmulatedAir, limb: EmulatedPeripheral, tmp_path: Path
 ) -> None:
@@ -219,7 +209,6 @@ def test_a_slow_link_is_late_and_the_overrun_policy_holds(
     assert any(e["kind"] == "overrun" for e in frame.attrs["events"])
 
 
-@pytest.mark.system
 def test_a_stack_error_on_write_is_our_error(air: EmulatedAir, limb: EmulatedPeripheral) -> None:
     async def main() -> None:
         driver = driver_for(air)
@@ -234,7 +223,6 @@ def test_a_stack_error_on_write_is_our_error(air: EmulatedAir, limb: EmulatedPer
     asyncio.run(main())
 
 
-@pytest.mark.system
 def test_frames_split_across_small_payloads(tmp_path: Path) -> None:
     limb = EmulatedPeripheral(LimbFirmware(), mtu=12)  # 9-byte writes and notifications
     air = EmulatedAir(limb)
@@ -245,7 +233,6 @@ def test_frames_split_across_small_payloads(tmp_path: Path) -> None:
     assert limb.firmware.stats.rx_bad_frames == 0
 
 
-@pytest.mark.system
 def test_a_missing_device(air: EmulatedAir) -> None:
     driver = driver_for(air, name="someone-else", scan_timeout_s=0.3)
     with pytest.raises(DeviceNotFoundError, match=r"'someone-else' not found within 0\.3 s"):
@@ -255,7 +242,6 @@ def test_a_missing_device(air: EmulatedAir) -> None:
         asyncio.run(by_address.connect())
 
 
-@pytest.mark.system
 def test_a_limb_with_another_protocol_version(air: EmulatedAir) -> None:
     air.add(
         EmulatedPeripheral(
@@ -268,14 +254,12 @@ def test_a_limb_with_another_protocol_version(air: EmulatedAir) -> None:
     assert peripheral is not None and not peripheral.connected  # released after the refusal
 
 
-@pytest.mark.system
 def test_a_device_without_the_uart_service(air: EmulatedAir) -> None:
     air.add(EmulatedPeripheral(address="EE:08", name="not-a-limb", has_nus=False))
     with pytest.raises(ProtocolError, match="no Nordic UART Service"):
         asyncio.run(driver_for(air, name="not-a-limb").connect())
 
 
-@pytest.mark.system
 def test_cli_wrong_version_is_one_clear_line(
     cli: Callable[..., CliResult], default_air: EmulatedAir, tmp_path: Path
 ) -> None:
@@ -287,46 +271,3 @@ def test_cli_wrong_version_is_one_clear_line(
     lines = [line for line in result.err.splitlines() if line.strip()]
     assert len(lines) == 1 and "speaks link protocol version 2" in lines[0]
     assert "Traceback" not in result.err
-
-
-def test_factory_options(monkeypatch: pytest.MonkeyPatch) -> None:
-    driver = make_driver("ble", WallClock(), {"address": "AA:BB:CC:DD:EE:FF"})
-    assert driver.describe()["transport"]["backend"] == "platform"
-    emulated = make_driver("ble", WallClock(), {"name": "limb", "backend": "emulator"})
-    assert emulated.describe()["transport"]["backend"] == "EmulatedBleakClient"
-    with pytest.raises(ConfigError, match="exactly one of --address and --name"):
-        make_driver("ble", WallClock(), {"address": "AA", "name": "limb"})
-    with pytest.raises(ConfigError, match="exactly one"):
-        make_driver("ble", WallClock(), {})
-    with pytest.raises(ConfigError, match="unknown BLE backend 'warp'; choose one of: platform"):
-        make_driver("ble", WallClock(), {"name": "limb", "backend": "warp"})
-
-
-def test_the_driver_never_reads_the_environment(monkeypatch: pytest.MonkeyPatch) -> None:
-    """The backend is injected (an option, or the classes); DAQ_BLE_BACKEND is the CLI's."""
-    monkeypatch.setenv(BLE_BACKEND_ENV, "emulator")
-    driver = make_driver("ble", WallClock(), {"name": "daq-limb-emu"})
-    assert driver.describe()["transport"]["backend"] == "platform"
-
-
-def test_cli_maps_the_environment_at_its_edge(
-    cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
-) -> None:
-    monkeypatch.setenv(BLE_BACKEND_ENV, "warp")
-    for args in (("scan", "--timeout", "0.1"), ("run", "--driver", "ble", "--name", "x")):
-        result = cli(*args, "--out", tmp_path) if args[0] == "run" else cli(*args)
-        lines = [line for line in result.err.splitlines() if line.strip()]
-        assert result.code == 1 and len(lines) == 1, result.err
-        assert lines[0] == (
-            "error: DAQ_BLE_BACKEND must be one of platform, emulator or unset, got 'warp'"
-        )
-    monkeypatch.setenv(BLE_BACKEND_ENV, "emulator")
-    dry = cli("run", "--driver", "ble", "--name", "x", "--dry-run", "--out", tmp_path)
-    assert dry.code == 0, dry.err
-    # Another driver is not given the BLE option, whatever the environment says.
-    assert cli("run", "--dry-run", "--out", tmp_path).code == 0
-
-
-def test_settings_are_checked() -> None:
-    with pytest.raises(ConfigError, match="watchdog_ms"):
-        LinkSettings(watchdog_ms=5)

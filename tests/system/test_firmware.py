@@ -39,9 +39,7 @@ from daq.samples import Measurement
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
 
-pytestmark = pytest.mark.system
-
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FIRMWARE = ROOT / "firmware"
 PROTOCOL_MD = ROOT / "docs" / "protocol.md"
 PYTHON = sys.executable

@@ -12,9 +12,9 @@ import pytest
 
 from controllers import ControllerSettings, PlantModel, make_controller
 from daq.export import build, header, parse_header
-from tests.conftest import CliResult
+from tests.support import CliResult
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_HEADER = ROOT / "firmware" / "controller" / "default.h"
 
 

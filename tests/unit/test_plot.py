@@ -1,16 +1,13 @@
 """``daq plot``: real PNG, SVG and PDF files from short simulated recordings.
 
-The recordings are made once per module with ``daq run`` in-process on the virtual clock
-(a few seconds of trial each); each test then plots them.
+The recordings (the ``recordings`` fixture in ``tests/conftest.py``) are made once per module
+with ``daq run`` in-process on the virtual clock (a few seconds of trial each); each test
+then plots them.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import struct
-import subprocess
-import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
@@ -21,7 +18,6 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 import daq
-from daq.cli import main
 from daq.metrics import summary
 from daq.plot import (
     END_MARKER,
@@ -32,9 +28,8 @@ from daq.plot import (
     missing_panels,
     recording_figure,
 )
-from tests.conftest import PYTHON, REPO
+from tests.support import PNG_SIGNATURE, png_size
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 RECORDING_LABELS = [
     "yaw (°)",
     "pitch (°)",
@@ -42,46 +37,6 @@ RECORDING_LABELS = [
     "PWM duty (fraction)",
     "lateness (ms)",
 ]
-
-
-def daq_cli(*args: str | os.PathLike[str]) -> int:
-    try:
-        main([str(a) for a in args])
-    except SystemExit as exc:
-        return exc.code if isinstance(exc.code, int) else 1
-    return 0
-
-
-@pytest.fixture(scope="module")
-def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A figure eight, a step, a trial a sensor stall aborted, one cut short by a "crash",
-    and an imported lab log (made up here), each a few seconds long."""
-    folder = tmp_path_factory.mktemp("recordings")
-    made = {
-        "figure8": folder / "campaign" / "a_figure8.mcap",
-        "step": folder / "campaign" / "b_step.mcap",
-        "stalled": folder / "campaign" / "c_stalled.mcap",
-        "cut": folder / "cut.mcap",
-        "imported": folder / "imported.mcap",
-    }
-    quiet = ("--quiet", "--out")
-    assert daq_cli("run", "-t", "figure8", "-d", "4", *quiet, made["figure8"]) == 0
-    step = ("-t", "step", "--step-on", "1", "--step-off", "3", "-d", "4")
-    assert daq_cli("run", *step, "--kp", "0.5", *quiet, made["step"]) == 0
-    stall = ("-t", "figure8", "-d", "6", "--fault", "stall@1")
-    assert daq_cli("run", *stall, *quiet, made["stalled"]) == 1  # aborted, recording kept
-    # A recording whose writer died mid-trial: the first two thirds of a complete one.
-    whole = made["figure8"].read_bytes()
-    made["cut"].write_bytes(whole[: 2 * len(whole) // 3])
-    # A lab log in the format `daq import` reads: ~10 Hz, no commands, no lateness.
-    t = np.arange(0.0, 4.0, 0.1)
-    log = folder / "lab-log.csv"
-    log.write_text("".join(f"{x:.2f},{-20 * x / 4:.3f},{10 * x / 4:.3f}\n" for x in t))
-    commands = folder / "commands.csv"
-    commands.write_text("".join(f"{x:.1f},{-20 * x / 4:.1f},{10 * x / 4:.1f}\n" for x in t[::2]))
-    imported = ("--commands", commands, "--kp", "2", "--ki", "1.5", "--period", "4")
-    assert daq_cli("import", log, *imported, "--out", made["imported"]) == 0
-    return made
 
 
 def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-def]
@@ -92,15 +47,6 @@ def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-d
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
     return lines[0]
-
-
-def png_size(path: Path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == PNG_SIGNATURE, data[:8]
-    assert data[12:16] == b"IHDR"
-    width, height = struct.unpack(">II", data[16:24])
-    assert data[-8:-4] == b"IEND"  # the whole file, not the start of one
-    return width, height
 
 
 def panels(figure: Figure) -> list:  # type: ignore[type-arg]
@@ -397,32 +343,6 @@ def test_out_is_required(cli, recordings) -> None:
 
 
 # --- how it loads ----------------------------------------------------------------------------
-
-
-@pytest.mark.system
-def test_matplotlib_loads_only_for_a_plot_and_never_opens_a_window(recordings, tmp_path) -> None:
-    out = tmp_path / "trial.png"
-    script = textwrap.dedent(
-        f"""
-        import sys
-        from daq.cli import main
-        assert "matplotlib" not in sys.modules, "daq's CLI imported matplotlib at start-up"
-        try:
-            main(["plot", {str(recordings["figure8"])!r}, "-o", {str(out)!r}])
-        except SystemExit as exc:
-            assert not exc.code, exc.code
-        assert "matplotlib" in sys.modules
-        assert "matplotlib.pyplot" not in sys.modules, "pyplot (and a GUI backend) was used"
-        """
-    )
-    # A GUI backend asked for and no display: pyplot would fail; the Agg canvas does not care.
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["MPLBACKEND"] = "tkagg"
-    done = subprocess.run(
-        [PYTHON, "-c", script], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
-    )
-    assert done.returncode == 0, done.stderr
-    png_size(out)
 
 
 def test_a_recording_without_samples_still_plots(cli, recordings, tmp_path: Path) -> None:

@@ -25,7 +25,7 @@ FACTS_STEPS = {2.0: (2.20, 1.94), 0.5: (4.65, 3.74)}
 
 @pytest.fixture(scope="module")
 def imported(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from tests.conftest import paper_data_dir
+    from tests.support import paper_data_dir
 
     paper = paper_data_dir()
     if not (paper / "trajectories").is_dir():

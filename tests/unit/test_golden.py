@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 
 from daq.golden import EXPECTED_FILE, golden_specs
-from tests.conftest import REPO
+from tests.support import REPO
 
 GOLDEN = REPO / "data" / "golden"
 

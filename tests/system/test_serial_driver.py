@@ -1,7 +1,8 @@
 """The serial driver against the emulated limb on real pseudo-terminals (and pyserial's
 ``loop://``): trials, link loss and every way a port can be wrong. The protocol's logic —
 faults, timeouts, safety stops — is tested on the virtual clock in ``test_link_driver.py``;
-what is here needs real I/O, so most of it is marked ``system``."""
+what is here needs real I/O. The checks that need no port are in
+``tests/unit/test_serial_driver.py``."""
 
 from __future__ import annotations
 
@@ -23,16 +24,14 @@ from daq.drivers.serial import STALLED_LIMIT_S, SerialDriver, SerialTransport
 from daq.emulator.firmware import Faults, LimbFirmware
 from daq.emulator.pty import PtyEmulator
 from daq.errors import (
-    ConfigError,
     LinkLostError,
     ProtocolError,
-    SafetyError,
 )
 from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
 from daq.safety import SafetyLimits, SafetyMonitor
 from daq.trial import TrialSpec, run_trial, trial_info
-from tests.conftest import CliResult
+from tests.support import CliResult, assert_one_clear_line, run_cli
 
 EmulatorFactory = Callable[..., PtyEmulator]
 
@@ -64,17 +63,6 @@ def trial(port: str, tmp_path: Path, duration: float = 1.0, **spec: object) -> N
     run_trial(settings, tmp_path / "t.mcap")
 
 
-def assert_one_clear_line(result: CliResult, *fragments: str) -> str:
-    assert result.code == 1, (result.code, result.err)
-    lines = [line for line in result.err.splitlines() if line.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.err
-    assert "Traceback" not in result.err
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-    return lines[0]
-
-
-@pytest.mark.system
 def test_a_trial_over_a_pty(emulated: EmulatorFactory, tmp_path: Path) -> None:
     limb = emulated()
     trial(limb.path, tmp_path)
@@ -98,7 +86,6 @@ def test_a_trial_over_a_pty(emulated: EmulatorFactory, tmp_path: Path) -> None:
     )
 
 
-@pytest.mark.system
 def test_a_mute_limb_on_a_pty_still_gets_its_final_zero_and_stop(
     emulated: EmulatorFactory, tmp_path: Path
 ) -> None:
@@ -115,7 +102,6 @@ def test_a_mute_limb_on_a_pty_still_gets_its_final_zero_and_stop(
     assert not limb.firmware.applied.any() and not limb.firmware.session
 
 
-@pytest.mark.system
 def test_the_stall_check_runs_on_the_trials_clock() -> None:
     """Nobody reads the pty: the OS buffer fills, and only the trial's clock says for how long."""
     master, slave = os.openpty()
@@ -145,7 +131,6 @@ def test_the_stall_check_runs_on_the_trials_clock() -> None:
         os.close(slave)
 
 
-@pytest.mark.system
 def test_link_loss_mid_trial_keeps_the_recording_and_the_limb_switches_off(
     emulated: EmulatorFactory, tmp_path: Path
 ) -> None:
@@ -212,7 +197,6 @@ async def _wait(done: Callable[[], bool], timeout_s: float = 10.0) -> bool:
     return True
 
 
-@pytest.mark.system
 def test_a_port_passed_in_is_used_and_left_open(emulated: EmulatorFactory) -> None:
     limb = emulated()
     port = serial.Serial(limb.path, 115200)
@@ -242,7 +226,6 @@ def test_a_port_passed_in_is_used_and_left_open(emulated: EmulatorFactory) -> No
         port.close()
 
 
-@pytest.mark.system
 def test_loop_url_echoes_our_own_frames_and_is_refused() -> None:
     # pyserial's loop:// hands every byte written back: the host hears its own HELLOs.
     driver = SerialDriver("loop://", settings=LinkSettings(hello_attempts=2, hello_timeout_s=0.1))
@@ -251,7 +234,6 @@ def test_loop_url_echoes_our_own_frames_and_is_refused() -> None:
     assert "wrong-direction 2" in str(caught.value)
 
 
-@pytest.mark.system
 def test_a_built_loop_port_is_accepted_too() -> None:
     port = serial.serial_for_url("loop://", timeout=0)
     driver = SerialDriver(port, settings=LinkSettings(hello_attempts=1, hello_timeout_s=0.05))
@@ -261,30 +243,6 @@ def test_a_built_loop_port_is_accepted_too() -> None:
     port.close()
 
 
-def test_factory_checks_options_without_touching_the_port() -> None:
-    driver = make_driver("serial", WallClock(), {"port": "/dev/definitely-not-here"})
-    assert driver.describe()["transport"]["port"] == "/dev/definitely-not-here"
-    with pytest.raises(ConfigError, match="needs --port"):
-        make_driver("serial", WallClock(), {})
-    with pytest.raises(ConfigError, match="baud rate"):
-        make_driver("serial", WallClock(), {"port": "/dev/x", "baudrate": -9600})
-    with pytest.raises(ConfigError, match="does not take option 'address'"):
-        make_driver("serial", WallClock(), {"port": "/dev/x", "address": "AA"})
-
-
-# -- what the user sees ---------------------------------------------------------------------
-
-
-def run_cli(cli: Callable[..., CliResult], tmp_path: Path, *args: str) -> CliResult:
-    return cli("run", "--driver", "serial", "-d", "0.5", "--quiet", "--out", tmp_path, *args)
-
-
-def test_cli_absent_port(cli: Callable[..., CliResult], tmp_path: Path) -> None:
-    result = run_cli(cli, tmp_path, "--port", str(tmp_path / "ttyNOPE"))
-    assert_one_clear_line(result, "does not exist", "ttyNOPE")
-
-
-@pytest.mark.system
 def test_cli_busy_port(
     cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
 ) -> None:
@@ -296,7 +254,6 @@ def test_cli_busy_port(
         holder.close()
 
 
-@pytest.mark.system
 def test_cli_wrong_protocol_version(
     cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
 ) -> None:
@@ -306,7 +263,6 @@ def test_cli_wrong_protocol_version(
     assert not limb.firmware.session and not limb.firmware.applied.any()
 
 
-@pytest.mark.system
 def test_cli_legacy_firmware_is_a_protocol_error(
     cli: Callable[..., CliResult], tmp_path: Path, emulated: EmulatorFactory
 ) -> None:
@@ -316,7 +272,6 @@ def test_cli_legacy_firmware_is_a_protocol_error(
     )
 
 
-@pytest.mark.system
 def test_cli_nothing_behind_the_port(cli: Callable[..., CliResult], tmp_path: Path) -> None:
     master, slave = os.openpty()  # a real tty that nobody answers on
     tty.setraw(slave)
@@ -330,19 +285,6 @@ def test_cli_nothing_behind_the_port(cli: Callable[..., CliResult], tmp_path: Pa
         os.close(slave)
 
 
-def test_cli_not_a_serial_device(cli: Callable[..., CliResult], tmp_path: Path) -> None:
-    plain = tmp_path / "plain.txt"
-    plain.write_text("not a tty")
-    assert_one_clear_line(run_cli(cli, tmp_path, "--port", str(plain)), "cannot open serial port")
-
-
-def test_cli_dry_run_does_no_io(cli: Callable[..., CliResult], tmp_path: Path) -> None:
-    result = cli("run", "--driver", "serial", "--port", "/dev/nope", "--dry-run", "--out", tmp_path)
-    assert result.code == 0, result.err
-    assert list(tmp_path.iterdir()) == []
-
-
-@pytest.mark.system
 def test_a_second_interrupt_during_shutdown_stops_at_once_with_pwm_off(
     emulated: EmulatorFactory, tmp_path: Path
 ) -> None:
@@ -385,11 +327,3 @@ def test_a_second_interrupt_during_shutdown_stops_at_once_with_pwm_off(
     assert frame.attrs["complete"] is True and frame.attrs["outcome"]["reason"] == (
         loop.outcome.reason
     )
-
-
-def test_a_non_finite_command_never_reaches_the_link() -> None:
-    monitor = SafetyMonitor(SafetyLimits(), 0.01)
-    with pytest.raises(SafetyError, match="non-finite command"):
-        monitor.limit(np.array([float("nan"), 0.0]), 0.0)
-    with pytest.raises(SafetyError, match="non-finite command"):
-        monitor.limit(np.array([0.0, float("inf")]), 0.0)

@@ -11,7 +11,7 @@ import numpy as np
 
 from daq.sim.model import coil_duties
 
-PACKAGE = Path(__file__).resolve().parents[1] / "daq"
+PACKAGE = Path(__file__).resolve().parents[2] / "daq"
 
 
 def test_the_host_side_of_the_link_is_a_driver() -> None:

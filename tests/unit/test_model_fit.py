@@ -15,7 +15,7 @@ import pytest
 from daq.cli import main
 from daq.sim import fit, model
 from daq.sim.params import LimbParams, with_overrides
-from tests.conftest import paper_data_dir
+from tests.support import paper_data_dir
 
 
 def assert_one_clear_line(result: Any, *fragments: str) -> None:

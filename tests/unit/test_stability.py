@@ -28,7 +28,7 @@ from controllers.stability_paper import (
     printed_lmi_matrix,
     solve_printed_lmi,
 )
-from tests.test_cli import assert_one_clear_line
+from tests.support import assert_one_clear_line
 
 PAPER_WEIGHT = UncertaintyWeight(r0=0.1, r_inf=1.5, tau=0.1)
 

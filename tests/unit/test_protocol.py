@@ -42,7 +42,7 @@ from daq.link.messages import (
 )
 from daq.link.nus import DEFAULT_PAYLOAD
 
-PROTOCOL_MD = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
+PROTOCOL_MD = Path(__file__).resolve().parents[2] / "docs" / "protocol.md"
 
 i16 = st.integers(-0x8000, 0x7FFF)
 u8, u16, u32 = st.integers(0, 0xFF), st.integers(0, 0xFFFF), st.integers(0, 0xFFFFFFFF)

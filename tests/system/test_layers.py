@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 LINT_IMPORTS = Path(sys.executable).with_name("lint-imports")
 
 
@@ -36,10 +36,7 @@ def lint_copy(tmp_path: Path, change: dict[str, str]) -> subprocess.CompletedPro
     )
 
 
-pytestmark = [
-    pytest.mark.system,
-    pytest.mark.skipif(not LINT_IMPORTS.exists(), reason="import-linter is not installed"),
-]
+pytestmark = pytest.mark.skipif(not LINT_IMPORTS.exists(), reason="import-linter is not installed")
 
 
 def test_the_packages_as_they_are_keep_every_contract(tmp_path: Path) -> None:

@@ -102,16 +102,3 @@ def test_a_spec_round_trips_through_its_dict() -> None:
     assert spec.with_changes(kp=1.0).kp == 1.0
     with pytest.raises(ConfigError, match="kp must be a number from 0 to 1000"):
         spec.with_changes(kp=-1.0)
-
-
-@pytest.mark.system
-def test_the_cli_starts_without_the_heavy_libraries() -> None:
-    import subprocess
-    import sys
-
-    heavy = ["control", "cvxpy", "scipy", "matplotlib", "controllers", "msgspec"]
-    code = f"import sys, daq.cli; print(','.join(m for m in {heavy!r} if m in sys.modules))"
-    result = subprocess.run(
-        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
-    )
-    assert result.stdout.strip() == "", f"imported at CLI start: {result.stdout.strip()}"

@@ -13,7 +13,7 @@ from daq.csvfile import read_numeric_csv
 from daq.errors import InputFileError
 from daq.importer import ImportRequest, import_log
 from daq.references import HeldCommands, make_reference
-from tests.conftest import CliResult
+from tests.support import CliResult
 
 ROWS = ["0.0,0,0", "0.2,10,-5", "0.4,20,-10"]
 

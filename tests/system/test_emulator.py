@@ -16,7 +16,7 @@ import pytest
 import daq
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.pty import PtyEmulator
-from daq.link.framing import FrameDecoder, encode_frame
+from daq.link.framing import Frame, FrameDecoder, encode_frame
 from daq.link.messages import (
     Config,
     Hello,
@@ -47,7 +47,7 @@ def test_the_pty_is_a_raw_serial_device(pty_limb: PtyEmulator) -> None:
         # Bytes a cooked tty would eat or rewrite (Ctrl-C, LF to CR LF), then a frame.
         port.write(b"\x03\x0a\x0d\x00" + encode_frame(Hello(1), 0))
         decoder = FrameDecoder("device")
-        frames = []
+        frames: list[Frame] = []
         deadline = time.monotonic() + 5
         while not frames and time.monotonic() < deadline:
             frames = decoder.feed(port.read(64))
@@ -144,13 +144,15 @@ def test_pwm_ends_off_however_the_host_ends(tmp_path: Path) -> None:
     ways = ("sigterm", "sigkill", "double-ctrl-c")
     limbs = {how: PtyEmulator(LimbFirmware(seed=5)).start() for how in ways}
     trials: dict[str, subprocess.Popen[str]] = {}
-    signals = {
+
+    def double_ctrl_c(trial: subprocess.Popen[str]) -> None:
+        trial.send_signal(signal.SIGINT)
+        trial.send_signal(signal.SIGINT)
+
+    signals: dict[str, Callable[[subprocess.Popen[str]], None]] = {
         "sigterm": lambda trial: trial.terminate(),
         "sigkill": lambda trial: trial.kill(),
-        "double-ctrl-c": lambda trial: (
-            trial.send_signal(signal.SIGINT),
-            trial.send_signal(signal.SIGINT),
-        ),
+        "double-ctrl-c": double_ctrl_c,
     }
     try:
         for how, limb in limbs.items():
@@ -173,7 +175,11 @@ def test_pwm_ends_off_however_the_host_ends(tmp_path: Path) -> None:
             time.sleep(0.005)
         errors = {how: trial.communicate(timeout=60)[1] for how, trial in trials.items()}
         for how, limb in limbs.items():
-            assert wait_until(lambda f=limb.firmware: not f.applied.any()), f"{how}: PWM stayed on"
+
+            def pwm_off(firmware: LimbFirmware = limb.firmware) -> bool:
+                return not firmware.applied.any()
+
+            assert wait_until(pwm_off), f"{how}: PWM stayed on"
     finally:
         for trial in trials.values():
             if trial.poll() is None:

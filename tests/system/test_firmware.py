@@ -26,7 +26,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,9 @@ import pytest
 
 import daq
 from controllers import ControllerSettings, PlantModel, make_controller
+from daq.emulator.control import paper_controller
+from daq.link.framing import encode_frame
+from daq.link.messages import angle_to_wire
 from daq.samples import Measurement
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
@@ -51,9 +54,8 @@ PYTHON = sys.executable
 class Link:
     """daq's own implementation of the protocol: the frame codec, the messages, the emulator."""
 
-    from daq.emulator.control import paper_controller
     from daq.emulator.firmware import Faults, LimbFirmware
-    from daq.link.framing import FrameDecoder, encode_frame
+    from daq.link.framing import FrameDecoder
     from daq.link.messages import (
         MESSAGES,
         Ack,
@@ -71,8 +73,12 @@ class Link:
         Status,
         Stop,
         Telemetry,
-        angle_to_wire,
     )
+
+    # A function imported into a class body would be a method: these stay plain functions.
+    paper_controller = staticmethod(paper_controller)
+    encode_frame = staticmethod(encode_frame)
+    angle_to_wire = staticmethod(angle_to_wire)
 
 
 L = Link
@@ -457,8 +463,11 @@ def test_the_c_session_answers_as_the_document_shows(core: ctypes.CDLL) -> None:
 
 
 def both(core: ctypes.CDLL, seed: int = 1, **faults: float) -> tuple[Host, Host]:
-    emulator = L.LimbFirmware(seed=seed, faults=L.Faults(**faults), controller=L.paper_controller)
-    c = CFirmware(core, seed=seed, faults=SensorFaults(**faults))
+    sensor = SensorFaults(**faults)
+    emulator = L.LimbFirmware(
+        seed=seed, faults=L.Faults(**asdict(sensor)), controller=L.paper_controller
+    )
+    c = CFirmware(core, seed=seed, faults=sensor)
     hosts = Host(emulator, between_ticks=True), Host(c, between_ticks=True)
     for host in hosts:
         host.run(0.1)  # the limb has booted and its sensor's samples are flowing

@@ -308,7 +308,7 @@ def test_a_second_interrupt_during_shutdown_stops_at_once_with_pwm_off(
 
     async def main() -> None:
         task = asyncio.create_task(loop.run(info))
-        assert await _wait(lambda: firmware.applied.any() and recorder.samples > 10)
+        assert await _wait(lambda: bool(firmware.applied.any()) and recorder.samples > 10)
         firmware.faults.mute_after_s = 0.0  # the limb stops answering: close() will wait
         beats = firmware.stats.kinds.get("HEARTBEAT", 0)
         task.cancel()  # first Ctrl-C

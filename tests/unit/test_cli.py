@@ -118,7 +118,7 @@ def test_a_choice_not_offered_is_a_usage_error_naming_the_choices(
     assert not (tmp_path / "out").exists()
 
 
-def test_an_unknown_option_is_one_line_too(cli) -> None:  # type: ignore[no-untyped-def]
+def test_an_unknown_option_is_one_line_too(cli) -> None:
     result = cli("run", "--nope")
     assert result.code == 2 and result.err.count("\n") == 1, result.err
     assert result.err.startswith("error: No such option: --nope")
@@ -126,7 +126,7 @@ def test_an_unknown_option_is_one_line_too(cli) -> None:  # type: ignore[no-unty
     assert bare.code == 2 and "Usage: daq" in bare.out and bare.err == ""
 
 
-def test_help_lists_the_real_choices(cli, monkeypatch: pytest.MonkeyPatch) -> None:  # type: ignore[no-untyped-def]
+def test_help_lists_the_real_choices(cli, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("COLUMNS", "200")
     out = cli("run", "--help").out
     assert "<svd-hanus|svd-pi|diag-pi|open-loop>" in out

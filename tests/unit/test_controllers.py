@@ -146,9 +146,9 @@ def test_discrete_controller_matches_the_continuous_design_at_a_high_rate(method
         assert np.array_equal(cmd.proposed, cmd.unsaturated), "test must stay unsaturated"
         ctrl.update(cmd.proposed)
         discrete.append(cmd.unsaturated)
-    discrete = np.array(discrete).T
+    outputs = np.array(discrete).T
     scale = np.max(np.abs(continuous))
-    assert np.max(np.abs(discrete - continuous)) < 2e-3 * scale
+    assert np.max(np.abs(outputs - continuous)) < 2e-3 * scale
 
 
 def test_pi_forms_differ_in_the_integral_gain_only() -> None:

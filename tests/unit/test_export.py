@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from controllers import ControllerSettings, PlantModel, make_controller
+from controllers import ControllerSettings, DiscretePI, PlantModel, make_controller
 from daq.export import build, header, parse_header
 from tests.support import CliResult
 
@@ -31,6 +31,7 @@ def test_the_header_holds_the_hosts_matrices_exactly(
     assert f"wrote {out}: svd-hanus, K_P 0.5, K_I 1.5" in result.err
     values = parse_header(out.read_text())
     host = make_controller("svd-hanus", ControllerSettings(kp=0.5, ki=1.5))
+    assert isinstance(host, DiscretePI)
     for name, matrix in (("A", host.a), ("B", host.b), ("C", host.c), ("D", host.d)):
         np.testing.assert_array_equal(values[name], matrix)  # bit for bit, not approximately
     np.testing.assert_array_equal(values["H"], host.h)
@@ -59,6 +60,7 @@ def test_every_pi_variant_exports_with_its_own_law() -> None:
         text = header(build(name, settings), versions={"daq": "x"}, command=["daq"])
         values = parse_header(text)
         host = make_controller(name, settings)
+        assert isinstance(host, DiscretePI)
         np.testing.assert_array_equal(values["B"], host.b)
         np.testing.assert_array_equal(values["D"], host.d)
         np.testing.assert_array_equal(values["H"], np.zeros((2, 2)))  # no anti-windup

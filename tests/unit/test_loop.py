@@ -118,7 +118,7 @@ def test_unexpected_error_is_reraised_after_a_safe_stop() -> None:
             raise ZeroDivisionError("bug")
         return None
 
-    driver = ScriptedDriver(clock, noisy, fail_at=broken)  # type: ignore[arg-type]
+    driver = ScriptedDriver(clock, noisy, fail_at=broken)
     loop, sub = build(driver, clock)
     with pytest.raises(ZeroDivisionError):
         asyncio.run(loop.run({}))

@@ -10,9 +10,11 @@ from __future__ import annotations
 import math
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -28,7 +30,7 @@ from daq.plot import (
     missing_panels,
     recording_figure,
 )
-from tests.support import PNG_SIGNATURE, png_size
+from tests.support import PNG_SIGNATURE, CliResult, png_size
 
 RECORDING_LABELS = [
     "yaw (°)",
@@ -39,7 +41,7 @@ RECORDING_LABELS = [
 ]
 
 
-def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-def]
+def one_error_line(result: CliResult, *fragments: str) -> str:
     assert result.code == 1, (result.code, result.out, result.err)
     lines = [line for line in result.err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), result.err
@@ -49,11 +51,13 @@ def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-d
     return lines[0]
 
 
-def panels(figure: Figure) -> list:  # type: ignore[type-arg]
+def panels(figure: Figure) -> list[Any]:
+    # Any, not Axes: matplotlib types a line's get_xdata/get_ydata as ArrayLike and its
+    # get_label as object, too loose for the indexing and comparing the tests do with them.
     return [ax for ax in figure.axes if ax.get_visible()]
 
 
-def end_markers(ax) -> list[Line2D]:  # type: ignore[no-untyped-def]
+def end_markers(ax: Axes) -> list[Line2D]:
     return [line for line in ax.get_lines() if (line.get_gid() or "").startswith(END_MARKER)]
 
 
@@ -135,7 +139,7 @@ def test_the_command_panel_shows_both_duties_the_limit_and_saturation(recordings
     assert [c.get_label() for c in shaded] == [f"saturated ({100 * share:.1f} % of ticks)"]
     # ...and it covers the saturated ticks, no others: each run of them, one tick per edge.
     runs = shaded[0].get_paths()
-    covered = sum(float(np.ptp(run.vertices[:, 0])) for run in runs)
+    covered = sum(float(np.ptp(np.asarray(run.vertices)[:, 0])) for run in runs)
     saturated = frame["saturated"].to_numpy()
     assert len(runs) == int(saturated[0]) + int((np.diff(saturated.astype(int)) == 1).sum())
     assert covered == pytest.approx(saturated.sum() * 0.01, abs=0.01 * len(runs))
@@ -160,7 +164,7 @@ def test_a_trial_that_ended_early_has_its_end_marked(cli, recordings, tmp_path: 
     for ax in panels(figure):
         markers = end_markers(ax)
         assert len(markers) == 1, ax.get_ylabel()
-        assert list(markers[0].get_xdata()) == [end, end]
+        assert list(np.asarray(markers[0].get_xdata())) == [end, end]
         assert ax.get_xlim() == (0.0, 6.0)  # the planned length, so the part not run shows
     title = figure.get_suptitle()
     assert "ended early" in title and "abort" in title and "sensor stalled" in title
@@ -178,7 +182,7 @@ def test_a_recording_cut_short_is_marked_as_such(recordings) -> None:
     figure = recording_figure(frame)
     last = float(frame["time_s"].iloc[-1])
     for ax in panels(figure):
-        assert [list(m.get_xdata()) for m in end_markers(ax)] == [[last, last]]
+        assert [list(np.asarray(m.get_xdata())) for m in end_markers(ax)] == [[last, last]]
     assert "cut short" in figure.get_suptitle()
 
 
@@ -321,7 +325,7 @@ def test_a_failed_write_leaves_no_half_written_file(cli, recordings, tmp_path, m
     out = tmp_path / "trial.png"
     out.write_bytes(b"the previous plot")
 
-    def disk_full(self, stream, **kwargs):  # type: ignore[no-untyped-def]
+    def disk_full(self, stream, **kwargs):
         stream.write(PNG_SIGNATURE + b"half a picture")
         raise OSError(28, "No space left on device")
 
@@ -417,5 +421,5 @@ def test_thermal_budget_cuts_are_shown(cli, tmp_path: Path) -> None:
     shaded = {c.get_label(): c for c in command.collections}
     assert "thermal budget cut" in shaded
     runs = shaded["thermal budget cut"].get_paths()
-    covered = sum(float(np.ptp(run.vertices[:, 0])) for run in runs)
+    covered = sum(float(np.ptp(np.asarray(run.vertices)[:, 0])) for run in runs)
     assert covered == pytest.approx(cut.sum() * 0.01, abs=0.01 * len(runs))

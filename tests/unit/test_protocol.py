@@ -322,7 +322,8 @@ def test_bad_frames_are_told_apart() -> None:
 def test_unknown_type_and_wrong_length_pass_the_crc_but_not_the_checks() -> None:
     def frame(body: bytes) -> bytes:
         body += crc16(body).to_bytes(2, "little")
-        return cobs.encode(body) + b"\x00"
+        encoded: bytes = cobs.encode(body)  # cobs has no type hints
+        return encoded + b"\x00"
 
     decoder = FrameDecoder("device")
     assert decoder.feed(frame(b"\x9f\x01\x00") + frame(b"\x82\x01\x00\x01\x02")) == []

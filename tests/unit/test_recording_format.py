@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mcap.reader import make_reader
-from mcap.records import Message
+from mcap.records import Chunk, McapRecord, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
@@ -40,20 +40,20 @@ N = 2_500
 
 def samples(n: int = N) -> list[TickSample]:
     rng = np.random.default_rng(7)
-    values = rng.normal(size=(n, 9))
+    rows: list[list[float]] = rng.normal(size=(n, 9)).tolist()
     return [
         TickSample(
             k + k // 1000,  # a gap now and then, as skipped ticks leave
             k / 100.0,
-            abs(values[k, 0]) * 1e-4,
-            *values[k, 1:5].tolist(),
+            abs(row[0]) * 1e-4,
+            *(row[1], row[2], row[3], row[4]),
             k / 100.0 - 0.003,
             k // 2,
-            *values[k, 5:9].tolist(),
+            *(row[5], row[6], row[7], row[8]),
             bool(k % 3 == 0),
             k % 4,
         )
-        for k in range(n)
+        for k, row in enumerate(rows)
     ]
 
 
@@ -119,12 +119,12 @@ def test_sample_chunks_are_decoded_whole_never_message_by_message(
 ) -> None:
     import daq.recording.reader as reader
 
-    taken_apart: list[list[object]] = []
+    taken_apart: list[list[McapRecord]] = []
 
-    def counting(chunk: object, validate_crc: bool = False) -> list[object]:
-        records = breakup_chunk(chunk, validate_crc)  # type: ignore[arg-type]
+    def counting(chunk: Chunk, validate_crc: bool = False) -> list[McapRecord]:
+        records = breakup_chunk(chunk, validate_crc)
         taken_apart.append(records)
-        return records  # type: ignore[no-any-return]
+        return records
 
     monkeypatch.setattr(reader, "breakup_chunk", counting)
     frame = daq.load(ours)

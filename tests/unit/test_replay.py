@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -53,7 +54,7 @@ def test_replay_reproduces_skipped_ticks(tmp_path: Path) -> None:
     class SlowWriter:
         """Makes ticks 50 and 120 take 2.5 periods, as a stalled disk would."""
 
-        def start(self, info: dict) -> None: ...
+        def start(self, info: dict[str, Any]) -> None: ...
         def event(self, time_s: float, kind: str, message: str) -> None: ...
         def stop(self, outcome: Outcome) -> None: ...
 

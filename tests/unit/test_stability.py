@@ -57,7 +57,8 @@ def sweep_optimised_beta(m: Realisation) -> float:
 
     starts = [np.array([1.0, 0, 0, 1, 0, 0]), np.array([2.0, 0.3, -0.2, 0.7, 1.0, -1.0])]
     options = {"xatol": 1e-7, "fatol": 1e-9, "maxfev": 2500, "adaptive": True}
-    return min(minimize(peak, s, method="Nelder-Mead", options=options).fun for s in starts)
+    # scipy has no type hints: each result's ``fun`` is a float.
+    return float(min(minimize(peak, s, method="Nelder-Mead", options=options).fun for s in starts))
 
 
 @pytest.mark.parametrize(
@@ -180,7 +181,7 @@ def test_the_printed_lmi_is_a_circle_criterion_test_with_no_beta(kp: float) -> N
 # -- the command ------------------------------------------------------------------------------
 
 
-def test_done_when_with_the_paper_weight(cli) -> None:  # type: ignore[no-untyped-def]
+def test_done_when_with_the_paper_weight(cli) -> None:
     result = cli(
         "stability",
         "--kp",
@@ -201,7 +202,7 @@ def test_done_when_with_the_paper_weight(cli) -> None:  # type: ignore[no-untype
     assert out["paper_printed"]["with_dynamics"]["beta_at_kp_2"] == 4.7793
 
 
-def test_done_when_saturation_only_finds_no_limit(cli) -> None:  # type: ignore[no-untyped-def]
+def test_done_when_saturation_only_finds_no_limit(cli) -> None:
     result = cli("stability", "--kp", "2", "--ki", "1.5", "--limit", "--format", "json")
     assert result.code == 0, result.err
     out = json.loads(result.out)
@@ -215,7 +216,7 @@ def test_done_when_saturation_only_finds_no_limit(cli) -> None:  # type: ignore[
     assert "paper's printed numbers" in table.out and "4.7793" in table.out
 
 
-def test_discrete_adds_the_sampled_loop_with_and_without_delay(cli) -> None:  # type: ignore[no-untyped-def]
+def test_discrete_adds_the_sampled_loop_with_and_without_delay(cli) -> None:
     result = cli("stability", "--kp", "2", "--discrete", "--format", "json")
     assert result.code == 0, result.err
     out = json.loads(result.out)
@@ -235,7 +236,7 @@ def test_discrete_adds_the_sampled_loop_with_and_without_delay(cli) -> None:  # 
         (["--kp", "-1"], "--kp must be a positive number"),
     ],
 )
-def test_bad_input_is_one_clear_line(cli, args: list[str], fragment: str) -> None:  # type: ignore[no-untyped-def]
+def test_bad_input_is_one_clear_line(cli, args: list[str], fragment: str) -> None:
     assert_one_clear_line(cli("stability", *args), fragment)
 
 
@@ -246,14 +247,14 @@ def test_bad_input_is_one_clear_line(cli, args: list[str], fragment: str) -> Non
         (["--pi-form", "serial"], ["serial", "standard", "parallel"]),
     ],
 )
-def test_a_choice_not_offered_is_a_usage_error(cli, args: list[str], fragments: list[str]) -> None:  # type: ignore[no-untyped-def]
+def test_a_choice_not_offered_is_a_usage_error(cli, args: list[str], fragments: list[str]) -> None:
     result = cli("stability", *args)
     assert result.code == 2 and result.err.count("\n") == 1, result.err
     for fragment in fragments:
         assert fragment in result.err
 
 
-def test_a_short_limit_search_says_what_it_searched(cli) -> None:  # type: ignore[no-untyped-def]
+def test_a_short_limit_search_says_what_it_searched(cli) -> None:
     # Issue 13, item 6: K_P up to 0.1 all pass, which says nothing about larger gains.
     result = cli("stability", "--limit", "--kp-max", "0.1")
     assert result.code == 0, result.err

@@ -9,7 +9,7 @@ from pathlib import Path
 import nox
 
 nox.options.default_venv_backend = "uv|virtualenv"
-nox.options.sessions = ["tests", "lint", "replay", "paper"]
+nox.options.sessions = ["tests", "lint"]
 nox.options.reuse_venv = "yes"
 
 HERE = Path(__file__).parent
@@ -22,9 +22,16 @@ def paper_data() -> Path:
 
 @nox.session
 def tests(session: nox.Session) -> None:
-    """The test suite (includes the paper-data and golden-recording checks)."""
+    """The whole test suite, unit and system (includes the paper-data and golden checks)."""
     session.install("-e", ".[test]")
     session.run("pytest", *session.posargs)
+
+
+@nox.session(default=False)
+def unit(session: nox.Session) -> None:
+    """The unit tests only (``tests/unit/``, in-process on the virtual clock): quick."""
+    session.install("-e", ".[test]")
+    session.run("pytest", "-m", "not system", *session.posargs)
 
 
 @nox.session
@@ -37,21 +44,23 @@ def lint(session: nox.Session) -> None:
     session.run("lint-imports")
 
 
-@nox.session
+@nox.session(default=False)
 def replay(session: nox.Session) -> None:
-    """Replay and re-run the golden recordings in data/golden; fail on any change."""
+    """Replay and re-run the golden recordings in data/golden; fail on any change (on demand:
+    ``tests`` runs the same check in tests/unit/test_golden.py)."""
     session.install("-e", ".")
     session.run("daq", "golden", "check", "data/golden", *session.posargs)
 
 
-@nox.session
+@nox.session(default=False)
 def paper(session: nox.Session) -> None:
-    """Recompute the paper's Table 1 and step errors from its raw logs, and compare."""
+    """Recompute the paper's Table 1 and step errors from its raw logs, and compare (on
+    demand: ``tests`` runs tests/unit/test_paper.py too)."""
     source = paper_data()
     if not (source / "trajectories").is_dir():
         session.skip(f"the paper's raw logs are not at {source} (set DAQ_PAPER_DATA)")
     session.install("-e", ".[test]")
-    session.run("pytest", "tests/test_paper.py", "-v", env={"DAQ_PAPER_DATA": str(source)})
+    session.run("pytest", "tests/unit/test_paper.py", "-v", env={"DAQ_PAPER_DATA": str(source)})
     with tempfile.TemporaryDirectory() as folder:
         session.run("daq", "import-paper", str(source), "--out", folder, silent=True)
         session.run("daq", "report", folder, "--paper")
@@ -85,8 +94,8 @@ def firmware(session: nox.Session) -> None:
     session.run("ctest", "--test-dir", str(build), "-V", external=True)
     session.run(
         "pytest",
-        "tests/test_firmware.py",
-        "tests/test_export.py",
+        "tests/system/test_firmware.py",
+        "tests/unit/test_export.py",
         *session.posargs,
         env={"DAQ_FIRMWARE_BUILD": str(build)},
     )

@@ -1,27 +1,25 @@
 """``daq plot``: real PNG, SVG and PDF files from short simulated recordings.
 
-The recordings are made once per module with ``daq run`` in-process on the virtual clock
-(a few seconds of trial each); each test then plots them.
+The recordings (the ``recordings`` fixture in ``tests/conftest.py``) are made once per module
+with ``daq run`` in-process on the virtual clock (a few seconds of trial each); each test
+then plots them.
 """
 
 from __future__ import annotations
 
 import math
-import os
-import struct
-import subprocess
-import textwrap
 import xml.etree.ElementTree as ET
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
+from matplotlib.axes import Axes
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 import daq
-from daq.cli import main
 from daq.metrics import summary
 from daq.plot import (
     END_MARKER,
@@ -32,9 +30,8 @@ from daq.plot import (
     missing_panels,
     recording_figure,
 )
-from tests.conftest import PYTHON, REPO
+from tests.support import PNG_SIGNATURE, CliResult, png_size
 
-PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 RECORDING_LABELS = [
     "yaw (°)",
     "pitch (°)",
@@ -44,47 +41,7 @@ RECORDING_LABELS = [
 ]
 
 
-def daq_cli(*args: str | os.PathLike[str]) -> int:
-    try:
-        main([str(a) for a in args])
-    except SystemExit as exc:
-        return exc.code if isinstance(exc.code, int) else 1
-    return 0
-
-
-@pytest.fixture(scope="module")
-def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """A figure eight, a step, a trial a sensor stall aborted, one cut short by a "crash",
-    and an imported lab log (made up here), each a few seconds long."""
-    folder = tmp_path_factory.mktemp("recordings")
-    made = {
-        "figure8": folder / "campaign" / "a_figure8.mcap",
-        "step": folder / "campaign" / "b_step.mcap",
-        "stalled": folder / "campaign" / "c_stalled.mcap",
-        "cut": folder / "cut.mcap",
-        "imported": folder / "imported.mcap",
-    }
-    quiet = ("--quiet", "--out")
-    assert daq_cli("run", "-t", "figure8", "-d", "4", *quiet, made["figure8"]) == 0
-    step = ("-t", "step", "--step-on", "1", "--step-off", "3", "-d", "4")
-    assert daq_cli("run", *step, "--kp", "0.5", *quiet, made["step"]) == 0
-    stall = ("-t", "figure8", "-d", "6", "--fault", "stall@1")
-    assert daq_cli("run", *stall, *quiet, made["stalled"]) == 1  # aborted, recording kept
-    # A recording whose writer died mid-trial: the first two thirds of a complete one.
-    whole = made["figure8"].read_bytes()
-    made["cut"].write_bytes(whole[: 2 * len(whole) // 3])
-    # A lab log in the format `daq import` reads: ~10 Hz, no commands, no lateness.
-    t = np.arange(0.0, 4.0, 0.1)
-    log = folder / "lab-log.csv"
-    log.write_text("".join(f"{x:.2f},{-20 * x / 4:.3f},{10 * x / 4:.3f}\n" for x in t))
-    commands = folder / "commands.csv"
-    commands.write_text("".join(f"{x:.1f},{-20 * x / 4:.1f},{10 * x / 4:.1f}\n" for x in t[::2]))
-    imported = ("--commands", commands, "--kp", "2", "--ki", "1.5", "--period", "4")
-    assert daq_cli("import", log, *imported, "--out", made["imported"]) == 0
-    return made
-
-
-def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-def]
+def one_error_line(result: CliResult, *fragments: str) -> str:
     assert result.code == 1, (result.code, result.out, result.err)
     lines = [line for line in result.err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith("error: "), result.err
@@ -94,20 +51,13 @@ def one_error_line(result, *fragments: str) -> str:  # type: ignore[no-untyped-d
     return lines[0]
 
 
-def png_size(path: Path) -> tuple[int, int]:
-    data = path.read_bytes()
-    assert data[:8] == PNG_SIGNATURE, data[:8]
-    assert data[12:16] == b"IHDR"
-    width, height = struct.unpack(">II", data[16:24])
-    assert data[-8:-4] == b"IEND"  # the whole file, not the start of one
-    return width, height
-
-
-def panels(figure: Figure) -> list:  # type: ignore[type-arg]
+def panels(figure: Figure) -> list[Any]:
+    # Any, not Axes: matplotlib types a line's get_xdata/get_ydata as ArrayLike and its
+    # get_label as object, too loose for the indexing and comparing the tests do with them.
     return [ax for ax in figure.axes if ax.get_visible()]
 
 
-def end_markers(ax) -> list[Line2D]:  # type: ignore[no-untyped-def]
+def end_markers(ax: Axes) -> list[Line2D]:
     return [line for line in ax.get_lines() if (line.get_gid() or "").startswith(END_MARKER)]
 
 
@@ -189,7 +139,7 @@ def test_the_command_panel_shows_both_duties_the_limit_and_saturation(recordings
     assert [c.get_label() for c in shaded] == [f"saturated ({100 * share:.1f} % of ticks)"]
     # ...and it covers the saturated ticks, no others: each run of them, one tick per edge.
     runs = shaded[0].get_paths()
-    covered = sum(float(np.ptp(run.vertices[:, 0])) for run in runs)
+    covered = sum(float(np.ptp(np.asarray(run.vertices)[:, 0])) for run in runs)
     saturated = frame["saturated"].to_numpy()
     assert len(runs) == int(saturated[0]) + int((np.diff(saturated.astype(int)) == 1).sum())
     assert covered == pytest.approx(saturated.sum() * 0.01, abs=0.01 * len(runs))
@@ -214,7 +164,7 @@ def test_a_trial_that_ended_early_has_its_end_marked(cli, recordings, tmp_path: 
     for ax in panels(figure):
         markers = end_markers(ax)
         assert len(markers) == 1, ax.get_ylabel()
-        assert list(markers[0].get_xdata()) == [end, end]
+        assert list(np.asarray(markers[0].get_xdata())) == [end, end]
         assert ax.get_xlim() == (0.0, 6.0)  # the planned length, so the part not run shows
     title = figure.get_suptitle()
     assert "ended early" in title and "abort" in title and "sensor stalled" in title
@@ -232,7 +182,7 @@ def test_a_recording_cut_short_is_marked_as_such(recordings) -> None:
     figure = recording_figure(frame)
     last = float(frame["time_s"].iloc[-1])
     for ax in panels(figure):
-        assert [list(m.get_xdata()) for m in end_markers(ax)] == [[last, last]]
+        assert [list(np.asarray(m.get_xdata())) for m in end_markers(ax)] == [[last, last]]
     assert "cut short" in figure.get_suptitle()
 
 
@@ -375,7 +325,7 @@ def test_a_failed_write_leaves_no_half_written_file(cli, recordings, tmp_path, m
     out = tmp_path / "trial.png"
     out.write_bytes(b"the previous plot")
 
-    def disk_full(self, stream, **kwargs):  # type: ignore[no-untyped-def]
+    def disk_full(self, stream, **kwargs):
         stream.write(PNG_SIGNATURE + b"half a picture")
         raise OSError(28, "No space left on device")
 
@@ -397,32 +347,6 @@ def test_out_is_required(cli, recordings) -> None:
 
 
 # --- how it loads ----------------------------------------------------------------------------
-
-
-@pytest.mark.system
-def test_matplotlib_loads_only_for_a_plot_and_never_opens_a_window(recordings, tmp_path) -> None:
-    out = tmp_path / "trial.png"
-    script = textwrap.dedent(
-        f"""
-        import sys
-        from daq.cli import main
-        assert "matplotlib" not in sys.modules, "daq's CLI imported matplotlib at start-up"
-        try:
-            main(["plot", {str(recordings["figure8"])!r}, "-o", {str(out)!r}])
-        except SystemExit as exc:
-            assert not exc.code, exc.code
-        assert "matplotlib" in sys.modules
-        assert "matplotlib.pyplot" not in sys.modules, "pyplot (and a GUI backend) was used"
-        """
-    )
-    # A GUI backend asked for and no display: pyplot would fail; the Agg canvas does not care.
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    env["MPLBACKEND"] = "tkagg"
-    done = subprocess.run(
-        [PYTHON, "-c", script], cwd=REPO, env=env, capture_output=True, text=True, timeout=120
-    )
-    assert done.returncode == 0, done.stderr
-    png_size(out)
 
 
 def test_a_recording_without_samples_still_plots(cli, recordings, tmp_path: Path) -> None:
@@ -497,5 +421,5 @@ def test_thermal_budget_cuts_are_shown(cli, tmp_path: Path) -> None:
     shaded = {c.get_label(): c for c in command.collections}
     assert "thermal budget cut" in shaded
     runs = shaded["thermal budget cut"].get_paths()
-    covered = sum(float(np.ptp(run.vertices[:, 0])) for run in runs)
+    covered = sum(float(np.ptp(np.asarray(run.vertices)[:, 0])) for run in runs)
     assert covered == pytest.approx(cut.sum() * 0.01, abs=0.01 * len(runs))

@@ -28,7 +28,7 @@ from daq.sweep import (
     run_sweep,
 )
 from daq.trial import TrialSpec
-from tests.conftest import CliResult
+from tests.support import CliResult
 
 BASE = """
 [trial]
@@ -90,8 +90,9 @@ amplitude_deg = { uniform = [10.0, 40.0] }
         assert len(in_draw) == 6  # every grid point, with the same drawn values
         assert len({(p.values["seed"], p.values["amplitude_deg"]) for p in in_draw}) == 1
     seeds = [p.values["seed"] for p in points if p.values["kp"] == 0.5 and p.values["ki"] == 0.5]
-    assert len(set(seeds)) == 4 and all(0 <= s < 1000 and isinstance(s, int) for s in seeds)
-    assert all(10.0 <= p.values["amplitude_deg"] <= 40.0 for p in points)
+    assert len(set(seeds)) == 4 and all(isinstance(s, int) and 0 <= s < 1000 for s in seeds)
+    amplitudes = [p.values["amplitude_deg"] for p in points]
+    assert all(isinstance(a, float) and 10.0 <= a <= 40.0 for a in amplitudes)
     again = expand(plan_of(text))
     assert [p.point_id for p in again] == [p.point_id for p in points]
     other = expand(plan_of(text.replace("samples = 4", "samples = 4\ndraw_seed = 7")))

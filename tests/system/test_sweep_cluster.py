@@ -17,9 +17,7 @@ import pandas as pd
 import pytest
 
 from daq.sweep import InlineExecutor, SweepStore, load_sweep, parse_plan, run_sweep
-from tests.conftest import CliResult, default_sigint
-
-pytestmark = pytest.mark.system
+from tests.support import CliResult, default_sigint
 
 DASK = str(Path(sys.executable).with_name("dask"))
 DAQ = str(Path(sys.executable).with_name("daq"))

@@ -16,7 +16,7 @@ from matplotlib.lines import Line2D
 from daq.errors import ConfigError
 from daq.plot import beta_crossing, sweep_axes, sweep_figure
 from daq.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
-from tests.conftest import CliResult
+from tests.support import CliResult
 
 PLAN = """
 [trial]
@@ -79,7 +79,8 @@ def test_one_axis_gives_lines_with_the_spread_and_the_beta_bound(sweep_dir: Path
     median = next(line for line in ax.get_lines() if line.get_label() == "median")
     subset = frame[frame["ki"] == 0.5]
     np.testing.assert_allclose(
-        median.get_ydata(), subset.groupby("kp")["yaw_error_deg"].median().to_numpy()
+        np.asarray(median.get_ydata(), dtype=float),
+        subset.groupby("kp")["yaw_error_deg"].median().to_numpy(),
     )
     band = next(c for c in ax.collections if isinstance(c, PolyCollection))
     assert band.get_label() == "min–max of 2 draws"

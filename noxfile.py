@@ -92,13 +92,17 @@ def firmware(session: nox.Session) -> None:
     session.run("cmake", "--build", str(build), external=True)
     # The C unit tests, then the million-frame fuzz, both under AddressSanitizer and UBSan.
     session.run("ctest", "--test-dir", str(build), "-V", external=True)
-    session.run(
-        "pytest",
-        "tests/system/test_firmware.py",
-        "tests/unit/test_export.py",
-        *session.posargs,
-        env={"DAQ_FIRMWARE_BUILD": str(build)},
-    )
+    # `nox -s firmware -- --c-only` leaves the Python-side firmware tests to `nox -s tests`
+    # (CI runs both sessions, and runs each test once).
+    pytest_args = [arg for arg in session.posargs if arg != "--c-only"]
+    if "--c-only" not in session.posargs:
+        session.run(
+            "pytest",
+            "tests/system/test_firmware.py",
+            "tests/unit/test_export.py",
+            *pytest_args,
+            env={"DAQ_FIRMWARE_BUILD": str(build)},
+        )
     if shutil.which("arm-none-eabi-gcc") is None and shutil.which("apt-get") and os.geteuid() == 0:
         session.log(f"arm-none-eabi-gcc is missing: installing {' '.join(ARM_PACKAGES)}")
         install = ("apt-get", "install", "-y", "-q", "--no-install-recommends", *ARM_PACKAGES)

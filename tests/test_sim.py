@@ -319,7 +319,7 @@ def test_the_defaults_are_the_shipped_parameter_file() -> None:
         ('{"actuators": {"heating_time_s": "fast"}}', "must be a number"),
         ('{"actuators": {"warp_factor": 9}}', "unknown plant parameter actuators.warp_factor"),
         ('{"sensor": {"rate_hz": -1}}', "must be positive"),
-        ('{"bend": {"gain_deg": [[1, 2]]}}', "list of 2"),
+        ('{"bend": {"gain_deg": [[1, 2]]}}', "must be a list of 2"),
         ('{"transformation": {"martensite_finish": 0.99}}', "martensite_finish <"),
         ('{"sensor": {"filter_hz": 80}}', "half the sensor rate"),
         ('{"link": {"jitter_s": -0.1}}', "cannot be negative"),
@@ -344,3 +344,28 @@ def test_every_parameter_has_a_unit_and_a_reason() -> None:
     for name, _, unit, why in rows:
         assert unit and why, name
     json.dumps(LimbParams().to_dict())
+
+
+@pytest.mark.parametrize(
+    ("data", "message"),
+    [
+        ({"actuators": {"cooling_time_s": True}}, "actuators.cooling_time_s must be a number"),
+        ({"bend": {"gain_deg": [1.0, "a"]}}, r"bend.gain_deg\[1\] must be a number"),
+        ({"warp": 1}, "unknown plant parameter warp"),
+        ({"sensor": 5}, "plant parameter sensor must be an object"),
+        ({"source": 3}, "plant parameter source must be text"),
+    ],
+)
+def test_parameters_convert_strictly_naming_the_bad_field(
+    data: dict[str, object], message: str
+) -> None:
+    with pytest.raises(ConfigError, match=message):
+        LimbParams.from_dict(data)
+
+
+def test_parameters_round_trip_and_missing_ones_keep_their_defaults() -> None:
+    params = with_overrides(LimbParams(), bend={"lag_s": 0.5})
+    assert LimbParams.from_dict(params.to_dict()) == params
+    partial = LimbParams.from_dict({"bend": {"lag_s": 1}})
+    assert partial.bend.lag_s == 1.0 and isinstance(partial.bend.lag_s, float)
+    assert partial.actuators == LimbParams().actuators

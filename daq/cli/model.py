@@ -196,6 +196,8 @@ def show(
 ) -> None:
     """Every parameter with its unit and reason, the limb's identified gain matrix, and the
     loop gain each controller model gives on it."""
+    from daq.closedloop import loop_gains
+
     fmt = _format(fmt)
     params = _params(plant)
     gains = loop_gains(params)
@@ -217,32 +219,3 @@ def show(
     for units, info in gains["loop_gain"].items():
         low, high = info["singular_values"]
         print(f"  {units:<10} {low:10.4g} .. {high:<10.4g}")
-
-
-def loop_gains(params: LimbParams) -> dict[str, Any]:
-    """The identified matrix and, per controller model, the singular values of G_sim·G_model⁻¹:
-    how much stronger (or weaker) the loop is than the controller's design assumes."""
-    import numpy as np
-
-    from controllers import PlantModel
-    from daq.sim.model import identified_gain_matrix
-
-    identified = identified_gain_matrix(params)
-    g_sim = np.array(identified)
-    out: dict[str, Any] = {}
-    for units in ("si", "lab-mm", "identified"):
-        model = PlantModel(
-            units=units,
-            matrix_deg=identified if units == "identified" else None,
-        )
-        ratio = g_sim @ np.linalg.inv(model.gain_matrix())
-        sv = np.linalg.svd(ratio, compute_uv=False)
-        out[units] = {
-            "matrix_deg": model.gain_matrix().round(4).tolist(),
-            "singular_values": [float(sv.min()), float(sv.max())],
-        }
-    return {
-        "identified_matrix_deg": [list(row) for row in identified],
-        "identified_note": "bend after 20 s of +-0.2 duty on one pair",
-        "loop_gain": out,
-    }

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import json
 import math
-import types
+import re
 import typing
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
+
+import msgspec
 
 from daq.errors import ConfigError, InputFileError
 
@@ -187,7 +189,14 @@ class LimbParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LimbParams:
-        return _build(cls, data, "")
+        """Strict: numbers must be numbers (not text or booleans), lists have their length,
+        unknown parameters are refused, each by its dotted name; missing ones keep the
+        default."""
+        try:
+            parsed: Any = msgspec.convert(data, _schema(cls), strict=True)
+        except msgspec.ValidationError as exc:
+            raise ConfigError(_explain(exc)) from None
+        return cls(**_set_fields(parsed, cls))
 
     @classmethod
     def load(cls, path: Path | str) -> LimbParams:
@@ -232,51 +241,73 @@ def _numbers(value: Any) -> list[float]:
     return [float(value)]
 
 
-T = TypeVar("T")
+# -- strict loading with msgspec ----------------------------------------------------------
+_SCHEMAS: dict[type, type] = {}
 
 
-def _build(cls: type[T], data: Any, where: str) -> T:
-    """A dataclass from nested dicts, refusing unknown keys and wrong types by name."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"plant parameters{where or ''} must be an object")
-    known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise ConfigError(f"unknown plant parameter {where + '.' if where else ''}{unknown[0]}")
-    hints = typing.get_type_hints(cls)
-    values: dict[str, Any] = {}
-    for name, value in data.items():
-        hint = hints[name]
-        path = f"{where}.{name}" if where else name
-        if is_dataclass(hint):
-            values[name] = _build(hint, value, path)  # type: ignore[arg-type]
-        else:
-            values[name] = _coerce(hint, value, path)
-    return cls(**values)
-
-
-def _coerce(hint: Any, value: Any, path: str) -> Any:
-    origin = typing.get_origin(hint)
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"plant parameter {path} must be a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"plant parameter {path} must be text, got {value!r}")
-        return value
-    if origin is tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, list | tuple) or len(value) != len(args):
-            raise ConfigError(
-                f"plant parameter {path} must be a list of {len(args)}, got {value!r}"
-            )
-        return tuple(
-            _coerce(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
+def _schema(cls: Any) -> type:
+    """A msgspec Struct mirroring the dataclass ``cls``: every field optional (missing ones
+    keep the dataclass default), unknown fields refused, nested groups mirrored too."""
+    cached = _SCHEMAS.get(cls)
+    if cached is None:
+        hints = typing.get_type_hints(cls)
+        cached = msgspec.defstruct(
+            f"{cls.__name__}File",
+            [
+                (
+                    f.name,
+                    (_schema(hints[f.name]) if is_dataclass(hints[f.name]) else hints[f.name])
+                    | msgspec.UnsetType,
+                    msgspec.UNSET,
+                )
+                for f in fields(cls)
+            ],
+            forbid_unknown_fields=True,
         )
-    if origin in (typing.Union, types.UnionType):
-        raise ConfigError(f"plant parameter {path} has an unsupported type")
-    raise ConfigError(f"plant parameter {path} has an unsupported type {hint!r}")
+        _SCHEMAS[cls] = cached
+    return cached
+
+
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
+_UNKNOWN = re.compile(r"Object contains unknown field `(?P<name>[^`]*)`")
+_EXPECTED = re.compile(
+    r"Expected `(?P<type>[^`]*)`(?: of length (?P<n>\d+))?, got `?(?P<got>[^`]*)`?$"
+)
+_KINDS = {"float": "a number", "str": "text", "object": "an object", "array": "a list"}
+
+
+def _explain(error: msgspec.ValidationError) -> str:
+    """msgspec's message in the words of a plant file: which parameter, what is wrong."""
+    match = _AT.match(str(error))
+    assert match is not None  # the pattern matches any text
+    what, where = match.group("what"), (match.group("path") or "").lstrip(".")
+    where = re.sub(r"\.?\[(\d+)\]", r"[\1]", where)
+    unknown = _UNKNOWN.match(what)
+    if unknown:
+        name = f"{where}.{unknown.group('name')}" if where else unknown.group("name")
+        return f"unknown plant parameter {name}"
+    expected = _EXPECTED.match(what)
+    if expected:
+        kind = _KINDS.get(expected.group("type").split(" ")[0], expected.group("type"))
+        if expected.group("n"):
+            kind = f"a list of {expected.group('n')}"
+        got = expected.group("got")
+        return f"plant parameter {where or '(the file)'} must be {kind}, got {got}"
+    return f"plant parameter {where or '(the file)'}: {what}"
+
+
+def _set_fields(value: Any, cls: Any) -> dict[str, Any]:
+    """The fields a file set, as constructor arguments of ``cls`` (nested groups built)."""
+    out: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        item = getattr(value, f.name)
+        if item is msgspec.UNSET:
+            continue
+        hint: Any = hints[f.name]
+        nested = is_dataclass(hint)
+        out[f.name] = hint(**_set_fields(item, hint)) if nested else item
+    return out
 
 
 def with_overrides(params: LimbParams, **groups: dict[str, Any]) -> LimbParams:

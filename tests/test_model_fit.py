@@ -107,8 +107,14 @@ def test_check_scores_the_model_on_its_own_output(cli: Callable[..., Any], tmp_p
     result = cli("model", "check", "--inputs", u_path, "--outputs", y_path, "--format", "json")
     assert result.code == 0, result.err
     row = json.loads(result.out)
-    assert set(row) == {"rms_yaw_deg", "rms_pitch_deg", "samples"}
-    assert row["samples"] == 150
+    assert {"rms_yaw_deg", "rms_pitch_deg", "rows", "samples", "dropped", "offset"} <= set(row)
+    # 150 rows; the one before the first command (at ~0.1-0.4 s) gives the offset, unscored.
+    rest = int(
+        np.sum(np.loadtxt(y_path, delimiter=",")[:, 0] < np.loadtxt(u_path, delimiter=",")[0, 0])
+    )
+    assert rest >= 1
+    assert row["rows"] == 150 and row["samples"] == 150 - rest
+    assert row["dropped"] == {"stalled": 0, "rest": rest}
     # Sensor noise of 0.3 deg, plus simulation steps: nothing else differs.
     assert 0.2 < row["rms_yaw_deg"] < 0.45 and 0.2 < row["rms_pitch_deg"] < 0.45
     # Another plant fits these logs worse.
@@ -120,7 +126,8 @@ def test_check_scores_the_model_on_its_own_output(cli: Callable[..., Any], tmp_p
     )  # fmt: skip
     assert worse["rms_yaw_deg"] > 2 * row["rms_yaw_deg"]
     table = cli("model", "check", "--inputs", u_path, "--outputs", y_path)
-    assert "RMS yaw" in table.out and "150 samples" in table.out
+    assert "RMS yaw" in table.out and f"{150 - rest} of 150 samples" in table.out
+    assert "before its first non-zero command" in table.out
 
 
 def test_check_on_an_open_loop_recording_of_the_simulated_limb(
@@ -253,7 +260,10 @@ def test_check_prints_each_babble_run_s_rms(
             "--outputs", babble / f"pwm-babble-output-{n}.csv", "--format", "json",
         )  # fmt: skip
         assert result.code == 0, result.err
-        assert json.loads(result.out) == pytest.approx(row["model"], abs=2e-3)
+        checked = json.loads(result.out)
+        for key in ("rms_yaw_deg", "rms_pitch_deg", "rows", "samples"):
+            assert checked[key] == pytest.approx(row["model"][key], abs=2e-3)
+        assert checked["dropped"] == row["model"]["dropped"]
 
 
 def test_fit_refuses_recordings_it_cannot_learn_from(

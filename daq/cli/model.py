@@ -117,7 +117,11 @@ def _fit_table(calibration: Calibration) -> list[str]:
     head = f"{'run':<22} {'samples':>7} {'scale':>5} {'fit':>3}  {'model':^11}  {'1st-order':^11}"
     if loo:
         head += f"  {'LOO model':^11}  {'LOO 1st-ord':^11}"
-    lines = ["RMS error, yaw/pitch deg (open loop, per-run offset estimated)", head]
+    lines = [
+        "RMS error, yaw/pitch deg (open loop, strict: rest offset from samples before the "
+        "first command, not scored)",
+        head,
+    ]
     for r in calibration.runs:
         line = (
             f"{r.name:<22} {r.samples:>7} {r.time_scale:>5.2f} {'yes' if r.used else 'no':>3}  "
@@ -154,37 +158,74 @@ def check(
     offset: Annotated[
         str,
         typer.Option(
-            help="The run's rest offset: fit (its mean residual) or first (the first sample)."
+            help="The run's rest offset: rest (samples before the first non-zero command, "
+            "else the first sample) or first (the first sample). Either is left unscored."
         ),
-    ] = "fit",
+    ] = "rest",
     time_scale: Annotated[
         float, typer.Option(help="Stretch the command times by this (1 = as logged).")
     ] = 1.0,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Write the simulated angles at every log time (time_s,yaw_deg,pitch_deg, "
+            "offset included, scored or not) to this CSV file.",
+        ),
+    ] = None,
 ) -> None:
-    """Simulate the model open loop on logged commands; print its RMS error per axis.
+    """Simulate the model open loop on logged commands; print its strict RMS error per axis.
+
+    Nothing is estimated from the outputs scored: the rest offset comes from samples that
+    are left out of the score.
 
     Example: daq model check --inputs pwm_babble1.csv --outputs pwm-babble-output-1.csv
     """
-    from daq.sim.fit import check as check_run
-    from daq.sim.fit import load_csv_pair
+    from daq.sim.fit import OFFSET_RULES, load_csv_pair, place, score, simulate_run
 
     fmt = _format(fmt)
-    if offset not in ("fit", "first"):
-        raise ConfigError(f"unknown offset {offset!r}; choose fit or first")
+    if offset not in OFFSET_RULES:
+        raise ConfigError(f"unknown offset {offset!r}; choose one of: {', '.join(OFFSET_RULES)}")
     if not (math.isfinite(time_scale) and time_scale > 0):
         raise ConfigError(f"--time-scale must be positive, got {time_scale:g}")
+    if out is not None and out.suffix.lower() != ".csv":
+        raise ConfigError(f"--out {out} must name a .csv file")
     params = _params(plant)
     run = load_csv_pair(inputs, outputs).scaled(time_scale)
-    score = check_run(params, run, offset)
+    placed = place(simulate_run(params, run), run, offset)
+    result = score(placed.residual(run), len(run.output_times), placed.dropped)
+    if out is not None:
+        from daq.sim.fit import write_angles
+
+        write_angles(out, run.output_times, placed.predicted)
     if fmt == "json":
-        print(json.dumps(score.to_dict()))
+        print(
+            json.dumps(
+                {
+                    "run": run.name,
+                    **result.to_dict(),
+                    "offset": {
+                        "rule": OFFSET_RULES[offset],
+                        "yaw_deg": round(float(placed.offset[0]), 4),
+                        "pitch_deg": round(float(placed.offset[1]), 4),
+                    },
+                    "time_scale": time_scale,
+                    "open_loop": True,
+                    **({"out": str(out)} if out is not None else {}),
+                }
+            )
+        )
         return
-    stalled = len(run.outputs) - run.samples
+    dropped = ", ".join(f"{n} {why}" for why, n in result.dropped.items() if n) or "none"
     print(
-        f"{outputs.name}: RMS yaw {score.rms_yaw_deg:.2f} deg, pitch {score.rms_pitch_deg:.2f} deg "
-        f"over {score.samples} samples ({stalled} stalled or ramping to a stall left out; "
-        f"open loop, offset {offset})"
+        f"{outputs.name}: RMS yaw {result.rms_yaw_deg:.2f} deg, pitch "
+        f"{result.rms_pitch_deg:.2f} deg over {result.samples} of {result.rows} samples "
+        f"(left out: {dropped}; open loop)"
     )
+    print(f"offset: {OFFSET_RULES[offset]}")
+    if out is not None:
+        print(f"wrote {out}")
 
 
 @app.command("show")

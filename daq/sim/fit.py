@@ -7,9 +7,12 @@ Conventions, the same for the model and the first-order baseline:
 
 * Stalled sensor segments — both outputs exactly constant for more than 1 s — are left out,
   with the ``STALL_RAMP_S`` before them: the real sensor ramps to its fault value first.
-* The limb's rest angle at the start of a log is unknown (it drifts by 5-35° between runs),
-  so each run's constant offset per axis is estimated: the mean residual. Everything else
-  is simulated open loop from rest on the logged commands.
+* The limb's rest angle at the start of a log is unknown (it drifts by 5-35° between runs).
+  Scoring is strict: the offset is the mean of the samples logged before the run's first
+  non-zero command (its first sample if none), and those samples are not scored
+  (:data:`OFFSET_RULES`). Only the fit's training objective estimates a per-run offset
+  (the mean residual) on the runs it trains on. Everything else is simulated open loop
+  from rest on the logged commands.
 * Runs whose outputs line up with their inputs only under a stretched time axis (babble
   set 7, FACTS) are flagged as misaligned and left out of the fit unless asked.
 
@@ -35,6 +38,7 @@ from daq.sim import model
 from daq.sim.params import LimbParams, with_overrides
 
 Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
 
 STALL_S = 1.0
 """Both outputs bit-identical for longer than this: the sensor has stalled."""
@@ -60,7 +64,7 @@ class Run:
     output_times: Array
     outputs: Array
     """(M, 2) logged yaw, pitch in degrees."""
-    valid: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    valid: Mask = field(default_factory=lambda: np.zeros(0, dtype=bool))
     """Samples used: not stalled."""
     source: str = ""
 
@@ -77,7 +81,7 @@ class Run:
         return replace(self, command_times=self.command_times * time_scale)
 
 
-def valid_samples(times: Array, outputs: Array) -> Array:
+def valid_samples(times: Array, outputs: Array) -> Mask:
     """False for stalled samples (both outputs unchanged for > STALL_S) and the ramp before."""
     ok = np.ones(len(times), dtype=bool)
     same = np.all(outputs[1:] == outputs[:-1], axis=1)
@@ -178,18 +182,72 @@ def pair_files(paths: Sequence[Path]) -> list[Run]:
 
 
 # -- errors -------------------------------------------------------------------------------
-def residuals(predicted: Array, run: Run, offset: str = "fit") -> Array:
-    """Valid-sample residuals after the run's offset: ``fit`` (mean residual) or ``first``
-    (the first valid sample, before the commands act)."""
-    ok = run.valid
-    error = predicted[ok] - run.outputs[ok]
-    if offset == "fit":
+OFFSET_RULES = {
+    "rest": "each run's rest offset is the mean of its samples logged before its first "
+    "non-zero command (its first sample if there are none); those samples are not scored",
+    "first": "each run's rest offset is its first sample, which is not scored",
+}
+"""Honest scoring: the offset comes from samples that are not scored, nothing else is
+estimated from the scored outputs."""
+
+
+def first_command_time(run: Run) -> float:
+    """When the run's first non-zero command was sent (inf if it never commands anything)."""
+    moving = np.flatnonzero(np.any(run.commands != 0.0, axis=1))
+    return float(run.command_times[moving[0]]) if moving.size else math.inf
+
+
+def rest_samples(run: Run, rule: str = "rest") -> Mask:
+    """The samples a run's rest offset is taken from, under ``rule`` (see OFFSET_RULES)."""
+    if rule not in OFFSET_RULES:
+        raise ConfigError(f"unknown offset {rule!r}; choose one of: {', '.join(OFFSET_RULES)}")
+    rest = np.zeros(len(run.output_times), dtype=bool)
+    if rule == "rest":
+        rest = run.valid & (run.output_times < first_command_time(run))
+    if not rest.any():
+        valid = np.flatnonzero(run.valid)
+        rest[valid[0] if valid.size else 0] = True
+    return rest
+
+
+@dataclass(frozen=True)
+class Scored:
+    """A prediction placed on a run's logged outputs by the offset rule, and what is scored."""
+
+    predicted: Array
+    """(M, 2) simulated angles at every log time, with the run's rest offset added."""
+    offset: Array
+    rule: str
+    scored: Mask
+    """Samples scored: not stalled and not used for the offset."""
+    dropped: dict[str, int]
+
+    def residual(self, run: Run) -> Array:
+        out: Array = self.predicted[self.scored] - run.outputs[self.scored]
+        return out
+
+
+def place(predicted: Array, run: Run, rule: str = "rest") -> Scored:
+    """``predicted`` (from rest, no offset) shifted by the run's rest offset under ``rule``."""
+    rest = rest_samples(run, rule)
+    offset = np.mean(run.outputs[rest] - predicted[rest], axis=0)
+    scored = run.valid & ~rest
+    dropped = {
+        "stalled": int((~run.valid).sum()),
+        "rest": int((rest & run.valid).sum()),
+    }
+    return Scored(predicted + offset, offset, rule, scored, dropped)
+
+
+def residuals(predicted: Array, run: Run, offset: str = "mean") -> Array:
+    """Valid-sample residuals after a per-run offset. ``mean`` estimates it as the mean
+    residual — for training only, never for scoring; ``rest`` and ``first`` are the
+    honest rules of :data:`OFFSET_RULES`."""
+    if offset == "mean":
+        error = predicted[run.valid] - run.outputs[run.valid]
         out: Array = error - error.mean(axis=0)
-    elif offset == "first":
-        out = error - error[0]
-    else:
-        raise ConfigError(f"unknown offset {offset!r}; choose fit or first")
-    return out
+        return out
+    return place(predicted, run, offset).residual(run)
 
 
 def rms(values: Array) -> float:
@@ -201,6 +259,11 @@ class Score:
     rms_yaw_deg: float
     rms_pitch_deg: float
     samples: int
+    """Samples scored."""
+    rows: int = 0
+    """Rows in the output log."""
+    dropped: dict[str, int] = field(default_factory=dict)
+    """Rows not scored, by reason."""
 
     @property
     def rms_deg(self) -> float:
@@ -210,28 +273,63 @@ class Score:
         return {
             "rms_yaw_deg": round(self.rms_yaw_deg, 3),
             "rms_pitch_deg": round(self.rms_pitch_deg, 3),
+            "rows": self.rows,
             "samples": self.samples,
+            "dropped": dict(self.dropped),
         }
 
 
-def score(residual: Array) -> Score:
-    return Score(rms(residual[:, 0]), rms(residual[:, 1]), len(residual))
+def score(residual: Array, rows: int = 0, dropped: dict[str, int] | None = None) -> Score:
+    return Score(rms(residual[:, 0]), rms(residual[:, 1]), len(residual), rows, dropped or {})
+
+
+def score_prediction(predicted: Array, run: Run, rule: str = "rest") -> Score:
+    """The strict score of a prediction from rest: offset by ``rule``, nothing else fitted."""
+    placed = place(predicted, run, rule)
+    return score(placed.residual(run), len(run.output_times), placed.dropped)
 
 
 def pooled(scores: Sequence[Score]) -> Score:
     n = sum(s.samples for s in scores)
     yaw = math.sqrt(sum(s.rms_yaw_deg**2 * s.samples for s in scores) / n)
     pitch = math.sqrt(sum(s.rms_pitch_deg**2 * s.samples for s in scores) / n)
-    return Score(yaw, pitch, n)
+    dropped: dict[str, int] = {}
+    for s in scores:
+        for reason, count in s.dropped.items():
+            dropped[reason] = dropped.get(reason, 0) + count
+    return Score(yaw, pitch, n, sum(s.rows for s in scores), dropped)
 
 
 def simulate_run(params: LimbParams, run: Run) -> Array:
     return model.simulate(params, run.command_times, run.commands, run.output_times, dt=FIT_DT_S)
 
 
-def check(params: LimbParams, run: Run, offset: str = "fit") -> Score:
-    """The model's open-loop error on one run."""
-    return score(residuals(simulate_run(params, run), run, offset))
+def check(params: LimbParams, run: Run, offset: str = "rest") -> Score:
+    """The model's open-loop error on one run, scored strictly (see OFFSET_RULES)."""
+    return score_prediction(simulate_run(params, run), run, offset)
+
+
+def hold_first(run: Run) -> Array:
+    """The do-nothing baseline: the limb stays at rest (the offset rule places it there)."""
+    return np.zeros_like(run.outputs)
+
+
+def write_angles(path: Path, times: Array, angles: Array) -> None:
+    """``time_s,yaw_deg,pitch_deg`` at every time, written whole or not at all."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as file:
+            file.write("time_s,yaw_deg,pitch_deg\n")
+            for t, (yaw, pitch) in zip(times, angles, strict=True):
+                file.write(f"{t:.6f},{yaw:.6f},{pitch:.6f}\n")
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
 
 
 # -- the model fit ------------------------------------------------------------------------
@@ -394,8 +492,8 @@ def fit_baseline(
     )
 
 
-def check_baseline(baseline: Baseline, run: Run) -> Score:
-    return score(residuals(baseline.predict(run), run))
+def check_baseline(baseline: Baseline, run: Run, offset: str = "rest") -> Score:
+    return score_prediction(baseline.predict(run), run, offset)
 
 
 # -- alignment ----------------------------------------------------------------------------
@@ -407,7 +505,8 @@ def time_scale(run: Run) -> float:
     errors = {}
     for scale in TIME_SCALES:
         stretched = run.scaled(float(scale))
-        errors[float(scale)] = check_baseline(fit_baseline_quick(stretched), stretched).rms_deg
+        quick = fit_baseline_quick(stretched)
+        errors[float(scale)] = score(residuals(quick.predict(stretched), stretched)).rms_deg
     best = min(errors, key=errors.__getitem__)
     return best if errors[best] < MISALIGNED_GAIN * errors[1.0] else 1.0
 

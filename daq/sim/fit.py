@@ -358,11 +358,18 @@ FREE: tuple[Free, ...] = (
     Free("bend", "stiffening", None, 0.0, 5.0, (0.5, 2.0)),
     Free("bend", "lag_s", None, 0.02, 2.0, (0.15, 0.15)),
 )
+CREEP: tuple[Free, ...] = (
+    Free("bend", "creep_gain", None, 0.0, 20.0, (0.5, 2.0)),
+    Free("bend", "creep_time_s", None, 1.0, 60.0, (10.0, 20.0)),
+)
+"""The slow creep, fitted when the model structure includes it."""
 
 
-def to_params(vector: Sequence[float] | Array, base: LimbParams) -> LimbParams:
+def to_params(
+    vector: Sequence[float] | Array, base: LimbParams, free_set: Sequence[Free] = FREE
+) -> LimbParams:
     groups: dict[str, dict[str, Any]] = {}
-    for free, value in zip(FREE, vector, strict=True):
+    for free, value in zip(free_set, vector, strict=True):
         values = groups.setdefault(free.group, {})
         if free.index is None:
             values[free.name] = float(value)
@@ -394,31 +401,39 @@ class FitResult:
     evaluations: int
 
 
-def fit_model(runs: Sequence[Run], base: LimbParams | None = None) -> FitResult:
-    """Least-squares fit of the model's free parameters to ``runs``."""
+def fit_model(
+    runs: Sequence[Run],
+    base: LimbParams | None = None,
+    *,
+    free_set: Sequence[Free] = FREE,
+    offset: str = "mean",
+    max_nfev: int = 200,
+) -> FitResult:
+    """Least-squares fit of the model's free parameters to ``runs``; ``offset`` is the
+    per-run offset of the training objective (``mean``, or a strict rule)."""
     from scipy.optimize import least_squares
 
     base = base or LimbParams()
 
     def objective(vector: Array) -> Array:
-        params = to_params(vector, base)
-        return np.concatenate([residuals(simulate_run(params, r), r).ravel() for r in runs])
+        params = to_params(vector, base, free_set)
+        return np.concatenate([residuals(simulate_run(params, r), r, offset).ravel() for r in runs])
 
-    low = np.array([f.low for f in FREE])
-    high = np.array([f.high for f in FREE])
+    low = np.array([f.low for f in free_set])
+    high = np.array([f.high for f in free_set])
     best = None
     evaluations = 0
     for start in range(2):
-        x0 = np.array([f.starts[start] for f in FREE])
+        x0 = np.array([f.starts[start] for f in free_set])
         # Scaled by the bounds: the Jacobian's own scaling stalls in shallow valleys here.
         result = least_squares(
-            objective, x0, bounds=(low, high), x_scale=(high - low) / 20, max_nfev=200
+            objective, x0, bounds=(low, high), x_scale=(high - low) / 20, max_nfev=max_nfev
         )
         evaluations += int(result.nfev)
         if best is None or result.cost < best.cost:
             best = result
     assert best is not None
-    params = normalised(to_params(best.x, base))
+    params = normalised(to_params(best.x, base, free_set))
     return FitResult(params, float(best.cost), evaluations)
 
 

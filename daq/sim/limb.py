@@ -33,8 +33,12 @@ class LimbState:
     """Per coil, the austenite fraction: 0 relaxed martensite, 1 fully contracted."""
     target: list[float] = field(default_factory=lambda: [0.0, 0.0])
     """The bend the coils pull towards, (yaw, pitch) degrees."""
+    body: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    """The silicone body's lagged bend, (yaw, pitch) degrees."""
+    creep: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    """The slow creep on top of it, (yaw, pitch) degrees."""
     angles: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    """The true bend, (yaw, pitch) degrees."""
+    """The true bend, body plus creep, (yaw, pitch) degrees."""
 
     @property
     def angles_deg(self) -> Vector:
@@ -63,28 +67,31 @@ class LimbPhysics:
         self._pitch = [b.gain_deg[1] * s * p for s, p in zip(a.strength, PITCH_SIGNS, strict=True)]
         self._stiffening = b.stiffening
         self._lag_s = b.lag_s
+        self._creep_gain = b.creep_gain
+        self._creep_s = b.creep_time_s
         self.heating = [1.0, 1.0, 1.0, 1.0]
         """Per coil 1, or 0 for a coil that has stopped heating (a fault)."""
         self.state = LimbState()
-        self._factors: dict[float, tuple[float, float, float, float]] = {}
+        self._factors: dict[float, tuple[float, float, float, float, float, float]] = {}
 
     def reset(self) -> None:
         self.state = LimbState()
         self.heating = [1.0, 1.0, 1.0, 1.0]
 
-    def _step_factors(self, dt: float) -> tuple[float, float, float, float]:
+    def _step_factors(self, dt: float) -> tuple[float, float, float, float, float, float]:
         cached = self._factors.get(dt)
         if cached is None:
             decay = math.exp(-dt / self._cooling)
             lag_a, _, lag_old = lag_factors(self._lag_s, dt)
-            cached = (decay, (1.0 - decay) * self._heat_gain, lag_a, lag_old)
+            creep_a, _, creep_old = lag_factors(self._creep_s, dt)
+            cached = (decay, (1.0 - decay) * self._heat_gain, lag_a, lag_old, creep_a, creep_old)
             if len(self._factors) < 64:
                 self._factors[dt] = cached
         return cached
 
     def step(self, duties: Vector | list[float], dt: float) -> None:
         """Advance ``dt`` seconds with the four coil duties held."""
-        decay, gain, lag_a, lag_old = self._step_factors(dt)
+        decay, gain, lag_a, lag_old, creep_a, creep_old = self._step_factors(dt)
         lag_new = 1.0 - lag_a - lag_old
         st = self.state
         d0, d1, d2, d3 = (float(d) for d in duties)
@@ -108,12 +115,25 @@ class LimbPhysics:
         stiffness = 1.0 + self._stiffening * contracted
         new_yaw, new_pitch = pull_yaw / stiffness, pull_pitch / stiffness
         old_yaw, old_pitch = st.target
-        yaw, pitch = st.angles
-        st.angles = [
+        yaw, pitch = st.body
+        body = [
             lag_a * yaw + lag_new * new_yaw + lag_old * old_yaw,
             lag_a * pitch + lag_new * new_pitch + lag_old * old_pitch,
         ]
+        st.body = body
         st.target = [new_yaw, new_pitch]
+        c = self._creep_gain
+        if c > 0:
+            creep_new = 1.0 - creep_a - creep_old
+            yaw, pitch = st.creep
+            creep = [
+                creep_a * yaw + c * (creep_new * new_yaw + creep_old * old_yaw),
+                creep_a * pitch + c * (creep_new * new_pitch + creep_old * old_pitch),
+            ]
+            st.creep = creep
+            st.angles = [body[0] + creep[0], body[1] + creep[1]]
+        else:
+            st.angles = body
 
 
 class _LowPass:

@@ -7,7 +7,9 @@ Per coil i (u1+, u1−, u2+, u2−), with its duty d_i and normalised temperatur
     dT_i  = p_i / t_heat − T_i / t_cool                   heated by PWM, cooled passively
     ξ_i   = play(ξ_i; A(T_i), M(T_i))                     austenite fraction, with hysteresis
     θ*    = g ∘ (D · (s ∘ ξ)) / (1 + κ·Σ ξ)               antagonistic pull through the beam
-    τ θ̇  = θ* − θ                                         the silicone body's lag
+    τ θ̇_b = θ* − θ_b                                      the silicone body's lag
+    τ_c θ̇_c = c·θ* − θ_c                                  slow creep under sustained pull
+    θ     = θ_b + θ_c
 
 A(T) is the heating branch (martensite → austenite between A_s and 1), M(T) the cooling
 branch (back between M_s and M_f); ξ only moves when it leaves the band between them
@@ -139,6 +141,8 @@ def simulate(
     fraction = clamp_scan(np.minimum(heating, cooling), np.maximum(heating, cooling), 0.0)
     target = bend_targets(params, fraction)
     angles = first_order_hold_lag(target, b.lag_s, dt)
+    if b.creep_gain > 0:
+        angles = angles + first_order_hold_lag(b.creep_gain * target, b.creep_time_s, dt)
     out: Array = np.stack([np.interp(output_times, grid, angles[:, j]) for j in (0, 1)], axis=1)
     return out
 

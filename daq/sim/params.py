@@ -93,6 +93,16 @@ class BendParams:
     lag_s: float = param(
         0.05731729190108204, "s", "the silicone body's mechanical lag behind the coils (fit)"
     )
+    creep_gain: float = param(
+        0.0,
+        "1",
+        "under sustained pull the silicone keeps creeping: a slow extra bend of this x the pull "
+        "builds up over creep_time_s and relaxes as slowly (rate-like while heated, stays bent "
+        "after; 0 = none; fit)",
+    )
+    creep_time_s: float = param(
+        10.0, "s", "time constant of the slow creep, building up and relaxing (fit)"
+    )
 
 
 @dataclass(frozen=True)
@@ -145,6 +155,7 @@ class LimbParams:
             "heating_time_s": a.heating_time_s,
             "cooling_time_s": a.cooling_time_s,
             "lag_s": b.lag_s,
+            "creep_time_s": b.creep_time_s,
             "rate_hz": s.rate_hz,
             "resolution_deg": s.resolution_deg,
         }
@@ -155,6 +166,7 @@ class LimbParams:
             "supply_share": a.supply_share,
             "strength": min(a.strength),
             "stiffening": b.stiffening,
+            "creep_gain": b.creep_gain,
             "noise_deg": s.noise_deg,
             "filter_hz": s.filter_hz,
             "deadzone_deg": s.deadzone_deg,

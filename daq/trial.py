@@ -51,7 +51,10 @@ class TrialSpec:
     ki: float = 1.5
     pi_form: str = "standard"
     discretisation: str = "tustin"
-    plant_units: str = "si"
+    plant_units: str = "default"
+    """si, lab-mm, identified (with ``plant_matrix_deg``), or calibrated: the lab's controller
+    model as fitted to its closed-loop logs (``daq model show``). ``default`` becomes
+    calibrated on the simulated limb and si on any other."""
     plant_axes: str = "lab"
     plant_matrix_deg: tuple[tuple[float, float], tuple[float, float]] | None = None
     """The gain matrix the controller inverts when ``plant_units`` is ``identified``."""
@@ -73,12 +76,13 @@ class TrialSpec:
 
     def __post_init__(self) -> None:
         self._check_types()
+        self._resolve_plant_units()
         if self.controller not in CONTROLLERS:
             raise ConfigError(str(UnknownControllerError(self.controller)))
         for name, choices in (
             ("pi_form", PI_FORMS),
             ("discretisation", DISCRETISATIONS),
-            ("plant_units", UNITS),
+            ("plant_units", (*UNITS, "calibrated")),
             ("plant_axes", AXES),
             ("pairing", tuple(PAIRINGS)),
         ):
@@ -88,7 +92,9 @@ class TrialSpec:
                     f"unknown {name.replace('_', ' ')} {value!r}; "
                     f"choose one of: {', '.join(choices)}"
                 )
-        if (self.plant_units == "identified") != (self.plant_matrix_deg is not None):
+        if (self.plant_units in ("identified", "calibrated")) != (
+            self.plant_matrix_deg is not None
+        ):
             raise ConfigError("a plant matrix is given exactly when plant units are 'identified'")
         for name in ("kp", "ki"):
             value = getattr(self, name)
@@ -102,6 +108,16 @@ class TrialSpec:
             self.make_controller()
         except (ValueError, ArithmeticError) as exc:
             raise ConfigError(f"controller settings: {exc}") from None
+
+    def _resolve_plant_units(self) -> None:
+        """``default`` and ``calibrated`` become what they stand for, recorded as such."""
+        if self.plant_units == "default":
+            object.__setattr__(self, "plant_units", "calibrated" if self.driver == "sim" else "si")
+        if self.plant_units == "calibrated" and self.plant_matrix_deg is None:
+            from daq.closedloop import calibrated_matrix
+
+            plant = self.driver_options.get("plant") if self.driver == "sim" else None
+            object.__setattr__(self, "plant_matrix_deg", calibrated_matrix(plant))
 
     def _check_types(self) -> None:
         """Schedules and recordings hand in whatever TOML or JSON held: check it by name."""
@@ -154,7 +170,7 @@ class TrialSpec:
             rate_hz=self.rate_hz,
             discretisation=self.discretisation,  # type: ignore[arg-type]
             plant=PlantModel(
-                units=self.plant_units,  # type: ignore[arg-type]
+                units="identified" if self.plant_units == "calibrated" else self.plant_units,  # type: ignore[arg-type]
                 axes=self.plant_axes,  # type: ignore[arg-type]
                 matrix_deg=self.plant_matrix_deg,
             ),

@@ -12,7 +12,10 @@ import typer
 from daq.errors import ConfigError
 
 if TYPE_CHECKING:
-    from daq.sim.fit import Calibration, Score
+    from collections.abc import Sequence
+
+    from daq.closedloop import FullCalibration, LogScore
+    from daq.sim.fit import Score
     from daq.sim.params import LimbParams
 
 app = typer.Typer(
@@ -40,8 +43,10 @@ def fit(
     paths: Annotated[
         list[Path],
         typer.Argument(
-            help="Input/output CSV pairs (paired by the number ending their names; the output "
-            "log has 'output' in its name), folders of them, or open-loop .mcap recordings."
+            help="Open-loop input/output CSV pairs (paired by the number ending their names; "
+            "the output log has 'output' in its name), folders of them, .mcap recordings "
+            "(open-loop runs, and closed-loop trials: the imported paper logs or ours), or the "
+            "paper's data folder (babble/, trajectories/, steps/)."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The parameter file to write.")] = Path(
@@ -49,55 +54,99 @@ def fit(
     ),
     leave_one_out: Annotated[
         bool,
-        typer.Option(help="Also refit without each run in turn and score it on that run."),
+        typer.Option(
+            help="Also refit the open-loop stage without each run in turn and score it on "
+            "that run (daq model validate does this for the whole fit)."
+        ),
     ] = False,
     include_misaligned: Annotated[
         bool, typer.Option(help="Fit on runs whose time axis looks stretched, too.")
     ] = False,
+    max_evaluations: Annotated[
+        int, typer.Option(help="Joint fit: at most this many least-squares iterations.")
+    ] = 60,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
-    """Fit the simulated limb's parameters to open-loop logs and write them to a file.
+    """Fit the simulated limb's parameters to logs and write them to a file.
 
-    Example: daq model fit ../shared/paper-data/babble/ --out plant.json --leave-one-out
+    Open-loop runs fit the limb; closed-loop logs are re-run in simulation (the recorded
+    controller, gains and reference, through the same controller code as daq run) and fit
+    the limb jointly with them, together with how the lab's loop ran (the controller
+    model's scale). Scores printed here are on the training data; daq model validate gives
+    the held-out ones.
+
+    Example: daq model fit ../shared/paper-data --out plant.json
     """
     import sys
+    import tempfile
 
-    from daq.sim.fit import calibrate, pair_files
+    from daq.closedloop import calibrate_all, load_data
 
     fmt = _format(fmt)
-    runs = pair_files(paths)
-    calibration = calibrate(
-        runs,
-        include_misaligned=include_misaligned,
-        leave_one_out=leave_one_out,
-        progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
-    )
+    if max_evaluations < 1:
+        raise ConfigError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    if out.suffix.lower() != ".json":
+        raise ConfigError(f"--out {out} must name a .json file")
+    with tempfile.TemporaryDirectory(prefix="daq-fit-") as work:
+        runs, logs = load_data(paths, Path(work))
+        calibration = calibrate_all(
+            runs,
+            logs,
+            include_misaligned=include_misaligned,
+            leave_one_out=leave_one_out,
+            max_nfev=max_evaluations,
+            progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     calibration.params.save(out)
+    rescored = _rescored(calibration)
     if fmt == "json":
-        print(json.dumps(_fit_json(calibration, out)))
+        print(json.dumps(_fit_json(calibration, rescored, out)))
     else:
-        print("\n".join(_fit_table(calibration)))
+        print("\n".join(_fit_table(calibration, rescored)))
         print(f"wrote {out}")
 
 
-def _fit_json(calibration: Calibration, out: Path) -> dict[str, Any]:
-    from daq.sim.fit import pooled
+def _rescored(calibration: FullCalibration) -> list[tuple[Any, Score]]:
+    """Each open-loop run's report and the final plant's strict score on it."""
+    return (
+        [(r, r.model) for r in calibration.open_loop.runs]
+        if calibration.joint is None
+        else [(r, _strict(calibration, r.name)) for r in calibration.open_loop.runs]
+    )
 
-    used = [r for r in calibration.runs if r.used]
+
+def _strict(calibration: FullCalibration, name: str) -> Score:
+    return calibration.final_scores[name]
+
+
+def _fit_json(
+    calibration: FullCalibration, rescored: list[tuple[Any, Score]], out: Path
+) -> dict[str, Any]:
+    from daq.sim.fit import OFFSET_RULES, pooled
+
+    stage = calibration.open_loop
+    used = [(r, s) for r, s in rescored if r.used]
     result: dict[str, Any] = {
         "plant": str(out),
-        "runs": [r.to_dict() for r in calibration.runs],
+        "scores_on": "training data (daq model validate gives held-out scores)",
+        "offset_rule": OFFSET_RULES["rest"],
+        "runs": [r.to_dict() | {"model": s.to_dict()} for r, s in rescored],
         "pooled": {
-            "model": pooled([r.model for r in used]).to_dict(),
-            "baseline": pooled([r.baseline for r in used]).to_dict(),
+            "model": pooled([s for _, s in used]).to_dict(),
+            "baseline": pooled([r.baseline for r, _ in used]).to_dict(),
         },
-        "evaluations": calibration.evaluations,
+        "closed_loop": [score.to_dict() for score in calibration.logs],
+        "lab_loop": calibration.params.to_dict()["lab_loop"],
+        "evaluations": stage.evaluations
+        + (calibration.joint.evaluations if calibration.joint else 0),
     }
-    if used and all(r.loo_model is not None for r in used):
-        result["pooled"]["leave_one_out_model"] = pooled([r.loo_model for r in used]).to_dict()  # type: ignore[misc]
+    if used and all(r.loo_model is not None for r, _ in used):
+        result["pooled"]["leave_one_out_open_loop_stage"] = pooled(
+            [r.loo_model for r, _ in used]
+        ).to_dict()
         result["pooled"]["leave_one_out_baseline"] = pooled(
-            [r.loo_baseline for r in used]  # type: ignore[misc]
+            [r.loo_baseline for r, _ in used]
         ).to_dict()
     return result
 
@@ -110,40 +159,57 @@ def _pair(score: Score | None) -> str:
     )
 
 
-def _fit_table(calibration: Calibration) -> list[str]:
+def _fit_table(calibration: FullCalibration, rescored: list[tuple[Any, Score]]) -> list[str]:
     from daq.sim.fit import pooled
 
-    loo = any(r.loo_model is not None for r in calibration.runs)
+    loo = any(r.loo_model is not None for r, _ in rescored)
     head = f"{'run':<22} {'samples':>7} {'scale':>5} {'fit':>3}  {'model':^11}  {'1st-order':^11}"
     if loo:
-        head += f"  {'LOO model':^11}  {'LOO 1st-ord':^11}"
+        head += f"  {'LOO stage':^11}  {'LOO 1st-ord':^11}"
     lines = [
-        "RMS error, yaw/pitch deg (open loop, strict: rest offset from samples before the "
-        "first command, not scored)",
+        "Open loop, training runs: RMS error, yaw/pitch deg (strict: rest offset from the "
+        "samples before the first command, not scored)",
         head,
     ]
-    for r in calibration.runs:
+    for r, s in rescored:
         line = (
             f"{r.name:<22} {r.samples:>7} {r.time_scale:>5.2f} {'yes' if r.used else 'no':>3}  "
-            f"{_pair(r.model)}  {_pair(r.baseline)}"
+            f"{_pair(s)}  {_pair(r.baseline)}"
         )
         if loo:
             line += f"  {_pair(r.loo_model)}  {_pair(r.loo_baseline)}"
         lines.append(line)
-    used = [r for r in calibration.runs if r.used]
+    used = [(r, s) for r, s in rescored if r.used]
     line = (
-        f"{'pooled (fitted runs)':<22} {sum(r.samples for r in used):>7} {'':>5} {'':>3}  "
-        f"{_pair(pooled([r.model for r in used]))}  {_pair(pooled([r.baseline for r in used]))}"
+        f"{'pooled (fitted runs)':<22} {sum(s.samples for _, s in used):>7} {'':>5} {'':>3}  "
+        f"{_pair(pooled([s for _, s in used]))}  {_pair(pooled([r.baseline for r, _ in used]))}"
     )
-    if loo and all(r.loo_model is not None and r.loo_baseline is not None for r in used):
-        line += (
-            f"  {_pair(pooled([r.loo_model for r in used]))}"  # type: ignore[misc]
-            f"  {_pair(pooled([r.loo_baseline for r in used]))}"  # type: ignore[misc]
-        )
     lines.append(line)
-    skipped = [r.name for r in calibration.runs if not r.used]
+    skipped = [r.name for r, _ in rescored if not r.used]
     if skipped:
         lines.append(f"left out of the fit as misaligned (time scale != 1): {', '.join(skipped)}")
+    if calibration.logs:
+        lines += ["", *_log_table(calibration.logs, "Closed loop, training logs")]
+        lab = calibration.params.lab_loop
+        lines.append(
+            f"lab loop (fitted): controller model = {lab.model_scale:.4g} x the limb's "
+            f"identified gain; {lab.pi_form} PI; {lab.rate_hz:g} Hz"
+        )
+    return lines
+
+
+def _log_table(scores: Sequence[LogScore], title: str) -> list[str]:
+    lines = [
+        f"{title}: mean absolute tracking error, yaw/pitch deg (the paper's rule)",
+        f"{'log':<40} {'K_P':>4}  {'log':^11}  {'simulated':^11}  {'ratio':^11}",
+    ]
+    for score in scores:
+        lines.append(
+            f"{score.name[:40]:<40} {score.kp:>4g}"
+            f"  {score.log_mae[0]:5.2f}/{score.log_mae[1]:<5.2f}"
+            f"  {score.sim_mae[0]:5.2f}/{score.sim_mae[1]:<5.2f}"
+            f"  {score.ratio[0]:5.2f}/{score.ratio[1]:<5.2f}"
+        )
     return lines
 
 
@@ -226,6 +292,103 @@ def check(
     print(f"offset: {OFFSET_RULES[offset]}")
     if out is not None:
         print(f"wrote {out}")
+
+
+@app.command("validate")
+def validate(
+    paths: Annotated[
+        list[Path],
+        typer.Argument(
+            help="The data, as for daq model fit: the paper's data folder, open-loop CSV pairs "
+            "or folders, and .mcap recordings (open- and closed-loop)."
+        ),
+    ],
+    max_evaluations: Annotated[
+        int, typer.Option(help="Joint fit per fold: at most this many least-squares iterations.")
+    ] = 60,
+    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+) -> None:
+    """Held-out validation: leave-one-run-out over the open-loop runs, leave-one-trial-out
+    over the closed-loop logs. Every fold is fitted without the data it is scored on.
+
+    Example: daq model validate ../shared/paper-data
+    """
+    import sys
+    import tempfile
+    import time
+
+    from daq.closedloop import load_data, validate_all
+    from daq.sim.fit import OFFSET_RULES
+    from daq.sim.validate import pooled_folds
+
+    fmt = _format(fmt)
+    if max_evaluations < 1:
+        raise ConfigError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="daq-validate-") as work:
+        runs, logs = load_data(paths, Path(work))
+        if len(runs) < 2 and not logs:
+            raise ConfigError("nothing to validate: give at least two open-loop runs")
+        result = validate_all(
+            runs,
+            logs,
+            max_nfev=max_evaluations,
+            progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
+        )
+    elapsed = time.monotonic() - started
+    targets = result.targets()
+    if fmt == "json":
+        pooled = pooled_folds(result.open_loop) if result.open_loop else {}
+        print(
+            json.dumps(
+                {
+                    "offset_rule": OFFSET_RULES["rest"],
+                    "open_loop": [f.to_dict() for f in result.open_loop],
+                    "open_loop_pooled": {k: v.to_dict() for k, v in pooled.items()},
+                    "left_out_as_misaligned": result.skipped,
+                    "closed_loop": [
+                        score.to_dict() | {"lab_loop_fitted": unknowns.to_dict()}
+                        for score, unknowns in result.closed_loop
+                    ],
+                    "targets": [
+                        {"target": name, "met": met, "figures": figures}
+                        for name, met, figures in targets
+                    ],
+                    "elapsed_s": round(elapsed, 1),
+                }
+            )
+        )
+        return
+    lines: list[str] = []
+    if result.open_loop:
+        lines += [
+            "Open loop, each run held out: strict RMS error, yaw/pitch deg",
+            f"  ({OFFSET_RULES['rest']})",
+            f"{'held-out run':<22} {'samples':>7}  {'model':^11}  {'hold first':^11}  "
+            f"{'1st-order':^11}",
+        ]
+        for fold in result.open_loop:
+            lines.append(
+                f"{fold.run:<22} {fold.model.samples:>7}  {_pair(fold.model)}  "
+                f"{_pair(fold.hold)}  {_pair(fold.first_order)}"
+            )
+        pooled = pooled_folds(result.open_loop)
+        lines.append(
+            f"{'pooled':<22} {pooled['model'].samples:>7}  {_pair(pooled['model'])}  "
+            f"{_pair(pooled['hold_first_sample'])}  {_pair(pooled['first_order_lag'])}"
+        )
+        if result.skipped:
+            lines.append(f"left out as misaligned: {', '.join(result.skipped)}")
+    if result.closed_loop:
+        lines += [
+            "",
+            *_log_table([s for s, _ in result.closed_loop], "Closed loop, each log held out"),
+        ]
+    lines += ["", "Targets (issue 9):"]
+    for name, met, figures in targets:
+        lines.append(f"  {'met    ' if met else 'NOT met'}  {name}: {figures}")
+    lines.append(f"validated in {elapsed:.0f} s")
+    print("\n".join(lines))
 
 
 @app.command("show")

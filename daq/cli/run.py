@@ -81,10 +81,11 @@ def run(
         str,
         typer.Option(
             help="Units of the gain matrix the controller inverts: si, lab-mm (1000x larger G), "
-            "or identified (--plant-matrix, or the simulated limb's own).",
+            "identified (--plant-matrix, or the simulated limb's own), or calibrated (the lab's "
+            "controller model as fitted, daq model show); default: calibrated on sim, else si.",
             rich_help_panel=CONTROL,
         ),
-    ] = "si",
+    ] = "default",
     plant_matrix: Annotated[
         str | None,
         typer.Option(
@@ -156,6 +157,13 @@ def run(
     ] = "sim",
     plant: Annotated[
         Path | None, typer.Option(help="sim: a plant parameter file (JSON).", rich_help_panel=LIMB)
+    ] = None,
+    plant_sample: Annotated[
+        int | None,
+        typer.Option(
+            help="sim: draw plausible limb N from the plant's fitted uncertainty (0 = the fit).",
+            rich_help_panel=LIMB,
+        ),
     ] = None,
     fault: Annotated[
         list[str] | None,
@@ -265,6 +273,7 @@ def run(
         driver=driver,
         driver_options={
             "plant": str(plant) if plant else None,
+            "plant_sample": plant_sample,
             "faults": list(fault) if fault else None,
             "port": port,
             "baudrate": baud,

@@ -33,7 +33,17 @@ def _sim(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
 
     plant = options.get("plant")
     params = LimbParams.load(plant) if plant else LimbParams()
+    if options.get("plant_sample") is not None:
+        from daq.sim.uncertainty import sample
+
+        params = sample(params, _whole(options["plant_sample"], "plant_sample"))
     return SimDriver(clock, params, seed=seed, faults=Faults.parse(options.get("faults")))
+
+
+def _whole(value: Any, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(f"{name} must be a whole number >= 0, got {value!r}")
+    return value
 
 
 def _replay(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
@@ -57,7 +67,9 @@ def _ble(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
 
 
 DRIVERS: dict[str, DriverKind] = {
-    "sim": DriverKind(_sim, realtime=False, options=("plant", "faults"), summary="simulated limb"),
+    "sim": DriverKind(
+        _sim, realtime=False, options=("plant", "plant_sample", "faults"), summary="simulated limb"
+    ),
     "replay": DriverKind(
         _replay, realtime=False, options=("recording",), summary="a recording's measurements"
     ),

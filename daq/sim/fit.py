@@ -343,6 +343,11 @@ class Free:
     starts: tuple[float, float]
     """The two starting points: a narrow-hysteresis coil and a slow, wide-hysteresis one."""
 
+    @property
+    def dotted(self) -> str:
+        """``group.name``, with ``[index]`` for a list entry."""
+        return f"{self.group}.{self.name}" + ("" if self.index is None else f"[{self.index}]")
+
 
 FREE: tuple[Free, ...] = (
     Free("link", "command_delay_s", None, 0.0, 0.6, (0.13, 0.13)),
@@ -363,6 +368,8 @@ CREEP: tuple[Free, ...] = (
     Free("bend", "creep_time_s", None, 1.0, 60.0, (10.0, 20.0)),
 )
 """The slow creep, fitted when the model structure includes it."""
+SCALE_BOUNDS = (0.01, 100.0)
+"""Search range of the lab loop's controller-model scale (x the limb's identified gain)."""
 
 
 def to_params(
@@ -377,9 +384,16 @@ def to_params(
             current = list(values.get(free.name, getattr(getattr(base, free.group), free.name)))
             current[free.index] = float(value)
             values[free.name] = tuple(current)
-    tr = groups["transformation"]
-    # Keep the branches ordered (finish < start) however the optimiser probes.
-    tr["martensite_finish"] = min(tr["martensite_finish"], tr["martensite_start"] - 1e-3)
+    if "transformation" in groups:
+        tr = {
+            "martensite_start": base.transformation.martensite_start,
+            "martensite_finish": base.transformation.martensite_finish,
+            **groups["transformation"],
+        }
+        # Keep the branches ordered (finish < start) however the optimiser probes.
+        groups["transformation"]["martensite_finish"] = min(
+            tr["martensite_finish"], tr["martensite_start"] - 1e-3
+        )
     return with_overrides(base, **groups)
 
 

@@ -129,7 +129,44 @@ class LinkParams:
     )
 
 
-GROUPS = ("actuators", "transformation", "bend", "sensor", "link")
+@dataclass(frozen=True)
+class LabLoopParams:
+    """How the lab's closed loop ran: not the limb, but what its logs can only be re-run
+    with. Fitted to the paper's closed-loop logs by ``daq model fit``."""
+
+    model_scale: float = param(
+        1.0,
+        "1",
+        "the lab's controller model G was this x the limb's identified gain (the firmware's "
+        "scaling of eq. 2 is unknown, FACTS): its loop ran 1/this as strong as designed. The "
+        "simulated limb's default controller model (fit to the closed-loop logs)",
+    )
+    rate_hz: float = param(
+        100.0, "Hz", "the firmware control loop's rate (not in the logs; ours, 100 Hz, assumed)"
+    )
+    pi_form: str = param(
+        "standard",
+        "choice",
+        "the PI law the firmware ran: standard K_P(1 + K_I/s) or parallel K_P + K_I/s "
+        "(chosen by closed-loop fit)",
+    )
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """How well the data pin the fitted parameters: a Gaussian over the free ones, from the
+    fit's own covariance (Gauss-Newton, s^2 (J^T J)^-1). ``daq run --plant-sample N``
+    draws from it."""
+
+    names: tuple[str, ...] = ()
+    """Dotted names, an index in brackets for a list entry: ``bend.gain_deg[0]``."""
+    mean: tuple[float, ...] = ()
+    std: tuple[float, ...] = ()
+    correlation: tuple[tuple[float, ...], ...] = ()
+    method: str = ""
+
+
+GROUPS = ("actuators", "transformation", "bend", "sensor", "link", "lab_loop")
 
 
 @dataclass(frozen=True)
@@ -139,6 +176,8 @@ class LimbParams:
     bend: BendParams = field(default_factory=BendParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     link: LinkParams = field(default_factory=LinkParams)
+    lab_loop: LabLoopParams = field(default_factory=LabLoopParams)
+    uncertainty: Uncertainty = field(default_factory=Uncertainty)
     source: str = (
         "built-in defaults (daq model fit on babble runs 1-7; run 7 left out as misaligned)"
     )
@@ -147,6 +186,8 @@ class LimbParams:
         for group in self._groups():
             for f in fields(group):
                 value = getattr(group, f.name)
+                if isinstance(value, str):
+                    continue
                 for number in _numbers(value):
                     if not math.isfinite(number):
                         raise ConfigError(f"plant parameter {f.name} must be finite, got {number}")
@@ -185,6 +226,19 @@ class LimbParams:
                 "plant parameters need martensite_finish < martensite_start <= 1, got "
                 f"{tr.martensite_finish} and {tr.martensite_start}"
             )
+        if not self.lab_loop.model_scale > 0 or not self.lab_loop.rate_hz > 0:
+            raise ConfigError("plant parameters lab_loop.model_scale and rate_hz must be positive")
+        if self.lab_loop.pi_form not in ("standard", "parallel"):
+            raise ConfigError(
+                f"plant parameter lab_loop.pi_form must be standard or parallel, got "
+                f"{self.lab_loop.pi_form!r}"
+            )
+        u = self.uncertainty
+        n = len(u.names)
+        if len(u.mean) != n or len(u.std) != n or (u.correlation and len(u.correlation) != n):
+            raise ConfigError("plant uncertainty: names, mean, std and correlation must agree")
+        if any(len(row) != n for row in u.correlation) or any(v < 0 for v in u.std):
+            raise ConfigError("plant uncertainty: correlation must be n x n and std >= 0")
         if s.filter_hz >= s.rate_hz / 2:
             raise ConfigError(
                 f"plant parameter filter_hz must be below half the sensor rate, got {s.filter_hz}"

@@ -1,0 +1,179 @@
+"""Closed-loop calibration: re-running recorded trials, the joint fit, the calibrated
+controller model, plausible limbs and ``daq model validate`` — on small inputs."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import daq
+from daq.closedloop import (
+    LoopUnknowns,
+    best_start_scale,
+    calibrated_matrix,
+    fit_joint,
+    load_closed_loop,
+    load_data,
+    rerun,
+    rerun_batch,
+)
+from daq.sim.model import identified_gain_matrix
+from daq.sim.params import LimbParams, Uncertainty
+from daq.sim.uncertainty import sample
+from daq.trial import TrialSpec
+from tests.test_model_fit import assert_one_clear_line, synthetic_run
+
+
+def record(cli: Callable[..., Any], out: Path, *args: str) -> Path:
+    result = cli("run", "-q", "--out", out, *args)
+    assert result.code == 0, result.err
+    return out
+
+
+def identified_times(scale: float) -> str:
+    g = np.array(identified_gain_matrix(LimbParams())) * scale
+    return f"{g[0, 0]},{g[0, 1]};{g[1, 0]},{g[1, 1]}"
+
+
+def test_the_simulated_limb_defaults_to_the_calibrated_controller_model() -> None:
+    spec = TrialSpec(duration_s=1.0)
+    assert spec.plant_units == "calibrated"
+    assert spec.plant_matrix_deg == calibrated_matrix()
+    scale = LimbParams().lab_loop.model_scale
+    g = np.array(identified_gain_matrix(LimbParams()))
+    assert np.allclose(spec.plant_matrix_deg, g * scale, rtol=1e-5)
+    assert spec.make_controller().describe()["plant"]["units"] == "identified"
+    real = TrialSpec(driver="serial", driver_options={"port": "/dev/null"}, duration_s=1.0)
+    assert real.plant_units == "si" and real.plant_matrix_deg is None
+    # Recorded whole, so a replay runs the same model.
+    again = TrialSpec.from_mapping(spec.to_dict())
+    assert again.plant_matrix_deg == spec.plant_matrix_deg
+
+
+def test_re_running_our_own_closed_loop_recording_reproduces_it(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    """Same limb, same seed, same controller and reference: the same samples."""
+    path = record(
+        cli, tmp_path / "cl.mcap", "-t", "figure8", "-d", "4", "--plant-units", "identified"
+    )
+    log = load_closed_loop(path)
+    assert log.controller == "svd-hanus" and log.kp == 2.0 and not log.imported
+    y = rerun(log, LimbParams(), LoopUnknowns(model_scale=1.0))
+    assert np.max(np.abs(y - log.outputs)) < 1e-9
+    # Another controller model re-runs differently.
+    other = rerun(log, LimbParams(), LoopUnknowns(model_scale=0.2))
+    assert np.max(np.abs(other - log.outputs)) > 1.0
+
+
+def test_the_joint_fit_recovers_the_controller_model_scale(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    quiet = tmp_path / "quiet.json"
+    from daq.closedloop import noiseless
+
+    noiseless(LimbParams()).save(quiet)
+    logs = []
+    for i, traj in enumerate(("figure8", "circle")):
+        path = record(
+            cli, tmp_path / f"{traj}.mcap", "-t", traj, "-d", "6", "--plant", str(quiet),
+            "--plant-units", "identified", "--plant-matrix", identified_times(0.3),
+            "--thermal-max-duty", "1", "--seed", str(i),
+        )  # fmt: skip
+        logs.append(load_closed_loop(path))
+    limb = noiseless(LimbParams())
+    start = best_start_scale(logs, limb, LoopUnknowns())
+    assert 0.1 < start < 1.0  # the grid's nearest points
+    result = fit_joint([], logs, limb, free_set=(), start_scale=start)
+    assert result.unknowns.model_scale == pytest.approx(0.3, rel=0.02)
+    assert result.params.lab_loop.model_scale == result.unknowns.model_scale
+    names = result.params.uncertainty.names
+    assert names == ("lab_loop.log10_model_scale",) and result.params.uncertainty.std[0] >= 0
+    fitted = rerun_batch(logs[0], noiseless(LimbParams()), result.unknowns)
+    assert np.sqrt(np.mean((fitted - logs[0].outputs) ** 2)) < 0.5
+
+
+def test_data_are_sorted_into_open_loop_runs_and_closed_loop_logs(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    synthetic_run(tmp_path, 1, seconds=4)
+    record(cli, tmp_path / "ol.mcap", "-c", "open-loop", "-d", "3")
+    record(cli, tmp_path / "cl.mcap", "-d", "3")
+    runs, logs = load_data([tmp_path], tmp_path / "work")
+    assert sorted(r.name for r in runs) == ["ol", "pwm-babble-output-1"]
+    assert [log.name for log in logs] == ["cl"]
+
+
+def test_fit_needs_open_loop_runs(cli: Callable[..., Any], tmp_path: Path) -> None:
+    closed = record(cli, tmp_path / "closed.mcap", "-d", "2")
+    result = cli("model", "fit", closed, "--out", tmp_path / "p.json")
+    assert_one_clear_line(result, "no open-loop runs")
+    assert not (tmp_path / "p.json").exists()
+
+
+def test_plausible_limbs_are_seeded_valid_draws(cli: Callable[..., Any], tmp_path: Path) -> None:
+    base = LimbParams()
+    params = type(base)(
+        **{
+            **{name: getattr(base, name) for name in ("actuators", "transformation", "bend")},
+            "sensor": base.sensor,
+            "link": base.link,
+            "lab_loop": base.lab_loop,
+            "uncertainty": Uncertainty(
+                names=("bend.gain_deg[0]", "actuators.cooling_time_s"),
+                mean=(base.bend.gain_deg[0], base.actuators.cooling_time_s),
+                std=(5.0, 3.0),
+                correlation=((1.0, 0.5), (0.5, 1.0)),
+                method="test",
+            ),
+        }
+    )
+    one, again, two = sample(params, 1), sample(params, 1), sample(params, 2)
+    assert one == again and one != two and sample(params, 0) == params
+    draws = [sample(params, n) for n in range(1, 40)]
+    cooling = [d.actuators.cooling_time_s for d in draws]
+    assert min(cooling) >= 1.0 and max(cooling) <= 6.0  # the fit's physical bounds
+    assert np.std([d.bend.gain_deg[0] for d in draws]) > 1.0
+    plant = tmp_path / "plant.json"
+    params.save(plant)
+    out = record(cli, tmp_path / "s.mcap", "-d", "1", "--plant", str(plant), "--plant-sample", "3")
+    recorded = daq.load(out).attrs["trial"]["driver"]["plant"]
+    assert recorded["bend"]["gain_deg"][0] == pytest.approx(sample(params, 3).bend.gain_deg[0])
+    no_spread = tmp_path / "none.json"
+    LimbParams().save(no_spread)
+    assert_one_clear_line(
+        cli("run", "-d", "1", "--plant", no_spread, "--plant-sample", "2", "--out", tmp_path),
+        "no uncertainty",
+    )
+    assert_one_clear_line(
+        cli("run", "-d", "1", "--plant-sample", "-1", "--out", tmp_path), "--plant-sample"
+    )
+
+
+def test_validate_reports_held_out_folds_and_the_targets(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    for n in (1, 2):
+        synthetic_run(tmp_path, n, seconds=5)
+    record(cli, tmp_path / "cl.mcap", "-d", "3")
+    result = cli("model", "validate", tmp_path, "--max-evaluations", "1", "-f", "json")
+    assert result.code == 0, result.err
+    report = json.loads(result.out)
+    folds = report["open_loop"]
+    assert [f["run"] for f in folds] == ["pwm-babble-output-1", "pwm-babble-output-2"]
+    for fold in folds:
+        assert fold["run"] not in fold["trained_on"]
+        assert {"model", "hold_first_sample", "first_order_lag"} <= set(fold)
+    assert [c["log"] for c in report["closed_loop"]] == ["cl"]
+    assert {t["target"].split(",")[0].split(":")[0] for t in report["targets"]} >= {
+        "open loop",
+        "closed loop",
+    }
+    assert all(isinstance(t["met"], bool) for t in report["targets"])
+    table = cli("model", "validate", tmp_path / "pwm_babble1.csv", tmp_path / "nope.csv")
+    assert_one_clear_line(table, "nope.csv")

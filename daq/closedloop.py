@@ -50,10 +50,14 @@ def loop_gains(params: LimbParams) -> dict[str, Any]:
     identified = identified_gain_matrix(params)
     g_sim = np.array(identified)
     out: dict[str, Any] = {}
-    for units in ("si", "lab-mm", "identified"):
+    calibrated = tuple(
+        (float(a) * params.lab_loop.model_scale, float(b) * params.lab_loop.model_scale)
+        for a, b in identified
+    )
+    for units in ("si", "lab-mm", "identified", "calibrated"):
         model = PlantModel(
-            units=units,
-            matrix_deg=identified if units == "identified" else None,
+            units="identified" if units == "calibrated" else units,  # type: ignore[arg-type]
+            matrix_deg={"identified": identified, "calibrated": calibrated}.get(units),  # type: ignore[arg-type]
         )
         ratio = g_sim @ np.linalg.inv(model.gain_matrix())
         sv = np.linalg.svd(ratio, compute_uv=False)
@@ -430,10 +434,14 @@ def gauss_newton_uncertainty(
     names: Sequence[str], x: Array, jac: Array, residual: Array
 ) -> Uncertainty:
     """Means, standard deviations and correlations from s²·(JᵀJ)⁻¹ at the optimum (a
-    pseudo-inverse: directions the data do not pin get the widest spread they allow)."""
+    pseudo-inverse: directions the data do not pin get the widest spread they allow).
+
+    The residuals of a log are strongly autocorrelated (a sample 0.1 s after another says
+    little new), which the plain formula ignores; the covariance is inflated by the AR(1)
+    variance factor (1 + ρ)/(1 − ρ) of the residuals' lag-one autocorrelation ρ."""
     m, n = jac.shape
     s2 = float(residual @ residual) / max(m - n, 1)
-    cov = np.linalg.pinv(jac.T @ jac) * s2
+    cov = np.linalg.pinv(jac.T @ jac) * s2 * autocorrelation_factor(residual)
     std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(divide="ignore", invalid="ignore"):
         corr = np.where(np.outer(std, std) > 0, cov / np.outer(std, std), 0.0)
@@ -443,8 +451,20 @@ def gauss_newton_uncertainty(
         mean=tuple(float(v) for v in x),
         std=tuple(float(v) for v in std),
         correlation=tuple(tuple(round(float(c), 6) for c in row) for row in np.clip(corr, -1, 1)),
-        method="Gauss-Newton covariance s^2 (J^T J)^-1 of the joint fit (weighted residuals)",
+        method="Gauss-Newton covariance s^2 (J^T J)^-1 of the joint fit (weighted residuals), "
+        "inflated by (1 + rho)/(1 - rho) for the residuals' lag-one autocorrelation rho",
     )
+
+
+def autocorrelation_factor(residual: Array) -> float:
+    """(1 + ρ)/(1 − ρ) for the lag-one autocorrelation ρ of ``residual`` (ρ < 0 counts as 0;
+    each axis's samples are interleaved, so the lag is two entries)."""
+    r = residual - residual.mean()
+    denominator = float(r @ r)
+    if denominator <= 0 or len(r) < 4:
+        return 1.0
+    rho = min(max(float(r[2:] @ r[:-2]) / denominator, 0.0), 0.999)
+    return (1.0 + rho) / (1.0 - rho)
 
 
 def _current(params: LimbParams, free: Free) -> float:
@@ -543,6 +563,41 @@ def _csv_and_open_mcap(paths: Sequence[Path]) -> list[Path]:
     return out
 
 
+def fit_joint_from_starts(
+    runs: Sequence[Run],
+    logs: Sequence[ClosedLoopLog],
+    base: LimbParams,
+    *,
+    rate_hz: float = 100.0,
+    pi_form: str = "standard",
+    max_nfev: int = 30,
+    progress: Callable[[str], None] | None = None,
+) -> JointFit:
+    """The joint fit from two starting scales, the better kept: the scale that re-runs the
+    logs best with ``base`` held, and ten times it. The closed-loop cost has separate
+    valleys in the scale (an under-powered start plant pulls towards too strong a loop),
+    and a local optimiser stays in the one it starts in."""
+    unknowns = LoopUnknowns(rate_hz=rate_hz, pi_form=pi_form)
+    start = best_start_scale(logs, base, unknowns)
+    best: JointFit | None = None
+    for scale in (start, min(10.0 * start, SCALE_BOUNDS[1])):
+        if progress is not None:
+            progress(f"joint fit from controller-model scale {scale:.3g}")
+        result = fit_joint(
+            runs,
+            logs,
+            base,
+            rate_hz=rate_hz,
+            pi_form=pi_form,
+            start_scale=scale,
+            max_nfev=max_nfev,
+        )
+        if best is None or result.cost < best.cost:
+            best = result
+    assert best is not None
+    return best
+
+
 def best_start_scale(
     logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
 ) -> float:
@@ -579,7 +634,7 @@ def calibrate_all(
     *,
     include_misaligned: bool = False,
     leave_one_out: bool = False,
-    max_nfev: int = 60,
+    max_nfev: int = 30,
     pi_form: str = "standard",
     rate_hz: float = 100.0,
     progress: Callable[[str], None] | None = None,
@@ -601,16 +656,13 @@ def calibrate_all(
             stage.params, stage, [], [], None, {r.name: r.model for r in stage.runs}
         )
     used = [r for r, rep in zip(runs, stage.runs, strict=True) if rep.used]
-    unknowns = LoopUnknowns(rate_hz=rate_hz, pi_form=pi_form)
-    start = best_start_scale(logs, stage.params, unknowns)
-    say(f"closed loop: {len(logs)} logs; controller-model scale starts at {start:.3g}")
-    joint = fit_joint(
+    say(f"closed loop: {len(logs)} logs, jointly with {len(used)} open-loop runs")
+    joint = fit_joint_from_starts(
         used,
         logs,
         stage.params,
         rate_hz=rate_hz,
         pi_form=pi_form,
-        start_scale=start,
         max_nfev=max_nfev,
         progress=say,
     )
@@ -678,13 +730,15 @@ def validate_all(
     runs: Sequence[Run],
     logs: Sequence[ClosedLoopLog],
     *,
-    max_nfev: int = 60,
+    max_nfev: int = 30,
     pi_form: str = "standard",
     rate_hz: float = 100.0,
+    parts: tuple[str, ...] = ("open-loop", "closed-loop"),
     progress: Callable[[str], None] | None = None,
 ) -> Validation:
     """Leave-one-run-out over the open-loop runs and leave-one-trial-out over the
-    closed-loop logs; every fold is fitted without the data it is scored on."""
+    closed-loop logs (``parts`` picks either); every fold is fitted without the data it is
+    scored on. Each fold's score is reported to ``progress`` as soon as it is known."""
     from daq.sim import fit
     from daq.sim.validate import OpenLoopFold, usable
 
@@ -692,27 +746,21 @@ def validate_all(
     used, skipped = usable(runs)
     unknowns = LoopUnknowns(rate_hz=rate_hz, pi_form=pi_form)
 
-    def joint_on(train_runs: Sequence[Run], train_logs: Sequence[ClosedLoopLog]) -> JointFit:
-        stage = fit.fit_model(train_runs).params
+    def joint_on(
+        train_runs: Sequence[Run], train_logs: Sequence[ClosedLoopLog], stage: LimbParams
+    ) -> JointFit:
         if not train_logs:
             return JointFit(stage, unknowns, math.nan, 0)
-        start = best_start_scale(train_logs, stage, unknowns)
-        return fit_joint(
-            train_runs,
-            train_logs,
-            stage,
-            rate_hz=rate_hz,
-            pi_form=pi_form,
-            start_scale=start,
-            max_nfev=max_nfev,
+        return fit_joint_from_starts(
+            train_runs, train_logs, stage, rate_hz=rate_hz, pi_form=pi_form, max_nfev=max_nfev
         )
 
     folds = []
-    if len(used) >= 2:
+    if len(used) >= 2 and "open-loop" in parts:
         for held in used:
             rest = [r for r in used if r is not held]
             say(f"open loop: fitting without {held.name}")
-            model = joint_on(rest, logs).params
+            model = joint_on(rest, logs, fit.fit_model(rest, fit.a_priori()).params).params
             baseline = fit.fit_baseline(rest)
             folds.append(
                 OpenLoopFold(
@@ -723,11 +771,21 @@ def validate_all(
                     tuple(r.name for r in rest),
                 )
             )
+            m = folds[-1].model
+            say(f"  held out {held.name}: {m.rms_yaw_deg:.2f}/{m.rms_pitch_deg:.2f} deg RMS")
     closed = []
-    if logs and used:
+    if logs and used and "closed-loop" in parts:
+        # The open-loop stage sees no closed-loop log: one for every closed-loop fold.
+        stage = fit.fit_model(used, fit.a_priori()).params
         for held_log in logs:
             others = [log for log in logs if log is not held_log]
             say(f"closed loop: fitting without {held_log.name}")
-            joint = joint_on(used, others)
+            joint = joint_on(used, others, stage)
             closed.append((score_log(held_log, joint.params, joint.unknowns), joint.unknowns))
+            s = closed[-1][0]
+            say(
+                f"  held out {held_log.name}: sim {s.sim_mae[0]:.2f}/{s.sim_mae[1]:.2f}, log "
+                f"{s.log_mae[0]:.2f}/{s.log_mae[1]:.2f} deg MAE, scale "
+                f"{joint.unknowns.model_scale:.4g}"
+            )
     return Validation(folds, closed, [r.name for r in skipped])

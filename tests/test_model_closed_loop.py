@@ -177,3 +177,40 @@ def test_validate_reports_held_out_folds_and_the_targets(
     assert all(isinstance(t["met"], bool) for t in report["targets"])
     table = cli("model", "validate", tmp_path / "pwm_babble1.csv", tmp_path / "nope.csv")
     assert_one_clear_line(table, "nope.csv")
+
+
+@pytest.fixture(scope="module")
+def paper_logs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    from tests.conftest import paper_data_dir
+
+    data = paper_data_dir()
+    if not (data / "trajectories").is_dir() or not (data / "babble").is_dir():
+        pytest.skip(f"the paper's raw logs are not at {data} (set DAQ_PAPER_DATA)")
+    _, logs = load_data([data], tmp_path_factory.mktemp("paper"))
+    return {log.name: log for log in logs}
+
+
+def _mae(log: Any, params: LimbParams) -> np.ndarray:
+    lab = params.lab_loop
+    unknowns = LoopUnknowns(lab.model_scale, lab.rate_hz, lab.pi_form)
+    return np.abs(log.reference - rerun_batch(log, params, unknowns)).mean(axis=0)
+
+
+def test_the_shipped_limb_re_runs_the_paper_s_trials_with_their_trends(
+    paper_logs: dict[str, Any],
+) -> None:
+    """On the data it was fitted to (the held-out figures are daq model validate's): higher
+    K_P tracks better, faster trajectories track worse, on both axes."""
+    assert len(paper_logs) == 8
+    shipped = LimbParams()
+    assert "closed-loop" in shipped.source and shipped.uncertainty.names
+    mae = {}
+    for name, log in paper_logs.items():
+        key = name.split("output-")[-1].split("_08")[0] if "output" in name else name
+        mae[key] = _mae(log, shipped)
+    for axis in (0, 1):
+        assert mae["2_1-5_slow"][axis] < mae["05_1-5_slow"][axis]
+        assert mae["2_1-5_fast"][axis] < mae["05_1-5_fast"][axis]
+        assert mae["step_2_1-5"][axis] < mae["step_05_1-5"][axis]
+        speeds = [mae[f"2_1-5_{s}"][axis] for s in ("slow", "fast", "vfast", "vvfast")]
+        assert speeds == sorted(speeds), speeds

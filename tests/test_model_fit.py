@@ -216,18 +216,22 @@ def babble_fit(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any]
     return json.loads(stdout.getvalue()), out
 
 
-def test_fitting_the_babble_logs_reproduces_the_shipped_defaults(
+def test_fitting_the_babble_logs_alone_gives_the_open_loop_stage(
     babble_fit: tuple[dict[str, Any], Path],
 ) -> None:
-    _, path = babble_fit
+    """The shipped limb is the joint fit (babble and the closed-loop logs, see
+    test_model_closed_loop.py); the babble runs alone give its open-loop stage: no creep
+    (the a priori base) and no fitted lab loop."""
+    report, path = babble_fit
     fitted, shipped = LimbParams.load(path), LimbParams()
-    for free in fit.FREE:
-        a = getattr(getattr(fitted, free.group), free.name)
-        b = getattr(getattr(shipped, free.group), free.name)
-        if free.index is not None:
-            a, b = a[free.index], b[free.index]
-        assert a == pytest.approx(b, rel=1e-3, abs=1e-4), (free.group, free.name, free.index)
+    assert fitted.bend.creep_gain == 0.0 and shipped.bend.creep_gain > 0.0
+    assert fitted.lab_loop == type(fitted.lab_loop)()
     assert fitted.sensor == shipped.sensor
+    assert report["closed_loop"] == [] and "training" in report["scores_on"]
+    assert np.mean(fitted.actuators.strength) == pytest.approx(1.0)
+    # Pitch gains exceed yaw gains in the babble logs (FACTS: 1.5-2.4x); this fit agrees.
+    (yaw1, yaw2), (pitch1, pitch2) = model.identified_gain_matrix(fitted)
+    assert abs(pitch1) + abs(pitch2) > abs(yaw1) + abs(yaw2)
 
 
 def test_the_babble_fit_beats_the_first_order_baseline(
@@ -258,6 +262,7 @@ def test_check_prints_each_babble_run_s_rms(
         result = cli(
             "model", "check", "--inputs", babble / f"pwm_babble{n}.csv",
             "--outputs", babble / f"pwm-babble-output-{n}.csv", "--format", "json",
+            "--plant", babble_fit[1],
         )  # fmt: skip
         assert result.code == 0, result.err
         checked = json.loads(result.out)

@@ -52,7 +52,9 @@ def test_trial_metadata_is_complete(recording: Path) -> None:
     trial = daq.load(recording).attrs["trial"]
     assert trial["spec"]["controller"] == "svd-hanus"
     assert trial["controller"]["discretisation"] == "tustin"
-    assert trial["controller"]["plant"]["units"] == "si"
+    # The simulated limb's default controller model: the lab's, as calibrated.
+    assert trial["spec"]["plant_units"] == "calibrated"
+    assert trial["controller"]["plant"]["units"] == "identified"
     assert trial["driver"]["plant"]["actuators"]["cooling_time_s"] > 0
     assert trial["reference"]["kind"] == "figure8"
     assert {"numpy", "mcap", "control", "python"} <= set(trial["versions"])

@@ -63,8 +63,9 @@ def fit(
         bool, typer.Option(help="Fit on runs whose time axis looks stretched, too.")
     ] = False,
     max_evaluations: Annotated[
-        int, typer.Option(help="Joint fit: at most this many least-squares iterations.")
-    ] = 60,
+        int,
+        typer.Option(help="Joint fit: at most this many least-squares iterations per start."),
+    ] = 30,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """Fit the simulated limb's parameters to logs and write them to a file.
@@ -304,8 +305,15 @@ def validate(
         ),
     ],
     max_evaluations: Annotated[
-        int, typer.Option(help="Joint fit per fold: at most this many least-squares iterations.")
-    ] = 60,
+        int,
+        typer.Option(
+            help="Joint fit per fold: at most this many least-squares iterations per start."
+        ),
+    ] = 30,
+    part: Annotated[
+        str | None,
+        typer.Option(help="Only one part: open-loop or closed-loop (default: both)."),
+    ] = None,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """Held-out validation: leave-one-run-out over the open-loop runs, leave-one-trial-out
@@ -324,6 +332,9 @@ def validate(
     fmt = _format(fmt)
     if max_evaluations < 1:
         raise ConfigError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    if part not in (None, "open-loop", "closed-loop"):
+        raise ConfigError(f"unknown part {part!r}; choose open-loop or closed-loop")
+    parts = ("open-loop", "closed-loop") if part is None else (part,)
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="daq-validate-") as work:
         runs, logs = load_data(paths, Path(work))
@@ -333,7 +344,8 @@ def validate(
             runs,
             logs,
             max_nfev=max_evaluations,
-            progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
+            parts=parts,
+            progress=lambda line: print(line, file=sys.stderr, flush=True),
         )
     elapsed = time.monotonic() - started
     targets = result.targets()

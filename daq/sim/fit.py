@@ -580,6 +580,12 @@ class Calibration:
     evaluations: int
 
 
+def a_priori() -> LimbParams:
+    """The shipped limb with what the fits estimate from closed-loop logs switched off (no
+    creep): the base of every fit, so that no fold starts from what the shipped fit saw."""
+    return with_overrides(LimbParams(), bend={"creep_gain": 0.0, "creep_time_s": 10.0})
+
+
 def calibrate(
     runs: Sequence[Run],
     *,
@@ -595,7 +601,7 @@ def calibrate(
     if not fitted:
         raise ConfigError("every run looks misaligned; pass --include-misaligned to fit anyway")
     say(f"fitting on {len(fitted)} of {len(runs)} runs")
-    result = fit_model(fitted)
+    result = fit_model(fitted, a_priori())
     baseline = fit_baseline(fitted)
     reports = [
         RunReport(r.name, r.samples, s, u, check(result.params, r), check_baseline(baseline, r))
@@ -607,7 +613,7 @@ def calibrate(
                 continue
             say(f"leaving out {run.name}")
             rest = [r for r in fitted if r is not run]
-            report.loo_model = check(fit_model(rest).params, run)
+            report.loo_model = check(fit_model(rest, a_priori()).params, run)
             report.loo_baseline = check_baseline(fit_baseline(rest), run)
     source = "daq model fit on " + ", ".join(r.name for r in fitted)
     return Calibration(replace(result.params, source=source), baseline, reports, result.evaluations)

@@ -8,6 +8,7 @@ normalised: 0 is ambient, 1 the coil's austenite-finish temperature.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import re
@@ -36,22 +37,22 @@ def param(default: Any, unit: str, why: str) -> Any:
 @dataclass(frozen=True)
 class ActuatorParams:
     heating_time_s: float = param(
-        0.9090765499515178,
+        1.0136950316865978,
         "s",
         "full duty heats a cold coil to its austenite finish in this time, losses ignored (fit)",
     )
     cooling_time_s: float = param(
-        5.486943073863729,
+        5.0145842061101105,
         "s",
         "passive cooling time constant; slower than heating (FACTS: 1-5 s; fit)",
     )
     supply_share: float = param(
-        3.9021288144167645,
+        3.226413175233419,
         "1",
         "coils share one power wire: a coil's heating is divided by 1 + this x the others' duty",
     )
     strength: tuple[float, float, float, float] = param(
-        (0.6502932882550716, 1.215572620180172, 1.3892659031413594, 0.7448681884233969),
+        (0.7463147784626009, 1.4886094635832139, 1.2277513088204914, 0.48711748117558523),
         "1",
         "relative pull of coils u1+, u1-, u2+, u2- (coils and anchorings differ; fit, mean 1)",
     )
@@ -60,17 +61,17 @@ class ActuatorParams:
 @dataclass(frozen=True)
 class TransformationParams:
     austenite_start: float = param(
-        0.050006233859108615,
+        0.05004029132691442,
         "T/T_Af",
         "heating: martensite turns to austenite from here up to 1 (fit)",
     )
     martensite_start: float = param(
-        0.9499970980011798,
+        0.9413742308084146,
         "T/T_Af",
         "cooling: austenite turns back from here; below A_s gives hysteresis (fit)",
     )
     martensite_finish: float = param(
-        0.06852125395993688,
+        0.06547196636068221,
         "T/T_Af",
         "cooling: fully martensite below this; under 0 leaves residual strain at rest (fit)",
     )
@@ -79,29 +80,29 @@ class TransformationParams:
 @dataclass(frozen=True)
 class BendParams:
     gain_deg: tuple[float, float] = param(
-        (38.347712469595564, 49.86256267924309),
+        (49.96554921486085, 48.84279733677848),
         "deg",
         "(yaw, pitch) bend of one fully contracted unit-strength coil: the beam's L*d/(E*I) per "
         "axis times the coil's pull; pitch > yaw on the real limb (FACTS; fit)",
     )
     stiffening: float = param(
-        3.703184385080194e-05,
+        5.57794662800116e-05,
         "1 per coil",
         "contracted (austenite) coils stiffen the limb against each other: the bend is divided "
         "by 1 + this x the summed austenite fraction (antagonistic pairs; fit)",
     )
     lag_s: float = param(
-        0.05731729190108204, "s", "the silicone body's mechanical lag behind the coils (fit)"
+        0.03911963101953675, "s", "the silicone body's mechanical lag behind the coils (fit)"
     )
     creep_gain: float = param(
-        0.0,
+        0.07721107692666666,
         "1",
         "under sustained pull the silicone keeps creeping: a slow extra bend of this x the pull "
         "builds up over creep_time_s and relaxes as slowly (rate-like while heated, stays bent "
         "after; 0 = none; fit)",
     )
     creep_time_s: float = param(
-        10.0, "s", "time constant of the slow creep, building up and relaxing (fit)"
+        27.234862080735486, "s", "time constant of the slow creep, building up and relaxing (fit)"
     )
 
 
@@ -121,7 +122,7 @@ class SensorParams:
 @dataclass(frozen=True)
 class LinkParams:
     command_delay_s: float = param(
-        0.04664311540219524, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
+        0.02955491336294577, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
     )
     sensor_delay_s: float = param(0.02, "s", "sensor to host: a BLE notification and the relay")
     jitter_s: float = param(
@@ -135,7 +136,7 @@ class LabLoopParams:
     with. Fitted to the paper's closed-loop logs by ``daq model fit``."""
 
     model_scale: float = param(
-        1.0,
+        0.053348843051523945,
         "1",
         "the lab's controller model G was this x the limb's identified gain (the firmware's "
         "scaling of eq. 2 is unknown, FACTS): its loop ran 1/this as strong as designed. The "
@@ -166,6 +167,16 @@ class Uncertainty:
     method: str = ""
 
 
+@functools.cache
+def shipped_uncertainty() -> Uncertainty:
+    """The shipped fit's uncertainty: its correlation matrix lives in the shipped file only."""
+    try:
+        data = json.loads(DEFAULT_PLANT_FILE.read_text(encoding="utf-8")).get("uncertainty", {})
+        return msgspec.convert(data, Uncertainty, strict=True)
+    except (OSError, ValueError, msgspec.ValidationError):
+        return Uncertainty()
+
+
 GROUPS = ("actuators", "transformation", "bend", "sensor", "link", "lab_loop")
 
 
@@ -177,9 +188,10 @@ class LimbParams:
     sensor: SensorParams = field(default_factory=SensorParams)
     link: LinkParams = field(default_factory=LinkParams)
     lab_loop: LabLoopParams = field(default_factory=LabLoopParams)
-    uncertainty: Uncertainty = field(default_factory=Uncertainty)
+    uncertainty: Uncertainty = field(default_factory=lambda: shipped_uncertainty())
     source: str = (
-        "built-in defaults (daq model fit on babble runs 1-7; run 7 left out as misaligned)"
+        "built-in defaults (daq model fit on babble runs 1-6, run 7 left out as misaligne"
+        "d, jointly with the paper's eight closed-loop logs)"
     )
 
     def __post_init__(self) -> None:

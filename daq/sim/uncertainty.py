@@ -3,9 +3,10 @@
 A fit on ~600 open-loop samples and eight closed-loop logs leaves its parameters uncertain.
 The fit ships that uncertainty with them (:class:`daq.sim.params.Uncertainty`: means,
 standard deviations and correlations of the free parameters, from the Gauss-Newton
-covariance s²·(JᵀJ)⁻¹ at the optimum). Sample N is a seeded draw from that Gaussian,
-kept within the fit's physical bounds; a draw that breaks a physical constraint is drawn
-again, so every sample is a valid limb. Sample 0 is the fit itself.
+covariance s²·(JᵀJ)⁻¹ at the optimum). Sample N is a seeded draw from that Gaussian
+(centred on the limb's own values), kept within the fit's physical bounds; a draw that
+breaks a physical constraint is drawn again, so every sample is a valid limb. Sample 0 is
+the fit itself.
 """
 
 from __future__ import annotations
@@ -51,6 +52,21 @@ def with_values(params: LimbParams, names: Sequence[str], values: Sequence[float
     return with_overrides(params, **groups)
 
 
+def value_of(params: LimbParams, name: str) -> float:
+    """The current value of a parameter named as in :func:`with_values`."""
+    match = _NAME.match(name)
+    if match is None:
+        raise ConfigError(f"plant uncertainty: cannot read parameter name {name!r}")
+    group, field, index = match.group("group"), match.group("name"), match.group("index")
+    if group == "lab_loop" and field == "log10_model_scale":
+        return float(np.log10(params.lab_loop.model_scale))
+    try:
+        value = getattr(getattr(params, group), field)
+    except AttributeError:
+        raise ConfigError(f"plant uncertainty: unknown parameter {name!r}") from None
+    return float(value if index is None else value[int(index)])
+
+
 def covariance(u: Uncertainty) -> Array:
     std = np.array(u.std)
     corr = np.array(u.correlation) if u.correlation else np.eye(len(std))
@@ -79,7 +95,8 @@ def sample(params: LimbParams, n: int) -> LimbParams:
         raise ConfigError(
             "this plant file has no uncertainty to draw from (fit it with daq model fit)"
         )
-    mean = np.array(u.mean)
+    # Spread around the limb's own values (a plant file may have changed some of them).
+    mean = np.array([value_of(params, name) for name in u.names])
     cov = covariance(u)
     # A symmetric square root that tolerates a singular covariance.
     w, v = np.linalg.eigh((cov + cov.T) / 2)

@@ -47,13 +47,14 @@ def usable(runs: Sequence[Run]) -> tuple[list[Run], list[Run]]:
 def leave_one_run_out(
     runs: Sequence[Run],
     *,
-    fitter: Callable[[Sequence[Run]], fit.FitResult] = fit.fit_model,
+    fitter: Callable[[Sequence[Run]], fit.FitResult] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> list[OpenLoopFold]:
     """Each run held out in turn: fit on the others, score strictly on it."""
     if len(runs) < 2:
         raise ConfigError("leave-one-run-out needs at least two usable open-loop runs")
     say = progress or (lambda _: None)
+    fitter = fitter or (lambda train: fit.fit_model(train, fit.a_priori()))
     folds = []
     for held in runs:
         rest = [r for r in runs if r is not held]

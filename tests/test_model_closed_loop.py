@@ -37,7 +37,8 @@ def record(cli: Callable[..., Any], out: Path, *args: str) -> Path:
 
 def identified_times(scale: float) -> str:
     g = np.array(identified_gain_matrix(LimbParams())) * scale
-    return f"{g[0, 0]},{g[0, 1]};{g[1, 0]},{g[1, 1]}"
+    a, b, c, d = (float(v) for v in g.ravel())
+    return f"{a!r},{b!r};{c!r},{d!r}"
 
 
 def test_the_simulated_limb_defaults_to_the_calibrated_controller_model() -> None:
@@ -59,12 +60,14 @@ def test_re_running_our_own_closed_loop_recording_reproduces_it(
     cli: Callable[..., Any], tmp_path: Path
 ) -> None:
     """Same limb, same seed, same controller and reference: the same samples."""
+    # Half the identified gain: exact in binary, so the re-run's model is the recorded one.
     path = record(
-        cli, tmp_path / "cl.mcap", "-t", "figure8", "-d", "4", "--plant-units", "identified"
-    )
+        cli, tmp_path / "cl.mcap", "-t", "figure8", "-d", "4", "--plant-units", "identified",
+        "--plant-matrix", identified_times(0.5),
+    )  # fmt: skip
     log = load_closed_loop(path)
     assert log.controller == "svd-hanus" and log.kp == 2.0 and not log.imported
-    y = rerun(log, LimbParams(), LoopUnknowns(model_scale=1.0))
+    y = rerun(log, LimbParams(), LoopUnknowns(model_scale=0.5))
     assert np.max(np.abs(y - log.outputs)) < 1e-9
     # Another controller model re-runs differently.
     other = rerun(log, LimbParams(), LoopUnknowns(model_scale=0.2))
@@ -145,7 +148,9 @@ def test_plausible_limbs_are_seeded_valid_draws(cli: Callable[..., Any], tmp_pat
     recorded = daq.load(out).attrs["trial"]["driver"]["plant"]
     assert recorded["bend"]["gain_deg"][0] == pytest.approx(sample(params, 3).bend.gain_deg[0])
     no_spread = tmp_path / "none.json"
-    LimbParams().save(no_spread)
+    from dataclasses import replace
+
+    replace(LimbParams(), uncertainty=Uncertainty()).save(no_spread)
     assert_one_clear_line(
         cli("run", "-d", "1", "--plant", no_spread, "--plant-sample", "2", "--out", tmp_path),
         "no uncertainty",

@@ -99,7 +99,7 @@ def test_the_batch_path_gives_the_timing_loop_s_samples(
         duration_s=25.0,
         rate_hz=rate,
         safety=NO_BUDGET,
-        **extra,
+        **{"plant_units": "si", **extra},
     )
     loop, batch, aborted = both_ways(spec, params)
     assert loop.outcome is not None and loop.outcome.exit_status == "success" and not aborted
@@ -107,7 +107,9 @@ def test_the_batch_path_gives_the_timing_loop_s_samples(
     assert timing.shape == batch.shape
     assert np.max(np.abs(timing - batch)) < 1e-9
     assert np.ptp(timing[:, 1]) > 20  # it really moved
-    assert np.mean(np.abs(timing[:, 6:]) >= 0.999) > 0.01 or controller == "diag-pi"
+    saturated = np.mean(np.abs(timing[:, 6:]) >= 0.999)
+    if reference in ("figure8", "circle"):
+        assert saturated > 0.01  # the saturation branch was exercised
 
 
 @pytest.mark.parametrize(

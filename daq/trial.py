@@ -42,6 +42,10 @@ from daq.references import PaperTrajectory, Reference, Step, make_reference
 from daq.safety import SafetyLimits, SafetyMonitor
 from daq.samples import Outcome, Subscriber
 
+PLANT_UNITS: tuple[str, ...] = ("default", *UNITS, "calibrated")
+"""What ``plant_units`` may say: ``default`` resolves to ``calibrated`` on the simulated limb
+and ``si`` elsewhere; ``calibrated`` is the lab's controller model as fitted."""
+
 LABEL = re.compile(r"[A-Za-z0-9._-]*")
 
 PAIRINGS = {"u1,u2": (0, 1), "u2,u1": (1, 0)}
@@ -78,7 +82,10 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     ki: float = 1.5
     pi_form: str = "standard"
     discretisation: str = "tustin"
-    plant_units: str = "si"
+    plant_units: str = "default"
+    """si, lab-mm, identified (with ``plant_matrix_deg``), or calibrated: the lab's controller
+    model as fitted to its closed-loop logs (``daq model show``). ``default`` becomes
+    calibrated on the simulated limb and si on any other."""
     plant_axes: str = "lab"
     plant_matrix_deg: tuple[tuple[float, float], tuple[float, float]] | None = None
     """The gain matrix the controller inverts when ``plant_units`` is ``identified``."""
@@ -102,12 +109,13 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
 
     def __post_init__(self) -> None:
         self._check_ranges()
+        self._resolve_plant_units()
         if self.controller not in CONTROLLERS:
             raise ConfigError(str(UnknownControllerError(self.controller)))
         for name, choices in (
             ("pi_form", PI_FORMS),
             ("discretisation", DISCRETISATIONS),
-            ("plant_units", UNITS),
+            ("plant_units", PLANT_UNITS),
             ("plant_axes", AXES),
             ("pairing", tuple(PAIRINGS)),
         ):
@@ -117,7 +125,9 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
                     f"unknown {name.replace('_', ' ')} {value!r}; "
                     f"choose one of: {', '.join(choices)}"
                 )
-        if (self.plant_units == "identified") != (self.plant_matrix_deg is not None):
+        if (self.plant_units in ("identified", "calibrated")) != (
+            self.plant_matrix_deg is not None
+        ):
             raise ConfigError("a plant matrix is given exactly when plant units are 'identified'")
         if self.controller == "svd-hanus" and self.kp == 0:
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
@@ -133,6 +143,16 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             self.make_controller()
         except (ValueError, ArithmeticError) as exc:
             raise ConfigError(f"controller settings: {exc}") from None
+
+    def _resolve_plant_units(self) -> None:
+        """``default`` and ``calibrated`` become what they stand for, recorded as such."""
+        if self.plant_units == "default":
+            object.__setattr__(self, "plant_units", "calibrated" if self.driver == "sim" else "si")
+        if self.plant_units == "calibrated" and self.plant_matrix_deg is None:
+            from daq.sim.model import calibrated_matrix
+
+            plant = self.driver_options.get("plant") if self.driver == "sim" else None
+            object.__setattr__(self, "plant_matrix_deg", calibrated_matrix(plant))
 
     def _check_ranges(self) -> None:
         """What types cannot say: finite numbers, gains and seeds in range, a usable label.
@@ -170,7 +190,7 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             rate_hz=self.rate_hz,
             discretisation=self.discretisation,  # type: ignore[arg-type]
             plant=PlantModel(
-                units=self.plant_units,  # type: ignore[arg-type]
+                units="identified" if self.plant_units == "calibrated" else self.plant_units,  # type: ignore[arg-type]
                 axes=self.plant_axes,  # type: ignore[arg-type]
                 matrix_deg=self.plant_matrix_deg,
             ),

@@ -11,7 +11,11 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from daq.cli import main
+from daq.sim import model
+from daq.sim.params import LimbParams
 
 REPO = Path(__file__).resolve().parents[1]
 """The checkout: the folder that holds ``tests/``, ``daq/`` and ``data/``."""
@@ -80,3 +84,22 @@ def png_size(path: Path) -> tuple[int, int]:
     width, height = struct.unpack(">II", data[16:24])
     assert data[-8:-4] == b"IEND"  # the whole file, not the start of one
     return width, height
+
+
+def synthetic_run(
+    tmp_path: Path, number: int, seconds: float = 15.0, params: LimbParams | None = None
+) -> tuple[Path, Path]:
+    """Babble-like logs made by the model itself, with sensor noise."""
+    rng = np.random.default_rng(number)
+    times = np.cumsum(rng.uniform(0.1, 0.4, int(seconds / 0.25) + 10))
+    commands = rng.uniform(-1, 1, (len(times), 2))
+    out_t = np.arange(0.05, seconds, 0.1)
+    y = model.simulate(params or LimbParams(), times, commands, out_t)
+    y += rng.normal(0, 0.3, y.shape) + np.array([-9.0, 18.0])  # an unknown rest offset
+    u_path, y_path = (
+        tmp_path / f"pwm_babble{number}.csv",
+        tmp_path / f"pwm-babble-output-{number}.csv",
+    )
+    np.savetxt(u_path, np.column_stack([times, commands]), delimiter=",", fmt="%.5f")
+    np.savetxt(y_path, np.column_stack([out_t, y]), delimiter=",", fmt="%.4f")
+    return u_path, y_path

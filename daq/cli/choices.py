@@ -30,9 +30,11 @@ class Discretisation(StrEnum):
 
 
 class PlantUnits(StrEnum):
+    DEFAULT = "default"
     SI = "si"
     LAB_MM = "lab-mm"
     IDENTIFIED = "identified"
+    CALIBRATED = "calibrated"
 
 
 class PlantAxes(StrEnum):

@@ -12,7 +12,10 @@ import typer
 from daq.errors import ConfigError
 
 if TYPE_CHECKING:
-    from daq.sim.fit import Calibration, Score
+    from collections.abc import Sequence
+
+    from daq.closedloop import FullCalibration, LogScore
+    from daq.sim.fit import Score
     from daq.sim.params import LimbParams
 
 app = typer.Typer(
@@ -40,8 +43,10 @@ def fit(
     paths: Annotated[
         list[Path],
         typer.Argument(
-            help="Input/output CSV pairs (paired by the number ending their names; the output "
-            "log has 'output' in its name), folders of them, or open-loop .mcap recordings."
+            help="Open-loop input/output CSV pairs (paired by the number ending their names; "
+            "the output log has 'output' in its name), folders of them, .mcap recordings "
+            "(open-loop runs, and closed-loop trials: the imported paper logs or ours), or the "
+            "paper's data folder (babble/, trajectories/, steps/)."
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="The parameter file to write.")] = Path(
@@ -49,55 +54,100 @@ def fit(
     ),
     leave_one_out: Annotated[
         bool,
-        typer.Option(help="Also refit without each run in turn and score it on that run."),
+        typer.Option(
+            help="Also refit the open-loop stage without each run in turn and score it on "
+            "that run (daq model validate does this for the whole fit)."
+        ),
     ] = False,
     include_misaligned: Annotated[
         bool, typer.Option(help="Fit on runs whose time axis looks stretched, too.")
     ] = False,
+    max_evaluations: Annotated[
+        int,
+        typer.Option(help="Joint fit: at most this many least-squares iterations per start."),
+    ] = 30,
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
-    """Fit the simulated limb's parameters to open-loop logs and write them to a file.
+    """Fit the simulated limb's parameters to logs and write them to a file.
 
-    Example: daq model fit ../shared/paper-data/babble/ --out plant.json --leave-one-out
+    Open-loop runs fit the limb; closed-loop logs are re-run in simulation (the recorded
+    controller, gains and reference, through the same controller code as daq run) and fit
+    the limb jointly with them, together with how the lab's loop ran (the controller
+    model's scale). Scores printed here are on the training data; daq model validate gives
+    the held-out ones.
+
+    Example: daq model fit ../shared/paper-data --out plant.json
     """
     import sys
+    import tempfile
 
-    from daq.sim.fit import calibrate, pair_files
+    from daq.closedloop import calibrate_all, load_data
 
     fmt = _format(fmt)
-    runs = pair_files(paths)
-    calibration = calibrate(
-        runs,
-        include_misaligned=include_misaligned,
-        leave_one_out=leave_one_out,
-        progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
-    )
+    if max_evaluations < 1:
+        raise ConfigError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    if out.suffix.lower() != ".json":
+        raise ConfigError(f"--out {out} must name a .json file")
+    with tempfile.TemporaryDirectory(prefix="daq-fit-") as work:
+        runs, logs = load_data(paths, Path(work))
+        calibration = calibrate_all(
+            runs,
+            logs,
+            include_misaligned=include_misaligned,
+            leave_one_out=leave_one_out,
+            max_nfev=max_evaluations,
+            progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
+        )
     out.parent.mkdir(parents=True, exist_ok=True)
     calibration.params.save(out)
+    rescored = _rescored(calibration)
     if fmt == "json":
-        print(json.dumps(_fit_json(calibration, out)))
+        print(json.dumps(_fit_json(calibration, rescored, out)))
     else:
-        print("\n".join(_fit_table(calibration)))
+        print("\n".join(_fit_table(calibration, rescored)))
         print(f"wrote {out}")
 
 
-def _fit_json(calibration: Calibration, out: Path) -> dict[str, Any]:
-    from daq.sim.fit import pooled
+def _rescored(calibration: FullCalibration) -> list[tuple[Any, Score]]:
+    """Each open-loop run's report and the final plant's strict score on it."""
+    return (
+        [(r, r.model) for r in calibration.open_loop.runs]
+        if calibration.joint is None
+        else [(r, _strict(calibration, r.name)) for r in calibration.open_loop.runs]
+    )
 
-    used = [r for r in calibration.runs if r.used]
+
+def _strict(calibration: FullCalibration, name: str) -> Score:
+    return calibration.final_scores[name]
+
+
+def _fit_json(
+    calibration: FullCalibration, rescored: list[tuple[Any, Score]], out: Path
+) -> dict[str, Any]:
+    from daq.sim.fit import OFFSET_RULES, pooled
+
+    stage = calibration.open_loop
+    used = [(r, s) for r, s in rescored if r.used]
     result: dict[str, Any] = {
         "plant": str(out),
-        "runs": [r.to_dict() for r in calibration.runs],
+        "scores_on": "training data (daq model validate gives held-out scores)",
+        "offset_rule": OFFSET_RULES["rest"],
+        "runs": [r.to_dict() | {"model": s.to_dict()} for r, s in rescored],
         "pooled": {
-            "model": pooled([r.model for r in used]).to_dict(),
-            "baseline": pooled([r.baseline for r in used]).to_dict(),
+            "model": pooled([s for _, s in used]).to_dict(),
+            "baseline": pooled([r.baseline for r, _ in used]).to_dict(),
         },
-        "evaluations": calibration.evaluations,
+        "closed_loop": [score.to_dict() for score in calibration.logs],
+        "lab_loop": calibration.params.to_dict()["lab_loop"],
+        "evaluations": stage.evaluations
+        + (calibration.joint.evaluations if calibration.joint else 0),
     }
-    if used and all(r.loo_model is not None for r in used):
-        result["pooled"]["leave_one_out_model"] = pooled([r.loo_model for r in used]).to_dict()  # type: ignore[misc]
+    if used and all(r.loo_model is not None for r, _ in used):
+        result["pooled"]["leave_one_out_open_loop_stage"] = pooled(
+            [r.loo_model for r, _ in used]
+        ).to_dict()
         result["pooled"]["leave_one_out_baseline"] = pooled(
-            [r.loo_baseline for r in used]  # type: ignore[misc]
+            [r.loo_baseline for r, _ in used]
         ).to_dict()
     return result
 
@@ -110,36 +160,57 @@ def _pair(score: Score | None) -> str:
     )
 
 
-def _fit_table(calibration: Calibration) -> list[str]:
+def _fit_table(calibration: FullCalibration, rescored: list[tuple[Any, Score]]) -> list[str]:
     from daq.sim.fit import pooled
 
-    loo = any(r.loo_model is not None for r in calibration.runs)
+    loo = any(r.loo_model is not None for r, _ in rescored)
     head = f"{'run':<22} {'samples':>7} {'scale':>5} {'fit':>3}  {'model':^11}  {'1st-order':^11}"
     if loo:
-        head += f"  {'LOO model':^11}  {'LOO 1st-ord':^11}"
-    lines = ["RMS error, yaw/pitch deg (open loop, per-run offset estimated)", head]
-    for r in calibration.runs:
+        head += f"  {'LOO stage':^11}  {'LOO 1st-ord':^11}"
+    lines = [
+        "Open loop, training runs: RMS error, yaw/pitch deg (strict: rest offset from the "
+        "samples before the first command, not scored)",
+        head,
+    ]
+    for r, s in rescored:
         line = (
             f"{r.name:<22} {r.samples:>7} {r.time_scale:>5.2f} {'yes' if r.used else 'no':>3}  "
-            f"{_pair(r.model)}  {_pair(r.baseline)}"
+            f"{_pair(s)}  {_pair(r.baseline)}"
         )
         if loo:
             line += f"  {_pair(r.loo_model)}  {_pair(r.loo_baseline)}"
         lines.append(line)
-    used = [r for r in calibration.runs if r.used]
+    used = [(r, s) for r, s in rescored if r.used]
     line = (
-        f"{'pooled (fitted runs)':<22} {sum(r.samples for r in used):>7} {'':>5} {'':>3}  "
-        f"{_pair(pooled([r.model for r in used]))}  {_pair(pooled([r.baseline for r in used]))}"
+        f"{'pooled (fitted runs)':<22} {sum(s.samples for _, s in used):>7} {'':>5} {'':>3}  "
+        f"{_pair(pooled([s for _, s in used]))}  {_pair(pooled([r.baseline for r, _ in used]))}"
     )
-    if loo and all(r.loo_model is not None and r.loo_baseline is not None for r in used):
-        line += (
-            f"  {_pair(pooled([r.loo_model for r in used]))}"  # type: ignore[misc]
-            f"  {_pair(pooled([r.loo_baseline for r in used]))}"  # type: ignore[misc]
-        )
     lines.append(line)
-    skipped = [r.name for r in calibration.runs if not r.used]
+    skipped = [r.name for r, _ in rescored if not r.used]
     if skipped:
         lines.append(f"left out of the fit as misaligned (time scale != 1): {', '.join(skipped)}")
+    if calibration.logs:
+        lines += ["", *_log_table(calibration.logs, "Closed loop, training logs")]
+        lab = calibration.params.lab_loop
+        lines.append(
+            f"lab loop (fitted): controller model = {lab.model_scale:.4g} x the limb's "
+            f"identified gain; {lab.pi_form} PI; {lab.rate_hz:g} Hz"
+        )
+    return lines
+
+
+def _log_table(scores: Sequence[LogScore], title: str) -> list[str]:
+    lines = [
+        f"{title}: mean absolute tracking error, yaw/pitch deg (the paper's rule)",
+        f"{'log':<40} {'K_P':>4}  {'log':^11}  {'simulated':^11}  {'ratio':^11}",
+    ]
+    for score in scores:
+        lines.append(
+            f"{score.name[:40]:<40} {score.kp:>4g}"
+            f"  {score.log_mae[0]:5.2f}/{score.log_mae[1]:<5.2f}"
+            f"  {score.sim_mae[0]:5.2f}/{score.sim_mae[1]:<5.2f}"
+            f"  {score.ratio[0]:5.2f}/{score.ratio[1]:<5.2f}"
+        )
     return lines
 
 
@@ -154,37 +225,182 @@ def check(
     offset: Annotated[
         str,
         typer.Option(
-            help="The run's rest offset: fit (its mean residual) or first (the first sample)."
+            help="The run's rest offset: rest (samples before the first non-zero command, "
+            "else the first sample) or first (the first sample). Either is left unscored."
         ),
-    ] = "fit",
+    ] = "rest",
     time_scale: Annotated[
         float, typer.Option(help="Stretch the command times by this (1 = as logged).")
     ] = 1.0,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Write the simulated angles at every log time (time_s,yaw_deg,pitch_deg, "
+            "offset included, scored or not) to this CSV file.",
+        ),
+    ] = None,
 ) -> None:
-    """Simulate the model open loop on logged commands; print its RMS error per axis.
+    """Simulate the model open loop on logged commands; print its strict RMS error per axis.
+
+    Nothing is estimated from the outputs scored: the rest offset comes from samples that
+    are left out of the score.
 
     Example: daq model check --inputs pwm_babble1.csv --outputs pwm-babble-output-1.csv
     """
-    from daq.sim.fit import check as check_run
-    from daq.sim.fit import load_csv_pair
+    from daq.sim.fit import OFFSET_RULES, load_csv_pair, place, score, simulate_run
 
     fmt = _format(fmt)
-    if offset not in ("fit", "first"):
-        raise ConfigError(f"unknown offset {offset!r}; choose fit or first")
+    if offset not in OFFSET_RULES:
+        raise ConfigError(f"unknown offset {offset!r}; choose one of: {', '.join(OFFSET_RULES)}")
     if not (math.isfinite(time_scale) and time_scale > 0):
         raise ConfigError(f"--time-scale must be positive, got {time_scale:g}")
+    if out is not None and out.suffix.lower() != ".csv":
+        raise ConfigError(f"--out {out} must name a .csv file")
     params = _params(plant)
     run = load_csv_pair(inputs, outputs).scaled(time_scale)
-    score = check_run(params, run, offset)
+    placed = place(simulate_run(params, run), run, offset)
+    result = score(placed.residual(run), len(run.output_times), placed.dropped)
+    if out is not None:
+        from daq.sim.fit import write_angles
+
+        write_angles(out, run.output_times, placed.predicted)
     if fmt == "json":
-        print(json.dumps(score.to_dict()))
+        print(
+            json.dumps(
+                {
+                    "run": run.name,
+                    **result.to_dict(),
+                    "offset": {
+                        "rule": OFFSET_RULES[offset],
+                        "yaw_deg": round(float(placed.offset[0]), 4),
+                        "pitch_deg": round(float(placed.offset[1]), 4),
+                    },
+                    "time_scale": time_scale,
+                    "open_loop": True,
+                    **({"out": str(out)} if out is not None else {}),
+                }
+            )
+        )
         return
-    stalled = len(run.outputs) - run.samples
+    dropped = ", ".join(f"{n} {why}" for why, n in result.dropped.items() if n) or "none"
     print(
-        f"{outputs.name}: RMS yaw {score.rms_yaw_deg:.2f} deg, pitch {score.rms_pitch_deg:.2f} deg "
-        f"over {score.samples} samples ({stalled} stalled or ramping to a stall left out; "
-        f"open loop, offset {offset})"
+        f"{outputs.name}: RMS yaw {result.rms_yaw_deg:.2f} deg, pitch "
+        f"{result.rms_pitch_deg:.2f} deg over {result.samples} of {result.rows} samples "
+        f"(left out: {dropped}; open loop)"
     )
+    print(f"offset: {OFFSET_RULES[offset]}")
+    if out is not None:
+        print(f"wrote {out}")
+
+
+@app.command("validate")
+def validate(
+    paths: Annotated[
+        list[Path],
+        typer.Argument(
+            help="The data, as for daq model fit: the paper's data folder, open-loop CSV pairs "
+            "or folders, and .mcap recordings (open- and closed-loop)."
+        ),
+    ],
+    max_evaluations: Annotated[
+        int,
+        typer.Option(
+            help="Joint fit per fold: at most this many least-squares iterations per start."
+        ),
+    ] = 30,
+    part: Annotated[
+        str | None,
+        typer.Option(help="Only one part: open-loop or closed-loop (default: both)."),
+    ] = None,
+    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+) -> None:
+    """Held-out validation: leave-one-run-out over the open-loop runs, leave-one-trial-out
+    over the closed-loop logs. Every fold is fitted without the data it is scored on.
+
+    Example: daq model validate ../shared/paper-data
+    """
+    import sys
+    import tempfile
+    import time
+
+    from daq.closedloop import load_data, validate_all
+    from daq.sim.fit import OFFSET_RULES
+    from daq.sim.validate import pooled_folds
+
+    fmt = _format(fmt)
+    if max_evaluations < 1:
+        raise ConfigError(f"--max-evaluations must be at least 1, got {max_evaluations}")
+    if part not in (None, "open-loop", "closed-loop"):
+        raise ConfigError(f"unknown part {part!r}; choose open-loop or closed-loop")
+    parts = ("open-loop", "closed-loop") if part is None else (part,)
+    started = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="daq-validate-") as work:
+        runs, logs = load_data(paths, Path(work))
+        if len(runs) < 2 and not logs:
+            raise ConfigError("nothing to validate: give at least two open-loop runs")
+        result = validate_all(
+            runs,
+            logs,
+            max_nfev=max_evaluations,
+            parts=parts,
+            progress=lambda line: print(line, file=sys.stderr, flush=True),
+        )
+    elapsed = time.monotonic() - started
+    targets = result.targets()
+    if fmt == "json":
+        pooled = pooled_folds(result.open_loop) if result.open_loop else {}
+        print(
+            json.dumps(
+                {
+                    "offset_rule": OFFSET_RULES["rest"],
+                    "open_loop": [f.to_dict() for f in result.open_loop],
+                    "open_loop_pooled": {k: v.to_dict() for k, v in pooled.items()},
+                    "left_out_as_misaligned": result.skipped,
+                    "closed_loop": [
+                        score.to_dict() | {"lab_loop_fitted": unknowns.to_dict()}
+                        for score, unknowns in result.closed_loop
+                    ],
+                    "targets": [
+                        {"target": name, "met": met, "figures": figures}
+                        for name, met, figures in targets
+                    ],
+                    "elapsed_s": round(elapsed, 1),
+                }
+            )
+        )
+        return
+    lines: list[str] = []
+    if result.open_loop:
+        lines += [
+            "Open loop, each run held out: strict RMS error, yaw/pitch deg",
+            f"  ({OFFSET_RULES['rest']})",
+            f"{'held-out run':<22} {'samples':>7}  {'model':^11}  {'hold first':^11}  "
+            f"{'1st-order':^11}",
+        ]
+        for fold in result.open_loop:
+            lines.append(
+                f"{fold.run:<22} {fold.model.samples:>7}  {_pair(fold.model)}  "
+                f"{_pair(fold.hold)}  {_pair(fold.first_order)}"
+            )
+        pooled = pooled_folds(result.open_loop)
+        lines.append(
+            f"{'pooled':<22} {pooled['model'].samples:>7}  {_pair(pooled['model'])}  "
+            f"{_pair(pooled['hold_first_sample'])}  {_pair(pooled['first_order_lag'])}"
+        )
+        if result.skipped:
+            lines.append(f"left out as misaligned: {', '.join(result.skipped)}")
+    if result.closed_loop:
+        lines += [
+            "",
+            *_log_table([s for s, _ in result.closed_loop], "Closed loop, each log held out"),
+        ]
+    lines += ["", "Targets (issue 9):"]
+    for name, met, figures in targets:
+        lines.append(f"  {'met    ' if met else 'NOT met'}  {name}: {figures}")
+    lines.append(f"validated in {elapsed:.0f} s")
+    print("\n".join(lines))
 
 
 @app.command("show")
@@ -196,6 +412,8 @@ def show(
 ) -> None:
     """Every parameter with its unit and reason, the limb's identified gain matrix, and the
     loop gain each controller model gives on it."""
+    from daq.closedloop import loop_gains
+
     fmt = _format(fmt)
     params = _params(plant)
     gains = loop_gains(params)
@@ -217,32 +435,3 @@ def show(
     for units, info in gains["loop_gain"].items():
         low, high = info["singular_values"]
         print(f"  {units:<10} {low:10.4g} .. {high:<10.4g}")
-
-
-def loop_gains(params: LimbParams) -> dict[str, Any]:
-    """The identified matrix and, per controller model, the singular values of G_sim·G_model⁻¹:
-    how much stronger (or weaker) the loop is than the controller's design assumes."""
-    import numpy as np
-
-    from controllers import PlantModel
-    from daq.sim.model import identified_gain_matrix
-
-    identified = identified_gain_matrix(params)
-    g_sim = np.array(identified)
-    out: dict[str, Any] = {}
-    for units in ("si", "lab-mm", "identified"):
-        model = PlantModel(
-            units=units,
-            matrix_deg=identified if units == "identified" else None,
-        )
-        ratio = g_sim @ np.linalg.inv(model.gain_matrix())
-        sv = np.linalg.svd(ratio, compute_uv=False)
-        out[units] = {
-            "matrix_deg": model.gain_matrix().round(4).tolist(),
-            "singular_values": [float(sv.min()), float(sv.max())],
-        }
-    return {
-        "identified_matrix_deg": [list(row) for row in identified],
-        "identified_note": "bend after 20 s of +-0.2 duty on one pair",
-        "loop_gain": out,
-    }

@@ -7,9 +7,12 @@ Conventions, the same for the model and the first-order baseline:
 
 * Stalled sensor segments — both outputs exactly constant for more than 1 s — are left out,
   with the ``STALL_RAMP_S`` before them: the real sensor ramps to its fault value first.
-* The limb's rest angle at the start of a log is unknown (it drifts by 5-35° between runs),
-  so each run's constant offset per axis is estimated: the mean residual. Everything else
-  is simulated open loop from rest on the logged commands.
+* The limb's rest angle at the start of a log is unknown (it drifts by 5-35° between runs).
+  Scoring is strict: the offset is the mean of the samples logged before the run's first
+  non-zero command (its first sample if none), and those samples are not scored
+  (:data:`OFFSET_RULES`). Only the fit's training objective estimates a per-run offset
+  (the mean residual) on the runs it trains on. Everything else is simulated open loop
+  from rest on the logged commands.
 * Runs whose outputs line up with their inputs only under a stretched time axis (babble
   set 7, FACTS) are flagged as misaligned and left out of the fit unless asked.
 
@@ -35,6 +38,7 @@ from daq.sim import model
 from daq.sim.params import LimbParams, with_overrides
 
 Array = NDArray[np.float64]
+Mask = NDArray[np.bool_]
 
 STALL_S = 1.0
 """Both outputs bit-identical for longer than this: the sensor has stalled."""
@@ -60,7 +64,7 @@ class Run:
     output_times: Array
     outputs: Array
     """(M, 2) logged yaw, pitch in degrees."""
-    valid: Array = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    valid: Mask = field(default_factory=lambda: np.zeros(0, dtype=bool))
     """Samples used: not stalled."""
     source: str = ""
 
@@ -77,7 +81,7 @@ class Run:
         return replace(self, command_times=self.command_times * time_scale)
 
 
-def valid_samples(times: Array, outputs: Array) -> Array:
+def valid_samples(times: Array, outputs: Array) -> Mask:
     """False for stalled samples (both outputs unchanged for > STALL_S) and the ramp before."""
     ok = np.ones(len(times), dtype=bool)
     same = np.all(outputs[1:] == outputs[:-1], axis=1)
@@ -178,18 +182,72 @@ def pair_files(paths: Sequence[Path]) -> list[Run]:
 
 
 # -- errors -------------------------------------------------------------------------------
-def residuals(predicted: Array, run: Run, offset: str = "fit") -> Array:
-    """Valid-sample residuals after the run's offset: ``fit`` (mean residual) or ``first``
-    (the first valid sample, before the commands act)."""
-    ok = run.valid
-    error = predicted[ok] - run.outputs[ok]
-    if offset == "fit":
+OFFSET_RULES = {
+    "rest": "each run's rest offset is the mean of its samples logged before its first "
+    "non-zero command (its first sample if there are none); those samples are not scored",
+    "first": "each run's rest offset is its first sample, which is not scored",
+}
+"""Honest scoring: the offset comes from samples that are not scored, nothing else is
+estimated from the scored outputs."""
+
+
+def first_command_time(run: Run) -> float:
+    """When the run's first non-zero command was sent (inf if it never commands anything)."""
+    moving = np.flatnonzero(np.any(run.commands != 0.0, axis=1))
+    return float(run.command_times[moving[0]]) if moving.size else math.inf
+
+
+def rest_samples(run: Run, rule: str = "rest") -> Mask:
+    """The samples a run's rest offset is taken from, under ``rule`` (see OFFSET_RULES)."""
+    if rule not in OFFSET_RULES:
+        raise ConfigError(f"unknown offset {rule!r}; choose one of: {', '.join(OFFSET_RULES)}")
+    rest = np.zeros(len(run.output_times), dtype=bool)
+    if rule == "rest":
+        rest = run.valid & (run.output_times < first_command_time(run))
+    if not rest.any():
+        valid = np.flatnonzero(run.valid)
+        rest[valid[0] if valid.size else 0] = True
+    return rest
+
+
+@dataclass(frozen=True)
+class Scored:
+    """A prediction placed on a run's logged outputs by the offset rule, and what is scored."""
+
+    predicted: Array
+    """(M, 2) simulated angles at every log time, with the run's rest offset added."""
+    offset: Array
+    rule: str
+    scored: Mask
+    """Samples scored: not stalled and not used for the offset."""
+    dropped: dict[str, int]
+
+    def residual(self, run: Run) -> Array:
+        out: Array = self.predicted[self.scored] - run.outputs[self.scored]
+        return out
+
+
+def place(predicted: Array, run: Run, rule: str = "rest") -> Scored:
+    """``predicted`` (from rest, no offset) shifted by the run's rest offset under ``rule``."""
+    rest = rest_samples(run, rule)
+    offset = np.mean(run.outputs[rest] - predicted[rest], axis=0)
+    scored = run.valid & ~rest
+    dropped = {
+        "stalled": int((~run.valid).sum()),
+        "rest": int((rest & run.valid).sum()),
+    }
+    return Scored(predicted + offset, offset, rule, scored, dropped)
+
+
+def residuals(predicted: Array, run: Run, offset: str = "mean") -> Array:
+    """Valid-sample residuals after a per-run offset. ``mean`` estimates it as the mean
+    residual — for training only, never for scoring; ``rest`` and ``first`` are the
+    honest rules of :data:`OFFSET_RULES`."""
+    if offset == "mean":
+        error = predicted[run.valid] - run.outputs[run.valid]
         out: Array = error - error.mean(axis=0)
-    elif offset == "first":
-        out = error - error[0]
-    else:
-        raise ConfigError(f"unknown offset {offset!r}; choose fit or first")
-    return out
+        return out
+    return place(predicted, run, offset).residual(run)
 
 
 def rms(values: Array) -> float:
@@ -201,6 +259,11 @@ class Score:
     rms_yaw_deg: float
     rms_pitch_deg: float
     samples: int
+    """Samples scored."""
+    rows: int = 0
+    """Rows in the output log."""
+    dropped: dict[str, int] = field(default_factory=dict)
+    """Rows not scored, by reason."""
 
     @property
     def rms_deg(self) -> float:
@@ -210,28 +273,63 @@ class Score:
         return {
             "rms_yaw_deg": round(self.rms_yaw_deg, 3),
             "rms_pitch_deg": round(self.rms_pitch_deg, 3),
+            "rows": self.rows,
             "samples": self.samples,
+            "dropped": dict(self.dropped),
         }
 
 
-def score(residual: Array) -> Score:
-    return Score(rms(residual[:, 0]), rms(residual[:, 1]), len(residual))
+def score(residual: Array, rows: int = 0, dropped: dict[str, int] | None = None) -> Score:
+    return Score(rms(residual[:, 0]), rms(residual[:, 1]), len(residual), rows, dropped or {})
+
+
+def score_prediction(predicted: Array, run: Run, rule: str = "rest") -> Score:
+    """The strict score of a prediction from rest: offset by ``rule``, nothing else fitted."""
+    placed = place(predicted, run, rule)
+    return score(placed.residual(run), len(run.output_times), placed.dropped)
 
 
 def pooled(scores: Sequence[Score]) -> Score:
     n = sum(s.samples for s in scores)
     yaw = math.sqrt(sum(s.rms_yaw_deg**2 * s.samples for s in scores) / n)
     pitch = math.sqrt(sum(s.rms_pitch_deg**2 * s.samples for s in scores) / n)
-    return Score(yaw, pitch, n)
+    dropped: dict[str, int] = {}
+    for s in scores:
+        for reason, count in s.dropped.items():
+            dropped[reason] = dropped.get(reason, 0) + count
+    return Score(yaw, pitch, n, sum(s.rows for s in scores), dropped)
 
 
 def simulate_run(params: LimbParams, run: Run) -> Array:
     return model.simulate(params, run.command_times, run.commands, run.output_times, dt=FIT_DT_S)
 
 
-def check(params: LimbParams, run: Run, offset: str = "fit") -> Score:
-    """The model's open-loop error on one run."""
-    return score(residuals(simulate_run(params, run), run, offset))
+def check(params: LimbParams, run: Run, offset: str = "rest") -> Score:
+    """The model's open-loop error on one run, scored strictly (see OFFSET_RULES)."""
+    return score_prediction(simulate_run(params, run), run, offset)
+
+
+def hold_first(run: Run) -> Array:
+    """The do-nothing baseline: the limb stays at rest (the offset rule places it there)."""
+    return np.zeros_like(run.outputs)
+
+
+def write_angles(path: Path, times: Array, angles: Array) -> None:
+    """``time_s,yaw_deg,pitch_deg`` at every time, written whole or not at all."""
+    import os
+    import tempfile
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(handle, "w", encoding="utf-8") as file:
+            file.write("time_s,yaw_deg,pitch_deg\n")
+            for t, (yaw, pitch) in zip(times, angles, strict=True):
+                file.write(f"{t:.6f},{yaw:.6f},{pitch:.6f}\n")
+        os.replace(temporary, path)
+    except BaseException:
+        Path(temporary).unlink(missing_ok=True)
+        raise
 
 
 # -- the model fit ------------------------------------------------------------------------
@@ -244,6 +342,11 @@ class Free:
     high: float
     starts: tuple[float, float]
     """The two starting points: a narrow-hysteresis coil and a slow, wide-hysteresis one."""
+
+    @property
+    def dotted(self) -> str:
+        """``group.name``, with ``[index]`` for a list entry."""
+        return f"{self.group}.{self.name}" + ("" if self.index is None else f"[{self.index}]")
 
 
 FREE: tuple[Free, ...] = (
@@ -260,11 +363,20 @@ FREE: tuple[Free, ...] = (
     Free("bend", "stiffening", None, 0.0, 5.0, (0.5, 2.0)),
     Free("bend", "lag_s", None, 0.02, 2.0, (0.15, 0.15)),
 )
+CREEP: tuple[Free, ...] = (
+    Free("bend", "creep_gain", None, 0.0, 20.0, (0.5, 2.0)),
+    Free("bend", "creep_time_s", None, 1.0, 60.0, (10.0, 20.0)),
+)
+"""The slow creep, fitted when the model structure includes it."""
+SCALE_BOUNDS = (0.01, 100.0)
+"""Search range of the lab loop's controller-model scale (x the limb's identified gain)."""
 
 
-def to_params(vector: Sequence[float] | Array, base: LimbParams) -> LimbParams:
+def to_params(
+    vector: Sequence[float] | Array, base: LimbParams, free_set: Sequence[Free] = FREE
+) -> LimbParams:
     groups: dict[str, dict[str, Any]] = {}
-    for free, value in zip(FREE, vector, strict=True):
+    for free, value in zip(free_set, vector, strict=True):
         values = groups.setdefault(free.group, {})
         if free.index is None:
             values[free.name] = float(value)
@@ -272,9 +384,16 @@ def to_params(vector: Sequence[float] | Array, base: LimbParams) -> LimbParams:
             current = list(values.get(free.name, getattr(getattr(base, free.group), free.name)))
             current[free.index] = float(value)
             values[free.name] = tuple(current)
-    tr = groups["transformation"]
-    # Keep the branches ordered (finish < start) however the optimiser probes.
-    tr["martensite_finish"] = min(tr["martensite_finish"], tr["martensite_start"] - 1e-3)
+    if "transformation" in groups:
+        tr = {
+            "martensite_start": base.transformation.martensite_start,
+            "martensite_finish": base.transformation.martensite_finish,
+            **groups["transformation"],
+        }
+        # Keep the branches ordered (finish < start) however the optimiser probes.
+        groups["transformation"]["martensite_finish"] = min(
+            tr["martensite_finish"], tr["martensite_start"] - 1e-3
+        )
     return with_overrides(base, **groups)
 
 
@@ -296,31 +415,39 @@ class FitResult:
     evaluations: int
 
 
-def fit_model(runs: Sequence[Run], base: LimbParams | None = None) -> FitResult:
-    """Least-squares fit of the model's free parameters to ``runs``."""
+def fit_model(
+    runs: Sequence[Run],
+    base: LimbParams | None = None,
+    *,
+    free_set: Sequence[Free] = FREE,
+    offset: str = "mean",
+    max_nfev: int = 200,
+) -> FitResult:
+    """Least-squares fit of the model's free parameters to ``runs``; ``offset`` is the
+    per-run offset of the training objective (``mean``, or a strict rule)."""
     from scipy.optimize import least_squares
 
     base = base or LimbParams()
 
     def objective(vector: Array) -> Array:
-        params = to_params(vector, base)
-        return np.concatenate([residuals(simulate_run(params, r), r).ravel() for r in runs])
+        params = to_params(vector, base, free_set)
+        return np.concatenate([residuals(simulate_run(params, r), r, offset).ravel() for r in runs])
 
-    low = np.array([f.low for f in FREE])
-    high = np.array([f.high for f in FREE])
+    low = np.array([f.low for f in free_set])
+    high = np.array([f.high for f in free_set])
     best = None
     evaluations = 0
     for start in range(2):
-        x0 = np.array([f.starts[start] for f in FREE])
+        x0 = np.array([f.starts[start] for f in free_set])
         # Scaled by the bounds: the Jacobian's own scaling stalls in shallow valleys here.
         result = least_squares(
-            objective, x0, bounds=(low, high), x_scale=(high - low) / 20, max_nfev=200
+            objective, x0, bounds=(low, high), x_scale=(high - low) / 20, max_nfev=max_nfev
         )
         evaluations += int(result.nfev)
         if best is None or result.cost < best.cost:
             best = result
     assert best is not None
-    params = normalised(to_params(best.x, base))
+    params = normalised(to_params(best.x, base, free_set))
     return FitResult(params, float(best.cost), evaluations)
 
 
@@ -394,8 +521,8 @@ def fit_baseline(
     )
 
 
-def check_baseline(baseline: Baseline, run: Run) -> Score:
-    return score(residuals(baseline.predict(run), run))
+def check_baseline(baseline: Baseline, run: Run, offset: str = "rest") -> Score:
+    return score_prediction(baseline.predict(run), run, offset)
 
 
 # -- alignment ----------------------------------------------------------------------------
@@ -407,7 +534,8 @@ def time_scale(run: Run) -> float:
     errors = {}
     for scale in TIME_SCALES:
         stretched = run.scaled(float(scale))
-        errors[float(scale)] = check_baseline(fit_baseline_quick(stretched), stretched).rms_deg
+        quick = fit_baseline_quick(stretched)
+        errors[float(scale)] = score(residuals(quick.predict(stretched), stretched)).rms_deg
     best = min(errors, key=errors.__getitem__)
     return best if errors[best] < MISALIGNED_GAIN * errors[1.0] else 1.0
 
@@ -452,6 +580,12 @@ class Calibration:
     evaluations: int
 
 
+def a_priori() -> LimbParams:
+    """The shipped limb with what the fits estimate from closed-loop logs switched off (no
+    creep): the base of every fit, so that no fold starts from what the shipped fit saw."""
+    return with_overrides(LimbParams(), bend={"creep_gain": 0.0, "creep_time_s": 10.0})
+
+
 def calibrate(
     runs: Sequence[Run],
     *,
@@ -467,7 +601,7 @@ def calibrate(
     if not fitted:
         raise ConfigError("every run looks misaligned; pass --include-misaligned to fit anyway")
     say(f"fitting on {len(fitted)} of {len(runs)} runs")
-    result = fit_model(fitted)
+    result = fit_model(fitted, a_priori())
     baseline = fit_baseline(fitted)
     reports = [
         RunReport(r.name, r.samples, s, u, check(result.params, r), check_baseline(baseline, r))
@@ -479,7 +613,7 @@ def calibrate(
                 continue
             say(f"leaving out {run.name}")
             rest = [r for r in fitted if r is not run]
-            report.loo_model = check(fit_model(rest).params, run)
+            report.loo_model = check(fit_model(rest, a_priori()).params, run)
             report.loo_baseline = check_baseline(fit_baseline(rest), run)
     source = "daq model fit on " + ", ".join(r.name for r in fitted)
     return Calibration(replace(result.params, source=source), baseline, reports, result.evaluations)

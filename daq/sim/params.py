@@ -8,13 +8,16 @@ normalised: 0 is ambient, 1 the coil's austenite-finish temperature.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
-import types
+import re
 import typing
 from dataclasses import asdict, dataclass, field, fields, is_dataclass, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
+
+import msgspec
 
 from daq.errors import ConfigError, InputFileError
 
@@ -34,22 +37,22 @@ def param(default: Any, unit: str, why: str) -> Any:
 @dataclass(frozen=True)
 class ActuatorParams:
     heating_time_s: float = param(
-        0.9090765499515178,
+        1.0136950316865978,
         "s",
         "full duty heats a cold coil to its austenite finish in this time, losses ignored (fit)",
     )
     cooling_time_s: float = param(
-        5.486943073863729,
+        5.0145842061101105,
         "s",
         "passive cooling time constant; slower than heating (FACTS: 1-5 s; fit)",
     )
     supply_share: float = param(
-        3.9021288144167645,
+        3.226413175233419,
         "1",
         "coils share one power wire: a coil's heating is divided by 1 + this x the others' duty",
     )
     strength: tuple[float, float, float, float] = param(
-        (0.6502932882550716, 1.215572620180172, 1.3892659031413594, 0.7448681884233969),
+        (0.7463147784626009, 1.4886094635832139, 1.2277513088204914, 0.48711748117558523),
         "1",
         "relative pull of coils u1+, u1-, u2+, u2- (coils and anchorings differ; fit, mean 1)",
     )
@@ -58,17 +61,17 @@ class ActuatorParams:
 @dataclass(frozen=True)
 class TransformationParams:
     austenite_start: float = param(
-        0.050006233859108615,
+        0.05004029132691442,
         "T/T_Af",
         "heating: martensite turns to austenite from here up to 1 (fit)",
     )
     martensite_start: float = param(
-        0.9499970980011798,
+        0.9413742308084146,
         "T/T_Af",
         "cooling: austenite turns back from here; below A_s gives hysteresis (fit)",
     )
     martensite_finish: float = param(
-        0.06852125395993688,
+        0.06547196636068221,
         "T/T_Af",
         "cooling: fully martensite below this; under 0 leaves residual strain at rest (fit)",
     )
@@ -77,19 +80,29 @@ class TransformationParams:
 @dataclass(frozen=True)
 class BendParams:
     gain_deg: tuple[float, float] = param(
-        (38.347712469595564, 49.86256267924309),
+        (49.96554921486085, 48.84279733677848),
         "deg",
         "(yaw, pitch) bend of one fully contracted unit-strength coil: the beam's L*d/(E*I) per "
         "axis times the coil's pull; pitch > yaw on the real limb (FACTS; fit)",
     )
     stiffening: float = param(
-        3.703184385080194e-05,
+        5.57794662800116e-05,
         "1 per coil",
         "contracted (austenite) coils stiffen the limb against each other: the bend is divided "
         "by 1 + this x the summed austenite fraction (antagonistic pairs; fit)",
     )
     lag_s: float = param(
-        0.05731729190108204, "s", "the silicone body's mechanical lag behind the coils (fit)"
+        0.03911963101953675, "s", "the silicone body's mechanical lag behind the coils (fit)"
+    )
+    creep_gain: float = param(
+        0.07721107692666666,
+        "1",
+        "under sustained pull the silicone keeps creeping: a slow extra bend of this x the pull "
+        "builds up over creep_time_s and relaxes as slowly (rate-like while heated, stays bent "
+        "after; 0 = none; fit)",
+    )
+    creep_time_s: float = param(
+        27.234862080735486, "s", "time constant of the slow creep, building up and relaxing (fit)"
     )
 
 
@@ -109,7 +122,7 @@ class SensorParams:
 @dataclass(frozen=True)
 class LinkParams:
     command_delay_s: float = param(
-        0.04664311540219524, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
+        0.02955491336294577, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
     )
     sensor_delay_s: float = param(0.02, "s", "sensor to host: a BLE notification and the relay")
     jitter_s: float = param(
@@ -117,7 +130,54 @@ class LinkParams:
     )
 
 
-GROUPS = ("actuators", "transformation", "bend", "sensor", "link")
+@dataclass(frozen=True)
+class LabLoopParams:
+    """How the lab's closed loop ran: not the limb, but what its logs can only be re-run
+    with. Fitted to the paper's closed-loop logs by ``daq model fit``."""
+
+    model_scale: float = param(
+        0.053348843051523945,
+        "1",
+        "the lab's controller model G was this x the limb's identified gain (the firmware's "
+        "scaling of eq. 2 is unknown, FACTS): its loop ran 1/this as strong as designed. The "
+        "simulated limb's default controller model (fit to the closed-loop logs)",
+    )
+    rate_hz: float = param(
+        100.0, "Hz", "the firmware control loop's rate (not in the logs; ours, 100 Hz, assumed)"
+    )
+    pi_form: str = param(
+        "standard",
+        "choice",
+        "the PI law the firmware ran: standard K_P(1 + K_I/s) or parallel K_P + K_I/s "
+        "(chosen by closed-loop fit)",
+    )
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """How well the data pin the fitted parameters: a Gaussian over the free ones, from the
+    fit's own covariance (Gauss-Newton, s^2 (J^T J)^-1). ``daq run --plant-sample N``
+    draws from it."""
+
+    names: tuple[str, ...] = ()
+    """Dotted names, an index in brackets for a list entry: ``bend.gain_deg[0]``."""
+    mean: tuple[float, ...] = ()
+    std: tuple[float, ...] = ()
+    correlation: tuple[tuple[float, ...], ...] = ()
+    method: str = ""
+
+
+@functools.cache
+def shipped_uncertainty() -> Uncertainty:
+    """The shipped fit's uncertainty: its correlation matrix lives in the shipped file only."""
+    try:
+        data = json.loads(DEFAULT_PLANT_FILE.read_text(encoding="utf-8")).get("uncertainty", {})
+        return msgspec.convert(data, Uncertainty, strict=True)
+    except (OSError, ValueError, msgspec.ValidationError):
+        return Uncertainty()
+
+
+GROUPS = ("actuators", "transformation", "bend", "sensor", "link", "lab_loop")
 
 
 @dataclass(frozen=True)
@@ -127,14 +187,19 @@ class LimbParams:
     bend: BendParams = field(default_factory=BendParams)
     sensor: SensorParams = field(default_factory=SensorParams)
     link: LinkParams = field(default_factory=LinkParams)
+    lab_loop: LabLoopParams = field(default_factory=LabLoopParams)
+    uncertainty: Uncertainty = field(default_factory=lambda: shipped_uncertainty())
     source: str = (
-        "built-in defaults (daq model fit on babble runs 1-7; run 7 left out as misaligned)"
+        "built-in defaults (daq model fit on babble runs 1-6, run 7 left out as misaligne"
+        "d, jointly with the paper's eight closed-loop logs)"
     )
 
     def __post_init__(self) -> None:
         for group in self._groups():
             for f in fields(group):
                 value = getattr(group, f.name)
+                if isinstance(value, str):
+                    continue
                 for number in _numbers(value):
                     if not math.isfinite(number):
                         raise ConfigError(f"plant parameter {f.name} must be finite, got {number}")
@@ -143,6 +208,7 @@ class LimbParams:
             "heating_time_s": a.heating_time_s,
             "cooling_time_s": a.cooling_time_s,
             "lag_s": b.lag_s,
+            "creep_time_s": b.creep_time_s,
             "rate_hz": s.rate_hz,
             "resolution_deg": s.resolution_deg,
         }
@@ -153,6 +219,7 @@ class LimbParams:
             "supply_share": a.supply_share,
             "strength": min(a.strength),
             "stiffening": b.stiffening,
+            "creep_gain": b.creep_gain,
             "noise_deg": s.noise_deg,
             "filter_hz": s.filter_hz,
             "deadzone_deg": s.deadzone_deg,
@@ -171,6 +238,19 @@ class LimbParams:
                 "plant parameters need martensite_finish < martensite_start <= 1, got "
                 f"{tr.martensite_finish} and {tr.martensite_start}"
             )
+        if not self.lab_loop.model_scale > 0 or not self.lab_loop.rate_hz > 0:
+            raise ConfigError("plant parameters lab_loop.model_scale and rate_hz must be positive")
+        if self.lab_loop.pi_form not in ("standard", "parallel"):
+            raise ConfigError(
+                f"plant parameter lab_loop.pi_form must be standard or parallel, got "
+                f"{self.lab_loop.pi_form!r}"
+            )
+        u = self.uncertainty
+        n = len(u.names)
+        if len(u.mean) != n or len(u.std) != n or (u.correlation and len(u.correlation) != n):
+            raise ConfigError("plant uncertainty: names, mean, std and correlation must agree")
+        if any(len(row) != n for row in u.correlation) or any(v < 0 for v in u.std):
+            raise ConfigError("plant uncertainty: correlation must be n x n and std >= 0")
         if s.filter_hz >= s.rate_hz / 2:
             raise ConfigError(
                 f"plant parameter filter_hz must be below half the sensor rate, got {s.filter_hz}"
@@ -187,7 +267,14 @@ class LimbParams:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> LimbParams:
-        return _build(cls, data, "")
+        """Strict: numbers must be numbers (not text or booleans), lists have their length,
+        unknown parameters are refused, each by its dotted name; missing ones keep the
+        default."""
+        try:
+            parsed: Any = msgspec.convert(data, _schema(cls), strict=True)
+        except msgspec.ValidationError as exc:
+            raise ConfigError(_explain(exc)) from None
+        return cls(**_set_fields(parsed, cls))
 
     @classmethod
     def load(cls, path: Path | str) -> LimbParams:
@@ -232,51 +319,73 @@ def _numbers(value: Any) -> list[float]:
     return [float(value)]
 
 
-T = TypeVar("T")
+# -- strict loading with msgspec ----------------------------------------------------------
+_SCHEMAS: dict[type, type] = {}
 
 
-def _build(cls: type[T], data: Any, where: str) -> T:
-    """A dataclass from nested dicts, refusing unknown keys and wrong types by name."""
-    if not isinstance(data, dict):
-        raise ConfigError(f"plant parameters{where or ''} must be an object")
-    known = {f.name: f for f in fields(cls)}  # type: ignore[arg-type]
-    unknown = sorted(set(data) - set(known))
-    if unknown:
-        raise ConfigError(f"unknown plant parameter {where + '.' if where else ''}{unknown[0]}")
-    hints = typing.get_type_hints(cls)
-    values: dict[str, Any] = {}
-    for name, value in data.items():
-        hint = hints[name]
-        path = f"{where}.{name}" if where else name
-        if is_dataclass(hint):
-            values[name] = _build(hint, value, path)  # type: ignore[arg-type]
-        else:
-            values[name] = _coerce(hint, value, path)
-    return cls(**values)
-
-
-def _coerce(hint: Any, value: Any, path: str) -> Any:
-    origin = typing.get_origin(hint)
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise ConfigError(f"plant parameter {path} must be a number, got {value!r}")
-        return float(value)
-    if hint is str:
-        if not isinstance(value, str):
-            raise ConfigError(f"plant parameter {path} must be text, got {value!r}")
-        return value
-    if origin is tuple:
-        args = typing.get_args(hint)
-        if not isinstance(value, list | tuple) or len(value) != len(args):
-            raise ConfigError(
-                f"plant parameter {path} must be a list of {len(args)}, got {value!r}"
-            )
-        return tuple(
-            _coerce(a, v, f"{path}[{i}]") for i, (a, v) in enumerate(zip(args, value, strict=True))
+def _schema(cls: Any) -> type:
+    """A msgspec Struct mirroring the dataclass ``cls``: every field optional (missing ones
+    keep the dataclass default), unknown fields refused, nested groups mirrored too."""
+    cached = _SCHEMAS.get(cls)
+    if cached is None:
+        hints = typing.get_type_hints(cls)
+        cached = msgspec.defstruct(
+            f"{cls.__name__}File",
+            [
+                (
+                    f.name,
+                    (_schema(hints[f.name]) if is_dataclass(hints[f.name]) else hints[f.name])
+                    | msgspec.UnsetType,
+                    msgspec.UNSET,
+                )
+                for f in fields(cls)
+            ],
+            forbid_unknown_fields=True,
         )
-    if origin in (typing.Union, types.UnionType):
-        raise ConfigError(f"plant parameter {path} has an unsupported type")
-    raise ConfigError(f"plant parameter {path} has an unsupported type {hint!r}")
+        _SCHEMAS[cls] = cached
+    return cached
+
+
+_AT = re.compile(r"^(?P<what>.*?)(?: - at `\$(?P<path>[^`]*)`)?$")
+_UNKNOWN = re.compile(r"Object contains unknown field `(?P<name>[^`]*)`")
+_EXPECTED = re.compile(
+    r"Expected `(?P<type>[^`]*)`(?: of length (?P<n>\d+))?, got `?(?P<got>[^`]*)`?$"
+)
+_KINDS = {"float": "a number", "str": "text", "object": "an object", "array": "a list"}
+
+
+def _explain(error: msgspec.ValidationError) -> str:
+    """msgspec's message in the words of a plant file: which parameter, what is wrong."""
+    match = _AT.match(str(error))
+    assert match is not None  # the pattern matches any text
+    what, where = match.group("what"), (match.group("path") or "").lstrip(".")
+    where = re.sub(r"\.?\[(\d+)\]", r"[\1]", where)
+    unknown = _UNKNOWN.match(what)
+    if unknown:
+        name = f"{where}.{unknown.group('name')}" if where else unknown.group("name")
+        return f"unknown plant parameter {name}"
+    expected = _EXPECTED.match(what)
+    if expected:
+        kind = _KINDS.get(expected.group("type").split(" ")[0], expected.group("type"))
+        if expected.group("n"):
+            kind = f"a list of {expected.group('n')}"
+        got = expected.group("got")
+        return f"plant parameter {where or '(the file)'} must be {kind}, got {got}"
+    return f"plant parameter {where or '(the file)'}: {what}"
+
+
+def _set_fields(value: Any, cls: Any) -> dict[str, Any]:
+    """The fields a file set, as constructor arguments of ``cls`` (nested groups built)."""
+    out: dict[str, Any] = {}
+    hints = typing.get_type_hints(cls)
+    for f in fields(cls):
+        item = getattr(value, f.name)
+        if item is msgspec.UNSET:
+            continue
+        hint: Any = hints[f.name]
+        nested = is_dataclass(hint)
+        out[f.name] = hint(**_set_fields(item, hint)) if nested else item
+    return out
 
 
 def with_overrides(params: LimbParams, **groups: dict[str, Any]) -> LimbParams:

@@ -15,35 +15,7 @@ import pytest
 from daq.cli import main
 from daq.sim import fit, model
 from daq.sim.params import LimbParams, with_overrides
-from tests.support import paper_data_dir
-
-
-def assert_one_clear_line(result: Any, *fragments: str) -> None:
-    assert result.code == 1, (result.code, result.err)
-    lines = [line for line in result.err.splitlines() if line.strip()]
-    assert len(lines) == 1, result.err
-    assert lines[0].startswith("error: ") and "Traceback" not in result.err
-    for fragment in fragments:
-        assert fragment in lines[0], lines[0]
-
-
-def synthetic_run(
-    tmp_path: Path, number: int, seconds: float = 15.0, params: LimbParams | None = None
-) -> tuple[Path, Path]:
-    """Babble-like logs made by the model itself, with sensor noise."""
-    rng = np.random.default_rng(number)
-    times = np.cumsum(rng.uniform(0.1, 0.4, int(seconds / 0.25) + 10))
-    commands = rng.uniform(-1, 1, (len(times), 2))
-    out_t = np.arange(0.05, seconds, 0.1)
-    y = model.simulate(params or LimbParams(), times, commands, out_t)
-    y += rng.normal(0, 0.3, y.shape) + np.array([-9.0, 18.0])  # an unknown rest offset
-    u_path, y_path = (
-        tmp_path / f"pwm_babble{number}.csv",
-        tmp_path / f"pwm-babble-output-{number}.csv",
-    )
-    np.savetxt(u_path, np.column_stack([times, commands]), delimiter=",", fmt="%.5f")
-    np.savetxt(y_path, np.column_stack([out_t, y]), delimiter=",", fmt="%.4f")
-    return u_path, y_path
+from tests.support import assert_one_clear_line, paper_data_dir, synthetic_run
 
 
 # -- stalls and pairing -------------------------------------------------------------------
@@ -107,8 +79,14 @@ def test_check_scores_the_model_on_its_own_output(cli: Callable[..., Any], tmp_p
     result = cli("model", "check", "--inputs", u_path, "--outputs", y_path, "--format", "json")
     assert result.code == 0, result.err
     row = json.loads(result.out)
-    assert set(row) == {"rms_yaw_deg", "rms_pitch_deg", "samples"}
-    assert row["samples"] == 150
+    assert {"rms_yaw_deg", "rms_pitch_deg", "rows", "samples", "dropped", "offset"} <= set(row)
+    # 150 rows; the one before the first command (at ~0.1-0.4 s) gives the offset, unscored.
+    rest = int(
+        np.sum(np.loadtxt(y_path, delimiter=",")[:, 0] < np.loadtxt(u_path, delimiter=",")[0, 0])
+    )
+    assert rest >= 1
+    assert row["rows"] == 150 and row["samples"] == 150 - rest
+    assert row["dropped"] == {"stalled": 0, "rest": rest}
     # Sensor noise of 0.3 deg, plus simulation steps: nothing else differs.
     assert 0.2 < row["rms_yaw_deg"] < 0.45 and 0.2 < row["rms_pitch_deg"] < 0.45
     # Another plant fits these logs worse.
@@ -120,7 +98,8 @@ def test_check_scores_the_model_on_its_own_output(cli: Callable[..., Any], tmp_p
     )  # fmt: skip
     assert worse["rms_yaw_deg"] > 2 * row["rms_yaw_deg"]
     table = cli("model", "check", "--inputs", u_path, "--outputs", y_path)
-    assert "RMS yaw" in table.out and "150 samples" in table.out
+    assert "RMS yaw" in table.out and f"{150 - rest} of 150 samples" in table.out
+    assert "before its first non-zero command" in table.out
 
 
 def test_check_on_an_open_loop_recording_of_the_simulated_limb(
@@ -209,18 +188,22 @@ def babble_fit(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any]
     return json.loads(stdout.getvalue()), out
 
 
-def test_fitting_the_babble_logs_reproduces_the_shipped_defaults(
+def test_fitting_the_babble_logs_alone_gives_the_open_loop_stage(
     babble_fit: tuple[dict[str, Any], Path],
 ) -> None:
-    _, path = babble_fit
+    """The shipped limb is the joint fit (babble and the closed-loop logs, see
+    test_model_closed_loop.py); the babble runs alone give its open-loop stage: no creep
+    (the a priori base) and no fitted lab loop."""
+    report, path = babble_fit
     fitted, shipped = LimbParams.load(path), LimbParams()
-    for free in fit.FREE:
-        a = getattr(getattr(fitted, free.group), free.name)
-        b = getattr(getattr(shipped, free.group), free.name)
-        if free.index is not None:
-            a, b = a[free.index], b[free.index]
-        assert a == pytest.approx(b, rel=1e-3, abs=1e-4), (free.group, free.name, free.index)
+    assert fitted.bend.creep_gain == 0.0 and shipped.bend.creep_gain > 0.0
+    assert fitted.lab_loop == type(fitted.lab_loop)()
     assert fitted.sensor == shipped.sensor
+    assert report["closed_loop"] == [] and "training" in report["scores_on"]
+    assert np.mean(fitted.actuators.strength) == pytest.approx(1.0)
+    # Pitch gains exceed yaw gains in the babble logs (FACTS: 1.5-2.4x); this fit agrees.
+    (yaw1, yaw2), (pitch1, pitch2) = model.identified_gain_matrix(fitted)
+    assert abs(pitch1) + abs(pitch2) > abs(yaw1) + abs(yaw2)
 
 
 def test_the_babble_fit_beats_the_first_order_baseline(
@@ -251,9 +234,13 @@ def test_check_prints_each_babble_run_s_rms(
         result = cli(
             "model", "check", "--inputs", babble / f"pwm_babble{n}.csv",
             "--outputs", babble / f"pwm-babble-output-{n}.csv", "--format", "json",
+            "--plant", babble_fit[1],
         )  # fmt: skip
         assert result.code == 0, result.err
-        assert json.loads(result.out) == pytest.approx(row["model"], abs=2e-3)
+        checked = json.loads(result.out)
+        for key in ("rms_yaw_deg", "rms_pitch_deg", "rows", "samples"):
+            assert checked[key] == pytest.approx(row["model"][key], abs=2e-3)
+        assert checked["dropped"] == row["model"]["dropped"]
 
 
 def test_fit_refuses_recordings_it_cannot_learn_from(

@@ -14,12 +14,12 @@ import pytest
 import daq.cli
 import daq.errors
 from controllers import CONTROLLERS, DISCRETISATIONS, PI_FORMS
-from controllers.plant import AXES, UNITS
+from controllers.plant import AXES
 from daq.cli import choices
 from daq.drivers import DRIVERS
 from daq.errors import ConfigError, DaqError, InterruptedByUserError
 from daq.report import FORMATS
-from daq.trial import PAIRINGS, TrialSpec
+from daq.trial import PAIRINGS, PLANT_UNITS, TrialSpec
 
 
 def daq_errors() -> list[type[DaqError]]:
@@ -61,7 +61,7 @@ def test_no_error_classes_live_outside_the_error_module() -> None:
         (choices.ControllerName, tuple(CONTROLLERS)),
         (choices.PIForm, PI_FORMS),
         (choices.Discretisation, DISCRETISATIONS),
-        (choices.PlantUnits, UNITS),
+        (choices.PlantUnits, PLANT_UNITS),
         (choices.PlantAxes, AXES),
         (choices.Pairing, tuple(PAIRINGS)),
         (choices.DriverName, tuple(DRIVERS)),

@@ -147,12 +147,13 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def _resolve_plant_units(self) -> None:
         """``default`` and ``calibrated`` become what they stand for, recorded as such."""
         if self.plant_units == "default":
-            object.__setattr__(self, "plant_units", "calibrated" if self.driver == "sim" else "si")
+            units = "calibrated" if self.driver == "sim" else "si"
+            msgspec.structs.force_setattr(self, "plant_units", units)
         if self.plant_units == "calibrated" and self.plant_matrix_deg is None:
             from daq.sim.model import calibrated_matrix
 
             plant = self.driver_options.get("plant") if self.driver == "sim" else None
-            object.__setattr__(self, "plant_matrix_deg", calibrated_matrix(plant))
+            msgspec.structs.force_setattr(self, "plant_matrix_deg", calibrated_matrix(plant))
 
     def _check_ranges(self) -> None:
         """What types cannot say: finite numbers, gains and seeds in range, a usable label.

@@ -25,6 +25,7 @@ rate independent and T is monotone between steps); θ uses a first-order hold on
 
 from __future__ import annotations
 
+import functools
 import math
 from pathlib import Path
 
@@ -205,6 +206,12 @@ def calibrated_matrix(
     """The lab's controller model as fitted: ``lab_loop.model_scale`` x the limb's identified
     gain, in deg per unit duty (rows yaw, pitch), for the plant file given or the shipped one.
     What ``plant_units = "calibrated"`` (the simulated limb's default) inverts."""
+    return _calibrated_matrix(str(plant) if plant else None)
+
+
+@functools.lru_cache(maxsize=64)
+def _calibrated_matrix(plant: str | None) -> tuple[tuple[float, float], tuple[float, float]]:
+    # Cached: every default spec resolves it, and a sweep builds thousands of specs.
     params = LimbParams.load(plant) if plant else LimbParams()
     g = np.array(identified_gain_matrix(params)) * params.lab_loop.model_scale
     return (

@@ -334,6 +334,14 @@ def _error_panel(ax: Axes, frame: pd.DataFrame) -> None:
     _legend(ax)
 
 
+def _held(mask: np.ndarray) -> np.ndarray:
+    """``fill_between(where=…, step="post")`` shades between flagged points: extend each run
+    of flags by the tick after it, to cover the time the flagged commands were held."""
+    held = mask.copy()
+    held[1:] |= mask[:-1]
+    return held
+
+
 def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
     t = frame["time_s"].to_numpy()
     limit = _duty_limit(frame)
@@ -341,6 +349,9 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
     thermal = (frame["limit_flags"].to_numpy() & THERMAL_FLAG).astype(bool)
     transform = ax.get_xaxis_transform()
     share = float(saturated.mean()) if len(saturated) else math.nan
+    # A command is held until the next tick: a flagged tick shades [t_k, t_k+1), so that a
+    # single flagged tick shows and a run of n ticks spans n periods.
+    saturated, thermal = _held(saturated), _held(thermal)
     ax.fill_between(
         t,
         0,

@@ -1,4 +1,4 @@
-"""The simulated limb's fidelity targets (issue 9) and the speed of the path that fits it.
+"""The simulated limb's fidelity targets and the speed of the path that fits it.
 
 python -m benchmarks model          # batch path vs timing loop only
 DAQ_BENCH_PAPER=1 python -m benchmarks model   # also the fit and the validation (~15 min)

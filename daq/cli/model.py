@@ -396,7 +396,7 @@ def validate(
             "",
             *_log_table([s for s, _ in result.closed_loop], "Closed loop, each log held out"),
         ]
-    lines += ["", "Targets (issue 9):"]
+    lines += ["", "Targets:"]
     for name, met, figures in targets:
         lines.append(f"  {'met    ' if met else 'NOT met'}  {name}: {figures}")
     lines.append(f"validated in {elapsed:.0f} s")

@@ -1,5 +1,5 @@
 """The import-linter layers contract is exhaustive: it catches a new module that has no
-layer and an import that goes up the layers (issue 13, item 19)."""
+layer and an import that goes up the layers."""
 
 from __future__ import annotations
 

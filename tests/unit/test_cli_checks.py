@@ -1,4 +1,4 @@
-"""Issue 13's CLI items: settings in range and named as typed, outputs that are what they
+"""The CLI's checks: settings in range and named as typed, outputs that are what they
 say, warnings for trials that cannot give the expected number, summaries that tell the whole
 story."""
 

@@ -1,4 +1,4 @@
-"""Every CSV reader takes the same files: an optional header, angles in range (issue 13, 10)."""
+"""Every CSV reader takes the same files: an optional header, angles in range."""
 
 from __future__ import annotations
 

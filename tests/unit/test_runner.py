@@ -1,5 +1,5 @@
 """run_trial takes built parts and returns how the trial went; daq.runner gathers the
-summary the CLI prints (issue 13, items 12 and 17)."""
+summary the CLI prints."""
 
 from __future__ import annotations
 

@@ -255,7 +255,7 @@ def test_a_choice_not_offered_is_a_usage_error(cli, args: list[str], fragments: 
 
 
 def test_a_short_limit_search_says_what_it_searched(cli) -> None:
-    # Issue 13, item 6: K_P up to 0.1 all pass, which says nothing about larger gains.
+    # K_P up to 0.1 all pass, which says nothing about larger gains.
     result = cli("stability", "--limit", "--kp-max", "0.1")
     assert result.code == 0, result.err
     line = next(line for line in result.out.splitlines() if "continuous:" in line)

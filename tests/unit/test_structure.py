@@ -1,4 +1,4 @@
-"""One error tree, typed choices, strict specs (issue 13, items 18 and 20)."""
+"""One error tree, typed choices, strict specs."""
 
 from __future__ import annotations
 

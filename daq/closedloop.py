@@ -673,7 +673,7 @@ class Validation:
     skipped: list[str]
 
     def targets(self) -> list[tuple[str, bool, str]]:
-        """(target, met, figures) for each of the simulated limb's fidelity targets that this run can tell."""
+        """(target, met, figures) for each fidelity target that this run can tell."""
         from daq.sim.validate import pooled_folds
 
         out: list[tuple[str, bool, str]] = []

@@ -149,12 +149,13 @@ _COMPILED: Any = None
 
 def _kernel() -> Any:
     """The numba kernel, compiled on first use (and cached on disk)."""
-    global _COMPILED, _ramp_numba, _biquad_numba
+    global _COMPILED, _ramp_numba, _biquad_numba, _sense_numba
     if _COMPILED is None:
         import numba
 
         _ramp_numba = numba.njit(cache=True)(_ramp)
         _biquad_numba = numba.njit(cache=True)(_biquad)
+        _sense_numba = numba.njit(cache=True)(_sense)
         _COMPILED = numba.njit(cache=True, nogil=True)(_closed_loop)
     return _COMPILED
 
@@ -211,18 +212,9 @@ def _closed_loop(
 
     # the first sample, taken at reset
     latest = np.zeros(2)
-    v0, v1 = angles[0], angles[1]
-    if use_filter:
-        v0 = _biquad_numba(filt, fstate, 0, v0)
-        v1 = _biquad_numba(filt, fstate, 1, v1)
-    if deadzone > 0:
-        if abs(v0 - reported[0]) > deadzone:
-            reported[0] = v0
-        if abs(v1 - reported[1]) > deadzone:
-            reported[1] = v1
-        v0, v1 = reported[0], reported[1]
-    latest[0] = np.rint(v0 / resolution) * resolution
-    latest[1] = np.rint(v1 / resolution) * resolution
+    latest[0], latest[1] = _sense_numba(
+        angles, use_filter, filt, fstate, deadzone, reported, resolution
+    )
     latest_seq = seq
     seq += 1
     next_sample_t = 0.0 + seq / sensor_rate
@@ -311,18 +303,9 @@ def _closed_loop(
                     pend_head += 1
                 if t_limb >= next_sample_t:
                     sample_t = next_sample_t
-                    v0, v1 = angles[0], angles[1]
-                    if use_filter:
-                        v0 = _biquad_numba(filt, fstate, 0, v0)
-                        v1 = _biquad_numba(filt, fstate, 1, v1)
-                    if deadzone > 0:
-                        if abs(v0 - reported[0]) > deadzone:
-                            reported[0] = v0
-                        if abs(v1 - reported[1]) > deadzone:
-                            reported[1] = v1
-                        v0, v1 = reported[0], reported[1]
-                    fly_val[fly_tail, 0] = np.rint(v0 / resolution) * resolution
-                    fly_val[fly_tail, 1] = np.rint(v1 / resolution) * resolution
+                    fly_val[fly_tail, 0], fly_val[fly_tail, 1] = _sense_numba(
+                        angles, use_filter, filt, fstate, deadzone, reported, resolution
+                    )
                     fly_seq[fly_tail] = seq
                     seq += 1
                     next_sample_t = 0.0 + seq / sensor_rate
@@ -407,6 +390,29 @@ def _closed_loop(
     return measured, sequence_out, unsat_out, applied_out, done, why
 
 
+def _sense(
+    angles: Any,
+    use_filter: bool,
+    filt: Any,
+    fstate: Any,
+    deadzone: float,
+    reported: Any,
+    resolution: float,
+) -> tuple[float, float]:
+    """One sensor reading of the bend: on-board filter, deadzone, quantisation."""
+    v0, v1 = angles[0], angles[1]
+    if use_filter:
+        v0 = _biquad_numba(filt, fstate, 0, v0)
+        v1 = _biquad_numba(filt, fstate, 1, v1)
+    if deadzone > 0:
+        if abs(v0 - reported[0]) > deadzone:
+            reported[0] = v0
+        if abs(v1 - reported[1]) > deadzone:
+            reported[1] = v1
+        v0, v1 = reported[0], reported[1]
+    return np.rint(v0 / resolution) * resolution, np.rint(v1 / resolution) * resolution
+
+
 def _biquad(filt: Any, fstate: Any, axis: int, x: float) -> float:
     y = filt[0] * x + fstate[axis, 0]
     fstate[axis, 0] = filt[1] * x - filt[3] * y + fstate[axis, 1]
@@ -416,3 +422,4 @@ def _biquad(filt: Any, fstate: Any, axis: int, x: float) -> float:
 
 _ramp_numba: Any = _ramp
 _biquad_numba: Any = _biquad
+_sense_numba: Any = _sense

@@ -16,8 +16,9 @@ A plan is a TOML file::
 
 An axis overrides the base trial's value. It is any :class:`~daq.trial.TrialSpec` field
 (checked against the spec's fields, so a new field is an axis as soon as it exists), a
-safety limit as ``"safety.NAME"``, or a simulated-limb parameter as ``"plant.GROUP.NAME"``
-(``daq model show`` lists them). A random axis is ``{ integers = [LO, HI] }``
+safety limit as ``"safety.NAME"``, a simulated-limb parameter as ``"plant.GROUP.NAME"``
+(``daq model show`` lists them), or ``plant_sample``: a whole plausible limb drawn from the
+fitted model's uncertainty, as ``daq run --plant-sample N`` draws it. A random axis is ``{ integers = [LO, HI] }``
 (LO ≤ n < HI), ``{ uniform = [LO, HI] }``, ``{ log_uniform = [LO, HI] }`` or
 ``{ choice = [A, B, …] }``; the draws come from
 ``draw_seed`` in ``[random]`` (0 by default), so a plan always expands to the same points.
@@ -272,12 +273,20 @@ def _whole(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
+PLANT_SAMPLE = "plant_sample"
+"""The axis of plausible limbs: the simulated limb's ``plant_sample`` option (``daq run
+--plant-sample N``), a limb drawn from the fitted model's uncertainty (0: the fit itself)."""
+
+
 def _check_axis(axis: str, source: str, section: str) -> None:
-    """An axis names a TrialSpec field, ``safety.LIMIT`` or ``plant.GROUP.NAME``."""
+    """An axis names a TrialSpec field, ``plant_sample``, ``safety.LIMIT`` or
+    ``plant.GROUP.NAME``."""
     from daq.safety import SafetyLimits
     from daq.sim.params import GROUPS, LimbParams
 
     spec_fields = set(trial_fields())
+    if axis == PLANT_SAMPLE:
+        return
     if axis in ("safety", "driver_options"):
         raise InputFileError(
             source, f"[{section}] {axis} is a table; sweep one entry of it ({axis}.NAME)"
@@ -306,7 +315,7 @@ def _check_axis(axis: str, source: str, section: str) -> None:
         source,
         f"[{section}] unknown axis {axis!r}; an axis is a trial setting "
         f"({', '.join(sorted(spec_fields - {'safety', 'driver_options'}))}), "
-        "safety.LIMIT or plant.GROUP.NAME",
+        f"{PLANT_SAMPLE}, safety.LIMIT or plant.GROUP.NAME",
     )
 
 
@@ -413,6 +422,8 @@ def _point(plan: SweepPlan, index: int, draw: int, values: dict[str, Value]) -> 
             safety[axis.removeprefix("safety.")] = value
         elif axis.startswith("plant."):
             plant[axis.removeprefix("plant.")] = value
+        elif axis == PLANT_SAMPLE:
+            settings["driver_options"] = dict(settings.get("driver_options", {})) | {axis: value}
         else:
             settings[axis] = value
     if safety:

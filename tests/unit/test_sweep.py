@@ -10,6 +10,7 @@ import math
 from collections.abc import Callable
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 
@@ -21,13 +22,14 @@ from daq.sweep import (
     InlineExecutor,
     Progress,
     SweepStore,
+    build_spec,
     expand,
     load_plan,
     load_sweep,
     parse_plan,
     run_sweep,
 )
-from daq.trial import TrialSpec
+from daq.trial import TrialSpec, run_trial
 from tests.support import CliResult
 
 BASE = """
@@ -491,3 +493,32 @@ def test_run_sweep_checks_a_plan_parsed_unchecked_before_writing_anything(tmp_pa
         run_sweep(plan, tmp_path / "s", InlineExecutor())
     assert not (tmp_path / "s").exists()
     assert plan_of(GRID).checked
+
+
+def test_plant_sample_is_an_axis_of_plausible_limbs(tmp_path: Path) -> None:
+    text = """
+[trial]
+controller = "svd-hanus"
+reference = "figure8"
+duration_s = 3
+[grid]
+kp = [1.0, 2.0]
+[random]
+samples = 2
+plant_sample = { integers = [1, 1000] }
+"""
+    points = expand(plan_of(text))
+    assert len(points) == 4
+    drawn = {p.settings["driver_options"]["plant_sample"] for p in points}
+    assert len(drawn) == 2 and all(isinstance(n, int) and 1 <= n < 1000 for n in drawn)
+    specs = [build_spec(p, "plan") for p in points if p.values["kp"] == 1.0]
+    assert [s.driver_options["plant_sample"] for s in specs] == [
+        p.values["plant_sample"] for p in points if p.values["kp"] == 1.0
+    ]
+    # Two plausible limbs under the same trial and seed: the limb, not the noise, differs.
+    traces = []
+    for n, spec in enumerate(specs):
+        result = run_trial(spec, tmp_path / f"limb{n}.mcap")
+        assert result.outcome.exit_status == "success"
+        traces.append(daq.load(tmp_path / f"limb{n}.mcap")[["yaw_deg", "pitch_deg"]].to_numpy())
+    assert not np.array_equal(traces[0], traces[1])

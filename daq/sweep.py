@@ -18,9 +18,9 @@ An axis overrides the base trial's value. It is any :class:`~daq.trial.TrialSpec
 (checked against the spec's fields, so a new field is an axis as soon as it exists), a
 safety limit as ``"safety.NAME"``, a simulated-limb parameter as ``"plant.GROUP.NAME"``
 (``daq model show`` lists them), or ``plant_sample``: a whole plausible limb drawn from the
-fitted model's uncertainty, as ``daq run --plant-sample N`` draws it. A random axis is ``{ integers = [LO, HI] }``
-(LO ≤ n < HI), ``{ uniform = [LO, HI] }``, ``{ log_uniform = [LO, HI] }`` or
-``{ choice = [A, B, …] }``; the draws come from
+fitted model's uncertainty, as ``daq run --plant-sample N`` draws it. A random axis is
+``{ integers = [LO, HI] }`` (LO ≤ n < HI), ``{ uniform = [LO, HI] }``,
+``{ log_uniform = [LO, HI] }`` or ``{ choice = [A, B, …] }``; the draws come from
 ``draw_seed`` in ``[random]`` (0 by default), so a plan always expands to the same points.
 ``[stability]`` sets the β column: ``beta = "dynamics"`` (the default, with the input
 uncertainty ``dyn = [R0, RINF, TAU]``, the paper's by default), ``"saturation"`` or ``"off"``.

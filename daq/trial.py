@@ -128,7 +128,9 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         if (self.plant_units in ("identified", "calibrated")) != (
             self.plant_matrix_deg is not None
         ):
-            raise ConfigError("a plant matrix is given exactly when plant units are 'identified'")
+            raise ConfigError(
+                "a plant matrix is given exactly when plant units are 'identified' or 'calibrated'"
+            )
         if self.controller == "svd-hanus" and self.kp == 0:
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
         settings = LoopSettings(self.rate_hz, self.duration_s)

@@ -4,6 +4,7 @@ summary the CLI prints."""
 from __future__ import annotations
 
 import signal
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,9 +44,21 @@ def test_a_failing_link_is_an_outcome_not_an_exception(tmp_path: Path) -> None:
     assert (result.exit_status, result.reason, result.outcome.ticks) == ("link-lost", "gone", 30)
 
 
+@pytest.fixture
+def ctrl_c_deliverable() -> Iterator[None]:
+    """Ctrl-C as a terminal delivers it: a suite started in the background inherits SIGINT
+    ignored, and then Python (and asyncio) never install their handler for it."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 @pytest.mark.parametrize(
     ("sig", "by", "code"), [(signal.SIGINT, "Ctrl-C", 130), (signal.SIGTERM, "SIGTERM", 143)]
 )
+@pytest.mark.usefixtures("ctrl_c_deliverable")
 def test_a_signal_comes_back_as_interrupted(
     tmp_path: Path, sig: signal.Signals, by: str, code: int
 ) -> None:

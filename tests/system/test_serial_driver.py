@@ -110,18 +110,32 @@ def test_the_stall_check_runs_on_the_trials_clock() -> None:
     clock = VirtualClock()
     transport = SerialTransport(os.ttyname(slave), clock=clock)
 
+    async def fill(frame: bytes) -> None:
+        dropped = transport.superseded
+        for _ in range(100_000):  # until the kernel's buffer is full: a frame is dropped
+            await transport.write(frame)
+            if transport.superseded > dropped:
+                return
+        raise AssertionError("the pty never filled")
+
     async def main() -> None:
         await transport.open()
         frame = bytes(range(1, 21))
-        for _ in range(100_000):  # until the kernel's buffer is full
-            await transport.write(frame)
-            if transport.superseded:
+        # The kernel moves pty data between its buffers asynchronously, so a full buffer can
+        # gain room once more; a write that finds room restarts the stall timer, so fill
+        # again. Only the trial's clock moves: no wall time has to pass for the stall.
+        for _ in range(20):
+            await fill(frame)
+            await transport.write(frame)  # still full, but no time has passed on the clock
+            clock.advance(STALLED_LIMIT_S + 0.1)
+            try:
+                await transport.write(frame)
+            except LinkLostError as exc:
+                lost = str(exc)
                 break
-        assert transport.superseded, "the pty never filled"
-        await transport.write(frame)  # still full, but no time has passed on the clock
-        clock.advance(STALLED_LIMIT_S + 0.1)
-        with pytest.raises(LinkLostError, match="stopped reading commands"):
-            await transport.write(frame)
+        else:
+            raise AssertionError("a pty full for the stall limit of trial time never failed")
+        assert "stopped reading commands" in lost
         await transport.close()
 
     try:

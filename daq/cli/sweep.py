@@ -160,6 +160,10 @@ class _Cluster:
         from daq.sweep import DaskExecutor
 
         logging.getLogger("distributed").setLevel(logging.ERROR)
+        # distributed's client can race its own teardown when a sweep is cancelled, and
+        # tornado then logs the internal traceback (a NameError in distributed.utils); the
+        # sweep's own outcome is reported in one line, so keep that noise off the terminal.
+        logging.getLogger("tornado.application").setLevel(logging.CRITICAL)
         try:
             if self.scheduler is not None:
                 self.client = Client(self.scheduler, timeout="10s")

@@ -209,12 +209,25 @@ def calibrated_matrix(
     return _calibrated_matrix(str(plant) if plant else None)
 
 
-@functools.lru_cache(maxsize=64)
-def _calibrated_matrix(plant: str | None) -> tuple[tuple[float, float], tuple[float, float]]:
-    # Cached: every default spec resolves it, and a sweep builds thousands of specs.
-    params = LimbParams.load(plant) if plant else LimbParams()
+def computed_calibrated_matrix(
+    params: LimbParams,
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """What :func:`calibrated_matrix` stands for, simulated for ``params``."""
     g = np.array(identified_gain_matrix(params)) * params.lab_loop.model_scale
     return (
         (round(float(g[0, 0]), 6), round(float(g[0, 1]), 6)),
         (round(float(g[1, 0]), 6), round(float(g[1, 1]), 6)),
     )
+
+
+SHIPPED_CALIBRATED_MATRIX = ((15.351415, 11.779219), (15.00646, -11.514534))
+"""``calibrated_matrix()`` of the shipped limb, written down so that resolving a default
+spec (every ``daq run``) needs no simulation and no scipy import; a test recomputes it."""
+
+
+@functools.lru_cache(maxsize=64)
+def _calibrated_matrix(plant: str | None) -> tuple[tuple[float, float], tuple[float, float]]:
+    # Cached: every default spec resolves it, and a sweep builds thousands of specs.
+    if plant is None:
+        return SHIPPED_CALIBRATED_MATRIX
+    return computed_calibrated_matrix(LimbParams.load(plant))

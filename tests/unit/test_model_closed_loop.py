@@ -21,8 +21,13 @@ from daq.closedloop import (
     rerun,
     rerun_batch,
 )
-from daq.sim.model import calibrated_matrix, identified_gain_matrix
-from daq.sim.params import LimbParams, Uncertainty
+from daq.sim.model import (
+    SHIPPED_CALIBRATED_MATRIX,
+    calibrated_matrix,
+    computed_calibrated_matrix,
+    identified_gain_matrix,
+)
+from daq.sim.params import DEFAULT_PLANT_FILE, LimbParams, Uncertainty
 from daq.sim.uncertainty import sample
 from daq.trial import TrialSpec
 from tests.support import assert_one_clear_line, synthetic_run
@@ -38,6 +43,14 @@ def identified_times(scale: float) -> str:
     g = np.array(identified_gain_matrix(LimbParams())) * scale
     a, b, c, d = (float(v) for v in g.ravel())
     return f"{a!r},{b!r};{c!r},{d!r}"
+
+
+def test_the_written_down_calibrated_matrix_is_the_shipped_limbs() -> None:
+    # If the shipped limb is refitted, this says what to write in SHIPPED_CALIBRATED_MATRIX.
+    assert computed_calibrated_matrix(LimbParams()) == SHIPPED_CALIBRATED_MATRIX
+    assert computed_calibrated_matrix(LimbParams.load(DEFAULT_PLANT_FILE)) == (
+        SHIPPED_CALIBRATED_MATRIX
+    )
 
 
 def test_the_simulated_limb_defaults_to_the_calibrated_controller_model() -> None:

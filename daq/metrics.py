@@ -5,12 +5,18 @@
 * Step error: the *signed* mean shortfall over the hold window, (target − y)·sign(target),
   so a limb that stops short of the target has a positive error whichever way it steps
   (the paper's "average error"; for its logs, stepping to −30°, this is mean(y + 30)).
+* Step response (:func:`step_response`, for ``daq report --compare``): 10–90 % rise time,
+  overshoot as a percentage of the step, settling time into a band of ±5 % of the step,
+  and the steady-state error, the signed mean shortfall over the hold's last 2 s. Each is
+  also a function of its own (:func:`rise_time`, :func:`overshoot`, :func:`settling_time`,
+  :func:`steady_state_error`) of one axis's samples.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -127,3 +133,138 @@ def summary(frame: pd.DataFrame) -> dict[str, Any]:
         "overruns": overruns,
         "exit_status": status,
     }
+
+
+# --- step response ----------------------------------------------------------------------
+
+SETTLING_BAND = 0.05
+"""Settled means within ±5 % of the step of the target (a common control-textbook band;
+the sensor's noise, 0.3–1.7° here, is well inside 5 % of a 30° step)."""
+
+STEADY_WINDOW_S = 2.0
+"""The steady-state error averages over the hold's last 2 s: past the SMA's heating
+transient (about 1 s), short enough to fit the shortest hold worth scoring."""
+
+Samples = np.ndarray[Any, Any]
+
+
+def _first_crossing(t: Samples, x: Samples, level: float) -> float:
+    """The first time the rising, normalised response ``x`` reaches ``level``, linearly
+    interpolated between samples; NaN if it never does."""
+    reached = np.flatnonzero(x >= level)
+    if not len(reached):
+        return math.nan
+    k = int(reached[0])
+    if k == 0:
+        return float(t[0])
+    fraction = (level - x[k - 1]) / (x[k] - x[k - 1])
+    return float(t[k - 1] + fraction * (t[k] - t[k - 1]))
+
+
+def _normalised(y: Samples, initial: float, target: float) -> Samples:
+    """0 at the value before the step, 1 at its target, whichever way it steps."""
+    if target == initial:
+        raise ValueError("a step needs a target other than its initial value")
+    return (np.asarray(y, dtype=float) - initial) / (target - initial)
+
+
+def rise_time(t: Samples, y: Samples, initial: float, target: float) -> float:
+    """Seconds from first reaching 10 % of the step to first reaching 90 % (linearly
+    interpolated between samples). ``t`` and ``y`` cover the hold, from the step on;
+    NaN if the response never reaches 90 %. A first-order lag of time constant τ rises
+    in τ·ln 9."""
+    x = _normalised(y, initial, target)
+    return _first_crossing(t, x, 0.9) - _first_crossing(t, x, 0.1)
+
+
+def overshoot(y: Samples, initial: float, target: float) -> float:
+    """How far the response went past the target during the hold, in % of the step
+    (0 if it never passed it)."""
+    x = _normalised(y, initial, target)
+    finite = x[np.isfinite(x)]
+    if not len(finite):
+        return math.nan
+    return 100.0 * max(0.0, float(finite.max()) - 1.0)
+
+
+def settling_time(
+    t: Samples, y: Samples, initial: float, target: float, band: float = SETTLING_BAND
+) -> float:
+    """Seconds from ``t[0]`` (the step on) until the response enters, for good, the band of
+    ±``band`` of the step around the target: the crossing after the last sample outside
+    it, linearly interpolated. 0 if it never leaves the band; NaN if it is outside the band
+    at the end (it did not settle within the hold). A first-order lag settles into ±5 % in
+    τ·ln 20."""
+    x = _normalised(y, initial, target)
+    distance = np.abs(x - 1.0)
+    outside = np.flatnonzero(~(distance <= band))
+    if not len(outside):
+        return 0.0
+    k = int(outside[-1])
+    if k == len(x) - 1:
+        return math.nan
+    fraction = (distance[k] - band) / (distance[k] - distance[k + 1])
+    return float(t[k] + fraction * (t[k + 1] - t[k]) - t[0])
+
+
+def steady_state_error(
+    t: Samples,
+    y: Samples,
+    target: float,
+    direction: float,
+    *,
+    end_s: float | None = None,
+    window_s: float = STEADY_WINDOW_S,
+) -> float:
+    """The signed mean shortfall (target − y)·sign(direction) over the final window
+    [``end_s`` − ``window_s``, ``end_s``) of the hold, in degrees: positive when the limb
+    stops short, as the paper's step error. ``end_s`` is the end of the hold (the step
+    off); without it the window ends with, and includes, the last sample."""
+    t = np.asarray(t, dtype=float)
+    if not len(t):
+        return math.nan
+    end = t[-1] if end_s is None else end_s
+    final = (t >= end - window_s) & ((t < end) if end_s is not None else (t <= end))
+    return _mean((target - np.asarray(y, dtype=float)[final]) * np.sign(direction))
+
+
+@dataclass(frozen=True)
+class StepResponse:
+    """One axis's response to a step, over the hold (step on to step off)."""
+
+    rise_time_s: float
+    overshoot_pct: float
+    settling_time_s: float
+    steady_state_error_deg: float
+
+
+def step_response(frame: pd.DataFrame) -> dict[str, StepResponse] | None:
+    """Per axis, the response to the recording's step over its hold (from the step on
+    until it goes off, or the recording ends); None for a recording of another reference,
+    or one that ended before the step came on. The step starts from the reference in force
+    before it (zero for the built-in step)."""
+    reference: Mapping[str, Any] = frame.attrs.get("trial", {}).get("reference", {})
+    if reference.get("kind") != "step" or frame.empty:
+        return None
+    on_s, off_s = float(reference["on_s"]), float(reference["off_s"])
+    time_s, *columns = _columns(
+        frame, "time_s", "yaw_deg", "pitch_deg", "reference_yaw_deg", "reference_pitch_deg"
+    )
+    held = (time_s >= on_s) & (time_s < off_s)
+    if held.sum() < 2:
+        return None
+    before = time_s < on_s
+    found = {}
+    for index, (axis, target) in enumerate(zip(AXES, reference["target_deg"], strict=True)):
+        y, r = columns[index], columns[index + 2]
+        initial = float(r[before][-1]) if before.any() else 0.0
+        t, values = time_s[held], y[held]
+        found[axis] = StepResponse(
+            rise_time_s=rise_time(t, values, initial, float(target)),
+            overshoot_pct=overshoot(values, initial, float(target)),
+            settling_time_s=settling_time(t, values, initial, float(target)),
+            steady_state_error_deg=steady_state_error(
+                t, values, float(target), float(target) - initial, end_s=off_s
+            ),
+        )
+    return found

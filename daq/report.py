@@ -10,17 +10,19 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from daq.compare import RANKED_BY, SPREAD, Comparison, comparison_fields
 from daq.errors import DaqError, RecordingError
-from daq.metrics import summary
+from daq.metrics import SETTLING_BAND, STEADY_WINDOW_S, summary
 from daq.recording.reader import load
 
 if TYPE_CHECKING:
     import pandas as pd
+    from rich.table import Table
 
 FORMATS = ("table", "csv", "markdown", "json")
 
@@ -126,15 +128,24 @@ class Unreadable:
     reason: str
 
 
-def read_reports(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[Unreadable]]:
-    """A row per readable recording, and the unreadable ones with their reasons."""
+def comparison_row(frame: pd.DataFrame) -> dict[str, Any]:
+    """A recording's row for ``daq report --compare``: its report row, its group and the
+    numbers compared (:func:`daq.compare.comparison_fields`)."""
+    return report_row(frame) | comparison_fields(frame)
+
+
+def read_reports(
+    paths: Iterable[Path], row: Callable[[pd.DataFrame], dict[str, Any]] = report_row
+) -> tuple[pd.DataFrame, list[Unreadable]]:
+    """A row per readable recording (``row`` makes it), and the unreadable ones with their
+    reasons."""
     import pandas as pd
 
     given = list(paths)
     rows, unreadable = [], []
     for path in find_recordings(given):
         try:
-            row = report_row(load(path))
+            entry = row(load(path))
         except DaqError as exc:
             problem = exc.problem if isinstance(exc, RecordingError) else str(exc)
             unreadable.append(Unreadable(path, problem))
@@ -145,8 +156,8 @@ def read_reports(paths: Iterable[Path]) -> tuple[pd.DataFrame, list[Unreadable]]
                 Unreadable(path, f"cannot be summarised ({type(exc).__name__}: {exc})")
             )
             continue
-        row["recording"] = _shown_as(path, given)
-        rows.append(row)
+        entry["recording"] = _shown_as(path, given)
+        rows.append(entry)
     return pd.DataFrame(rows), unreadable
 
 
@@ -222,10 +233,10 @@ def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_C
     if fmt == "json":
         return json.dumps(jsonable(frame.to_dict(orient="records")), indent=2)
     if fmt == "csv":
-        # Nested values (the link counters) as JSON in their cell, not as Python reprs.
+        # Nested values (link counters, a comparison's seeds) as JSON, not Python reprs.
         flat = frame.apply(
             lambda column: column.map(
-                lambda v: json.dumps(v, sort_keys=True) if isinstance(v, dict) else v
+                lambda v: json.dumps(v, sort_keys=True) if isinstance(v, dict | list) else v
             )
         )
         return str(flat.to_csv(index=False)).rstrip("\n")
@@ -249,4 +260,168 @@ def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_C
             return "  ".join(aligned).rstrip()
 
         return "\n".join([line(headings), line(["-" * w for w in widths]), *map(line, rows)])
+    raise ValueError(f"unknown report format {fmt!r}")
+
+
+# --- daq report --compare ---------------------------------------------------------------
+
+STEP_NOTES = (
+    f"rise: 10-90 % of the step; overshoot: % of the step; settling: into ±{SETTLING_BAND:.0%} "
+    f"of the step, from the step on; steady-state error: signed mean shortfall over the "
+    f"hold's last {STEADY_WINDOW_S:g} s; step error: the paper's signed mean over its window "
+    "(positive: short of the target); '-': not reached in every repetition"
+)
+
+COMPARE_TABLE: dict[str, tuple[str, str]] = {
+    "score_deg": ("score °", "{:.2f}"),
+    "yaw_mae_deg": ("yaw |r−y| °", "{:.2f}"),
+    "pitch_mae_deg": ("pitch |r−y| °", "{:.2f}"),
+    "saturation_share": ("saturated %", "{:.1f}"),
+}
+"""The ranking's columns: heading and number format (``_mean ± _std`` where both exist)."""
+
+STEP_TABLE: dict[str, tuple[str, str]] = {
+    "step_error_deg": ("step error °", "{:+.2f}"),
+    "rise_time_s": ("rise s", "{:.2f}"),
+    "overshoot_pct": ("overshoot %", "{:.1f}"),
+    "settling_time_s": ("settling s", "{:.2f}"),
+    "steady_state_error_deg": ("steady-state error °", "{:+.2f}"),
+}
+"""The step response's columns, one row per axis."""
+
+
+def _statistic(row: Mapping[Any, Any], key: str, pattern: str) -> str:
+    """``mean ± std`` of a metric, in ``pattern``; the mean alone for a single repetition."""
+    if key == "score_deg":
+        return _number(row[key], pattern)
+    mean, std = row[f"{key}_mean"], row[f"{key}_std"]
+    scale = 100.0 if key == "saturation_share" else 1.0
+    text = _number(mean * scale, pattern)
+    if text != "-" and std is not None and math.isfinite(std):
+        text += " ± " + _number(std * scale, pattern.replace("+", ""))
+    return text
+
+
+def _number(value: Any, pattern: str) -> str:
+    if value is None or not math.isfinite(float(value)):
+        return "-"
+    return pattern.format(float(value))
+
+
+def _references(comparison: Comparison) -> list[pd.DataFrame]:
+    table = comparison.table
+    return [group for _, group in table.groupby("reference_key", sort=False)]
+
+
+def comparison_tables(comparison: Comparison) -> list[Table]:
+    """The ranking as rich tables: per reference, the groups in rank order and, for a
+    step, a second table of the step response per axis."""
+    from rich import box
+    from rich.table import Table
+
+    tables = []
+    for groups in _references(comparison):
+        reference = str(groups["reference"].iloc[0])
+        is_step = groups["reference_settings"].iloc[0].get("kind") == "step"
+        ranking = Table(
+            title=f"[bold]{reference}[/bold]: ranking", box=box.SIMPLE_HEAD, title_justify="left"
+        )
+        for heading in ("#", "controller", "gains", "n"):
+            ranking.add_column(heading, justify="right" if heading in ("#", "n") else "left")
+        for heading, _ in COMPARE_TABLE.values():
+            ranking.add_column(heading, justify="right")
+        for record in groups.to_dict(orient="records"):
+            ranking.add_row(
+                str(record["rank"]),
+                str(record["controller"]),
+                str(record["gains"]),
+                str(record["repetitions"]),
+                *(_statistic(record, key, pattern) for key, (_, pattern) in COMPARE_TABLE.items()),
+            )
+        tables.append(ranking)
+        if not is_step:
+            continue
+        response = Table(
+            title=f"[bold]{reference}[/bold]: step response, in the ranking's order",
+            box=box.SIMPLE_HEAD,
+            title_justify="left",
+        )
+        for heading in ("#", "controller", "gains", "axis"):
+            response.add_column(heading, justify="right" if heading == "#" else "left")
+        for heading, _ in STEP_TABLE.values():
+            response.add_column(heading, justify="right")
+        for record in groups.to_dict(orient="records"):
+            for axis in ("yaw", "pitch"):
+                first = axis == "yaw"
+                response.add_row(
+                    str(record["rank"]) if first else "",
+                    str(record["controller"]) if first else "",
+                    str(record["gains"]) if first else "",
+                    axis,
+                    *(
+                        _statistic(record, f"{axis}_{key}", pattern)
+                        for key, (_, pattern) in STEP_TABLE.items()
+                    ),
+                    end_section=not first,
+                )
+        tables.append(response)
+    return tables
+
+
+def comparison_notes(comparison: Comparison) -> tuple[str, str]:
+    """What the tables need said once: before them, how they are ranked and what the spread
+    is; after them, how the step response is measured (empty without a step)."""
+    before = (
+        f"Ranked per reference by the score: {RANKED_BY}. Cells: mean ± {SPREAD}; n: repetitions."
+    )
+    kinds = {settings.get("kind") for settings in comparison.table["reference_settings"]}
+    return before, (STEP_NOTES[0].upper() + STEP_NOTES[1:] + ".") if "step" in kinds else ""
+
+
+def comparison_frame(comparison: Comparison) -> pd.DataFrame:
+    """The ranking for programs: one row per group, every statistic at full precision."""
+    return comparison.table.drop(columns=["reference_key", "group"])
+
+
+def render_comparison(comparison: Comparison, fmt: str) -> str:
+    """The ranking as ``json`` (groups, with what they are ranked by and the spread's
+    meaning), ``csv`` (the groups) or ``markdown``; ``table`` is :func:`comparison_tables`."""
+    frame = comparison_frame(comparison)
+    if fmt == "json":
+        document = {
+            "ranked_by": RANKED_BY,
+            "spread": SPREAD,
+            "step_notes": STEP_NOTES,
+            "groups": frame.to_dict(orient="records"),
+            "left_out": comparison.left_out,
+        }
+        return json.dumps(jsonable(document), indent=2)
+    if fmt == "csv":
+        return render(frame, "csv")
+    if fmt == "markdown":
+        lines = [comparison_notes(comparison)[0], ""]
+        headings = ["reference", "#", "controller", "gains", "n"]
+        headings += [heading for heading, _ in COMPARE_TABLE.values()]
+        lines += ["| " + " | ".join(headings) + " |", "|" + "|".join("---" for _ in headings) + "|"]
+        for record in frame.to_dict(orient="records"):
+            cells = [str(record[key]) for key in ("reference", "rank", "controller", "gains")]
+            cells.append(str(record["repetitions"]))
+            cells += [_statistic(record, key, p) for key, (_, p) in COMPARE_TABLE.items()]
+            lines.append("| " + " | ".join(cells) + " |")
+        steps = frame[[s.get("kind") == "step" for s in frame["reference_settings"]]]
+        if len(steps):
+            lines += ["", f"Step response: {STEP_NOTES}.", ""]
+            headings = ["reference", "#", "controller", "axis"]
+            headings += [heading for heading, _ in STEP_TABLE.values()]
+            lines.append("| " + " | ".join(headings) + " |")
+            lines.append("|" + "|".join("---" for _ in headings) + "|")
+            for record in steps.to_dict(orient="records"):
+                for axis in ("yaw", "pitch"):
+                    cells = [str(record[key]) for key in ("reference", "rank", "controller")]
+                    cells.append(axis)
+                    cells += [
+                        _statistic(record, f"{axis}_{key}", p) for key, (_, p) in STEP_TABLE.items()
+                    ]
+                    lines.append("| " + " | ".join(cells) + " |")
+        return "\n".join(lines)
     raise ValueError(f"unknown report format {fmt!r}")

@@ -3,13 +3,17 @@
 from __future__ import annotations
 
 import logging
+import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from daq.cli.choices import ReportFormat
-from daq.errors import ReportError
+from daq.errors import ConfigError, ReportError
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 log = logging.getLogger(__name__)
 
@@ -30,8 +34,19 @@ def report(
             "Table 1 (K_P, duration) and the steps.",
         ),
     ] = False,
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare",
+            help="Rank controllers per reference over repeated trials (seeds): mean and "
+            "spread of each group's errors, saturation and step response.",
+        ),
+    ] = False,
 ) -> None:
     """One row per recording: what ran, its yaw and pitch error, saturation, overruns.
+
+    With --compare, one row per group of repeated trials instead (same recorded reference,
+    controller, gains and settings; seeds differ), ranked per reference.
 
     Recordings that cannot be read are listed after the table with their reasons, and the
     command then exits 1.
@@ -40,18 +55,26 @@ def report(
     from daq.report import (
         PAPER_COLUMNS,
         SUMMARY_COLUMNS,
+        comparison_row,
         coverage_warnings,
         read_reports,
         render,
+        report_row,
         row_warnings,
     )
 
-    frame, unreadable = read_reports(paths or [Path("runs")])
+    if paper and compare:
+        raise ConfigError("--paper and --compare are two different tables; choose one")
+    frame, unreadable = read_reports(
+        paths or [Path("runs")], comparison_row if compare else report_row
+    )
     for row in frame.to_dict(orient="records"):
         record = {str(key): value for key, value in row.items()}
         for message in coverage_warnings(record) + row_warnings(record):
             log.warning(message)
-    if paper:
+    if compare:
+        _print_comparison(frame, fmt)
+    elif paper:
         table = comparison(frame)
         left_out = len(frame) - len(table)
         if left_out:
@@ -71,3 +94,32 @@ def report(
         f"{len(unreadable)} of {readable + len(unreadable)} recordings could not be read "
         f"(listed above){rest}"
     )
+
+
+def _print_comparison(frame: pd.DataFrame, fmt: ReportFormat) -> None:
+    """The ranking of ``frame``'s recordings, or an error if there is nothing to rank."""
+    from rich.console import Console
+
+    from daq.compare import rank
+    from daq.report import comparison_notes, comparison_tables, render_comparison
+
+    if frame.empty:
+        return  # nothing was readable: the unreadable ones are the error
+    result = rank(frame)
+    for entry in result.left_out:
+        log.warning("%s: did not complete, left out of the ranking", entry)
+    if result.table.empty:
+        raise ReportError(
+            f"none of the {len(frame)} recordings is of a trial that completed: nothing to rank"
+        )
+    if fmt is not ReportFormat.TABLE:
+        print(render_comparison(result, fmt.value))
+        return
+    # A terminal's own width; piped or redirected, wide enough that no line wraps.
+    console = Console(width=None if sys.stdout.isatty() else 200)
+    before, after = comparison_notes(result)
+    console.print(before, highlight=False)
+    for table in comparison_tables(result):
+        console.print(table)
+    if after:
+        console.print(after, highlight=False)

@@ -201,13 +201,13 @@ def _gains_labels(table: pd.DataFrame) -> list[str]:
             and len({_canonical(s.get(key)) for s in same_reference["settings"]}) > 1
         )
         if settings.get("controller") == "open-loop":
-            parts = []  # it has no gains: u = N(G⁻¹·r)
+            parts = ["none"]  # u = N(G⁻¹·r): its K_P and K_I are recorded, never used
         else:
             parts = [f"K_P {_g(settings.get('kp'))}, K_I {_g(settings.get('ki'))}"]
             if settings.get("pi_form") == "parallel":
                 parts.append("parallel")
         parts += [f"{key}={_short(settings.get(key))}" for key in varying]
-        labels.append(", ".join(parts) or "-")
+        labels.append(", ".join(parts))
     return labels
 
 

@@ -9,6 +9,9 @@ Every function takes frames from :func:`daq.load` and returns a matplotlib
   lab log has no commands and no lateness) are left out; :func:`missing_panels` says which.
 * :func:`campaign_figure` — one panel per trial, reference and measurement on both axes,
   titled with controller, gains, reference and errors, like the paper's results figure.
+* :func:`ranking_figure` — the ranking of ``daq report --compare`` as bars: per reference,
+  per controller in rank order, the mean |r − y| of each axis with the spread over the
+  repetitions as error bars.
 
 A trial that ended early (any exit status but ``success``, or a recording cut short
 without an outcome) is drawn with its end marked and the part that never ran shaded, and
@@ -42,6 +45,7 @@ from matplotlib.layout_engine import ConstrainedLayoutEngine
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
+from daq.compare import RANKED_BY, Comparison
 from daq.errors import ConfigError
 from daq.metrics import summary
 
@@ -251,6 +255,72 @@ def campaign_figure(frames: Sequence[pd.DataFrame], *, title: str | None = None)
             handles.append(Patch(color="0.5", alpha=0.15, lw=0, label="step-error window"))
         figure.legend(handles=handles, loc="outside lower center", ncols=len(handles))
         figure.suptitle(title or f"{len(frames)} trials", fontsize=10)
+    return figure
+
+
+RANKING_BAR_WIDTH = 0.38
+
+
+def ranking_figure(comparison: Comparison, *, title: str | None = None) -> Figure:
+    """The ranking as bars: a panel per reference, a pair of bars per group (controller and
+    gains) in rank order, yaw and pitch mean |r − y| with error bars of ± one sample standard
+    deviation over the repetitions (none for a single repetition)."""
+    table = comparison.table
+    if table.empty:
+        raise ValueError("a ranking figure needs at least one group")
+    references = [group for _, group in table.groupby("reference_key", sort=False)]
+    columns = grid_columns(len(references))
+    rows = math.ceil(len(references) / columns)
+    widest = max(len(group) for group in references)
+    with _style():
+        figure = _figure((max(3.6, 0.95 * widest + 1.2) * columns + 0.3, 3.3 * rows + 0.9))
+        grid = figure.subplots(rows, columns, squeeze=False)
+        for index, ax in enumerate(grid.flat):
+            if index >= len(references):
+                ax.set_visible(False)
+                continue
+            groups = references[index]
+            x = np.arange(len(groups))
+            for offset, axis, colour in ((-0.5, "yaw", YAW_COLOUR), (0.5, "pitch", PITCH_COLOUR)):
+                means = groups[f"{axis}_mae_deg_mean"].to_numpy(dtype=float)
+                spread = np.nan_to_num(groups[f"{axis}_mae_deg_std"].to_numpy(dtype=float))
+                bars = ax.bar(
+                    x + offset * RANKING_BAR_WIDTH,
+                    means,
+                    RANKING_BAR_WIDTH,
+                    yerr=spread,
+                    capsize=2.5,
+                    color=colour,
+                    error_kw={"elinewidth": 0.9, "ecolor": "0.15"},
+                    label=axis,
+                )
+                for bar in bars.patches:
+                    bar.set_gid(f"bar-{axis}-{index}")
+            labels = [
+                f"{rank}. {controller}\n{gains}\nsat {_percent(share)}, n = {n}"
+                for rank, controller, gains, share, n in zip(
+                    groups["rank"],
+                    groups["controller"],
+                    groups["gains"],
+                    groups["saturation_share_mean"],
+                    groups["repetitions"],
+                    strict=True,
+                )
+            ]
+            ax.set_xticks(x, labels, fontsize=6.5)
+            ax.set_xlim(-0.6, len(groups) - 0.4)
+            ax.set_title(str(groups["reference"].iloc[0]))
+            ax.set_ylabel("mean |r − y| (°)")
+            ax.grid(axis="x", visible=False)
+        handles: list[Artist] = [
+            Patch(color=YAW_COLOUR, label="yaw"),
+            Patch(color=PITCH_COLOUR, label="pitch"),
+            Line2D([], [], color="0.15", lw=0.9, label="± 1 sample std over the repetitions"),
+        ]
+        figure.legend(handles=handles, loc="outside lower center", ncols=len(handles))
+        trials = int(table["repetitions"].sum())
+        heading = title or f"{trials} trials, ranked per reference by the {RANKED_BY}"
+        figure.suptitle(heading, fontsize=10)
     return figure
 
 

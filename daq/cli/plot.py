@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from daq.errors import ConfigError
+from daq.errors import ConfigError, RecordingError
+
+log = logging.getLogger(__name__)
 
 
 def plot(
@@ -33,9 +36,18 @@ def plot(
             show_default="its first two grid axes",
         ),
     ] = None,
+    compare: Annotated[
+        bool,
+        typer.Option(
+            "--compare",
+            help="The ranking of daq report --compare as bars: per reference and controller, "
+            "each axis's error with its spread over the repetitions.",
+        ),
+    ] = False,
 ) -> None:
-    """Plot recordings: one trial in detail, a campaign folder as a grid of its trials, or a
-    sweep folder (daq sweep) as error over its swept axes.
+    """Plot recordings: one trial in detail, a campaign folder as a grid of its trials, a
+    sweep folder (daq sweep) as error over its swept axes, or (--compare) the ranking of
+    repeated trials.
 
     Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
     """
@@ -52,6 +64,11 @@ def plot(
     from daq.report import find_recordings
 
     output_format(out)  # a wrong suffix fails before anything is read
+    if compare:
+        if axes is not None:
+            raise ConfigError("--axes is for a sweep folder, not for --compare")
+        _plot_ranking(paths, out, title)
+        return
     from daq.sweep import is_sweep
 
     if len(paths) == 1 and is_sweep(paths[0]):
@@ -86,3 +103,27 @@ def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) ->
     save_figure(sweep_figure(frame, axes=chosen, title=title), out)
     kind = "heat map" if len(chosen) == 2 else "lines"
     print(f"wrote {out} ({kind} of {len(frame)} trials over {', '.join(chosen)})")
+
+
+def _plot_ranking(paths: list[Path], out: Path, title: str | None) -> None:
+    from daq.compare import rank
+    from daq.plot import ranking_figure, save_figure
+    from daq.report import comparison_row, read_reports
+
+    frame, unreadable = read_reports(paths, comparison_row)
+    if unreadable:
+        raise RecordingError(unreadable[0].path, unreadable[0].reason)
+    result = rank(frame)
+    if result.table.empty:
+        raise ConfigError(
+            f"none of the {len(frame)} recordings is of a trial that completed: nothing to rank"
+        )
+    for entry in result.left_out:
+        log.warning("%s: did not complete, left out of the ranking", entry)
+    save_figure(ranking_figure(result, title=title), out)
+    groups, trials = len(result.table), int(result.table["repetitions"].sum())
+    references = result.table["reference_key"].nunique()
+    plural = "s" if references != 1 else ""
+    print(
+        f"wrote {out} (ranking of {groups} groups, {trials} trials, {references} reference{plural})"
+    )

@@ -187,6 +187,17 @@ def rank(rows: pd.DataFrame) -> Comparison:
     return Comparison(table.loc[:, ordered].reset_index(drop=True), left_out)
 
 
+def no_completed_trials(comparison: Comparison) -> str:
+    """Why an empty ranking is empty, in one line naming the first trial left out."""
+    count = len(comparison.left_out)
+    first = comparison.left_out[0] if count else "none"
+    more = f" and {count - 1} more" if count > 1 else ""
+    return (
+        f"nothing to rank: none of the {count} recordings is of a trial that completed "
+        f"({first}{more})"
+    )
+
+
 def _gains_labels(table: pd.DataFrame) -> list[str]:
     """Per group: its gains, and any other setting that differs between the groups of its
     reference (so two rows never look the same)."""

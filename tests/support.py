@@ -10,12 +10,16 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from daq.cli import main
 from daq.sim import model
 from daq.sim.params import LimbParams
+
+if TYPE_CHECKING:
+    from daq.trial import TrialSpec
 
 REPO = Path(__file__).resolve().parents[1]
 """The checkout: the folder that holds ``tests/``, ``daq/`` and ``data/``."""
@@ -103,3 +107,45 @@ def synthetic_run(
     np.savetxt(u_path, np.column_stack([times, commands]), delimiter=",", fmt="%.5f")
     np.savetxt(y_path, np.column_stack([out_t, y]), delimiter=",", fmt="%.4f")
     return u_path, y_path
+
+
+# -- recordings made up sample by sample ---------------------------------------------------
+
+
+def write_recording(
+    path: Path,
+    spec: TrialSpec,
+    measured: Callable[[float, np.ndarray], tuple[float, float]],
+    *,
+    saturated_share: float = 0.0,
+    exit_status: str = "success",
+) -> Path:
+    """A recording of ``spec``'s trial with made-up measurements: its reference as ``spec``
+    describes it, ``measured(t, reference)`` the (yaw, pitch) at each tick, and the first
+    ``saturated_share`` of the ticks flagged saturated (the commands are a constant 0.5)."""
+    from daq.recording.writer import McapRecorder
+    from daq.samples import Outcome, TickSample
+
+    reference = spec.make_reference()
+    ticks = round(spec.duration_s * spec.rate_hz)
+    recorder = McapRecorder(path)
+    recorder.start(
+        {
+            "spec": spec.to_dict(),
+            "reference": reference.describe(),
+            "loop": {"rate_hz": spec.rate_hz, "duration_s": spec.duration_s},
+        }
+    )
+    for tick in range(ticks):
+        t = tick / spec.rate_hz
+        r = reference(t)
+        yaw, pitch = measured(t, r)
+        recorder.sample(
+            TickSample(
+                tick, t, 0.0, float(r[0]), float(r[1]), yaw, pitch, t, tick,
+                0.5, 0.5, 0.5, 0.5, tick < saturated_share * ticks, 0,
+            )
+        )  # fmt: skip
+    end_s = (ticks - 1) / spec.rate_hz
+    recorder.stop(Outcome(exit_status, "made up", ticks, 0, 0.0, end_s))
+    return path

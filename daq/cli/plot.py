@@ -106,7 +106,7 @@ def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) ->
 
 
 def _plot_ranking(paths: list[Path], out: Path, title: str | None) -> None:
-    from daq.compare import rank
+    from daq.compare import no_completed_trials, rank
     from daq.plot import ranking_figure, save_figure
     from daq.report import comparison_row, read_reports
 
@@ -115,9 +115,7 @@ def _plot_ranking(paths: list[Path], out: Path, title: str | None) -> None:
         raise RecordingError(unreadable[0].path, unreadable[0].reason)
     result = rank(frame)
     if result.table.empty:
-        raise ConfigError(
-            f"none of the {len(frame)} recordings is of a trial that completed: nothing to rank"
-        )
+        raise ConfigError(no_completed_trials(result))
     for entry in result.left_out:
         log.warning("%s: did not complete, left out of the ranking", entry)
     save_figure(ranking_figure(result, title=title), out)

@@ -100,18 +100,16 @@ def _print_comparison(frame: pd.DataFrame, fmt: ReportFormat) -> None:
     """The ranking of ``frame``'s recordings, or an error if there is nothing to rank."""
     from rich.console import Console
 
-    from daq.compare import rank
+    from daq.compare import no_completed_trials, rank
     from daq.report import comparison_notes, comparison_tables, render_comparison
 
     if frame.empty:
         return  # nothing was readable: the unreadable ones are the error
     result = rank(frame)
+    if result.table.empty:
+        raise ReportError(no_completed_trials(result))
     for entry in result.left_out:
         log.warning("%s: did not complete, left out of the ranking", entry)
-    if result.table.empty:
-        raise ReportError(
-            f"none of the {len(frame)} recordings is of a trial that completed: nothing to rank"
-        )
     if fmt is not ReportFormat.TABLE:
         print(render_comparison(result, fmt.value))
         return

@@ -45,7 +45,7 @@ from matplotlib.layout_engine import ConstrainedLayoutEngine
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from daq.compare import RANKED_BY, Comparison
+from daq.compare import RANKED_BY, Comparison, reference_label
 from daq.errors import ConfigError
 from daq.metrics import summary
 
@@ -561,27 +561,7 @@ def _gains(spec: Mapping[str, Any]) -> str:
 
 
 def _reference_text(reference: Mapping[str, Any], spec: Mapping[str, Any]) -> str:
-    kind = str(reference.get("kind", spec.get("reference", "?")))
-    parts = [kind]
-    if kind == "step":
-        target = reference.get("target_deg")
-        if target and _g(target[0]) == _g(target[1]):
-            parts.append(f"to {_g(target[0])}°")
-        elif target:
-            parts.append(f"to ({_g(target[0])}°, {_g(target[1])}°)")
-        on, off = reference.get("on_s"), reference.get("off_s")
-        if on is not None and off is not None:
-            parts.append(f"{_g(on)}–{_g(off)} s")
-    elif kind == "csv":
-        parts = [str(reference.get("source", "command file"))]
-        if reference.get("period_s"):
-            parts.append(f"{_g(reference['period_s'])} s")
-    else:
-        if reference.get("amplitude_deg") is not None:
-            parts.append(f"{_g(reference['amplitude_deg'])}°")
-        if reference.get("period_s") is not None:
-            parts.append(f"{_g(reference['period_s'])} s")
-    return " ".join(parts)
+    return reference_label(reference, str(spec.get("reference", "?")))
 
 
 def _deg(value: float | None) -> str:

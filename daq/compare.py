@@ -80,7 +80,10 @@ def group_settings(frame: pd.DataFrame) -> dict[str, Any]:
     }
     options = spec.get("driver_options")
     if isinstance(options, Mapping):
-        spec["driver_options"] = {k: v for k, v in options.items() if k != "plant_sample"}
+        # An option left unset is recorded as null by daq run and left out by a schedule.
+        spec["driver_options"] = {
+            k: v for k, v in options.items() if k != "plant_sample" and v is not None
+        }
     return {"reference": dict(trial.get("reference", {})), "spec": spec}
 
 

@@ -87,11 +87,21 @@ def test_groups_follow_the_recorded_settings_not_the_labels(cli: Cli, tmp_path: 
     write_recording(
         tmp_path / "d.mcap", figure8("svd-hanus", 1, label="first", amplitude_deg=30.0), same
     )
-    # A default amplitude given explicitly is the same reference (as recorded).
+    # A default amplitude given explicitly is the same reference (as recorded); another
+    # plausible limb is another repetition.
     write_recording(tmp_path / "e.mcap", figure8("svd-hanus", 3, amplitude_deg=45.0), same)
+    limb = figure8("svd-hanus", 4, driver_options={"plant_sample": 2})
+    write_recording(tmp_path / "f.mcap", limb, same)
+    # An unset driver option recorded as null (daq run) is the same as one left out.
+    unset = figure8("svd-hanus", 5, driver_options={"plant": None, "faults": None})
+    write_recording(tmp_path / "g.mcap", unset, same)
     found = groups(cli("report", tmp_path, "--compare", "-f", "json"))
     by_recordings = sorted(sorted(g["recordings"]) for g in found)
-    assert by_recordings == [["a.mcap", "b.mcap", "e.mcap"], ["c.mcap"], ["d.mcap"]]
+    assert by_recordings == [
+        ["a.mcap", "b.mcap", "e.mcap", "f.mcap", "g.mcap"],
+        ["c.mcap"],
+        ["d.mcap"],
+    ]
     references = {g["reference"] for g in found}
     assert references == {"figure8 45° 20 s", "figure8 30° 20 s"}
     gains = {g["gains"] for g in found if g["reference"] == "figure8 45° 20 s"}

@@ -4,11 +4,14 @@ A controller is pure computation: it never touches a clock, a file or a driver. 
 the loop calls :meth:`Controller.compute` with the reference and the measurement, applies
 its own safety limits to the proposed command, sends it, and then reports what was
 actually applied through :meth:`Controller.update` — which is what anti-windup needs.
+
+A :class:`ControllerFactory` builds one from the shared :class:`ControllerSettings`; it is
+what the registry holds for the built-ins and what a plug-in's entry point names.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Any, Literal, Protocol
 
 import numpy as np
@@ -111,3 +114,26 @@ class ControllerSettings:
             "input_limit": self.input_limit,
             "plant": self.plant.describe(),
         }
+
+
+SETTING_NAMES: tuple[str, ...] = tuple(f.name for f in fields(ControllerSettings))
+"""Every shared setting a controller may read, in the order ``daq controllers`` lists them."""
+
+
+class ControllerFactory(Protocol):
+    """What builds a controller: a :class:`Controller` class whose ``__init__`` takes the
+    settings, or any callable that does, saying which of the settings it reads.
+
+    This is the whole interface of a plug-in (see docs/plugins.md)::
+
+        class MyController:
+            settings_used = ("kp", "rate_hz", "input_limit")
+
+            def __init__(self, settings: ControllerSettings) -> None: ...
+            # and Controller's compute, update, reset, describe and name
+    """
+
+    settings_used: tuple[str, ...]
+    """Names from :data:`SETTING_NAMES`: what ``daq controllers`` lists, with defaults."""
+
+    def __call__(self, settings: ControllerSettings) -> Controller: ...

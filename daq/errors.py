@@ -16,6 +16,7 @@ its own. The tree, with exit codes::
     │   ├── LinkLostError (1)        the link dropped during a trial
     │   └── ProtocolError (1)        the limb speaks another protocol version
     ├── SafetyError (1)              a safety check stopped the trial
+    ├── PluginError (1)              a controller plug-in failed to load, build or step
     ├── AnalysisError (1)            a numerical analysis (the SDP solver) gave no answer
     ├── TrialEndedError (1)          a trial ran but did not complete; its recording is kept
     ├── ScheduleStoppedError (1)     a schedule stopped before its last trial
@@ -75,6 +76,17 @@ class ProtocolError(DriverError):
 
 class SafetyError(DaqError):
     """A safety check stopped the trial: the reason is the message."""
+
+
+class PluginError(DaqError):
+    """A controller plug-in failed: to import, to be a controller, to build or in a tick.
+    Names the plug-in and the package (and version) that provides it."""
+
+    def __init__(self, name: str, package: str, problem: str) -> None:
+        super().__init__(f"controller plug-in {name!r} from {package}: {problem}")
+        self.name = name
+        self.package = package
+        self.problem = problem
 
 
 class AnalysisError(DaqError):

@@ -22,14 +22,12 @@ from typing import Any
 import msgspec
 
 from controllers import (
-    CONTROLLERS,
     DISCRETISATIONS,
     PI_FORMS,
     Controller,
     ControllerSettings,
     PlantModel,
-    UnknownControllerError,
-    make_controller,
+    shadowed_plugins,
 )
 from controllers.plant import AXES, UNITS
 from daq.clock import Clock, VirtualClock, WallClock
@@ -37,6 +35,7 @@ from daq.drivers import Driver, driver_kind, make_driver
 from daq.environment import git_revision, versions
 from daq.errors import ConfigError
 from daq.loop import EXIT_STATUSES, OVERRUN_POLICY, LoopSettings, TimingLoop
+from daq.plugins import build_controller, controller_entry, controller_package
 from daq.recording.writer import McapRecorder
 from daq.references import PaperTrajectory, Reference, Step, make_reference
 from daq.safety import SafetyLimits, SafetyMonitor
@@ -70,6 +69,20 @@ _KINDS = {
     "array": "a list",
     "null": "empty",
 }
+
+
+CONTROLLER_SETTING_KEYS: dict[str, tuple[str, ...]] = {
+    "kp": ("kp",),
+    "ki": ("ki",),
+    "pi_form": ("pi_form",),
+    "rate_hz": ("rate_hz",),
+    "discretisation": ("discretisation",),
+    "plant": ("plant_units", "plant_axes", "plant_matrix_deg"),
+    "input_limit": ("safety.input_limit",),
+    "pairing": ("pairing",),
+}
+"""The spec keys each shared controller setting (``controllers.SETTING_NAMES``) is built
+from by :meth:`TrialSpec.controller_settings`: what ``daq controllers`` lists."""
 
 
 class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
@@ -110,8 +123,7 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def __post_init__(self) -> None:
         self._check_ranges()
         self._resolve_plant_units()
-        if self.controller not in CONTROLLERS:
-            raise ConfigError(str(UnknownControllerError(self.controller)))
+        controller_entry(self.controller)  # a built-in, or a plug-in that loads
         for name, choices in (
             ("pi_form", PI_FORMS),
             ("discretisation", DISCRETISATIONS),
@@ -201,8 +213,16 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             pairing=PAIRINGS[self.pairing],
         )
 
+    @classmethod
+    def default_of(cls, key: str) -> Any:
+        """The default of a spec key as a schedule names it (``safety.NAME`` for a limit)."""
+        if key.startswith("safety."):
+            return getattr(SafetyLimits(), key.removeprefix("safety."))
+        field = next(f for f in msgspec.structs.fields(cls) if f.name == key)
+        return field.default
+
     def make_controller(self) -> Controller:
-        return make_controller(self.controller, self.controller_settings())
+        return build_controller(self.controller, self.controller_settings())
 
     def make_reference(self) -> Reference:
         if self.driver == "replay":
@@ -316,7 +336,11 @@ def identified_plant_matrix(plant: Path | str | None = None) -> Matrix:
 
 def trial_warnings(spec: TrialSpec) -> list[str]:
     """What will run but cannot give the number one would expect from it."""
-    found = []
+    found = [
+        f"controller {spec.controller!r} is the built-in one: the plug-in of that name from "
+        f"{package} is refused (built-ins win; the plug-in must be renamed)"
+        for package in shadowed_plugins(spec.controller)
+    ]
     reference = spec.make_reference()
     if isinstance(reference, Step) and spec.duration_s <= reference.on_s:
         found.append(
@@ -419,6 +443,7 @@ def trial_info(
     return {
         "spec": spec.to_dict(),
         "controller": controller.describe(),
+        "controller_package": controller_package(spec.controller),
         "reference": reference.describe(),
         "driver": driver_info,
         "safety": spec.safety.describe(),

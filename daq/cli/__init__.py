@@ -15,7 +15,18 @@ from typing import Annotated, Any
 
 import typer
 
-from daq.cli import export, golden, importing, links, model, report, run, schedule, stability
+from daq.cli import (
+    controllers,
+    export,
+    golden,
+    importing,
+    links,
+    model,
+    report,
+    run,
+    schedule,
+    stability,
+)
 from daq.cli.plot import plot as plot_command
 from daq.cli.sweep import sweep as sweep_command
 from daq.errors import DaqError
@@ -72,6 +83,7 @@ app.command("sweep")(sweep_command)
 app.command("import")(importing.import_log)
 app.command("import-paper")(importing.import_paper)
 app.command("stability")(stability.stability)
+app.command("controllers")(controllers.controllers)
 app.command("scan")(links.scan)
 app.command("emulate")(links.emulate)
 app.add_typer(golden.app, name="golden")

@@ -2,19 +2,43 @@
 rejects anything else as a usage error and completes them in the shell.
 
 They mirror the registries (controllers, drivers, plant settings) without importing them,
-so the CLI starts fast; a test checks that they stay the same.
+so the CLI starts fast; a test checks that they stay the same. Controller plug-ins are
+added to :data:`ControllerName` by name, read from the installed packages' entry points
+(metadata only: no plug-in is imported until it runs).
 """
 
 from __future__ import annotations
 
 from enum import StrEnum
+from typing import TYPE_CHECKING
+
+CONTROLLER_ENTRY_POINTS = "daq.controllers"
+"""``controllers.ENTRY_POINT_GROUP``, which is not imported here (it would import numpy)."""
 
 
-class ControllerName(StrEnum):
+class BuiltinControllerName(StrEnum):
     SVD_HANUS = "svd-hanus"
     SVD_PI = "svd-pi"
     DIAG_PI = "diag-pi"
     OPEN_LOOP = "open-loop"
+
+
+def _plugin_controller_names() -> list[str]:
+    """As ``controllers.controller_names`` orders them: sorted, built-ins' names left out."""
+    from importlib.metadata import entry_points
+
+    names = set(entry_points(group=CONTROLLER_ENTRY_POINTS).names)
+    return sorted(names - {member.value for member in BuiltinControllerName})
+
+
+if TYPE_CHECKING:  # plug-ins are known only at run time; the built-ins are members either way
+    ControllerName = BuiltinControllerName
+else:
+    ControllerName = StrEnum(
+        "ControllerName",
+        [(member.name, member.value) for member in BuiltinControllerName]
+        + [(f"PLUGIN_{number}", name) for number, name in enumerate(_plugin_controller_names())],
+    )
 
 
 class PIForm(StrEnum):

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 import daq
-from controllers import CONTROLLERS
+from controllers import CONTROLLERS, controller_names
 from tests.support import assert_one_clear_line
 
 
@@ -129,7 +129,8 @@ def test_an_unknown_option_is_one_line_too(cli) -> None:
 def test_help_lists_the_real_choices(cli, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("COLUMNS", "200")
     out = cli("run", "--help").out
-    assert "<svd-hanus|svd-pi|diag-pi|open-loop>" in out
+    assert f"<{'|'.join(controller_names())}>" in out
+    assert "<svd-hanus|svd-pi|diag-pi|open-loop" in out
     assert "<sim|replay|serial|ble>" in out
 
 

@@ -13,7 +13,7 @@ import pytest
 
 import daq.cli
 import daq.errors
-from controllers import CONTROLLERS, DISCRETISATIONS, PI_FORMS
+from controllers import DISCRETISATIONS, PI_FORMS, controller_names
 from controllers.plant import AXES
 from daq.cli import choices
 from daq.drivers import DRIVERS
@@ -58,7 +58,7 @@ def test_no_error_classes_live_outside_the_error_module() -> None:
 @pytest.mark.parametrize(
     ("enum", "registry"),
     [
-        (choices.ControllerName, tuple(CONTROLLERS)),
+        (choices.ControllerName, controller_names()),
         (choices.PIForm, PI_FORMS),
         (choices.Discretisation, DISCRETISATIONS),
         (choices.PlantUnits, PLANT_UNITS),

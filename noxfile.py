@@ -14,6 +14,9 @@ nox.options.reuse_venv = "yes"
 
 HERE = Path(__file__).parent
 
+EXAMPLE_PLUGIN = "tests/plugins/daq-example-controller"
+"""The controller plug-in the tests run through the entry-point machinery (docs/plugins.md)."""
+
 
 def paper_data() -> Path:
     """The lab's raw logs: $DAQ_PAPER_DATA, else ../shared/paper-data beside the checkout."""
@@ -23,14 +26,14 @@ def paper_data() -> Path:
 @nox.session
 def tests(session: nox.Session) -> None:
     """The whole test suite, unit and system (includes the paper-data and golden checks)."""
-    session.install("-e", ".[test]")
+    session.install("-e", ".[test]", "-e", EXAMPLE_PLUGIN)
     session.run("pytest", *session.posargs)
 
 
 @nox.session(default=False)
 def unit(session: nox.Session) -> None:
     """The unit tests only (``tests/unit/``, in-process on the virtual clock): quick."""
-    session.install("-e", ".[test]")
+    session.install("-e", ".[test]", "-e", EXAMPLE_PLUGIN)
     session.run("pytest", "-m", "not system", *session.posargs)
 
 

@@ -103,3 +103,51 @@ def synthetic_run(
     np.savetxt(u_path, np.column_stack([times, commands]), delimiter=",", fmt="%.5f")
     np.savetxt(y_path, np.column_stack([out_t, y]), delimiter=",", fmt="%.4f")
     return u_path, y_path
+
+
+# -- controller plug-ins -------------------------------------------------------------------
+
+EXAMPLE_PLUGIN = "daq-example-controller"
+"""The test plug-in package (tests/plugins/daq-example-controller), which the test
+sessions install; its entry point registers :data:`EXAMPLE_CONTROLLER`."""
+
+EXAMPLE_CONTROLLER = "feedforward-p"
+
+
+def require_example_plugin() -> str:
+    """The test plug-in's installed version; fails (never skips) when it is not installed."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version(EXAMPLE_PLUGIN)
+    except PackageNotFoundError:
+        import pytest
+
+        pytest.fail(
+            f"the test plug-in {EXAMPLE_PLUGIN} is not installed: run the tests with "
+            f"`nox -s tests`, or install it with "
+            f"`pip install -e tests/plugins/{EXAMPLE_PLUGIN}`"
+        )
+
+
+@dataclass(frozen=True)
+class FakePackage:
+    """The distribution a :class:`FakeEntryPoint` comes from."""
+
+    name: str
+    version: str
+
+
+@dataclass(frozen=True)
+class FakeEntryPoint:
+    """An entry point of a package that is not installed: ``value`` is imported as a real
+    entry point's is (``module:attribute``), so a missing module fails as it would."""
+
+    name: str
+    value: str
+    dist: FakePackage | None = FakePackage("daq-broken-controller", "9.9")
+
+    def load(self) -> object:
+        from importlib.metadata import EntryPoint
+
+        return EntryPoint(self.name, self.value, "daq.controllers").load()

@@ -23,22 +23,27 @@ class BuiltinControllerName(StrEnum):
     OPEN_LOOP = "open-loop"
 
 
+def controller_choices(plugins: list[str]) -> type[StrEnum]:
+    """The built-ins' names, then ``plugins`` (without any built-in's name), as one enum."""
+    builtin = [(member.name, member.value) for member in BuiltinControllerName]
+    others = [name for name in plugins if name not in {value for _, value in builtin}]
+    return StrEnum(
+        "ControllerName",
+        builtin + [(f"PLUGIN_{number}", name) for number, name in enumerate(others)],
+    )
+
+
 def _plugin_controller_names() -> list[str]:
-    """As ``controllers.controller_names`` orders them: sorted, built-ins' names left out."""
+    """The installed plug-ins' names, sorted, as ``controllers.controller_names`` has them."""
     from importlib.metadata import entry_points
 
-    names = set(entry_points(group=CONTROLLER_ENTRY_POINTS).names)
-    return sorted(names - {member.value for member in BuiltinControllerName})
+    return sorted(set(entry_points(group=CONTROLLER_ENTRY_POINTS).names))
 
 
 if TYPE_CHECKING:  # plug-ins are known only at run time; the built-ins are members either way
     ControllerName = BuiltinControllerName
 else:
-    ControllerName = StrEnum(
-        "ControllerName",
-        [(member.name, member.value) for member in BuiltinControllerName]
-        + [(f"PLUGIN_{number}", name) for number, name in enumerate(_plugin_controller_names())],
-    )
+    ControllerName = controller_choices(_plugin_controller_names())
 
 
 class PIForm(StrEnum):

@@ -27,10 +27,10 @@ def controller_choices(plugins: list[str]) -> type[StrEnum]:
     """The built-ins' names, then ``plugins`` (without any built-in's name), as one enum."""
     builtin = [(member.name, member.value) for member in BuiltinControllerName]
     others = [name for name in plugins if name not in {value for _, value in builtin}]
-    return StrEnum(
-        "ControllerName",
-        builtin + [(f"PLUGIN_{number}", name) for number, name in enumerate(others)],
-    )
+    members = builtin + [(f"PLUGIN_{number}", name) for number, name in enumerate(others)]
+    # The functional API, since the members are known only at run time (mypy wants literals).
+    choices: type[StrEnum] = StrEnum("ControllerName", members)  # type: ignore[misc]
+    return choices
 
 
 def _plugin_controller_names() -> list[str]:

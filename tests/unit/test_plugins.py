@@ -32,6 +32,7 @@ from daq.trial import CONTROLLER_SETTING_KEYS, TrialSpec
 from tests.support import (
     EXAMPLE_CONTROLLER,
     EXAMPLE_PLUGIN,
+    REPO,
     FakeEntryPoint,
     assert_one_clear_line,
     require_example_plugin,
@@ -100,7 +101,7 @@ class UndeclaredSettings:
 
 
 class UnknownSetting(FailsAtTick):
-    settings_used = ("kp", "gain_schedule")
+    settings_used = ("gain_schedule",)
 
 
 class NoUpdate:
@@ -179,11 +180,11 @@ def test_a_plugin_trial_runs_in_the_loop_and_records_its_package(
     assert frame.attrs["outcome"]["exit_status"] == "success" and len(frame) == 200
     # Every recorded command is the plug-in's law on the recorded reference and measurement.
     law = find_controller(EXAMPLE_CONTROLLER).factory(TrialSpec().controller_settings())
-    for row in frame.iloc[::37].itertuples():
-        r = np.array([row.reference_yaw_deg, row.reference_pitch_deg])
-        y = np.array([row.yaw_deg, row.pitch_deg])
-        command = law.compute(r, y)
-        assert np.allclose(command.unsaturated, [row.u1_unsaturated, row.u2_unsaturated])
+    columns = ["reference_yaw_deg", "reference_pitch_deg", "yaw_deg", "pitch_deg"]
+    recorded = frame[[*columns, "u1_unsaturated", "u2_unsaturated"]].to_numpy(dtype=float)
+    for r_yaw, r_pitch, yaw, pitch, u1, u2 in recorded[::37]:
+        command = law.compute(np.array([r_yaw, r_pitch]), np.array([yaw, pitch]))
+        assert np.allclose(command.unsaturated, [u1, u2])
     assert trial["controller"]["law"] == "u = N(G^-1 * (r + kp*(r - y)))"
 
 
@@ -225,7 +226,7 @@ def test_an_unknown_name_lists_the_plugins_too(example) -> None:
 def test_every_shared_setting_comes_from_the_spec_keys_listed_for_it() -> None:
     assert set(CONTROLLER_SETTING_KEYS) == set(SETTING_NAMES)
     base = TrialSpec(driver="serial", plant_units="si").controller_settings()
-    changed = {
+    changed: dict[str, dict[str, Any]] = {
         "kp": {"kp": 0.7},
         "ki": {"ki": 0.3},
         "pi_form": {"pi_form": "parallel"},
@@ -412,3 +413,11 @@ def test_discovery_imports_no_plugin(monkeypatch) -> None:
     assert loaded == []
     build_controller("counted", ControllerSettings())
     assert loaded == ["counted"]
+
+
+def test_the_documented_example_is_the_test_plugin() -> None:
+    docs = (REPO / "docs" / "plugins.md").read_text()
+    plugin = REPO / "tests" / "plugins" / EXAMPLE_PLUGIN
+    for source, language in (("pyproject.toml", "toml"), ("daq_example_controller.py", "python")):
+        assert f"```{language}\n{(plugin / source).read_text()}```" in docs, source
+    assert "(docs/plugins.md)" in (REPO / "README.md").read_text()

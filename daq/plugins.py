@@ -10,6 +10,7 @@ actuators commanded off, the recording closed with exit status ``fail`` and that
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -93,7 +94,9 @@ def build_controller(name: str, settings: ControllerSettings) -> Controller:
         raise PluginError(
             name, package, f"built a {type(controller).__name__} without {', '.join(missing)}()"
         )
-    return GuardedController(controller, name, package)
+    guarded = GuardedController(controller, name, package)
+    guarded.describe()  # the recording needs it: a failure here is one before any file exists
+    return guarded
 
 
 class GuardedController:
@@ -150,6 +153,12 @@ class GuardedController:
                 self.package,
                 f"describe() returned a {type(described).__name__}, not a dict",
             )
+        try:
+            json.dumps(described)  # as the recording's metadata will hold it
+        except (TypeError, ValueError) as exc:
+            raise PluginError(
+                self.name, self.package, f"describe() returned what JSON cannot hold: {exc}"
+            ) from None
         return dict(described)
 
 

@@ -96,6 +96,11 @@ class FailsToBuild(FailsAtTick):
         raise RuntimeError("no calibration file")
 
 
+class DescribesAnArray(FailsAtTick):
+    def describe(self) -> dict[str, Any]:
+        return {"gains": np.ones(2)}
+
+
 class UndeclaredSettings:
     """A controller class without settings_used."""
 
@@ -186,6 +191,18 @@ def test_a_plugin_trial_runs_in_the_loop_and_records_its_package(
         command = law.compute(np.array([r_yaw, r_pitch]), np.array([yaw, pitch]))
         assert np.allclose(command.unsaturated, [u1, u2])
     assert trial["controller"]["law"] == "u = N(G^-1 * (r + kp*(r - y)))"
+
+
+def test_a_plugin_recording_replays_exactly(cli, example, tmp_path: Path) -> None:
+    original, replayed = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    run = ("-c", EXAMPLE_CONTROLLER, "--kp", "0.5", "-t", "step", "--step-on", "0.5", "-d", "2")
+    assert cli("run", *run, "--out", original, "-q").code == 0
+    result = cli("run", "--driver", "replay", "--from", original, "--out", replayed, "--json")
+    assert result.code == 0, result.err
+    assert json.loads(result.out)["replay"]["identical"] is True
+    trial = daq.load(replayed).attrs["trial"]
+    assert trial["spec"]["controller"] == EXAMPLE_CONTROLLER and trial["spec"]["kp"] == 0.5
+    assert trial["controller_package"] == {"name": EXAMPLE_PLUGIN, "version": example}
 
 
 def test_a_builtin_trial_records_daq_and_its_version(cli, tmp_path: Path) -> None:
@@ -342,6 +359,7 @@ def test_the_last_command_after_a_plugin_failure_is_zero(monkeypatch) -> None:
         ("UnknownSetting", ["'gain_schedule', not a shared setting"]),
         ("FailsToBuild", ["could not be built: RuntimeError: no calibration file"]),
         ("NoUpdate", ["built a NoUpdate without update()"]),
+        ("DescribesAnArray", ["describe() returned what JSON cannot hold", "ndarray"]),
         ("FAILING_TICK", ["is not a controller class or factory"]),
     ],
 )

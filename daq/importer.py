@@ -187,6 +187,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
             "ki": request.ki,
             "ran_on": "limb firmware",
         },
+        "controller_package": {"name": "the lab's limb firmware", "version": "unknown"},
         "reference": reference_info,
         "driver": {"name": "imported", "note": "the lab's host log; commands were not logged"},
         "safety": {},

@@ -1,76 +1,293 @@
-"""What a person sees during and after a trial: live progress on stderr, a summary after."""
+"""What a person sees during and after a trial: a live view on stderr, a summary after.
+
+During a trial (:class:`ProgressDisplay`, a :class:`~daq.views.View`):
+
+* **on a terminal**, a rich panel redrawn at most ten times a second: reference, measurement
+  and error per axis, both PWM duties, saturation, the limits in force, lateness and
+  overruns, the link's counts (for a serial or BLE limb) and the trial time left;
+* **off a terminal** (a log file, CI), a start line, then one progress line every five
+  seconds of wall time, then an end line. A simulated trial runs flat out and is often over
+  within five seconds: it prints just its start and end lines.
+
+Drawing is off the tick's path: ``sample`` only keeps the latest sample and three counts;
+a daemon thread redraws (or writes the next line) from them on its own schedule. If that
+thread fails, the failure is raised from the next ``sample`` (or ``stop``), so the trial's
+view guard (:class:`~daq.views.ViewGroup`) records it and drops the view.
+"""
 
 from __future__ import annotations
 
 import logging
 import math
+import threading
 import time
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from rich.console import Console
-from rich.progress import BarColumn, Progress, TaskID, TextColumn, TimeElapsedColumn
 
-from daq.samples import Outcome, TickSample
+from daq.samples import LimitFlag, Outcome, TickSample
+from daq.views import View
+
+if TYPE_CHECKING:
+    from rich.console import RenderableType
+    from rich.live import Live
 
 log = logging.getLogger(__name__)
 
 stderr = Console(stderr=True)
 stdout = Console()
 
+LINK_KINDS = {"frame": "bad frames", "limb-rx-error": "limb rx errors", "link": "link warnings"}
+"""The link driver's events the view counts while the trial runs (its full frame counters
+come in one ``link-stats`` event when it closes)."""
 
-class ProgressDisplay:
-    """A subscriber drawing a progress bar with the live error, at most ten times a second."""
+BAR_WIDTH = 40
 
-    def __init__(self, console: Console = stderr, *, refresh_s: float = 0.1) -> None:
+PRINTED_KINDS = ("safety", "link")
+"""Events worth a line of their own above the panel (or a warning off a terminal)."""
+
+
+class ProgressDisplay(View):
+    """The live view of a trial on ``console`` (see the module's doc).
+
+    ``auto_refresh=False`` leaves the drawing to whoever calls :meth:`refresh` (tests do,
+    on the virtual clock); ``refresh_per_second`` bounds the panel's redraws and
+    ``line_every_s`` spaces the progress lines off a terminal.
+    """
+
+    name: ClassVar[str] = "live view"
+
+    def __init__(
+        self,
+        console: Console = stderr,
+        *,
+        refresh_per_second: float = 10.0,
+        line_every_s: float = 5.0,
+        auto_refresh: bool = True,
+    ) -> None:
         self.console = console
-        self.refresh_s = refresh_s
-        self._progress: Progress | None = None
-        self._task = TaskID(0)
-        self._last = 0.0
+        self.refresh_per_second = refresh_per_second
+        self.line_every_s = line_every_s
+        self.auto_refresh = auto_refresh
+        self.redraws = 0
+        """Panels drawn or progress lines written so far."""
+        self._label = ""
+        self._duration_s = math.nan
+        self._has_link = False
+        self._latest: tuple[TickSample, int] | None = None
+        """The latest sample with the count of samples up to it, set together: the drawing
+        thread reads both at once."""
+        self._samples = 0
+        self._saturated = 0
+        self._max_lateness_s = 0.0
+        self._base: TickSample | None = None  # the first sample a redraw saw
+        self._link_counts = dict.fromkeys(LINK_KINDS, 0)
+        self._last_link = ""
+        self._device = ""
+        self._live: Live | None = None
+        self._thread: threading.Thread | None = None
+        self._stopping = threading.Event()
+        self._failure: Exception | None = None
+        self._wall_start = 0.0
 
+    # -- the subscriber -------------------------------------------------------------------
     def start(self, info: dict[str, Any]) -> None:
-        duration = float(info["loop"]["duration_s"])
         spec = info["spec"]
-        label = f"{spec['controller']} · {spec['reference']} · {spec['driver']}"
-        if not self.console.is_terminal:
-            log.info("running %s for %g s", label, duration)
-            return
-        self._progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(),
-            TextColumn("{task.completed:>6.1f}/{task.total:g} s"),
-            TextColumn("{task.fields[error]}"),
-            TimeElapsedColumn(),
-            console=self.console,
-            transient=True,
-        )
-        self._task = self._progress.add_task(label, total=duration, error="")
-        self._progress.start()
+        self._label = f"{spec['controller']} · {spec['reference']} · {spec['driver']}"
+        self._duration_s = float(info["loop"]["duration_s"])
+        self._has_link = "transport" in info.get("driver", {})
+        self._wall_start = time.monotonic()
+        if self.console.is_terminal:
+            from rich.live import Live
+
+            self._live = Live(
+                console=self.console,
+                auto_refresh=False,  # our thread redraws, and survives a failed draw
+                transient=True,
+                get_renderable=self.render,
+            )
+            self._live.start(refresh=True)
+            interval = 1.0 / self.refresh_per_second
+        else:
+            log.info("running %s for %g s", self._label, self._duration_s)
+            interval = self.line_every_s
+        if self.auto_refresh:
+            self._thread = threading.Thread(
+                target=self._redraw_every, args=(interval,), name="daq-live-view", daemon=True
+            )
+            self._thread.start()
 
     def sample(self, sample: TickSample) -> None:
-        if self._progress is None:
-            return
-        now = time.monotonic()
-        if now - self._last < self.refresh_s:
-            return
-        self._last = now
-        yaw = abs(sample.yaw_deg - sample.reference_yaw_deg)
-        pitch = abs(sample.pitch_deg - sample.reference_pitch_deg)
-        error = f"|e| yaw {yaw:5.1f}° pitch {pitch:5.1f}°"
-        self._progress.update(self._task, completed=sample.time_s, error=error)
+        # The tick's path: keep the sample and three counts, draw nothing.
+        if self._failure is not None:
+            raise self._failure
+        self._samples += 1
+        self._latest = (sample, self._samples)
+        self._saturated += sample.saturated
+        if sample.lateness_s > self._max_lateness_s:
+            self._max_lateness_s = sample.lateness_s
 
     def event(self, time_s: float, kind: str, message: str) -> None:
-        if kind not in ("safety", "link"):
+        if kind in self._link_counts:
+            self._link_counts[kind] += 1
+            self._last_link = message
+        elif kind == "device":
+            self._device = message
+        if kind not in PRINTED_KINDS:
             return
-        if self._progress is not None:  # above the live bar, which logging would tear
+        if self._live is not None:  # above the panel, which logging would tear
             self.console.print(f"[yellow]{kind}[/] at {time_s:.2f} s: {message}", highlight=False)
         else:
             log.warning("%s at %.2f s: %s", kind, time_s, message)
 
     def stop(self, outcome: Outcome) -> None:
-        if self._progress is not None:
-            self._progress.stop()
-            self._progress = None
+        self._stop_thread()
+        live, self._live = self._live, None
+        if live is not None:
+            live.stop()
+        else:
+            log.info(
+                "%s: %s at %.1f of %g s (%.1f s of wall time)",
+                outcome.exit_status,
+                outcome.reason,
+                outcome.end_time_s,
+                self._duration_s,
+                time.monotonic() - self._wall_start,
+            )
+        if self._failure is not None:
+            raise self._failure
+
+    def close(self) -> None:
+        self._stop_thread()
+        live, self._live = self._live, None
+        if live is not None:
+            try:
+                live.stop()
+            except Exception as exc:  # the terminal may be what failed
+                log.debug("could not stop the live panel: %s", exc)
+
+    # -- drawing, off the tick's path -----------------------------------------------------
+    def refresh(self) -> None:
+        """Redraw the panel, or write a progress line off a terminal."""
+        if self._live is not None:
+            self._live.refresh()
+        elif self._latest is not None:
+            log.info("%s", self.progress_line())
+        self.redraws += 1
+
+    def _redraw_every(self, interval_s: float) -> None:
+        while not self._stopping.wait(interval_s):
+            try:
+                self.refresh()
+            except Exception as exc:  # raised again on the trial's side, by sample or stop
+                self._failure = exc
+                return
+
+    def _stop_thread(self) -> None:
+        self._stopping.set()
+        thread, self._thread = self._thread, None
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(timeout=2.0)
+
+    def _state(self, s: TickSample, samples: int) -> dict[str, Any]:
+        """The figures both the panel and the progress line show: from sample ``s``, the
+        ``samples``-th of the trial."""
+        if self._base is None:
+            self._base = s
+        base = self._base
+        ticks_between = s.tick - base.tick
+        return {
+            "t": s.time_s,
+            "left": max(self._duration_s - s.time_s, 0.0),
+            "error_yaw": s.yaw_deg - s.reference_yaw_deg,
+            "error_pitch": s.pitch_deg - s.reference_pitch_deg,
+            "saturated": min(self._saturated / samples, 1.0),  # counted a moment apart
+            "overruns": s.tick + 1 - samples,
+            "fresh": (s.sensor_sequence - base.sensor_sequence) / ticks_between
+            if ticks_between > 0
+            else math.nan,
+        }
+
+    def progress_line(self) -> str:
+        """One line of progress, as written off a terminal."""
+        latest = self._latest
+        if latest is None:
+            return f"{self._label}: waiting for the first tick"
+        s, samples = latest
+        state = self._state(s, samples)
+        return (
+            f"{state['t']:.1f}/{self._duration_s:g} s: error yaw {state['error_yaw']:+.1f}° "
+            f"pitch {state['error_pitch']:+.1f}°, PWM {s.u1:+.2f} {s.u2:+.2f}, "
+            f"saturated {100 * state['saturated']:.0f} %, overruns {state['overruns']}, "
+            f"worst lateness {1e3 * self._max_lateness_s:.1f} ms"
+            + (f", {self._link_line()}" if self._has_link else "")
+        )
+
+    def _link_line(self) -> str:
+        return ", ".join(f"{LINK_KINDS[kind]} {n}" for kind, n in self._link_counts.items())
+
+    def render(self) -> RenderableType:
+        """The panel as it stands (what the live display redraws). Plain aligned text in a
+        panel: rich's tables cost several milliseconds a redraw, this a fraction of one."""
+        from rich.panel import Panel
+        from rich.text import Text
+
+        latest = self._latest
+        if latest is None:
+            return Panel(Text("waiting for the first tick", style="dim"), title=self._label)
+        s, samples = latest
+        state = self._state(s, samples)
+        done = min(s.time_s, self._duration_s) / self._duration_s
+        filled = round(done * BAR_WIDTH)
+        text = Text(no_wrap=True, overflow="crop")  # wrapping is most of a redraw's cost
+        text.append("━" * filled, style="green")
+        text.append("━" * (BAR_WIDTH - filled), style="grey23")
+        text.append(f" {100 * done:3.0f} %\n")
+        text.append(f"{'':8} {'reference':>10} {'measured':>10} {'error':>9}\n", style="dim")
+        for axis, reference, measured, error in (
+            ("yaw", s.reference_yaw_deg, s.yaw_deg, state["error_yaw"]),
+            ("pitch", s.reference_pitch_deg, s.pitch_deg, state["error_pitch"]),
+        ):
+            text.append(f"{axis:<8} {reference:>+9.1f}° {measured:>+9.1f}° ")
+            text.append(f"{error:>+8.1f}°\n", style="bold")
+        limits = [
+            name
+            for flag, name in (
+                (LimitFlag.INPUT_LIMIT, "input limit"),
+                (LimitFlag.THERMAL, "thermal"),
+            )
+            if s.limit_flags & flag
+        ]
+        lines = [
+            f"PWM      u1 {s.u1:+.2f}  u2 {s.u2:+.2f}  "
+            f"(controller {s.u1_unsaturated:+.2f} {s.u2_unsaturated:+.2f})",
+            f"limits   saturated {100 * state['saturated']:.1f} % of ticks"
+            + (" · now" if s.saturated else "")
+            + (f" · {', '.join(limits)}" if limits else ""),
+            f"timing   lateness {1e3 * s.lateness_s:.2f} ms · worst "
+            f"{1e3 * self._max_lateness_s:.2f} ms · overruns {state['overruns']}",
+        ]
+        if self._has_link:
+            fresh = state["fresh"]
+            lines.append(
+                f"link     {self._link_line()}"
+                + (
+                    ""
+                    if math.isnan(fresh)
+                    else f" · new sensor data on {100 * fresh:.0f} % of ticks"
+                )
+            )
+            if self._last_link:
+                lines.append(f"         last: {self._last_link}")
+            if self._device:
+                lines.append(f"device   {self._device}")
+        text.append("\n".join(lines))
+        return Panel(
+            text,
+            title=Text(self._label, style="bold"),
+            subtitle=Text(f"{s.time_s:.1f} / {self._duration_s:g} s · {state['left']:.1f} s left"),
+            expand=False,
+        )
 
 
 def summary_lines(row: dict[str, Any]) -> list[str]:

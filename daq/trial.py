@@ -41,6 +41,7 @@ from daq.recording.writer import McapRecorder
 from daq.references import PaperTrajectory, Reference, Step, make_reference
 from daq.safety import SafetyLimits, SafetyMonitor
 from daq.samples import Outcome, Subscriber
+from daq.views import with_views
 
 PLANT_UNITS: tuple[str, ...] = ("default", *UNITS, "calibrated")
 """What ``plant_units`` may say: ``default`` resolves to ``calibrated`` on the simulated limb
@@ -471,7 +472,7 @@ def run_trial(
         clock,
         spec.loop_settings(),
         safety,
-        [recorder, *subscribers],
+        with_views(recorder, subscribers),  # a view's failure is not the trial's
     )
     info = trial_info(spec, controller, reference, driver.describe(), type(clock).__name__)
     interrupted: str | None = None

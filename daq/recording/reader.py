@@ -33,15 +33,19 @@ from mcap.stream_reader import breakup_chunk
 from daq.errors import RecordingError
 from daq.recording.schema import (
     CDR_LE_HEADER,
+    EVENT_SCHEMA_NAME,
     EVENT_TOPIC,
+    LEGACY_EVENT_SCHEMA_NAME,
     MESSAGE_OPCODE,
     SAMPLE_DTYPE,
     SAMPLE_RECORD_DTYPE,
     SAMPLE_RECORD_LENGTH,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
+    decode_event,
+    decode_legacy_event,
 )
-from daq.recording.writer import OUTCOME_METADATA, TRIAL_METADATA
+from daq.recording.writer import CLOCK_METADATA, OUTCOME_METADATA, TRIAL_METADATA
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -57,7 +61,11 @@ class RawRecording:
     sample_blocks: list[bytes | list[bytes]] = field(default_factory=list)
     """In file order: whole chunks of sample records (bytes), or single sample messages."""
     events: list[dict[str, Any]] = field(default_factory=list)
+    """``time_s``, ``kind``, ``message`` and ``level`` (a foxglove.LogLevel name) of each
+    event, whichever event schema the recording was written with."""
     complete: bool = False
+    epoch_ns: int = 0
+    """Unix time of trial time zero (``daq.clock`` metadata; 0 if the file has none)."""
 
 
 def read_raw(path: Path | str) -> RawRecording:
@@ -73,6 +81,8 @@ def read_raw(path: Path | str) -> RawRecording:
     channels: dict[int, str] = {}
     schemas: dict[int, str] = {}
     template: list[np.ndarray[Any, Any]] = []
+    event_schemas: dict[int, str] = {}  # event channel id -> its schema's name
+    event_messages: list[tuple[str, bytes]] = []  # decoded once the epoch is known
     decompressor = zstandard.ZstdDecompressor()
 
     def message(record: Message) -> None:
@@ -84,10 +94,15 @@ def read_raw(path: Path | str) -> RawRecording:
             assert isinstance(block, list)
             block.append(record.data)
         elif topic == EVENT_TOPIC:
-            raw.events.append(json.loads(record.data))
+            event_messages.append((event_schemas[record.channel_id], record.data))
 
     def channel(record: Channel) -> None:
         channels[record.id] = record.topic
+        if record.topic == EVENT_TOPIC:
+            name = schemas.get(record.schema_id, "")
+            if name not in (EVENT_SCHEMA_NAME, LEGACY_EVENT_SCHEMA_NAME):
+                raise RecordingError(path, f"unexpected schema {name!r} on {EVENT_TOPIC}")
+            event_schemas[record.id] = name
         if record.topic == SAMPLE_TOPIC:
             if schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME:
                 raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
@@ -121,6 +136,8 @@ def read_raw(path: Path | str) -> RawRecording:
                         raw.trial = _parse_trial(path, record.metadata)
                     elif record.name == OUTCOME_METADATA:
                         raw.outcome = _parse_outcome(record.metadata)
+                    elif record.name == CLOCK_METADATA:
+                        raw.epoch_ns = int(record.metadata["epoch_ns"])
                 elif isinstance(record, Footer):
                     raw.complete = True
     except InvalidMagic:
@@ -139,7 +156,25 @@ def read_raw(path: Path | str) -> RawRecording:
         raise RecordingError(path, f"is corrupt: {type(exc).__name__}: {exc}") from None
     if not raw.trial:
         raise RecordingError(path, "is an MCAP file but not a daq recording (no trial metadata)")
+    raw.events = _decode_events(path, event_messages, raw.epoch_ns)
     return raw
+
+
+def _decode_events(
+    path: Path, messages: list[tuple[str, bytes]], epoch_ns: int
+) -> list[dict[str, Any]]:
+    events = []
+    for number, (schema, data) in enumerate(messages):
+        try:
+            if schema == EVENT_SCHEMA_NAME:
+                events.append(decode_event(data, epoch_ns))
+            else:
+                events.append(decode_legacy_event(data))
+        except (ValueError, KeyError, TypeError) as exc:  # JSONDecodeError is a ValueError
+            raise RecordingError(
+                path, f"is corrupt: event {number} is not a {schema} message ({exc})"
+            ) from None
+    return events
 
 
 OUTCOME_NUMBERS: dict[str, type[int] | type[float]] = {

@@ -8,12 +8,18 @@ generated module and a runtime for no gain on a flat record.
 CDR aligns each field to its size, measured from the end of the 4-byte encapsulation
 header. The fields below are ordered float64s, then uint32s, then bytes, so they are
 naturally aligned and need no padding.
+
+Events are Foxglove's own ``foxglove.Log`` in JSON (the schema embedded as JSON Schema), so
+Foxglove's Log panel lists them with their level; the event's kind is the log's ``name``.
+JSON costs nothing that matters here: events are rare. Recordings made before hold
+``daq.Event`` messages (``{"time_s", "kind", "message"}``); the reader takes both.
 """
 
 from __future__ import annotations
 
 import json
 import struct
+from typing import Any
 
 import numpy as np
 
@@ -22,7 +28,10 @@ from daq.samples import TickSample
 SAMPLE_TOPIC = "/daq/sample"
 EVENT_TOPIC = "/daq/event"
 SAMPLE_SCHEMA_NAME = "daq_msgs/msg/TickSample"
-EVENT_SCHEMA_NAME = "daq.Event"
+EVENT_SCHEMA_NAME = "foxglove.Log"
+"""Events are Foxglove's well-known log message, so its Log panel shows them as they are."""
+LEGACY_EVENT_SCHEMA_NAME = "daq.Event"
+"""What events were before: ``{"time_s", "kind", "message"}``; still read."""
 FORMAT_VERSION = "1"
 
 # (name, ros2msg type, struct code, numpy dtype, comment) in wire order.
@@ -78,7 +87,7 @@ SAMPLE_MSGDEF = "# One tick of a daq trial.\n" + "".join(
     for name, ros_type, _, _, comment in SAMPLE_FIELDS
 )
 
-EVENT_JSONSCHEMA = json.dumps(
+LEGACY_EVENT_JSONSCHEMA = json.dumps(
     {
         "title": "daq event",
         "type": "object",
@@ -90,6 +99,58 @@ EVENT_JSONSCHEMA = json.dumps(
         "required": ["time_s", "kind", "message"],
     }
 )
+
+# foxglove.Log as Foxglove's schemas define it (JSON encoding): the Log panel reads
+# ``timestamp``, ``level``, ``message`` and ``name``; daq puts the event's kind in ``name``.
+LOG_LEVELS = ("UNKNOWN", "DEBUG", "INFO", "WARNING", "ERROR", "FATAL")
+"""foxglove.LogLevel by value."""
+EVENT_JSONSCHEMA = json.dumps(
+    {
+        "title": "foxglove.Log",
+        "description": "A log message",
+        "type": "object",
+        "properties": {
+            "timestamp": {
+                "type": "object",
+                "title": "time",
+                "properties": {
+                    "sec": {"type": "integer", "minimum": 0},
+                    "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999},
+                },
+                "description": "Timestamp of log message",
+            },
+            "level": {
+                "title": "foxglove.LogLevel",
+                "description": "Log level",
+                "oneOf": [{"title": name, "const": value} for value, name in enumerate(LOG_LEVELS)],
+            },
+            "message": {"type": "string", "description": "Log message"},
+            "name": {"type": "string", "description": "Process or node name"},
+            "file": {"type": "string", "description": "Filename"},
+            "line": {"type": "integer", "minimum": 0, "description": "Line number in the file"},
+        },
+        "required": ["timestamp", "level", "message", "name", "file", "line"],
+    }
+)
+
+_KIND_LEVELS = {
+    "safety": "ERROR",  # a safety check stopped the trial
+    "link": "WARNING",
+    "frame": "WARNING",
+    "limb-rx-error": "WARNING",
+    "overrun": "WARNING",
+    "view": "WARNING",  # a view failed; the trial went on
+}
+_STOP_LEVELS = {"success": "INFO", "abort": "WARNING"}  # link-lost, fail: ERROR
+
+
+def event_level(kind: str, message: str) -> str:
+    """The foxglove.LogLevel name of a daq event: a ``stop`` by how the trial ended (its
+    message starts with the exit status), the kinds that report trouble as warnings or
+    errors, everything else (start, actuators, device, link-stats, ...) as INFO."""
+    if kind == "stop":
+        return _STOP_LEVELS.get(message.partition(":")[0], "ERROR")
+    return _KIND_LEVELS.get(kind, "INFO")
 
 
 def encode_sample(s: TickSample) -> bytes:
@@ -141,5 +202,38 @@ def sample_record(s: TickSample, channel_id: int, log_time: int) -> bytes:
     )
 
 
-def encode_event(time_s: float, kind: str, message: str) -> bytes:
-    return json.dumps({"time_s": time_s, "kind": kind, "message": message}).encode()
+def encode_event(log_time_ns: int, kind: str, message: str) -> bytes:
+    """One event as a foxglove.Log JSON message stamped ``log_time_ns`` (Unix time)."""
+    sec, nsec = divmod(max(log_time_ns, 0), 1_000_000_000)
+    return json.dumps(
+        {
+            "timestamp": {"sec": sec, "nsec": nsec},
+            "level": LOG_LEVELS.index(event_level(kind, message)),
+            "message": message,
+            "name": kind,
+            "file": "",
+            "line": 0,
+        }
+    ).encode()
+
+
+def decode_event(data: bytes, epoch_ns: int) -> dict[str, Any]:
+    """A foxglove.Log event as the reader gives every event: ``time_s`` (trial time, to
+    the nanosecond, from the recording's ``epoch_ns``), ``kind``, ``message``, ``level``."""
+    log = json.loads(data)
+    stamp = log["timestamp"]
+    nanoseconds = int(stamp["sec"]) * 1_000_000_000 + int(stamp["nsec"])
+    level = log["level"]
+    return {
+        "time_s": (nanoseconds - epoch_ns) / 1e9,
+        "kind": str(log["name"]),
+        "message": str(log["message"]),
+        "level": LOG_LEVELS[level] if isinstance(level, int) and 0 <= level < 6 else "UNKNOWN",
+    }
+
+
+def decode_legacy_event(data: bytes) -> dict[str, Any]:
+    """A ``daq.Event`` as :func:`decode_event` gives it, its level from its kind."""
+    event: dict[str, Any] = json.loads(data)
+    event["level"] = event_level(str(event.get("kind", "")), str(event.get("message", "")))
+    return event

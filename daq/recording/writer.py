@@ -37,6 +37,9 @@ if TYPE_CHECKING:
 
 TRIAL_METADATA = "daq.trial"
 OUTCOME_METADATA = "daq.outcome"
+CLOCK_METADATA = "daq.clock"
+"""``epoch_ns``: the Unix time of trial time zero, so an event's trial time can be read back
+from its foxglove.Log timestamp."""
 
 
 class McapRecorder:
@@ -104,6 +107,7 @@ class McapRecorder:
             {"format_version": FORMAT_VERSION}
             | {key: json.dumps(value) for key, value in info.items()},
         )
+        writer.add_metadata(CLOCK_METADATA, {"epoch_ns": str(self._epoch_ns)})
         writer.flush()
         self._writer = writer
         self._last_flush_wall = time.monotonic()
@@ -137,7 +141,7 @@ class McapRecorder:
             return
         log_time = self._log_time(time_s)
         self._writer.add_message(
-            self._event_channel, log_time, encode_event(time_s, kind, message), log_time
+            self._event_channel, log_time, encode_event(log_time, kind, message), log_time
         )
 
     def stop(self, outcome: Outcome) -> None:

@@ -21,15 +21,14 @@ import daq
 from daq.errors import RecordingError
 from daq.recording.reader import MCAP_MAGIC
 from daq.recording.schema import (
-    EVENT_JSONSCHEMA,
-    EVENT_SCHEMA_NAME,
     EVENT_TOPIC,
+    LEGACY_EVENT_JSONSCHEMA,
+    LEGACY_EVENT_SCHEMA_NAME,
     SAMPLE_DTYPE,
     SAMPLE_FIELDS,
     SAMPLE_MSGDEF,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
-    encode_event,
     encode_sample,
 )
 from daq.recording.writer import TRIAL_METADATA, McapRecorder
@@ -75,7 +74,7 @@ def record_with_mcap_writer(path: Path, ticks: list[TickSample]) -> None:
         schema = writer.register_schema(SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_MSGDEF.encode())
         channel = writer.register_channel(SAMPLE_TOPIC, "cdr", schema)
         event_schema = writer.register_schema(
-            EVENT_SCHEMA_NAME, "jsonschema", EVENT_JSONSCHEMA.encode()
+            LEGACY_EVENT_SCHEMA_NAME, "jsonschema", LEGACY_EVENT_JSONSCHEMA.encode()
         )
         events = writer.register_channel(EVENT_TOPIC, "json", event_schema)
         writer.add_metadata(TRIAL_METADATA, {"spec": json.dumps({"controller": "test"})})
@@ -83,7 +82,8 @@ def record_with_mcap_writer(path: Path, ticks: list[TickSample]) -> None:
             t = round(sample.time_s * 1e9)
             writer.add_message(channel, t, encode_sample(sample), t, sample.tick)
             if k % 170 == 0:
-                writer.add_message(events, t, encode_event(sample.time_s, "note", "x"), t)
+                note = {"time_s": sample.time_s, "kind": "note", "message": "x"}
+                writer.add_message(events, t, json.dumps(note).encode(), t)
             if k % 100 == 99:
                 writer.flush()
         writer.finish()

@@ -22,6 +22,7 @@ its own. The tree, with exit codes::
     ├── GoldenMismatchError (1)      the golden recordings changed
     ├── ReportError (1)              some recordings could not be reported
     ├── SchedulerError (1)           daq sweep: no Dask scheduler, or the local cluster failed
+    ├── LiveServerError (1)          daq run --foxglove: no Foxglove SDK, or its port is taken
     └── InterruptedByUserError (130) Ctrl-C (130) or SIGTERM (143) stopped a trial
 
 Usage errors (an unknown option, a bad choice) are typer's and exit 2.
@@ -119,3 +120,7 @@ class LinkPathInUseError(ConfigError):
 
 class SchedulerError(DaqError):
     """The Dask scheduler could not be reached or the local cluster did not start."""
+
+
+class LiveServerError(DaqError):
+    """The live Foxglove server could not start: the SDK is missing or the port is taken."""

@@ -24,6 +24,7 @@ from daq.errors import ConfigError
 
 if TYPE_CHECKING:
     from daq.runner import RunReport
+    from daq.samples import Subscriber
     from daq.trial import Matrix, TrialSpec
 
 log = logging.getLogger(__name__)
@@ -56,7 +57,10 @@ SAFETY_FIELDS = {
 }
 
 
-REPLAY_OPTIONS = {"driver", "replay_from", "out", "overwrite", "as_json", "quiet", "dry_run"}
+REPLAY_OPTIONS = {
+    *("driver", "replay_from", "out", "overwrite", "as_json", "quiet", "dry_run"),
+    *("foxglove", "foxglove_port"),
+}
 """What a replay takes besides the controller and safety settings it may change."""
 
 OPTION_NAMES = {
@@ -297,11 +301,27 @@ def run(
             help="Check the settings and print the trial, touching nothing.", rich_help_panel=OUTPUT
         ),
     ] = False,
+    foxglove: Annotated[
+        bool,
+        typer.Option(
+            "--foxglove",
+            help="Serve the trial live to the Foxglove app on localhost (needs foxglove-sdk).",
+            rich_help_panel=OUTPUT,
+        ),
+    ] = False,
+    foxglove_port: Annotated[
+        int,
+        typer.Option(
+            help="--foxglove: the WebSocket port (0: any free one).", rich_help_panel=OUTPUT
+        ),
+    ] = 8765,  # daq.foxglove_live.DEFAULT_PORT, not imported here: the CLI starts fast
 ) -> None:
     """Run one trial and record every tick to MCAP.
 
     Example: daq run --controller svd-hanus --traj figure8 --duration 60
     """
+    if not foxglove and "foxglove_port" in given_on_command_line(ctx):
+        raise ConfigError("--foxglove-port goes with --foxglove")
     try:
         spec = _spec(
             controller=controller.value,
@@ -349,7 +369,13 @@ def run(
     except ConfigError as exc:
         raise ConfigError(in_option_terms(str(exc))) from None
     report = run_and_print(
-        spec, out=out, overwrite=overwrite, as_json=as_json, quiet=quiet, dry_run=dry_run
+        spec,
+        out=out,
+        overwrite=overwrite,
+        as_json=as_json,
+        quiet=quiet,
+        dry_run=dry_run,
+        foxglove_port=foxglove_port if foxglove else None,
     )
     if report is not None:
         report.raise_for_outcome()
@@ -414,9 +440,11 @@ def run_and_print(
     as_json: bool = False,
     quiet: bool = False,
     dry_run: bool = False,
+    foxglove_port: int | None = None,
 ) -> RunReport | None:
     """Run a spec as ``daq run`` does and print its summary (the spec itself for a dry
-    run, which returns None). The caller decides what an unfinished trial means."""
+    run, which returns None). ``foxglove_port``: also serve the trial live to Foxglove
+    there. The caller decides what an unfinished trial means."""
     from daq import runner
     from daq.console import ProgressDisplay, stdout, summary_lines
     from daq.report import jsonable
@@ -427,8 +455,19 @@ def run_and_print(
             log.warning(message)
         stdout.print_json(json.dumps(spec.to_dict()))
         return None
-    subscribers = [] if quiet or as_json else [ProgressDisplay()]
-    report = runner.execute(spec, path, overwrite=overwrite, subscribers=subscribers)
+    subscribers: list[Subscriber] = [] if quiet or as_json else [ProgressDisplay()]
+    server = None
+    if foxglove_port is not None:
+        from daq.foxglove_live import FoxgloveLive
+
+        server = FoxgloveLive(foxglove_port)  # before the trial: a taken port is an error now
+        log.info("Foxglove: open a Foxglove WebSocket connection to %s", server.url)
+        subscribers.append(server)
+    try:
+        report = runner.execute(spec, path, overwrite=overwrite, subscribers=subscribers)
+    finally:
+        if server is not None:
+            server.close()  # also if the trial never started (a limb that did not answer)
     if report.row:
         if as_json:
             print(json.dumps(jsonable(report.row)))

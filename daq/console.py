@@ -120,7 +120,7 @@ class ProgressDisplay(View):
     def sample(self, sample: TickSample) -> None:
         # The tick's path: keep the sample and three counts, draw nothing.
         if self._failure is not None:
-            raise self._failure
+            self._raise_drawing_failure()
         self._samples += 1
         self._latest = (sample, self._samples)
         self._saturated += sample.saturated
@@ -155,7 +155,7 @@ class ProgressDisplay(View):
                 time.monotonic() - self._wall_start,
             )
         if self._failure is not None:
-            raise self._failure
+            self._raise_drawing_failure()
 
     def close(self) -> None:
         self._stop_thread()
@@ -173,7 +173,14 @@ class ProgressDisplay(View):
             self._live.refresh()
         elif self._latest is not None:
             log.info("%s", self.progress_line())
+        else:
+            return  # no tick yet: no line to write
         self.redraws += 1
+
+    def _raise_drawing_failure(self) -> None:
+        exc = self._failure
+        assert exc is not None
+        raise RuntimeError(f"drawing failed: {type(exc).__name__}: {exc}") from exc
 
     def _redraw_every(self, interval_s: float) -> None:
         while not self._stopping.wait(interval_s):

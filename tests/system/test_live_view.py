@@ -60,5 +60,7 @@ def test_a_drawing_thread_that_fails_costs_only_the_view(tmp_path: Path) -> None
     frame = daq.load(path)
     assert frame.attrs["complete"] and len(frame) == 200
     (failure,) = [e for e in frame.attrs["events"] if e["kind"] == "view"]
-    assert failure["message"].startswith("the live view failed in sample: OSError")
+    assert failure["message"].startswith(
+        "the live view failed in sample: RuntimeError: drawing failed: OSError"
+    )
     assert "Input/output error" in failure["message"]

@@ -89,6 +89,7 @@ class ProgressDisplay(View):
         self._stopping = threading.Event()
         self._failure: Exception | None = None
         self._wall_start = 0.0
+        self._panel_width = 0
 
     # -- the subscriber -------------------------------------------------------------------
     def start(self, info: dict[str, Any]) -> None:
@@ -236,6 +237,7 @@ class ProgressDisplay(View):
     def render(self) -> RenderableType:
         """The panel as it stands (what the live display redraws). Plain aligned text in a
         panel: rich's tables cost several milliseconds a redraw, this a fraction of one."""
+        from rich.cells import cell_len
         from rich.panel import Panel
         from rich.text import Text
 
@@ -289,11 +291,15 @@ class ProgressDisplay(View):
             if self._device:
                 lines.append(f"device   {self._device}")
         text.append("\n".join(lines))
+        # As wide as the widest it has been: a panel that narrows and widens as the
+        # figures change would jitter.
+        widest = max(cell_len(line) for line in text.plain.splitlines())
+        self._panel_width = max(self._panel_width, widest + 4, cell_len(self._label) + 8)
         return Panel(
             text,
             title=Text(self._label, style="bold"),
             subtitle=Text(f"{s.time_s:.1f} / {self._duration_s:g} s · {state['left']:.1f} s left"),
-            expand=False,
+            width=min(self._panel_width, self.console.width),
         )
 
 

@@ -5,7 +5,9 @@ python -m benchmarks views
 * a 60 s simulated trial (flat out, virtual clock) with no view, with the live panel on a
   terminal (a forced rich terminal writing to /dev/null), with progress lines off a
   terminal, and with the Foxglove server up (no client, and a client subscribed to the
-  samples); the median of a few runs each, the no-view trial first as the reference;
+  samples); runs interleaved, the median of each, the no-view trial as the reference. The
+  client runs in this process (websockets on a thread), so it competes with the trial for
+  the GIL as the Foxglove app, another process, does not: an upper bound;
 * per sample: the panel's ``sample`` and the view guard, the Foxglove view's without and
   with a subscriber;
 * one redraw of the panel;
@@ -25,17 +27,15 @@ import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 from rich.console import Console
 
 from benchmarks import Result
 from daq.console import ProgressDisplay
 from daq.recording.reader import load
-from daq.recording.writer import McapRecorder
 from daq.samples import Outcome, Subscriber, TickSample
 from daq.trial import TrialSpec, run_trial
-from daq.views import ViewGroup
+from daq.views import View, ViewGroup
 
 REPEATS = 5
 SPEC = TrialSpec(controller="svd-hanus", reference="figure8", duration_s=60.0)
@@ -168,16 +168,12 @@ def run() -> list[Result]:
             results.append(Result(f"60 s trial, {label}", wall, "s", note))
 
         panel = ProgressDisplay(_terminal(), auto_refresh=False)
-        recorder: Any = McapRecorder(folder / "group.mcap", epoch_ns=0)
-        group = ViewGroup(recorder, [panel])
+        group = ViewGroup(View(), [panel])  # a recorder that does nothing: the guard alone
         group.start(INFO)
         panel_us = min(_per_sample_us(panel.sample) for _ in range(5))
         results.append(Result("panel sample()", panel_us, "µs/sample", "best of 5"))
-        rounds = [(_per_sample_us(group.sample), _per_sample_us(recorder.sample)) for _ in range(5)]
-        beyond = min(g for g, _ in rounds) - min(r for _, r in rounds)
-        results.append(
-            Result("guard + panel beyond the recorder", beyond, "µs/sample", "best of 5 each")
-        )
+        guarded = min(_per_sample_us(group.sample) for _ in range(5))
+        results.append(Result("the same through the view guard", guarded, "µs/sample", "best of 5"))
         start = time.perf_counter()
         for _ in range(50):
             panel.refresh()

@@ -11,31 +11,71 @@ kp = 2.0
 reference = "paper"
 period_s = 60
 duration_s = 61
+repeat = 3            # runs kp2-60s-r1, -r2, -r3 with seeds 0, 1, 2
 ```
 
-Keys are :class:`~daq.trial.TrialSpec` fields; ``safety`` is a table of safety limits.
-A name without ``.toml`` picks a schedule shipped with daq (``daq schedule --list``).
-:func:`run_schedule` runs one: a trial that ends early stops it unless asked to keep going,
-and on a real limb it rests between trials so the coils cool.
+Keys (:func:`schedule_keys`, ``daq schedule --keys``) are the :class:`~daq.trial.TrialSpec`
+fields, ``safety`` (a table of safety limits), the driver options of :class:`DriverKeys`
+(``faults``, ``plant``, ``port``, …) and how to run the entry, :class:`RunKeys` (``repeat``,
+``rest_until_within_deg``, ``rest_timeout_s``). A name without ``.toml`` picks a schedule
+shipped with daq (``daq schedule --list``).
+
+:func:`run_schedule` runs one into a campaign folder, keeping its manifest
+(:mod:`daq.manifest`) as each trial starts and ends, so an interrupted campaign can be
+resumed: finished trials are never run again. A trial that ends early stops it unless asked
+to keep going, and on a real limb it rests between trials so the coils cool.
 """
 
 from __future__ import annotations
 
+import ast
+import asyncio
+import dataclasses
+import difflib
+import functools
+import inspect
+import itertools
+import json
 import logging
 import math
+import re
+import textwrap
 import time
 import tomllib
-from collections.abc import Callable, Sequence
+import typing
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from daq.errors import ConfigError, InputFileError, ScheduleStoppedError, TrialEndedError
+import msgspec
+
+from daq.errors import (
+    ConfigError,
+    DaqError,
+    InputFileError,
+    InterruptedByUserError,
+    ScheduleStoppedError,
+    TrialEndedError,
+)
+from daq.manifest import (
+    CRASHED,
+    INTERRUPTED,
+    RUNNING,
+    ManifestRow,
+    read_manifest,
+    sha256_of,
+    utc_now,
+    write_manifest,
+)
+from daq.safety import SafetyLimits
 from daq.samples import Subscriber
 from daq.trial import TrialSpec, output_target
 
 if TYPE_CHECKING:
+    from daq.clock import Clock
+    from daq.drivers.base import Driver
     from daq.runner import RunReport
 
 log = logging.getLogger(__name__)
@@ -43,12 +83,192 @@ log = logging.getLogger(__name__)
 HARDWARE_REST_S = 30.0
 """Between trials on a real limb: several of the coils' cooling time constants (1-5 s)."""
 
+REPEAT_LIMIT = 1000
+"""More repetitions of one trial than this are a typing mistake."""
+
+SET_ASIDE = "set-aside"
+"""The campaign's subfolder for recordings of trials that were run again."""
+
+
+class RunKeys(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """How a schedule runs an entry, as opposed to what the trial is."""
+
+    repeat: int = 1
+    """Run the trial N times, each its own recording and manifest row, labelled -r1..-rN;
+    repetition k runs with seed + k - 1."""
+    rest_until_within_deg: float | None = None
+    """Real limb: before the trial, wait with the coils off until both axes read within
+    this many degrees of 0 (the pose every reference starts from)."""
+    rest_timeout_s: float = 120.0
+    """Real limb: the longest that wait lasts; then the trial starts anyway, with a warning."""
+
+
+class DriverKeys(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
+    """Driver options a schedule sets as keys of their own (they go into ``driver_options``,
+    as ``daq run`` puts its options there)."""
+
+    faults: list[str] | str | None = None
+    """sim: seeded faults, as daq run --fault: stall@T, drop=P, delay-spike=R, dead-coil=C@T."""
+    plant: str | None = None
+    """sim: a plant parameter file (JSON); the calibrated limb if unset."""
+    plant_sample: int | None = None
+    """sim: plausible limb N drawn from the plant's fitted uncertainty (0 = the fit)."""
+    port: str | None = None
+    """serial: the port, e.g. /dev/ttyACM0."""
+    baudrate: int | None = None
+    """serial: baud rate (115200)."""
+    address: str | None = None
+    """ble: the limb's address."""
+    name: str | None = None
+    """ble: the limb's advertised name."""
+
+
+SPEC_MEANINGS = {
+    "controller": "The control law: svd-hanus, svd-pi, diag-pi or open-loop.",
+    "kp": "Proportional gain K_P.",
+    "ki": "Integral gain K_I.",
+    "pi_form": "standard: K_P(1 + K_I/s), the paper's; parallel: K_P + K_I/s, the lab's.",
+    "discretisation": "python-control's c2d method for the controller.",
+    "plant_axes": "lab: yaw follows u1+u2 (as the limb does); paper: eq. 2's rows.",
+    "pairing": "diag-pi: the inputs driving yaw,pitch.",
+    "reference": "step, figure8, circle, paper, or a CSV file time_s,yaw_deg,pitch_deg.",
+    "amplitude_deg": "Step target (30), figure8/circle size (45), paper peak (90), degrees.",
+    "period_s": "One loop of figure8/circle (20); the paper trajectory's length (60), s.",
+    "step_on_s": "Step on time, s (6.2).",
+    "step_off_s": "Step off time, s (16.8).",
+    "step_window_start_s": "Start of the step error's hold window, s (on + 0.2).",
+    "duration_s": "Trial length, s.",
+    "rate_hz": "Loop rate, Hz.",
+    "driver": "The limb: sim, replay, serial or ble.",
+    "driver_options": "The driver's options as one table (or set them as keys of their own).",
+    "seed": "Seed for the simulated limb's noise and faults.",
+    "realtime": "Run the simulated limb on the wall clock instead of flat out.",
+    "safety": "A table of safety limits (the safety.* keys).",
+    "label": "A tag for the file name, the recording and the manifest.",
+}
+"""Meanings of the TrialSpec fields that carry no docstring of their own (a field's own
+docstring, where it has one, is used instead)."""
+
+
+@dataclass(frozen=True)
+class Key:
+    """One schedule key as ``daq schedule --keys`` lists it."""
+
+    name: str
+    type: str
+    default: str
+    meaning: str
+
+
+def schedule_keys() -> list[Key]:
+    """Every key a schedule entry may hold, from the structs that check them."""
+    keys = []
+    for struct, prefix in (
+        (TrialSpec, ""),
+        (SafetyLimits, "safety."),
+        (DriverKeys, ""),
+        (RunKeys, ""),
+    ):
+        docs = _field_docs(struct)
+        fallback = SPEC_MEANINGS if struct is TrialSpec else {}
+        for name, kind, default in _fields(struct):
+            meaning = docs.get(name) or fallback.get(name, "")
+            keys.append(Key(prefix + name, _type_name(kind), _shown_default(default), meaning))
+    return keys
+
+
+def _fields(cls: type) -> list[tuple[str, Any, Any]]:
+    """(name, type, default) of a msgspec struct's or a dataclass's fields."""
+    if dataclasses.is_dataclass(cls):
+        hints = typing.get_type_hints(cls)
+        return [(f.name, hints[f.name], f.default) for f in dataclasses.fields(cls)]
+    found = []
+    for info in msgspec.structs.fields(cls):
+        default = (
+            info.default_factory()
+            if info.default_factory is not msgspec.NODEFAULT
+            else info.default
+        )
+        found.append((info.name, info.type, default))
+    return found
+
+
+def _field_docs(cls: type) -> dict[str, str]:
+    """A class's attribute docstrings (the string after each annotated field), one line each."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
+    docs = {}
+    for node, after in itertools.pairwise(body):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(after.value.value.replace("``", "").split())
+    return docs
+
+
+_TYPE_NAMES = {float: "number", int: "integer", str: "text", bool: "boolean"}
+
+
+def _type_name(kind: Any) -> str:
+    text = str(kind)
+    for python, shown in _TYPE_NAMES.items():
+        text = text.replace(f"<class '{python.__name__}'>", shown)
+        text = re.sub(rf"\b{python.__name__}\b", shown, text)
+    text = text.replace("typing.Any", "any").replace("None", "empty")
+    text = re.sub(r"<class '(?:[\w.]*\.)?(\w+)'>", r"\1", text)
+    if text.startswith("tuple[tuple["):
+        text = "2x2 numbers | empty" if "empty" in text else "2x2 numbers"
+    return (
+        text.replace("dict[text, any]", "table")
+        .replace("list[text]", "list of text")
+        .replace("SafetyLimits", "table")
+    )
+
+
+def _shown_default(value: Any) -> str:
+    if isinstance(value, SafetyLimits):
+        return "(below)"
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, dict):
+        return "{}"
+    return json.dumps(value) if isinstance(value, str) else f"{value:g}"
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One run of a schedule: a trial spec (labelled and seeded for its repetition) and
+    how to run it."""
+
+    spec: TrialSpec
+    keys: RunKeys
+    entry: int
+    """The [[trial]] it comes from, from 1."""
+    repetition: int | None = None
+    """Which repetition it is (from 1), or None for a trial not repeated."""
+
+    @property
+    def name(self) -> str:
+        return self.spec.label or self.spec.reference
+
 
 @dataclass(frozen=True)
 class Schedule:
     name: str
     source: str
-    trials: tuple[TrialSpec, ...]
+    runs: tuple[PlannedRun, ...]
+    given: str = ""
+    """How the user named it (a file path or a shipped name), for the hints printed."""
+
+    @property
+    def trials(self) -> tuple[TrialSpec, ...]:
+        return tuple(run.spec for run in self.runs)
 
 
 def builtin_schedules() -> dict[str, str]:
@@ -68,16 +288,17 @@ def load_schedule(
     schedule = _read_schedule(name_or_path)
     if driver is None and not driver_options:
         return schedule
-    trials = []
-    for number, spec in enumerate(schedule.trials, start=1):
+    runs = []
+    for run in schedule.runs:
+        spec = run.spec
         options = dict(spec.driver_options) | (driver_options or {})
         try:
             changed = spec.with_changes(driver=driver or spec.driver, driver_options=options)
             changed.check()
         except (ConfigError, InputFileError) as exc:
-            raise ConfigError(f"{schedule.source}: trial {number}: {exc}") from None
-        trials.append(changed)
-    return Schedule(schedule.name, schedule.source, tuple(trials))
+            raise ConfigError(f"{schedule.source}: trial {run.entry}: {exc}") from None
+        runs.append(PlannedRun(changed, run.keys, run.entry, run.repetition))
+    return Schedule(schedule.name, schedule.source, tuple(runs), schedule.given)
 
 
 def _read_schedule(name_or_path: str) -> Schedule:
@@ -89,7 +310,7 @@ def _read_schedule(name_or_path: str) -> Schedule:
             raise InputFileError(path, "no such schedule file") from None
         except (OSError, UnicodeDecodeError) as exc:
             raise InputFileError(path, f"cannot be read: {exc}") from None
-        return parse_schedule(text, path.stem, str(path))
+        return parse_schedule(text, path.stem, str(path), given=name_or_path)
     builtins = builtin_schedules()
     if name_or_path not in builtins:
         raise ConfigError(
@@ -100,10 +321,12 @@ def _read_schedule(name_or_path: str) -> Schedule:
         .joinpath(f"{name_or_path}.toml")
         .read_text(encoding="utf-8")
     )
-    return parse_schedule(text, name_or_path, f"built-in schedule {name_or_path}")
+    return parse_schedule(
+        text, name_or_path, f"built-in schedule {name_or_path}", given=name_or_path
+    )
 
 
-def parse_schedule(text: str, name: str, source: str) -> Schedule:
+def parse_schedule(text: str, name: str, source: str, *, given: str = "") -> Schedule:
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -121,25 +344,95 @@ def parse_schedule(text: str, name: str, source: str) -> Schedule:
         raise InputFileError(source, "has no [[trial]] entries")
     if "safety" in defaults and not isinstance(defaults["safety"], dict):
         raise InputFileError(source, "[defaults] safety must be a table of limits")
-    trials = tuple(
-        _check_trial(defaults, entry, f"{source}: trial {number}")
-        for number, entry in enumerate(entries, start=1)
+    lines = _KeyLines(text)
+    _check_known_keys(defaults, "[defaults]", functools.partial(lines.find, "defaults"), source)
+    runs: list[PlannedRun] = []
+    for number, entry in enumerate(entries, start=1):
+        where = f"{source}: trial {number}"
+        if isinstance(entry, dict):
+            label = entry.get("label", "")
+            _check_known_keys(
+                entry,
+                f"trial {number}" + (f" ({label})" if label else ""),
+                functools.partial(lines.find, number),
+                source,
+            )
+        runs += _check_entry(defaults, entry, where, number)
+    return Schedule(name, source, tuple(runs), given or name)
+
+
+def _check_entry(defaults: dict[str, Any], entry: Any, where: str, number: int) -> list[PlannedRun]:
+    """An entry's runs: its spec checked, then repeated as its ``repeat`` asks."""
+    if not isinstance(entry, dict):
+        raise ConfigError(f"{where}: each [[trial]] must be a table of settings")
+    merged = defaults | entry
+    run_names = {info.name for info in msgspec.structs.fields(RunKeys)}
+    run_values = {key: merged.pop(key) for key in run_names & set(merged)}
+    label = entry.get("label", "")
+    if label:
+        where = f"{where} ({label})"
+    try:
+        keys = msgspec.convert(run_values, RunKeys, strict=True)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(f"{where}: {_plain(exc)}") from None
+    _check_run_keys(keys, where)
+    spec = _check_trial(
+        {k: v for k, v in defaults.items() if k not in run_names},
+        {k: v for k, v in entry.items() if k not in run_names},
+        where,
     )
-    return Schedule(name, source, trials)
+    if keys.repeat == 1:
+        return [PlannedRun(spec, keys, number)]
+    runs = []
+    for repetition in range(1, keys.repeat + 1):
+        suffix = f"r{repetition}"
+        try:
+            repeated = spec.with_changes(
+                label=f"{spec.label}-{suffix}" if spec.label else suffix,
+                seed=spec.seed + repetition - 1,
+            )
+        except ConfigError as exc:
+            raise ConfigError(f"{where}: repetition {repetition}: {exc}") from None
+        runs.append(PlannedRun(repeated, keys, number, repetition))
+    return runs
+
+
+def _check_run_keys(keys: RunKeys, where: str) -> None:
+    if not 1 <= keys.repeat <= REPEAT_LIMIT:
+        raise ConfigError(
+            f"{where}: repeat must be a whole number from 1 to {REPEAT_LIMIT}, got {keys.repeat}"
+        )
+    within = keys.rest_until_within_deg
+    if within is not None and not (math.isfinite(within) and within > 0):
+        raise ConfigError(f"{where}: rest_until_within_deg must be degrees > 0, got {within!r}")
+    if not (math.isfinite(keys.rest_timeout_s) and keys.rest_timeout_s > 0):
+        raise ConfigError(
+            f"{where}: rest_timeout_s must be seconds > 0, got {keys.rest_timeout_s!r}"
+        )
+
+
+def _plain(error: msgspec.ValidationError) -> str:
+    """msgspec's "Expected `int`, got `float` - at `$.repeat`" as "repeat: expected int…"."""
+    text = str(error)
+    at = re.search(r" - at `\$\.?(.*)`", text)
+    return f"{at.group(1)}: {text[: at.start()].lower()}" if at else text
 
 
 def _check_trial(defaults: dict[str, Any], entry: Any, where: str) -> TrialSpec:
+    """One trial's spec from its entry over the defaults: driver keys go into
+    ``driver_options``; anything else must be a :class:`TrialSpec` field."""
     if not isinstance(entry, dict):
         raise ConfigError(f"{where}: each [[trial]] must be a table of settings")
     if "safety" in entry and not isinstance(entry["safety"], dict):
         raise ConfigError(f"{where}: safety must be a table of limits")
     label = entry.get("label", "")
-    if label:
+    if label and not where.endswith(f"({label})"):
         where = f"{where} ({label})"
     merged = defaults | entry
     if "safety" in defaults and "safety" in entry:
         merged["safety"] = defaults["safety"] | entry["safety"]
     try:
+        merged = _with_driver_keys(merged)
         spec = TrialSpec.from_mapping(merged, where=where)
         spec.check()
     except ConfigError as exc:
@@ -150,6 +443,120 @@ def _check_trial(defaults: dict[str, Any], entry: Any, where: str) -> TrialSpec:
     return spec
 
 
+def _with_driver_keys(settings: dict[str, Any]) -> dict[str, Any]:
+    """Driver keys given on their own, moved into ``driver_options``."""
+    names = {info.name for info in msgspec.structs.fields(DriverKeys)}
+    given = {key: settings[key] for key in names & set(settings)}
+    if not given:
+        return settings
+    try:
+        msgspec.convert(given, DriverKeys, strict=True)
+    except msgspec.ValidationError as exc:
+        raise ConfigError(_plain(exc)) from None
+    options = settings.get("driver_options", {})
+    if not isinstance(options, dict):
+        raise ConfigError("driver_options must be a table")
+    twice = sorted(set(given) & set(options))
+    if twice:
+        raise ConfigError(f"{twice[0]} is given both on its own and in driver_options")
+    rest = {key: value for key, value in settings.items() if key not in given}
+    return rest | {"driver_options": options | given}
+
+
+def _known_keys() -> set[str]:
+    return {
+        info.name
+        for struct in (TrialSpec, DriverKeys, RunKeys)
+        for info in msgspec.structs.fields(struct)
+    }
+
+
+def _check_known_keys(
+    table: Any, where: str, line_of: Callable[[str], int | None], source: str
+) -> None:
+    """An unknown key, or safety limit, named with its line and the nearest valid key."""
+    if not isinstance(table, dict):
+        return
+    checks: list[tuple[str, set[str], str]] = [("setting", _known_keys(), "")]
+    safety = table.get("safety")
+    if isinstance(safety, dict):
+        limits = {limit.name for limit in dataclasses.fields(SafetyLimits)}
+        checks.append(("safety limit", limits, "safety"))
+    for kind, known, inside in checks:
+        keys = table.get(inside, {}) if inside else table
+        for key in keys:
+            if key in known:
+                continue
+            near = difflib.get_close_matches(key, sorted(known), n=1, cutoff=0.6)
+            hint = f"; did you mean {near[0]!r}?" if near else "; daq schedule --keys lists them"
+            line = line_of(key)
+            at = f"line {line}: " if line is not None else ""
+            raise ConfigError(f"{source}: {at}{where}: unknown {kind} {key!r}{hint}")
+
+
+class _KeyLines:
+    """Where keys sit in a schedule's text (tomllib keeps no positions): by section, the
+    first line that assigns the key, in a table of its own or inline."""
+
+    def __init__(self, text: str) -> None:
+        self.lines = text.splitlines()
+        self.sections: list[tuple[str | int, int]] = []
+        trial = 0
+        section: str | int = "top"
+        for number, line in enumerate(self.lines, start=1):
+            header = line.strip()
+            if header.startswith("[[") and header.split("#")[0].strip() == "[[trial]]":
+                trial += 1
+                section = trial
+            elif header.startswith("[") and not header.startswith("[["):
+                name = header.strip("[] ").split(".")[0].strip()
+                section = "defaults" if name == "defaults" else section if name == "trial" else name
+            self.sections.append((section, number))
+
+    def find(self, section: str | int, key: str) -> int | None:
+        pattern = re.compile(rf"(?:^|[\s{{,.]){re.escape(key)}\s*=|[\"']{re.escape(key)}[\"']\s*=")
+        for (where, number), line in zip(self.sections, self.lines, strict=True):
+            if where == section and pattern.search(line.split("#")[0]):
+                return number
+        return None
+
+
+# -- what a dry run shows -----------------------------------------------------------------
+
+LINK_ADDRESS_OPTIONS = frozenset({"port", "address", "name", "backend"})
+"""Driver options that say where the limb is, not what the trial is: a resumed campaign may
+find its limb on another port."""
+
+
+def effective_settings(run: PlannedRun, rest_s: float | None = None) -> dict[str, Any]:
+    """Every setting of a run as it will apply: defaults resolved (the reference's own
+    values, ``plant_units`` as resolved, the rest between trials); None where a setting
+    does not apply to this trial (a period for a step)."""
+    spec = run.spec
+    settings = spec.to_dict()
+    reference = spec.make_reference()
+    window = getattr(reference, "window", None)
+    settings |= {
+        "amplitude_deg": getattr(reference, "amplitude_deg", None),
+        "period_s": getattr(reference, "period_s", None),
+        "step_on_s": getattr(reference, "on_s", None),
+        "step_off_s": getattr(reference, "off_s", None),
+        "step_window_start_s": window[0] if window is not None else None,
+    }
+    options = dict(settings["driver_options"])
+    if spec.driver == "sim":
+        options = {"plant": "built-in (calibrated)", "plant_sample": 0, "faults": []} | options
+    elif spec.driver == "serial":
+        options = {"baudrate": 115_200} | options
+    settings["driver_options"] = options
+    settings |= msgspec.to_builtins(run.keys)
+    settings["rest_before_s"] = _rest_seconds(rest_s, spec)
+    return settings
+
+
+# -- running -------------------------------------------------------------------------------
+
+
 @dataclass
 class ScheduleRun:
     """What running a schedule gave: a report per trial run, and the trials that ended early."""
@@ -157,6 +564,8 @@ class ScheduleRun:
     folder: Path
     reports: list[RunReport] = field(default_factory=list)
     failures: list[str] = field(default_factory=list)
+    recordings: list[Path] = field(default_factory=list)
+    """The campaign's recordings in run order (one per run; earlier sessions' included)."""
 
     def raise_for_failures(self) -> None:
         if self.failures:
@@ -165,23 +574,117 @@ class ScheduleRun:
             )
 
 
+def newest_campaign(plan: Schedule, root: Path = Path("runs")) -> Path:
+    """The newest campaign folder of ``plan`` under ``root`` (by the start time in its
+    name) that has a manifest: what ``--resume`` continues when no ``--out`` is given."""
+    found = sorted(
+        path
+        for path in root.glob(f"{plan.name}-*")
+        if path.is_dir() and (path / "manifest.jsonl").exists()
+    )
+    if not found:
+        raise ConfigError(
+            f"no campaign of {plan.name} to resume under {root}/ (none has a manifest); "
+            "give its folder with --out"
+        )
+    return found[-1]
+
+
+def _comparable(settings: Mapping[str, Any]) -> dict[str, Any]:
+    options = settings.get("driver_options") or {}
+    kept = {k: v for k, v in options.items() if k not in LINK_ADDRESS_OPTIONS}
+    plain: dict[str, Any] = json.loads(json.dumps(dict(settings) | {"driver_options": kept}))
+    return plain
+
+
+def _check_against_plan(plan: Schedule, rows: Sequence[ManifestRow], folder: Path) -> None:
+    """Every row of the manifest is a run of this plan, with the settings it has now."""
+    for row in rows:
+        if not 1 <= row.run <= len(plan.runs):
+            raise ConfigError(
+                f"{folder} does not hold a campaign of this plan: its manifest has run "
+                f"{row.run} ({row.label}) and the plan {len(plan.runs)} runs; "
+                "run the plan into a new --out folder"
+            )
+        planned = plan.runs[row.run - 1]
+        was, now = _comparable(row.settings), _comparable(planned.spec.to_dict())
+        if was != now:
+            changed = sorted(key for key in was.keys() | now.keys() if was.get(key) != now.get(key))
+            key = changed[0]
+            raise ConfigError(
+                f"the plan changed since {folder} was run: run {row.run} ({row.label}) "
+                f"{key} was {was.get(key)!r}, now {now.get(key)!r}; resume with the plan "
+                "as it was, or run it into a new --out folder"
+            )
+
+
+def _to_redo(row: ManifestRow, retry_aborted: bool) -> bool:
+    if row.outcome == "success":
+        return False
+    if row.outcome == "abort":  # a safety stop: rerun only when asked
+        return retry_aborted
+    return True  # interrupted, crashed (still "running"), link lost or failed
+
+
+def _set_aside(folder: Path, row: ManifestRow) -> ManifestRow:
+    """Move the recording of a run about to be run again into ``set-aside/``, renamed so
+    that ``daq report`` on the campaign leaves it out; the row says where it went."""
+    from dataclasses import replace
+
+    source = folder / row.file
+    if not source.exists():
+        return row
+    kind = "partial" if row.outcome in (RUNNING, INTERRUPTED) else row.outcome
+    target = folder / SET_ASIDE / f"{Path(row.file).name}.{kind}"
+    counter = 1
+    while target.exists():
+        target = target.with_name(f"{Path(row.file).name}.{kind}~{counter}")
+        counter += 1
+    target.parent.mkdir(exist_ok=True)
+    source.rename(target)
+    moved = str(target.relative_to(folder))
+    log.info("run %d (%s): its %s recording is kept as %s", row.run, row.label, kind, moved)
+    outcome = CRASHED if row.outcome == RUNNING else row.outcome
+    reason = "the process ended mid-trial" if row.outcome == RUNNING else row.reason
+    return replace(row, outcome=outcome, reason=reason, set_aside=moved)
+
+
+def _open_limb(spec: TrialSpec) -> tuple[Driver, Clock]:
+    from daq.clock import WallClock
+    from daq.drivers import make_driver
+
+    clock = WallClock()
+    return make_driver(spec.driver, clock, spec.driver_options, spec.seed), clock
+
+
 def run_schedule(
     plan: Schedule,
     folder: Path,
     *,
     rest_s: float | None = None,
     keep_going: bool = False,
+    resume: bool = False,
+    retry_aborted: bool = False,
     subscribers: Callable[[], Sequence[Subscriber]] = tuple,
     on_trial: Callable[[int, RunReport], None] | None = None,
     sleep: Callable[[float], None] = time.sleep,
+    open_limb: Callable[[TrialSpec], tuple[Driver, Clock]] = _open_limb,
 ) -> ScheduleRun:
-    """Run every trial of ``plan`` into ``folder``, in order.
+    """Run every trial of ``plan`` into ``folder``, in order, keeping its manifest.
+
+    ``resume`` continues the campaign already in ``folder``: runs its manifest shows
+    finished are not run again (a safety stop counts as finished unless ``retry_aborted``);
+    the others are, their recordings moved to ``set-aside/``. A plan that differs from the
+    one the manifest ran is an error. Without ``resume``, a folder holding a manifest is
+    an error.
 
     Between trials it rests ``rest_s`` (default: :data:`HARDWARE_REST_S` on a real limb, none
-    on the simulated one). A trial that ends early raises :class:`ScheduleStoppedError` at
-    once, unless ``keep_going``; then it is listed in the result's ``failures``. A Ctrl-C or
-    SIGTERM stops the schedule with :class:`~daq.errors.InterruptedByUserError`.
-    ``subscribers`` makes each trial's extra subscribers (a progress display).
+    on the simulated one), then, for a run with ``rest_until_within_deg``, waits for the
+    limb's rest pose (``open_limb`` makes the driver to read it through). A trial that ends
+    early raises :class:`ScheduleStoppedError` at once, unless ``keep_going``; then it is
+    listed in the result's ``failures``. A Ctrl-C or SIGTERM stops the schedule with
+    :class:`~daq.errors.InterruptedByUserError`. ``subscribers`` makes each trial's extra
+    subscribers (a progress display).
     """
     from daq.runner import execute, prepare
 
@@ -189,35 +692,198 @@ def run_schedule(
         raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest_s:g}")
     if output_target(folder)[1]:
         raise ConfigError(f"--out {folder}: a schedule records to a folder, not one .mcap file")
+    rows = read_manifest(folder)
+    if rows and not resume:
+        raise ConfigError(
+            f"{folder} already holds a campaign (manifest.jsonl): continue it with --resume, "
+            "or choose another --out"
+        )
+    if resume and not rows:
+        raise ConfigError(f"{folder} holds no campaign to resume (no manifest.jsonl)")
+    _check_against_plan(plan, rows, folder)
+    latest: dict[int, int] = {row.run: index for index, row in enumerate(rows)}
+    """Each run's latest row, by its index in ``rows``."""
+    to_run = []
+    for number, planned in enumerate(plan.runs, start=1):
+        if number in latest and not _to_redo(rows[latest[number]], retry_aborted):
+            row = rows[latest[number]]
+            if row.outcome == "abort":
+                log.warning(
+                    "run %d (%s) was stopped by a safety check (%s); not run again "
+                    "(--retry-aborted would)",
+                    number,
+                    row.label,
+                    row.reason,
+                )
+            else:
+                log.info("run %d (%s): done (%s), not run again", number, row.label, row.outcome)
+            continue
+        if number in latest:
+            rows[latest[number]] = _set_aside(folder, rows[latest[number]])
+        to_run.append((number, planned))
+    if resume:
+        write_manifest(folder, rows)
+        log.info("resuming %s: %d of %d runs to do", folder, len(to_run), len(plan.runs))
     run = ScheduleRun(folder)
-    total = len(plan.trials)
-    for number, spec in enumerate(plan.trials, start=1):
-        if number > 1:
-            _rest(
-                rest_s if rest_s is not None else HARDWARE_REST_S if spec.uses_wall_clock else 0.0,
-                sleep,
-            )
-        log.info("[%d/%d] %s", number, total, spec.label or spec.reference)
-        report = execute(spec, prepare(spec, folder), subscribers=subscribers())
+    total = len(plan.runs)
+    for number, planned in to_run:
+        spec = planned.spec
+        if rows:  # not the campaign's very first trial: the limb may be warm
+            _rest(_rest_seconds(rest_s, spec), sleep, plan, folder)
+            _wait_for_rest_pose(planned, open_limb, plan, folder)
+        log.info("[%d/%d] %s", number, total, planned.name)
+        path = prepare(spec, folder)
+        row = ManifestRow(
+            run=number,
+            label=spec.label,
+            settings=spec.to_dict(),
+            file=str(path.relative_to(folder)),
+            outcome=RUNNING,
+            reason="",
+            sha256=None,
+            started_utc=utc_now(),
+            ended_utc=None,
+        )
+        rows.append(row)
+        latest[number] = len(rows) - 1
+        write_manifest(folder, rows)
+        try:
+            report = execute(spec, path, subscribers=subscribers())
+        except DaqError as exc:  # the limb could not be reached: nothing was recorded
+            rows[-1] = row.finished("fail", str(exc), _digest(path))
+            write_manifest(folder, rows)
+            raise
+        result = report.result
+        outcome = INTERRUPTED if result.interrupted is not None else result.exit_status
+        rows[-1] = row.finished(outcome, result.reason, _digest(path))
+        write_manifest(folder, rows)
         run.reports.append(report)
         if on_trial is not None:
             on_trial(number, report)
         try:
             report.raise_for_outcome()
+        except InterruptedByUserError as exc:
+            raise InterruptedByUserError(
+                exc.by, f"run {number} of {total} interrupted: {exc}; {_resume_hint(plan, folder)}"
+            ) from None
         except TrialEndedError as exc:
             run.failures.append(f"trial {number}: {exc}")
             if not keep_going:
                 raise ScheduleStoppedError(
-                    f"stopped after trial {number} of {total}: {exc}"
+                    f"stopped after trial {number} of {total}: {exc}; {_resume_hint(plan, folder)}"
                 ) from None
+    run.recordings = [
+        folder / rows[latest[number]].file
+        for number in range(1, total + 1)
+        if number in latest and (folder / rows[latest[number]].file).exists()
+    ]
     return run
 
 
-def _rest(seconds: float, sleep: Callable[[float], None]) -> None:
+def _rest_seconds(rest_s: float | None, spec: TrialSpec) -> float:
+    """The rest before a trial: ``--rest`` if given, else cooling time on a real limb only."""
+    if rest_s is not None:
+        return rest_s
+    return HARDWARE_REST_S if spec.uses_wall_clock else 0.0
+
+
+def _digest(path: Path) -> str | None:
+    return sha256_of(path) if path.exists() else None
+
+
+def _resume_hint(plan: Schedule, folder: Path) -> str:
+    return f"`daq schedule {plan.given or plan.name} --resume --out {folder}` continues it"
+
+
+def _rest(seconds: float, sleep: Callable[[float], None], plan: Schedule, folder: Path) -> None:
     if seconds <= 0:
         return
     log.info("resting %g s so the coils cool", seconds)
     try:
         sleep(seconds)
     except KeyboardInterrupt:
-        raise ScheduleStoppedError("interrupted between trials; the coils were off") from None
+        raise ScheduleStoppedError(
+            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}"
+        ) from None
+
+
+def _wait_for_rest_pose(
+    planned: PlannedRun,
+    open_limb: Callable[[TrialSpec], tuple[Driver, Clock]],
+    plan: Schedule,
+    folder: Path,
+) -> None:
+    within = planned.keys.rest_until_within_deg
+    if within is None:
+        return
+    if not planned.spec.uses_wall_clock:
+        log.info("the simulated limb starts every trial at rest: no wait for the rest pose")
+        return
+    driver, clock = open_limb(planned.spec)
+    log.info("waiting (coils off) until the limb is within %g deg of rest", within)
+    try:
+        rest = asyncio.run(wait_for_rest_pose(driver, clock, within, planned.keys.rest_timeout_s))
+    except KeyboardInterrupt:
+        raise ScheduleStoppedError(
+            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}"
+        ) from None
+    if rest.reached:
+        log.info("at rest after %.1f s (%s)", rest.waited_s, rest.pose)
+    else:
+        log.warning(
+            "the limb is still at %s after %g s (rest_timeout_s), more than %g deg from "
+            "rest; starting %s anyway",
+            rest.pose,
+            rest.waited_s,
+            within,
+            planned.name,
+        )
+
+
+@dataclass(frozen=True)
+class RestPose:
+    """How waiting for the rest pose ended."""
+
+    reached: bool
+    waited_s: float
+    yaw_deg: float
+    pitch_deg: float
+
+    @property
+    def pose(self) -> str:
+        return f"yaw {self.yaw_deg:.1f} deg, pitch {self.pitch_deg:.1f} deg"
+
+
+REST_POLL_S = 0.1
+"""How often the rest-pose wait reads the sensor (and re-commands the coils off)."""
+
+
+async def wait_for_rest_pose(
+    driver: Driver,
+    clock: Clock,
+    within_deg: float,
+    timeout_s: float,
+    *,
+    poll_s: float = REST_POLL_S,
+) -> RestPose:
+    """Connect ``driver`` and read its sensor every ``poll_s`` until both axes are within
+    ``within_deg`` of 0, or ``timeout_s`` has passed; every poll commands the coils off, and
+    the driver is closed (coils off) however the wait ends."""
+    import numpy as np
+
+    off = np.zeros(2)
+    await driver.connect()
+    try:
+        start = clock.now()
+        polls = 0
+        while True:
+            await driver.send(off)
+            sample = await driver.read()
+            waited = clock.now() - start
+            reached = max(abs(sample.yaw_deg), abs(sample.pitch_deg)) <= within_deg
+            if reached or waited >= timeout_s:
+                return RestPose(reached, waited, sample.yaw_deg, sample.pitch_deg)
+            polls += 1
+            await clock.sleep_until(start + polls * poll_s)  # absolute: no drift
+    finally:
+        await driver.close()

@@ -3,13 +3,21 @@
 from __future__ import annotations
 
 import datetime as dt
+import json
+import logging
+import textwrap
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from daq.cli.choices import DriverName
 from daq.cli.links import ble_driver_options
+
+if TYPE_CHECKING:
+    from daq.schedule import Schedule
+
+log = logging.getLogger(__name__)
 
 
 def schedule(
@@ -28,8 +36,25 @@ def schedule(
     keep_going: Annotated[
         bool, typer.Option(help="Run the remaining trials after one ends early.")
     ] = False,
+    resume: Annotated[
+        bool,
+        typer.Option(
+            help="Continue an interrupted campaign in --out (default: the newest one of this "
+            "schedule under runs/): finished trials are not run again."
+        ),
+    ] = False,
+    retry_aborted: Annotated[
+        bool,
+        typer.Option(help="With --resume: run again the trials a safety stop aborted."),
+    ] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="With --dry-run: every run's settings as JSON.")
+    ] = False,
     list_builtin: Annotated[
         bool, typer.Option("--list", help="List the shipped schedules.")
+    ] = False,
+    list_keys: Annotated[
+        bool, typer.Option("--keys", help="List every key a schedule may set.")
     ] = False,
     driver: Annotated[
         DriverName | None, typer.Option(help="Run every trial on this driver instead.")
@@ -49,9 +74,27 @@ def schedule(
 ) -> None:
     """Run every trial of a schedule in order (each checked before the first starts)."""
     from daq.console import ProgressDisplay, summary_lines
+    from daq.errors import ConfigError
     from daq.report import render, report_frame
-    from daq.schedule import builtin_schedules, load_schedule, run_schedule
+    from daq.schedule import (
+        builtin_schedules,
+        load_schedule,
+        newest_campaign,
+        run_schedule,
+        schedule_keys,
+    )
 
+    if list_keys:
+        keys = schedule_keys()
+        width = max(len(key.name) for key in keys)
+        kinds = max(len(key.type) for key in keys)
+        defaults = max(len(key.default) for key in keys)
+        for key in keys:
+            print(
+                f"{key.name:<{width}}  {key.type:<{kinds}}  {key.default:<{defaults}}  "
+                f"{key.meaning}"
+            )
+        return
     if list_builtin or name is None:
         for builtin, summary in builtin_schedules().items():
             print(f"{builtin:<20} {summary}")
@@ -69,26 +112,72 @@ def schedule(
     }
     plan = load_schedule(name, driver=driver.value if driver else None, driver_options=overrides)
     if dry_run:
-        print(f"{plan.source}: {len(plan.trials)} trials, all valid")
-        for number, spec in enumerate(plan.trials, start=1):
-            period = f" period {spec.period_s:g} s" if spec.period_s else ""
-            print(
-                f"{number:>3}. {spec.label or '-':<14} {spec.controller:<10} "
-                f"kp {spec.kp:<4g} ki {spec.ki:<4g} "
-                f"{spec.reference}{period}, {spec.duration_s:g} s on {spec.driver}"
-            )
+        _print_plan(plan, rest, as_json=as_json)
         return
-    folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
+    if as_json:
+        raise ConfigError("--json goes with --dry-run (a run prints each trial's summary)")
+    if retry_aborted and not resume:
+        raise ConfigError("--retry-aborted goes with --resume")
+    if resume and out is None:
+        folder = newest_campaign(plan)
+        log.warning("resuming %s, the newest campaign of %s", folder, plan.name)
+    else:
+        folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
     done = run_schedule(
         plan,
         folder,
         rest_s=rest,
         keep_going=keep_going,
+        resume=resume,
+        retry_aborted=retry_aborted,
         subscribers=lambda: [ProgressDisplay()],
         on_trial=lambda number, report: (
             print("\n".join(summary_lines(report.row))) if report.row else None
         ),
     )
     print(f"\n{folder}")
-    print(render(report_frame([folder]), "table"))
+    if done.recordings:
+        table = report_frame(done.recordings)
+        table["recording"] = [str(path.relative_to(folder)) for path in done.recordings]
+        print(render(table, "table"))
     done.raise_for_failures()
+
+
+def _print_plan(plan: Schedule, rest_s: float | None, *, as_json: bool) -> None:
+    """Every run with the effective value of every setting (defaults resolved)."""
+    from daq.schedule import effective_settings
+
+    settings = [effective_settings(run, rest_s) for run in plan.runs]
+    if as_json:
+        print(json.dumps({"source": plan.source, "runs": settings}, indent=2))
+        return
+    print(f"{plan.source}: {len(plan.runs)} trials, all valid")
+    for number, (run, values) in enumerate(zip(plan.runs, settings, strict=True), start=1):
+        spec = run.spec
+        period = f" period {spec.period_s:g} s" if spec.period_s else ""
+        print(
+            f"{number:>3}. {spec.label or '-':<14} {spec.controller:<10} "
+            f"kp {spec.kp:<4g} ki {spec.ki:<4g} "
+            f"{spec.reference}{period}, {spec.duration_s:g} s on {spec.driver}"
+        )
+        text = " ".join(f"{key}={_shown(value)}" for key, value in _flat(values).items())
+        print(textwrap.fill(text, width=100, initial_indent=" " * 5, subsequent_indent=" " * 5))
+
+
+def _flat(values: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Tables as dotted keys (``safety.input_limit``), as a schedule may write them."""
+    flat: dict[str, Any] = {}
+    for key, value in values.items():
+        if isinstance(value, dict) and value:
+            flat |= _flat(value, f"{prefix}{key}.")
+        else:
+            flat[f"{prefix}{key}"] = value
+    return flat
+
+
+def _shown(value: Any) -> str:
+    if value is None:
+        return "-"  # does not apply to this trial
+    if isinstance(value, str) and value and " " not in value:
+        return value
+    return json.dumps(value)

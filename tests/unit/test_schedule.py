@@ -49,7 +49,7 @@ def test_defaults_apply_and_trials_override(tmp_path: Path) -> None:
         ("trial = [1, 2]\n", "trial 1: each [[trial]] must be a table"),
         (
             SCHEDULE.replace('label = "a"', 'label = "a"\nsafety = "x"'),
-            "trial 1: safety must be a table",
+            "trial 1 (a): safety must be a table",
         ),
         (
             SCHEDULE.replace('label = "a"', 'label = "a"\nseed = 1.5'),

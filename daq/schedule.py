@@ -221,12 +221,22 @@ def _type_name(kind: Any) -> str:
     text = text.replace("typing.Any", "any").replace("None", "empty")
     text = re.sub(r"<class '(?:[\w.]*\.)?(\w+)'>", r"\1", text)
     if text.startswith("tuple[tuple["):
-        text = "2x2 numbers | empty" if "empty" in text else "2x2 numbers"
+        text = "2x2 numbers or empty" if "empty" in text else "2x2 numbers"
     return (
         text.replace("dict[text, any]", "table")
         .replace("list[text]", "list of text")
         .replace("SafetyLimits", "table")
+        .replace(" | ", " or ")
     )
+
+
+def keys_markdown() -> str:
+    """The keys as the README's table shows them (a test keeps the two the same)."""
+    lines = ["| key | type | default | meaning |", "|---|---|---|---|"]
+    for key in schedule_keys():
+        meaning = key.meaning.replace("|", "\\|")
+        lines.append(f"| `{key.name}` | {key.type} | {key.default} | {meaning} |")
+    return "\n".join(lines)
 
 
 def _shown_default(value: Any) -> str:

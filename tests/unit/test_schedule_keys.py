@@ -15,7 +15,7 @@ import pytest
 from daq.drivers import DRIVERS
 from daq.errors import ConfigError
 from daq.safety import SafetyLimits
-from daq.schedule import DriverKeys, RunKeys, load_schedule
+from daq.schedule import DriverKeys, RunKeys, keys_markdown, load_schedule
 from daq.trial import TrialSpec
 from tests.support import REPO, CliResult, assert_one_clear_line
 
@@ -74,8 +74,10 @@ def test_driver_keys_cover_the_options_users_set() -> None:
 def test_the_readme_documents_every_key() -> None:
     readme = (REPO / "README.md").read_text(encoding="utf-8")
     section = readme.split("## Schedules", 1)[1].split("\n## ", 1)[0]
-    missing = sorted(key for key in every_key_name() if f"`{key}`" not in section)
-    assert not missing, f"README's schedule section does not document: {missing}"
+    table = "\n".join(line for line in section.splitlines() if line.startswith("|"))
+    expected = keys_markdown()
+    assert table == expected, f"the README's key table should read:\n{expected}"
+    assert {line.split("`")[1] for line in expected.splitlines()[2:]} == every_key_name()
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,139 @@
+"""``daq schedule`` as a process: Ctrl-C mid-trial then ``--resume``, and the rest-pose wait
+on the emulated limb over a real pseudo-terminal."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+import daq
+from daq.emulator.firmware import LimbFirmware
+from daq.emulator.pty import PtyEmulator
+from daq.manifest import read_manifest, sha256_of
+from tests.support import PYTHON, CliResult, default_sigint
+
+PLAN = """\
+[defaults]
+controller = "svd-pi"
+reference = "step"
+step_on_s = 0.5
+step_off_s = 1.5
+duration_s = 2
+
+[[trial]]
+label = "first"
+
+[[trial]]
+label = "slow"
+realtime = true      # on the wall clock, so a Ctrl-C lands mid-trial
+duration_s = 8
+
+[[trial]]
+label = "last"
+"""
+
+
+def manifest_rows(folder: Path) -> list[dict[str, object]]:
+    path = folder / "manifest.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def test_ctrl_c_mid_trial_then_resume_runs_every_trial_once(tmp_path: Path) -> None:
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(PLAN)
+    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder)]
+    proc = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
+    )
+    deadline = time.monotonic() + 60
+    while not any(
+        row["label"] == "slow" and (folder / str(row["file"])).exists()
+        for row in manifest_rows(folder)
+    ):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(1.5)  # well inside the 8 s trial
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "--resume" in err
+    assert [(r["label"], r["outcome"]) for r in manifest_rows(folder)] == [
+        ("first", "success"),
+        ("slow", "interrupted"),
+    ]
+    first = manifest_rows(folder)[0]
+
+    resumed = subprocess.run(
+        [*command, "--resume"], capture_output=True, text=True, timeout=120, check=False
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    rows = read_manifest(folder)
+    assert [(row.label, row.outcome) for row in rows] == [
+        ("first", "success"),
+        ("slow", "interrupted"),
+        ("slow", "success"),
+        ("last", "success"),
+    ]
+    assert rows[0].started_utc == first["started_utc"]  # not run again
+    assert rows[1].set_aside is not None
+    partial = folder / rows[1].set_aside
+    assert sha256_of(partial) == rows[1].sha256
+    for row in (rows[0], rows[2], rows[3]):
+        assert sha256_of(folder / row.file) == row.sha256
+    assert len(daq.load(folder / rows[2].file)) > 700  # the rerun ran its whole 8 s
+
+
+@pytest.fixture
+def emulator() -> Iterator[PtyEmulator]:
+    limb = PtyEmulator(LimbFirmware()).start()
+    yield limb
+    limb.stop()
+
+
+def test_a_real_limb_waits_for_its_rest_pose_between_trials(
+    cli: Callable[..., CliResult], emulator: PtyEmulator, tmp_path: Path
+) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(
+        f"""\
+[defaults]
+driver = "serial"
+port = "{emulator.path}"
+controller = "svd-pi"
+reference = "step"
+step_on_s = 0.1
+duration_s = 1.5
+
+[[trial]]
+label = "first"
+
+[[trial]]
+label = "second"
+rest_until_within_deg = 5
+rest_timeout_s = 60
+"""
+    )
+    result = cli("schedule", plan, "--out", tmp_path / "runs", "--rest", "0")
+    assert result.code == 0, result.err
+    assert "waiting (coils off) until the limb is within 5 deg of rest" in result.err
+    assert "at rest after" in result.err
+    rows = read_manifest(tmp_path / "runs")
+    assert [(row.label, row.outcome) for row in rows] == [
+        ("first", "success"),
+        ("second", "success"),
+    ]
+    start = daq.load(tmp_path / "runs" / rows[1].file).iloc[0]
+    assert max(abs(start["yaw_deg"]), abs(start["pitch_deg"])) <= 6.0
+    assert not emulator.firmware.applied.any()

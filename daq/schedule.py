@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import ast
 import asyncio
+import concurrent.futures
 import dataclasses
 import difflib
 import functools
@@ -40,6 +41,7 @@ import logging
 import math
 import re
 import textwrap
+import threading
 import time
 import tomllib
 import typing
@@ -639,11 +641,11 @@ def _to_redo(row: ManifestRow, retry_aborted: bool) -> bool:
 def _set_aside(folder: Path, row: ManifestRow) -> ManifestRow:
     """Move the recording of a run about to be run again into ``set-aside/``, renamed so
     that ``daq report`` on the campaign leaves it out; the row says where it went."""
-    from dataclasses import replace
-
+    outcome = CRASHED if row.outcome == RUNNING else row.outcome
+    reason = "the process ended mid-trial" if row.outcome == RUNNING else row.reason
     source = folder / row.file
     if not source.exists():
-        return row
+        return dataclasses.replace(row, outcome=outcome, reason=reason)
     kind = "partial" if row.outcome in (RUNNING, INTERRUPTED) else row.outcome
     target = folder / SET_ASIDE / f"{Path(row.file).name}.{kind}"
     counter = 1
@@ -654,9 +656,7 @@ def _set_aside(folder: Path, row: ManifestRow) -> ManifestRow:
     source.rename(target)
     moved = str(target.relative_to(folder))
     log.info("run %d (%s): its %s recording is kept as %s", row.run, row.label, kind, moved)
-    outcome = CRASHED if row.outcome == RUNNING else row.outcome
-    reason = "the process ended mid-trial" if row.outcome == RUNNING else row.reason
-    return replace(row, outcome=outcome, reason=reason, set_aside=moved)
+    return dataclasses.replace(row, outcome=outcome, reason=reason, set_aside=moved)
 
 
 def _open_limb(spec: TrialSpec) -> tuple[Driver, Clock]:
@@ -679,6 +679,7 @@ def run_schedule(
     on_trial: Callable[[int, RunReport], None] | None = None,
     sleep: Callable[[float], None] = time.sleep,
     open_limb: Callable[[TrialSpec], tuple[Driver, Clock]] = _open_limb,
+    jobs: int = 1,
 ) -> ScheduleRun:
     """Run every trial of ``plan`` into ``folder``, in order, keeping its manifest.
 
@@ -695,99 +696,251 @@ def run_schedule(
     listed in the result's ``failures``. A Ctrl-C or SIGTERM stops the schedule with
     :class:`~daq.errors.InterruptedByUserError`. ``subscribers`` makes each trial's extra
     subscribers (a progress display).
+
+    ``jobs`` > 1 runs the trials in that many worker processes (simulated trials only; no
+    rests, since no limb warms up, and no ``subscribers``); the manifest keeps run order.
     """
-    from daq.runner import execute, prepare
+    from daq.runner import execute
 
     if rest_s is not None and not (math.isfinite(rest_s) and rest_s >= 0):
         raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest_s:g}")
+    if not (isinstance(jobs, int) and jobs >= 1):
+        raise ConfigError(f"--jobs must be a whole number >= 1, got {jobs!r}")
     if output_target(folder)[1]:
         raise ConfigError(f"--out {folder}: a schedule records to a folder, not one .mcap file")
-    rows = read_manifest(folder)
-    if rows and not resume:
+    campaign = _Campaign(plan, folder, read_manifest(folder), on_trial, keep_going)
+    if campaign.rows and not resume:
         raise ConfigError(
             f"{folder} already holds a campaign (manifest.jsonl): continue it with --resume, "
             "or choose another --out"
         )
-    if resume and not rows:
+    if resume and not campaign.rows:
         raise ConfigError(f"{folder} holds no campaign to resume (no manifest.jsonl)")
-    _check_against_plan(plan, rows, folder)
-    latest: dict[int, int] = {row.run: index for index, row in enumerate(rows)}
-    """Each run's latest row, by its index in ``rows``."""
-    to_run = []
-    for number, planned in enumerate(plan.runs, start=1):
-        if number in latest and not _to_redo(rows[latest[number]], retry_aborted):
-            row = rows[latest[number]]
-            if row.outcome == "abort":
-                log.warning(
-                    "run %d (%s) was stopped by a safety check (%s); not run again "
-                    "(--retry-aborted would)",
-                    number,
-                    row.label,
-                    row.reason,
-                )
-            else:
-                log.info("run %d (%s): done (%s), not run again", number, row.label, row.outcome)
-            continue
-        if number in latest:
-            rows[latest[number]] = _set_aside(folder, rows[latest[number]])
-        to_run.append((number, planned))
+    _check_against_plan(plan, campaign.rows, folder)
+    to_run = campaign.to_run(retry_aborted)
+    if jobs > 1:
+        _check_parallel(to_run)
     if resume:
-        write_manifest(folder, rows)
+        write_manifest(folder, campaign.rows)
         log.info("resuming %s: %d of %d runs to do", folder, len(to_run), len(plan.runs))
-    run = ScheduleRun(folder)
-    total = len(plan.runs)
+    if jobs > 1:
+        _run_parallel(campaign, to_run, jobs)
+        return campaign.result()
     for number, planned in to_run:
         spec = planned.spec
-        if rows:  # not the campaign's very first trial: the limb may be warm
+        if campaign.rows:  # not the campaign's very first trial: the limb may be warm
             _rest(_rest_seconds(rest_s, spec), sleep, plan, folder)
             _wait_for_rest_pose(planned, open_limb, plan, folder)
-        log.info("[%d/%d] %s", number, total, planned.name)
-        path = prepare(spec, folder)
-        row = ManifestRow(
-            run=number,
-            label=spec.label,
-            settings=spec.to_dict(),
-            file=str(path.relative_to(folder)),
-            outcome=RUNNING,
-            reason="",
-            sha256=None,
-            started_utc=utc_now(),
-            ended_utc=None,
-        )
-        rows.append(row)
-        latest[number] = len(rows) - 1
-        write_manifest(folder, rows)
+        index, path = campaign.start(number, planned)
         try:
             report = execute(spec, path, subscribers=subscribers())
         except DaqError as exc:  # the limb could not be reached: nothing was recorded
-            rows[-1] = row.finished("fail", str(exc), _digest(path))
-            write_manifest(folder, rows)
+            campaign.failed(index, exc)
             raise
-        result = report.result
+        campaign.finish(index, report)
+    return campaign.result()
+
+
+class _Campaign:
+    """The manifest's rows as the schedule runs: which run each latest row belongs to,
+    rows started and finished (each written at once), the reports gathered."""
+
+    def __init__(
+        self,
+        plan: Schedule,
+        folder: Path,
+        rows: list[ManifestRow],
+        on_trial: Callable[[int, RunReport], None] | None,
+        keep_going: bool,
+    ) -> None:
+        self.plan, self.folder, self.rows = plan, folder, rows
+        self.on_trial, self.keep_going = on_trial, keep_going
+        self.latest: dict[int, int] = {row.run: index for index, row in enumerate(rows)}
+        """Each run's latest row, by its index in ``rows``."""
+        self.outcome = ScheduleRun(folder)
+        self.reserved: set[Path] = set()
+        """Recording paths handed out but perhaps not created yet (parallel runs)."""
+
+    def to_run(self, retry_aborted: bool) -> list[tuple[int, PlannedRun]]:
+        """The runs left to do, in order; recordings of runs to do again are set aside."""
+        to_run = []
+        for number, planned in enumerate(self.plan.runs, start=1):
+            index = self.latest.get(number)
+            if index is not None and not _to_redo(self.rows[index], retry_aborted):
+                row = self.rows[index]
+                if row.outcome == "abort":
+                    log.warning(
+                        "run %d (%s) was stopped by a safety check (%s); not run again "
+                        "(--retry-aborted would)",
+                        number,
+                        row.label,
+                        row.reason,
+                    )
+                else:
+                    log.info("run %d (%s): done, not run again", number, row.label)
+                continue
+            if index is not None:
+                self.rows[index] = _set_aside(self.folder, self.rows[index])
+            to_run.append((number, planned))
+        return to_run
+
+    def start(self, number: int, planned: PlannedRun) -> tuple[int, Path]:
+        """A ``running`` row for the run, written; (its index, the recording's path)."""
+        from daq.runner import prepare
+
+        log.info("[%d/%d] %s", number, len(self.plan.runs), planned.name)
+        path = prepare(planned.spec, self.folder)
+        counter = 1
+        while path in self.reserved:  # a parallel run took the name a moment ago
+            path = path.with_name(f"{path.stem.rsplit('~', 1)[0]}~{counter}.mcap")
+            counter += 1
+        self.reserved.add(path)
+        self.rows.append(
+            ManifestRow(
+                run=number,
+                label=planned.spec.label,
+                settings=planned.spec.to_dict(),
+                file=str(path.relative_to(self.folder)),
+                outcome=RUNNING,
+                reason="",
+                sha256=None,
+                started_utc=utc_now(),
+                ended_utc=None,
+            )
+        )
+        self.latest[number] = len(self.rows) - 1
+        write_manifest(self.folder, self.rows)
+        return len(self.rows) - 1, path
+
+    def failed(self, index: int, error: BaseException) -> None:
+        row = self.rows[index]
+        self.rows[index] = row.finished("fail", str(error), _digest(self.folder / row.file))
+        write_manifest(self.folder, self.rows)
+
+    def finish(self, index: int, report: RunReport) -> None:
+        """Record how the run ended; raise as the schedule should stop, if it should."""
+        row, result = self.rows[index], report.result
         outcome = INTERRUPTED if result.interrupted is not None else result.exit_status
-        rows[-1] = row.finished(outcome, result.reason, _digest(path))
-        write_manifest(folder, rows)
-        run.reports.append(report)
-        if on_trial is not None:
-            on_trial(number, report)
+        self.rows[index] = row.finished(outcome, result.reason, _digest(result.path))
+        write_manifest(self.folder, self.rows)
+        self.outcome.reports.append(report)
+        if self.on_trial is not None:
+            self.on_trial(row.run, report)
+        total, hint = len(self.plan.runs), _resume_hint(self.plan, self.folder)
         try:
             report.raise_for_outcome()
         except InterruptedByUserError as exc:
             raise InterruptedByUserError(
-                exc.by, f"run {number} of {total} interrupted: {exc}; {_resume_hint(plan, folder)}"
+                exc.by, f"run {row.run} of {total} interrupted: {exc}; {hint}"
             ) from None
         except TrialEndedError as exc:
-            run.failures.append(f"trial {number}: {exc}")
-            if not keep_going:
+            self.outcome.failures.append(f"trial {row.run}: {exc}")
+            if not self.keep_going:
                 raise ScheduleStoppedError(
-                    f"stopped after trial {number} of {total}: {exc}; {_resume_hint(plan, folder)}"
+                    f"stopped after trial {row.run} of {total}: {exc}; {hint}"
                 ) from None
-    run.recordings = [
-        folder / rows[latest[number]].file
-        for number in range(1, total + 1)
-        if number in latest and (folder / rows[latest[number]].file).exists()
-    ]
-    return run
+
+    def result(self) -> ScheduleRun:
+        recordings = [self.folder / self.rows[self.latest[n]].file for n in sorted(self.latest)]
+        self.outcome.recordings = [path for path in recordings if path.exists()]
+        return self.outcome
+
+
+def _check_parallel(to_run: Sequence[tuple[int, PlannedRun]]) -> None:
+    for number, planned in to_run:
+        if planned.spec.uses_wall_clock:
+            raise ConfigError(
+                f"--jobs runs simulated trials side by side; run {number} ({planned.name}) "
+                f"runs on the wall clock (driver {planned.spec.driver!r}"
+                f"{', realtime' if planned.spec.realtime else ''}): run it with --jobs 1"
+            )
+
+
+def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]], jobs: int) -> None:
+    """Run simulated trials in ``jobs`` worker processes, at most ``jobs`` at a time, so
+    the manifest's ``running`` rows are the trials running. A Ctrl-C reaches the workers'
+    trials too (they end as interrupted, recordings closed); the schedule waits for them,
+    records them, and stops."""
+    import multiprocessing
+
+    waiting = list(to_run)
+    running: dict[concurrent.futures.Future[RunReport], int] = {}
+    stop: BaseException | None = None
+    # Forked workers start with what this process has imported (numpy, pandas, the
+    # controllers): seconds saved per worker. Elsewhere, or with threads running (a fork
+    # copies only the calling thread), a fresh interpreter per worker.
+    methods = multiprocessing.get_all_start_methods()
+    single = threading.active_count() == 1
+    context = multiprocessing.get_context("fork" if "fork" in methods and single else "spawn")
+    if context.get_start_method() == "fork":
+        import pandas  # noqa: F401  (each trial's report reads its recording with it)
+
+        import daq.recording.reader
+        import daq.report  # noqa: F401
+    with concurrent.futures.ProcessPoolExecutor(
+        jobs, mp_context=context, initializer=_worker_start
+    ) as pool:
+        try:
+            while waiting or running:
+                while waiting and len(running) < jobs and stop is None:
+                    number, planned = waiting.pop(0)
+                    index, path = campaign.start(number, planned)
+                    running[pool.submit(_worker_trial, planned.spec, path)] = index
+                if not running:
+                    break
+                done, _ = concurrent.futures.wait(
+                    running, return_when=concurrent.futures.FIRST_COMPLETED
+                )
+                for future in done:
+                    stop = stop or _collect(campaign, running.pop(future), future)
+        except KeyboardInterrupt:
+            stop = InterruptedByUserError(
+                "Ctrl-C", f"interrupted; {_resume_hint(campaign.plan, campaign.folder)}"
+            )
+            for future, index in running.items():  # the workers' trials end as interrupted
+                _collect(campaign, index, future)
+    if stop is not None:
+        raise stop
+
+
+def _collect(
+    campaign: _Campaign, index: int, future: concurrent.futures.Future[RunReport]
+) -> DaqError | None:
+    """A finished worker's trial into the manifest; the error that should stop the
+    schedule, if any."""
+    try:
+        report = future.result()
+    except Exception as exc:  # the worker could not run it (an error, a lost worker)
+        campaign.failed(index, exc)
+        run = campaign.rows[index].run
+        return ScheduleStoppedError(
+            f"run {run} failed in its worker: {exc}; {_resume_hint(campaign.plan, campaign.folder)}"
+        )
+    try:
+        campaign.finish(index, report)
+    except DaqError as exc:
+        return exc
+    return None
+
+
+def _worker_start() -> None:
+    """A worker ignores Ctrl-C between trials (no traceback from an idle process)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _worker_trial(spec: TrialSpec, path: Path) -> RunReport:
+    """One trial in a worker; a Ctrl-C during it ends it as ``daq run`` does."""
+    import signal
+
+    from daq.runner import execute
+
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        return execute(spec, path)
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _rest_seconds(rest_s: float | None, spec: TrialSpec) -> float:

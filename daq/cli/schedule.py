@@ -47,6 +47,12 @@ def schedule(
         bool,
         typer.Option(help="With --resume: run again the trials a safety stop aborted."),
     ] = False,
+    jobs: Annotated[
+        int,
+        typer.Option(
+            "--jobs", "-j", help="Run simulated trials in this many processes side by side."
+        ),
+    ] = 1,
     as_json: Annotated[
         bool, typer.Option("--json", help="With --dry-run: every run's settings as JSON.")
     ] = False,
@@ -130,6 +136,7 @@ def schedule(
         keep_going=keep_going,
         resume=resume,
         retry_aborted=retry_aborted,
+        jobs=jobs,
         subscribers=lambda: [ProgressDisplay()],
         on_trial=lambda number, report: (
             print("\n".join(summary_lines(report.row))) if report.row else None

@@ -39,7 +39,9 @@ import itertools
 import json
 import logging
 import math
+import os
 import re
+import signal
 import textwrap
 import threading
 import time
@@ -880,6 +882,8 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
     with concurrent.futures.ProcessPoolExecutor(
         jobs, mp_context=context, initializer=_worker_start
     ) as pool:
+        main = threading.current_thread() is threading.main_thread()
+        previous = signal.signal(signal.SIGTERM, _raise_terminated) if main else None
         try:
             while waiting or running:
                 while waiting and len(running) < jobs and stop is None:
@@ -893,14 +897,30 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
                 )
                 for future in done:
                     stop = stop or _collect(campaign, running.pop(future), future)
-        except KeyboardInterrupt:
+        except (KeyboardInterrupt, _Terminated) as exc:
+            by = "SIGTERM" if isinstance(exc, _Terminated) else "Ctrl-C"
+            if by == "SIGTERM":  # sent to this process alone: pass it on to the trials
+                for worker in multiprocessing.active_children():
+                    if worker.pid is not None:
+                        os.kill(worker.pid, signal.SIGTERM)
             stop = InterruptedByUserError(
-                "Ctrl-C", f"interrupted; {_resume_hint(campaign.plan, campaign.folder)}"
+                by, f"interrupted by {by}; {_resume_hint(campaign.plan, campaign.folder)}"
             )
             for future, index in running.items():  # the workers' trials end as interrupted
                 _collect(campaign, index, future)
+        finally:
+            if main:
+                signal.signal(signal.SIGTERM, previous)
     if stop is not None:
         raise stop
+
+
+class _Terminated(BaseException):
+    """SIGTERM while workers run trials: handled as Ctrl-C is."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated
 
 
 def _collect(
@@ -924,23 +944,23 @@ def _collect(
 
 
 def _worker_start() -> None:
-    """A worker ignores Ctrl-C between trials (no traceback from an idle process)."""
-    import signal
-
+    """A worker ignores Ctrl-C and SIGTERM between trials (no traceback from an idle
+    process); the schedule's process decides."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _worker_trial(spec: TrialSpec, path: Path) -> RunReport:
-    """One trial in a worker; a Ctrl-C during it ends it as ``daq run`` does."""
-    import signal
-
+    """One trial in a worker; a Ctrl-C or SIGTERM during it ends it as ``daq run`` does."""
     from daq.runner import execute
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
         return execute(spec, path)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
 def _rest_seconds(rest_s: float | None, spec: TrialSpec) -> float:

@@ -4,6 +4,7 @@ on the emulated limb over a real pseudo-terminal."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import time
@@ -137,3 +138,113 @@ rest_timeout_s = 60
     start = daq.load(tmp_path / "runs" / rows[1].file).iloc[0]
     assert max(abs(start["yaw_deg"]), abs(start["pitch_deg"])) <= 6.0
     assert not emulator.firmware.applied.any()
+
+
+PARALLEL_PLAN = """\
+[defaults]
+controller = "svd-hanus"
+reference = "figure8"
+duration_s = 6
+
+[[trial]]
+label = "a"
+kp = 0.5
+
+[[trial]]
+label = "b"
+repeat = 2
+
+[[trial]]
+label = "c"
+kp = 1.0
+faults = ["drop=0.05"]
+"""
+
+
+def test_jobs_gives_the_campaign_a_sequential_run_gives(tmp_path: Path) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(PARALLEL_PLAN)
+    frames = {}
+    for jobs in ("1", "2"):
+        folder = tmp_path / f"jobs{jobs}"
+        result = subprocess.run(
+            [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--jobs", jobs],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            check=False,
+        )
+        assert result.returncode == 0, result.stderr
+        assert "Traceback" not in result.stderr
+        rows = read_manifest(folder)
+        assert [(row.run, row.label, row.outcome) for row in rows] == [
+            (1, "a", "success"),
+            (2, "b-r1", "success"),
+            (3, "b-r2", "success"),
+            (4, "c", "success"),
+        ]
+        for row in rows:
+            assert sha256_of(folder / row.file) == row.sha256
+        shown = [line.split()[0] for line in result.stdout.split(f"{folder}\n", 1)[1].splitlines()]
+        assert [name for name in shown if name.endswith(".mcap")] == [row.file for row in rows]
+        frames[jobs] = [daq.load(folder / row.file) for row in rows]
+    for one, two in zip(
+        frames["1"], frames["2"], strict=True
+    ):  # the same trials, sample for sample
+        columns = ["time_s", "yaw_deg", "pitch_deg", "u1", "u2"]
+        assert one[columns].equals(two[columns])
+
+
+LONG_PLAN = """\
+[defaults]
+reference = "figure8"
+duration_s = 20000     # simulated: long enough to be mid-trial when Ctrl-C comes
+
+[[trial]]
+label = "a"
+
+[[trial]]
+label = "b"
+
+[[trial]]
+label = "c"
+"""
+
+
+@pytest.mark.parametrize("by", ["ctrl-c", "sigterm"])
+def test_an_interrupt_with_jobs_ends_every_running_trial_cleanly(tmp_path: Path, by: str) -> None:
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(LONG_PLAN)
+    proc = subprocess.Popen(
+        [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--jobs", "2"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_sigint,
+        start_new_session=True,  # its own process group, as a terminal's foreground job
+    )
+    deadline = time.monotonic() + 120
+    while not (
+        len(rows := manifest_rows(folder)) == 2
+        and all((folder / str(row["file"])).exists() for row in rows)
+    ):
+        assert time.monotonic() < deadline and proc.poll() is None
+        time.sleep(0.05)
+    time.sleep(2.0)
+    if by == "ctrl-c":
+        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the workers too
+    else:
+        proc.send_signal(signal.SIGTERM)  # as kill does: to the schedule's process alone
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == (130 if by == "ctrl-c" else 143), err
+    assert "Traceback" not in err and "--resume" in err
+    rows = manifest_rows(folder)
+    assert [(row["label"], row["outcome"]) for row in rows] == [
+        ("a", "interrupted"),
+        ("b", "interrupted"),
+    ]
+    for row in rows:
+        frame = daq.load(folder / str(row["file"]))
+        assert frame.attrs["complete"] is True
+        assert "actuators" in [event["kind"] for event in frame.attrs["events"]]
+        assert 0 < len(frame) < 2_000_000

@@ -21,7 +21,7 @@ from daq.errors import ConfigError, InterruptedByUserError, ScheduleStoppedError
 from daq.manifest import ManifestRow, read_manifest, sha256_of
 from daq.samples import Measurement, Outcome, Subscriber, TickSample, Vector
 from daq.schedule import Schedule, ScheduleRun, load_schedule, run_schedule, wait_for_rest_pose
-from tests.support import CliResult
+from tests.support import CliResult, assert_one_clear_line
 
 Cli = Callable[..., CliResult]
 
@@ -386,3 +386,17 @@ def test_a_real_limb_rests_then_waits_for_its_rest_pose(tmp_path: Path) -> None:
     assert slept == [0.5]  # the timed rest between the two trials, then the pose
     assert len(opened) == 1 and opened[0].closed
     assert all(not command.any() for command in opened[0].sent)
+
+
+def test_jobs_is_refused_for_trials_on_the_wall_clock(cli: Cli, tmp_path: Path) -> None:
+    path = tmp_path / "plan.toml"
+    path.write_text(PLAN.replace('label = "b"', 'label = "b"\nrealtime = true'))
+    assert_one_clear_line(
+        cli("schedule", path, "--jobs", "2", "--out", tmp_path / "x"),
+        "--jobs runs simulated trials side by side; run 2 (b) runs on the wall clock",
+        "--jobs 1",
+    )
+    assert not (tmp_path / "x").exists()
+    assert_one_clear_line(
+        cli("schedule", path, "--jobs", "0", "--out", tmp_path / "x"), "--jobs must be"
+    )

@@ -126,7 +126,7 @@ def schedule(
         raise ConfigError("--retry-aborted goes with --resume")
     if resume and out is None:
         folder = newest_campaign(plan)
-        log.warning("resuming %s, the newest campaign of %s", folder, plan.name)
+        log.info("resuming %s, the newest campaign of %s", folder, plan.name)
     else:
         folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
     done = run_schedule(

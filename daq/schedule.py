@@ -985,8 +985,9 @@ def _rest(seconds: float, sleep: Callable[[float], None], plan: Schedule, folder
     try:
         sleep(seconds)
     except KeyboardInterrupt:
-        raise ScheduleStoppedError(
-            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}"
+        raise InterruptedByUserError(
+            "Ctrl-C",
+            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}",
         ) from None
 
 
@@ -1007,8 +1008,9 @@ def _wait_for_rest_pose(
     try:
         rest = asyncio.run(wait_for_rest_pose(driver, clock, within, planned.keys.rest_timeout_s))
     except KeyboardInterrupt:
-        raise ScheduleStoppedError(
-            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}"
+        raise InterruptedByUserError(
+            "Ctrl-C",
+            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}",
         ) from None
     if rest.reached:
         log.info("at rest after %.1f s (%s)", rest.waited_s, rest.pose)

@@ -167,6 +167,20 @@ def test_a_crash_mid_trial_is_resumed_too(tmp_path: Path) -> None:
     assert rows[0].set_aside is not None and (folder / rows[0].set_aside).exists()
 
 
+def test_ctrl_c_between_trials_stops_cleanly_and_resumes(tmp_path: Path) -> None:
+    plan, folder = plan_file(tmp_path), tmp_path / "campaign"
+
+    def pressed(seconds: float) -> None:
+        raise KeyboardInterrupt
+
+    with pytest.raises(InterruptedByUserError, match=r"between trials.*--resume") as stopped:
+        run_schedule(plan, folder, rest_s=1.0, sleep=pressed)
+    assert stopped.value.exit_code == 130
+    assert [(row.label, row.outcome) for row in rows_of(folder)] == [("a", "success")]
+    run_schedule(plan, folder, resume=True)
+    assert [row.label for row in rows_of(folder)] == ["a", "b", "c"]
+
+
 def test_a_changed_plan_is_refused_not_mixed(tmp_path: Path) -> None:
     plan, folder = plan_file(tmp_path), tmp_path / "campaign"
     with pytest.raises(InterruptedByUserError):

@@ -8,7 +8,12 @@ python -m benchmarks campaign
   (the same simulated limb, the same discrete svd-hanus with Hanus anti-windup and N(u),
   the same references) without recording, for the same trials;
 * what a tick costs: the whole trial per tick, and the simulated limb's own share of it
-  (``daq/sim``), so a miss says what limits it.
+  (``daq/sim``), so a miss says what limits it;
+* the per-stage split of one campaign trial (the 60 s K_P 2 trajectory): each stage re-run
+  on its own over the trial's own inputs (the simulated limb through its driver on the
+  virtual clock with the commands the trial sent, the reference, the controller, the safety
+  checks and limits, the recorder), and what is left of the whole trial for the loop and
+  its glue (the clock, asyncio, building each sample).
 """
 
 from __future__ import annotations
@@ -24,6 +29,11 @@ from typing import Any
 import numpy as np
 
 from benchmarks import Result
+from daq.clock import VirtualClock
+from daq.drivers import make_driver
+from daq.recording.writer import McapRecorder
+from daq.safety import SafetyMonitor
+from daq.samples import Measurement, Outcome, TickSample
 from daq.schedule import load_schedule
 from daq.sim.limb import SimulatedLimb
 from daq.trial import TrialSpec, run_trial
@@ -112,6 +122,103 @@ def _python_control(specs: list[TrialSpec]) -> float:
     return time.perf_counter() - start
 
 
+class _Collector:
+    def __init__(self) -> None:
+        self.samples: list[TickSample] = []
+
+    def start(self, info: dict[str, Any]) -> None:
+        pass
+
+    def sample(self, sample: TickSample) -> None:
+        self.samples.append(sample)
+
+    def event(self, time_s: float, kind: str, message: str) -> None:
+        pass
+
+    def stop(self, outcome: Outcome) -> None:
+        pass
+
+
+def _timed(fn: Any) -> float:
+    start = time.perf_counter()
+    fn()
+    return time.perf_counter() - start
+
+
+def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
+    """Microseconds per tick of each stage of ``spec``'s trial, best of ``repeats``."""
+    import asyncio
+
+    collector = _Collector()
+    with tempfile.TemporaryDirectory() as folder:
+        run_trial(spec, Path(folder) / "warm.mcap", subscribers=[collector])
+        samples = collector.samples
+        n = len(samples)
+        period = spec.loop_settings().period_s
+        times = [s.time_s for s in samples]
+        measured = [Measurement(s.sensor_time_s, s.yaw_deg, s.pitch_deg, s.sensor_sequence)
+                    for s in samples]  # fmt: skip
+        applied = [np.array([s.u1, s.u2]) for s in samples]
+        reference = spec.make_reference()
+        targets = [reference(t) for t in times]
+        vectors = [m.vector() for m in measured]
+
+        def whole() -> None:
+            run_trial(spec, Path(folder) / f"{time.perf_counter_ns()}.mcap")
+
+        def limb() -> None:
+            clock = VirtualClock()
+            driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
+
+            async def ticks() -> None:
+                await driver.connect()
+                for k in range(n):
+                    await clock.sleep_until(times[k])
+                    await driver.read()
+                    await driver.send(applied[k])
+                await driver.close()
+
+            asyncio.run(ticks())
+
+        def references() -> None:
+            for t in times:
+                reference(t)
+
+        def controller() -> None:
+            ctrl = spec.make_controller()
+            for k in range(n):
+                ctrl.compute(targets[k], vectors[k])
+                ctrl.update(applied[k])
+
+        def safety() -> None:
+            monitor = SafetyMonitor(spec.safety, period)
+            for k in range(n):
+                monitor.check(measured[k], times[k])
+                monitor.limit(applied[k], times[k])
+
+        def recorder() -> None:
+            rec = McapRecorder(Path(folder) / f"{time.perf_counter_ns()}.mcap")
+            rec.start({"spec": spec.to_dict()})
+            for sample in samples:
+                rec.sample(sample)
+            rec.stop(Outcome("success", "bench", n, 0, 0.0, times[-1]))
+
+        stages = {
+            "whole trial": whole,
+            "simulated limb, through its driver": limb,
+            "reference": references,
+            "controller compute + update": controller,
+            "safety check + limit": safety,
+            "recorder": recorder,
+        }
+        best = {
+            name: min(_timed(fn) for _ in range(repeats)) / n * 1e6 for name, fn in stages.items()
+        }
+    parts = sum(value for name, value in best.items() if name != "whole trial")
+    best["the loop and its glue (the rest)"] = best["whole trial"] - parts
+    return best
+
+
 def run() -> list[Result]:
     specs = load_schedule("paper-campaign").trials
     simulated = sum(spec.duration_s for spec in specs)
@@ -145,4 +252,7 @@ def run() -> list[Result]:
         Result("per tick, whole trial (recording included)", trials / ticks * 1e6, "us"),
         Result("per tick, the simulated limb alone (daq/sim)", limb / ticks * 1e6, "us"),
         Result("per tick, everything else", (trials - limb) / ticks * 1e6, "us"),
+    ] + [
+        Result(f"split, {name}", value, "us/tick", "60 s K_P 2 trial, best of 3" if not i else "")
+        for i, (name, value) in enumerate(split(specs[3]).items())
     ]

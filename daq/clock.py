@@ -60,10 +60,17 @@ class VirtualClock:
         self._now += seconds
 
     async def sleep_until(self, deadline: float) -> None:
-        self._now = max(self._now, deadline)
-        self._sleeps += 1
-        if self._sleeps % self._yield_every == 0:
+        if self.reach(deadline):
             await asyncio.sleep(0)
+
+    def reach(self, deadline: float) -> bool:
+        """:meth:`sleep_until` without the await, for a loop that knows its clock is virtual:
+        jumps to ``deadline`` and says whether it is this sleep's turn to hand control to
+        the event loop (the caller then does ``await asyncio.sleep(0)``)."""
+        if deadline > self._now:
+            self._now = deadline
+        self._sleeps += 1
+        return self._sleeps % self._yield_every == 0
 
 
 class SleepMargin:

@@ -178,59 +178,74 @@ class TimingLoop:
                 gc.collect()
             gc.freeze()
             frozen = True
-            t0 = clock.now()
+            # On simulated time the wait is a jump (no coroutine per tick): the same deadlines,
+            # lateness and event-loop turns as sleep_until, without the real-time machinery.
+            virtual = clock if type(clock) is VirtualClock else None
+            now = clock.now
+            read, send, drain = driver.read, driver.send, self._drain
+            check, limit = safety.check, safety.limit
+            compute, update = controller.compute, controller.update
+            sample_ = TickSample
+            t0 = now()
             k = 0
             while k < n_ticks:
                 deadline = t0 + k * period
-                await clock.sleep_until(deadline)
-                lateness = clock.now() - deadline
+                if virtual is None:
+                    await clock.sleep_until(deadline)
+                elif virtual.reach(deadline):
+                    await asyncio.sleep(0)
+                lateness = now() - deadline
                 if lateness >= period:
                     max_lateness = max(max_lateness, lateness)
-                    due = min(int((clock.now() - t0) / period), n_ticks)
+                    due = min(int((now() - t0) / period), n_ticks)
                     skipped = f"{1e3 * lateness:.1f} ms late: skipped {due - k} tick(s)"
                     self._event(k * period, "overrun", skipped)
                     overruns += due - k
                     k = due
                     if k >= n_ticks:
                         break
-                    lateness = clock.now() - (t0 + k * period)
+                    lateness = now() - (t0 + k * period)
                 time_s = k * period
-                measurement = await driver.read()
-                if self._drain is not None:
+                measurement = await read()
+                if drain is not None:
                     self._driver_events(time_s)
-                safety.check(measurement, time_s)
+                check(measurement, time_s)
                 target = reference(time_s)
-                command = controller.compute(target, measurement.vector())
+                command = compute(target, measurement.vector())
                 proposed, unsaturated = command.proposed, command.unsaturated
-                applied, flags = safety.limit(proposed, time_s)
-                await driver.send(applied)
-                controller.update(applied)
+                applied, flags = limit(proposed, time_s)
+                await send(applied)
+                update(applied)
                 r_yaw, r_pitch = target.tolist()
                 c1, c2 = unsaturated.tolist()
                 p1, p2 = proposed.tolist()
                 u1, u2 = applied.tolist()
-                sample = TickSample(
-                    tick=k,
-                    time_s=time_s,
-                    lateness_s=lateness,
-                    reference_yaw_deg=r_yaw,
-                    reference_pitch_deg=r_pitch,
-                    yaw_deg=measurement.yaw_deg,
-                    pitch_deg=measurement.pitch_deg,
-                    sensor_time_s=measurement.time_s,
-                    sensor_sequence=measurement.sequence,
-                    u1_unsaturated=c1,
-                    u2_unsaturated=c2,
-                    u1=u1,
-                    u2=u2,
-                    # As np.array_equal: NaN differs from everything, itself included.
-                    saturated=not (p1 == c1 and p2 == c2),
-                    limit_flags=int(flags),
+                # Positional, in TickSample's field order: tick, time, lateness, reference,
+                # measurement, sensor time and sequence, unsaturated and applied command,
+                # saturated (as np.array_equal: NaN differs from everything, itself
+                # included) and the limit flags.
+                sample = sample_(
+                    k,
+                    time_s,
+                    lateness,
+                    r_yaw,
+                    r_pitch,
+                    measurement.yaw_deg,
+                    measurement.pitch_deg,
+                    measurement.time_s,
+                    measurement.sequence,
+                    c1,
+                    c2,
+                    u1,
+                    u2,
+                    not (p1 == c1 and p2 == c2),
+                    int(flags),
                 )
                 for publish in publishers:
                     publish(sample)
                 ticks += 1
-                max_lateness = max(max_lateness, lateness)
+                if lateness > max_lateness:
+                    max_lateness = lateness
                 k += 1
         except SafetyError as exc:
             status, reason = "abort", str(exc)

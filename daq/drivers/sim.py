@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -28,24 +29,34 @@ class SimDriver:
         self.limb = SimulatedLimb(params, seed=seed, faults=faults)
         self._t0 = 0.0
         self._closed = False
+        self._now_fn = clock.now
+        self._advanced_to = -math.inf
+        """The limb's time as last advanced: advancing to it again changes nothing."""
 
     async def connect(self) -> None:
         self._t0 = self.clock.now()
+        self._now_fn = self.clock.now
         self.limb.reset(0.0)
+        self._advanced_to = 0.0
         self._closed = False
 
     def _now(self) -> float:
-        return self.clock.now() - self._t0
+        return self._now_fn() - self._t0
 
     async def read(self) -> Measurement:
-        self.limb.advance(self._now())
+        now = self._now_fn() - self._t0
+        if now != self._advanced_to:
+            self.limb.advance(now)
+            self._advanced_to = now
         return self.limb.latest()
 
     async def send(self, command: Vector) -> None:
         if self._closed:
             return
-        now = self._now()
-        self.limb.advance(now)
+        now = self._now_fn() - self._t0
+        if now != self._advanced_to:
+            self.limb.advance(now)
+            self._advanced_to = now
         self.limb.send(now, command)
 
     async def close(self) -> None:

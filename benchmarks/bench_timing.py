@@ -18,11 +18,21 @@ from the driver's ``read()`` handing the loop the latest telemetry sample to the
 
 Only the public driver API is used (``make_driver``, the ``daq emulate`` command), so this
 survives the drivers' internals moving.
+
+Why a tick was late: every daq run's clock is traced (:class:`TracingClock`), and each tick
+later than ``LATE_US`` is put down to one cause: *woke late* (its sleep overshot the margin,
+so it woke after the deadline), *spin cut* (it woke in time, but the spin that followed was
+held up: preempted, or a long event-loop turn), or *called late* (the previous tick's work
+ran past this deadline). Beside it: how many of those ticks had a garbage collection in
+them, the oversleep's p99 and largest, and the tick's own work (from the end of one wait
+to the start of the next: driver, controller, safety, recording).
 """
 
 from __future__ import annotations
 
 import asyncio
+import gc
+import math
 import os
 import subprocess
 import sys
@@ -45,6 +55,77 @@ from daq.trial import TrialSpec, run_trial, trial_info
 
 RATES = (100.0, 500.0)
 REFERENCE_MARGIN_S = 2e-3
+LATE_US = 100.0
+"""Ticks later than this are explained by cause."""
+
+
+class TracingClock(WallClock):
+    """The trial's wall clock, keeping (deadline, called, woke or NaN, margin, returned) per
+    wait, and when each garbage collection started."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.trace: list[tuple[float, float, float, float, float]] = []
+        self.collections: list[float] = []
+
+    async def sleep_until(self, deadline: float) -> None:
+        called = time.monotonic()
+        await super().sleep_until(deadline)
+        woke = math.nan if self.last_wake is None else self.last_wake
+        self.trace.append((deadline, called, woke, self.last_margin, time.monotonic()))
+
+    def _collected(self, phase: str, info: dict[str, Any]) -> None:
+        if phase == "start":
+            self.collections.append(time.monotonic())
+
+    def __enter__(self) -> TracingClock:
+        gc.callbacks.append(self._collected)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        gc.callbacks.remove(self._collected)
+
+
+def _causes(name: str, clock: TracingClock) -> list[Result]:
+    """Why ticks were late, from the clock's trace (see the module's docstring)."""
+    trace = np.array(clock.trace)
+    deadline, called, woke, margin, returned = trace.T
+    late = (returned - deadline) * 1e6 > LATE_US
+    woke_late = late & ~np.isnan(woke) & (woke > deadline)
+    called_late = late & np.isnan(woke)
+    spin_cut = late & ~woke_late & ~called_late
+    previous = np.concatenate(([returned[0]], returned[:-1]))
+    collections = np.array(clock.collections)
+    with_gc = sum(
+        1
+        for i in np.flatnonzero(late)
+        if np.any((collections >= previous[i]) & (collections <= returned[i]))
+    )
+    slept = ~np.isnan(woke)
+    oversleep = (woke[slept] - (deadline[slept] - margin[slept])) * 1e6
+    work = (called[1:] - returned[:-1]) * 1e6
+    return [
+        Result(
+            f"{name}: ticks late > {LATE_US:g} us",
+            int(late.sum()),
+            "",
+            f"woke late {int(woke_late.sum())}, spin cut {int(spin_cut.sum())}, "
+            f"called late {int(called_late.sum())}; with a gc pass {with_gc}",
+        ),
+        Result(
+            f"{name}: oversleep p99",
+            float(np.percentile(oversleep, 99)),
+            "us",
+            f"max {oversleep.max():.0f}; margin p50 {np.median(margin) * 1e6:.0f} us, "
+            f"min {margin.min() * 1e6:.0f}",
+        ),
+        Result(
+            f"{name}: tick work p50",
+            float(np.median(work)),
+            "us",
+            f"p99 {np.percentile(work, 99):.0f}, max {work.max():.0f}",
+        ),
+    ]
 
 
 def seconds() -> float:
@@ -86,11 +167,12 @@ async def _reference(rate: float, duration: float, margin: float) -> tuple[np.nd
     return np.array(lateness), skipped
 
 
-def _sim(rate: float, duration: float, folder: Path) -> tuple[np.ndarray, int]:
+def _sim(rate: float, duration: float, folder: Path) -> tuple[np.ndarray, int, TracingClock]:
     spec = TrialSpec(reference="figure8", rate_hz=rate, duration_s=duration, realtime=True)
     path = folder / f"sim-{rate:g}.mcap"
-    result = run_trial(spec, path)
-    return load(path)["lateness_s"].to_numpy(), result.outcome.overruns
+    with TracingClock() as clock:
+        result = run_trial(spec, path, clock=clock)
+    return load(path)["lateness_s"].to_numpy(), result.outcome.overruns, clock
 
 
 class LatencyProbe:
@@ -125,7 +207,9 @@ class LatencyProbe:
         return dict(self.driver.describe())
 
 
-def _serial(rate: float, duration: float, folder: Path) -> tuple[np.ndarray, int, np.ndarray]:
+def _serial(
+    rate: float, duration: float, folder: Path
+) -> tuple[np.ndarray, int, np.ndarray, TracingClock]:
     emulator = subprocess.Popen(
         [sys.executable, "-m", "daq", "emulate"],
         stdout=subprocess.PIPE,
@@ -142,7 +226,7 @@ def _serial(rate: float, duration: float, folder: Path) -> tuple[np.ndarray, int
             driver="serial",
             driver_options={"port": port},
         )
-        clock = WallClock()
+        clock = TracingClock()
         probe = LatencyProbe(make_driver("serial", clock, spec.driver_options, spec.seed))
         controller, reference = spec.make_controller(), spec.make_reference()
         path = folder / f"serial-{rate:g}.mcap"
@@ -156,13 +240,15 @@ def _serial(rate: float, duration: float, folder: Path) -> tuple[np.ndarray, int
             [McapRecorder(path)],
         )
         info = trial_info(spec, controller, reference, probe.describe(), "WallClock")
-        outcome = asyncio.run(loop.run(info))
+        with clock:
+            outcome = asyncio.run(loop.run(info))
         if not outcome.ok:
             raise RuntimeError(f"serial trial ended early: {outcome.reason}")
     finally:
         emulator.terminate()
         emulator.wait(timeout=10)
-    return load(path)["lateness_s"].to_numpy(), outcome.overruns, np.array(probe.latency)
+    lateness = load(path)["lateness_s"].to_numpy()
+    return lateness, outcome.overruns, np.array(probe.latency), clock
 
 
 def run() -> list[Result]:
@@ -179,10 +265,14 @@ def run() -> list[Result]:
                 skipped,
                 f"{duration:g} s",
             )
-            lateness, skipped = _sim(rate, duration, folder)
-            results += _stats(f"{tag} daq run --realtime, sim", lateness, skipped, "target p99 200")
-            lateness, skipped, latency = _serial(rate, duration, folder)
-            results += _stats(f"{tag} daq run, serial emulator", lateness, skipped)
+            lateness, skipped, clock = _sim(rate, duration, folder)
+            name = f"{tag} daq run --realtime, sim"
+            results += _stats(name, lateness, skipped, "target p99 200")
+            results += _causes(name, clock)
+            lateness, skipped, latency, clock = _serial(rate, duration, folder)
+            name = f"{tag} daq run, serial emulator"
+            results += _stats(name, lateness, skipped)
+            results += _causes(name, clock)
             us = latency * 1e6
             results += [
                 Result(f"{tag} sense-to-command p50", float(np.percentile(us, 50)), "us"),

@@ -136,6 +136,10 @@ class WallClock:
         self._yield = yield_
         self.spins = 0
         """Event-loop turns spent spinning, over the clock's life."""
+        self.last_margin = 0.0
+        """The margin the last :meth:`sleep_until` slept to (for diagnostics)."""
+        self.last_wake: float | None = None
+        """When its sleep returned, or None if it was called too late to sleep."""
         self._last_deadline: float | None = None
 
     SPIN_SHARE = 0.5
@@ -151,11 +155,14 @@ class WallClock:
             interval = deadline - self._last_deadline
             margin = min(margin, max(self.margin.floor_s, self.SPIN_SHARE * interval))
         self._last_deadline = deadline
+        self.last_margin = margin
         wake = deadline - margin
         if wake > now:
             await self._sleep(wake - now)
-            self.margin.observe(self._monotonic() - wake)
+            woke = self.last_wake = self._monotonic()
+            self.margin.observe(woke - wake)
         else:
+            self.last_wake = None
             # Always yield, even when late, so link callbacks and signals are served each tick.
             await self._yield()
         while self._monotonic() < deadline:

@@ -13,7 +13,7 @@ python -m benchmarks campaign
   on its own over the trial's own inputs (the simulated limb through its driver on the
   virtual clock with the commands the trial sent, the reference, the controller, the safety
   checks and limits, the recorder), and what is left of the whole trial for the loop and
-  its glue (the clock, asyncio, building each sample).
+  its glue (the clock, asyncio, building each sample), in CPU time.
 """
 
 from __future__ import annotations
@@ -140,13 +140,15 @@ class _Collector:
 
 
 def _timed(fn: Any) -> float:
-    start = time.perf_counter()
+    """CPU seconds of ``fn()`` (every thread of the process: the recorder's writer too), so
+    that other processes sharing the machine count far less than in a wall time."""
+    start = time.process_time()
     fn()
-    return time.perf_counter() - start
+    return time.process_time() - start
 
 
 def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
-    """Microseconds per tick of each stage of ``spec``'s trial, best of ``repeats``."""
+    """CPU microseconds per tick of each stage of ``spec``'s trial, best of ``repeats``."""
     import asyncio
 
     collector = _Collector()
@@ -253,6 +255,6 @@ def run() -> list[Result]:
         Result("per tick, the simulated limb alone (daq/sim)", limb / ticks * 1e6, "us"),
         Result("per tick, everything else", (trials - limb) / ticks * 1e6, "us"),
     ] + [
-        Result(f"split, {name}", value, "us/tick", "60 s K_P 2 trial, best of 3" if not i else "")
+        Result(f"split, {name}", value, "us/tick", "" if i else "CPU; 60 s K_P 2, best of 3")
         for i, (name, value) in enumerate(split(specs[3]).items())
     ]

@@ -9,10 +9,11 @@ takes whole milliseconds and asyncio rounds the timeout up, and the scheduler ad
 delay. So :class:`WallClock` sleeps until a *margin* before the deadline and spends the
 rest yielding to the event loop (``asyncio.sleep(0)``), checking the time after each turn,
 so link callbacks and signals are still served while it waits. The margin adapts to the
-oversleep it measures (:class:`SleepMargin`): a decaying peak of recent oversleeps plus a
-guard, kept between a floor and a ceiling. It never spins for more than half the interval
-between deadlines (but at least the floor): on a busy machine a loop that spins all the
-time is the one the scheduler sets aside, and it then misses more ticks, not fewer.
+oversleep it measures (:class:`SleepMargin`): a decaying peak of the oversleeps of the last
+few tens of seconds plus a guard, kept between a floor and a ceiling. It never spins for
+more than half the interval between deadlines (but at least the floor): on a busy machine
+a loop that spins all the time is the one the scheduler sets aside, and it then misses
+more ticks, not fewer.
 """
 
 from __future__ import annotations
@@ -76,12 +77,15 @@ class VirtualClock:
 class SleepMargin:
     """How long before a deadline the wall clock stops sleeping and starts spinning.
 
-    ``observe`` is told each oversleep (how much later than asked a sleep returned). The
-    margin is the decaying peak of those, plus ``guard_s``, within ``[floor_s, ceiling_s]``:
-    one long oversleep widens it at once, and it narrows again slowly (``decay`` per sleep)
-    when sleeps are punctual, so the loop spins no longer than it has to. The ceiling is
-    low on purpose: oversleeps beyond a couple of milliseconds are the scheduler handing
-    the CPU to someone else, which no margin cures and a long spin makes worse.
+    ``observe`` is told each oversleep (how much later than asked a sleep returned) and the
+    time since the one before. The margin is the decaying peak of those, plus ``guard_s``,
+    within ``[floor_s, ceiling_s]``: one long oversleep widens it at once, and it narrows
+    again slowly, halving the peak every ``half_life_s`` seconds of punctual sleeps. The
+    memory is in seconds, not in sleeps, so it is the same at every rate: an oversleep the
+    machine gives once every second or two is still covered when it comes back, at 100 Hz
+    as at 500 Hz. The ceiling is low on purpose: oversleeps beyond a couple of milliseconds
+    are the scheduler handing the CPU to someone else, which no margin cures and a long
+    spin makes worse.
     """
 
     def __init__(
@@ -91,22 +95,26 @@ class SleepMargin:
         floor_s: float = 1.2e-3,
         ceiling_s: float = 2.5e-3,
         guard_s: float = 0.3e-3,
-        decay: float = 0.995,
+        half_life_s: float = 10.0,
     ) -> None:
         if not 0 < floor_s <= ceiling_s:
             raise ValueError("the margin's floor must be positive and at most its ceiling")
+        if not half_life_s > 0:
+            raise ValueError("the margin's half-life must be positive")
         self.floor_s = floor_s
         self.ceiling_s = ceiling_s
         self.guard_s = guard_s
-        self.decay = decay
+        self.half_life_s = half_life_s
         self._peak = max(initial_s - guard_s, 0.0)
         self.value = self._clamped()
 
     def _clamped(self) -> float:
         return min(max(self._peak + self.guard_s, self.floor_s), self.ceiling_s)
 
-    def observe(self, oversleep_s: float) -> None:
-        self._peak = max(oversleep_s, self._peak * self.decay)
+    def observe(self, oversleep_s: float, since_s: float) -> None:
+        """An oversleep of ``oversleep_s``, ``since_s`` seconds after the previous one."""
+        decayed = self._peak * 0.5 ** (max(since_s, 0.0) / self.half_life_s)
+        self._peak = max(oversleep_s, decayed)
         self.value = self._clamped()
 
 
@@ -141,6 +149,7 @@ class WallClock:
         self.last_wake: float | None = None
         """When its sleep returned, or None if it was called too late to sleep."""
         self._last_deadline: float | None = None
+        self._last_observed: float | None = None
 
     SPIN_SHARE = 0.5
     """The largest share of the interval between deadlines spent spinning."""
@@ -160,7 +169,9 @@ class WallClock:
         if wake > now:
             await self._sleep(wake - now)
             woke = self.last_wake = self._monotonic()
-            self.margin.observe(woke - wake)
+            since = 0.0 if self._last_observed is None else woke - self._last_observed
+            self._last_observed = woke
+            self.margin.observe(woke - wake, since)
         else:
             self.last_wake = None
             # Always yield, even when late, so link callbacks and signals are served each tick.

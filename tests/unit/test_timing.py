@@ -87,18 +87,58 @@ def test_a_plain_sleep_would_have_been_late() -> None:
 
 
 def test_margin_widens_at_once_after_a_long_oversleep_and_narrows_slowly() -> None:
-    margin = SleepMargin(2e-3, floor_s=1e-3, ceiling_s=10e-3, guard_s=0.3e-3, decay=0.99)
+    margin = SleepMargin(2e-3, floor_s=1e-3, ceiling_s=10e-3, guard_s=0.3e-3, half_life_s=10.0)
     start = margin.value
     assert start == pytest.approx(2e-3)
-    margin.observe(4e-3)
+    margin.observe(4e-3, 0.01)
     assert margin.value == pytest.approx(4.3e-3)
-    margin.observe(0.1e-3)
-    assert 4.2e-3 < margin.value < 4.3e-3  # one punctual sleep barely narrows it
-    for _ in range(1000):
-        margin.observe(0.1e-3)
+    margin.observe(0.1e-3, 0.01)
+    assert 4.29e-3 < margin.value < 4.3e-3  # one punctual sleep barely narrows it
+    for _ in range(999):  # ten seconds of punctual sleeps at 100 Hz: the peak halves
+        margin.observe(0.1e-3, 0.01)
+    assert margin.value == pytest.approx(2e-3 + 0.3e-3, rel=1e-6)
+    for _ in range(10_000):
+        margin.observe(0.1e-3, 0.01)
     assert margin.value == pytest.approx(1e-3)  # back down to the floor
-    margin.observe(1.0)
+    margin.observe(1.0, 0.01)
     assert margin.value == pytest.approx(10e-3)  # never beyond the ceiling
+
+
+def test_the_margins_memory_is_in_seconds_whatever_the_rate() -> None:
+    slow, fast = SleepMargin(), SleepMargin()
+    slow.observe(2e-3, 0.0)
+    fast.observe(2e-3, 0.0)
+    for _ in range(100):  # a second at 100 Hz ...
+        slow.observe(0.1e-3, 0.01)
+    for _ in range(500):  # ... and at 500 Hz
+        fast.observe(0.1e-3, 0.002)
+    assert slow.value == pytest.approx(fast.value, rel=1e-9)
+    assert slow.value > 2e-3  # a 2 ms oversleep a second ago is still covered
+
+
+def test_an_oversleep_that_comes_back_every_second_is_covered_at_100_hz() -> None:
+    # The host oversleeps 0.1 ms, and 2.2 ms once a second (a 1 % tail): after the first
+    # such tick, none is late. A margin that forgot per sleep (0.995 a sleep: 40 % of the
+    # peak gone within the second) let every one of them through about 0.6 ms late.
+    def oversleeps() -> Iterator[float]:
+        while True:
+            yield 2.2e-3
+            yield from [0.1e-3] * 99
+
+    host = SimulatedHost(oversleeps())
+    clock = host.clock()
+
+    async def ticks() -> list[float]:
+        lateness = []
+        for k in range(1, 3001):
+            deadline = 100.0 + k * 0.01
+            await clock.sleep_until(deadline)
+            lateness.append(host.t - deadline)
+        return lateness
+
+    lateness = asyncio.run(ticks())
+    assert max(lateness[:1]) > 0.1e-3  # the first one surprises it
+    assert max(lateness[1:]) <= SPIN_STEP_S
 
 
 def test_the_clock_learns_a_larger_oversleep_and_stops_being_late() -> None:

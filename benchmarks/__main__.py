@@ -25,6 +25,7 @@ def main(names: list[str]) -> None:
         for result in module.run():
             note = f"  ({result.note})" if result.note else ""
             print(f"{result.name:<48} {result.value:>12.4g} {result.unit}{note}")
+        print(f"({benchmarks.load_average()} after {name})")
 
 
 if __name__ == "__main__":

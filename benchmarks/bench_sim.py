@@ -7,7 +7,9 @@ The README promises the 60 s figure-eight trial in well under 10 s of wall time.
 
 from __future__ import annotations
 
+import math
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,8 +35,46 @@ def per_tick(faults: Faults | None = None) -> float:
     return (time.perf_counter() - start) / TICKS
 
 
+def _per_call(fn: Callable[[], object], n: int = 20_000) -> float:
+    """Microseconds per call, best of 5."""
+    best = math.inf
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(n):
+            fn()
+        best = min(best, time.perf_counter() - start)
+    return best / n * 1e6
+
+
+def _send_parts() -> list[Result]:
+    """What ``SimulatedLimb.send`` spends a command on, beside the plain-float form of the
+    same arithmetic (what a rewrite in floats would cost; not used by the limb)."""
+    u = np.array([0.3, -0.2])
+    limb = SimulatedLimb(LimbParams(), seed=1)
+
+    def floats() -> list[float]:
+        a, b = u.tolist()
+        a, b = min(max(a, -1.0), 1.0), min(max(b, -1.0), 1.0)
+        return [max(a, 0.0), max(-a, 0.0), max(b, 0.0), max(-b, 0.0)]
+
+    def send() -> None:
+        limb.send(0.0, u)  # queued, never advanced to: 100,000 small entries
+
+    return [
+        Result("limb.send, whole", _per_call(send), "us"),
+        Result(
+            "  of which np.clip(np.asarray(u))",
+            _per_call(lambda: np.clip(np.asarray(u, dtype=float), -1.0, 1.0)),
+            "us",
+        ),
+        Result("  of which model.coil_duties(u)", _per_call(lambda: model.coil_duties(u)), "us"),
+        Result("  the same clip + duties in floats", _per_call(floats), "us", "reference"),
+    ]
+
+
 def run() -> list[Result]:
     results = [
+        *_send_parts(),
         Result(
             "limb tick (advance + latest + send)", per_tick() * 1e6, "us", "100 Hz, 100 Hz sensor"
         ),

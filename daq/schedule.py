@@ -316,7 +316,7 @@ def load_schedule(
 
 
 def _read_schedule(name_or_path: str) -> Schedule:
-    if name_or_path.endswith(".toml") or Path(name_or_path).exists():
+    if name_or_path.endswith(".toml") or Path(name_or_path).is_file():
         path = Path(name_or_path)
         try:
             text = path.read_text(encoding="utf-8")

@@ -7,7 +7,6 @@ import json
 import math
 import statistics
 from collections.abc import Callable
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -240,10 +239,7 @@ def test_paper_and_compare_together_is_one_clear_error(cli: Cli, tmp_path: Path)
 
 def test_the_controllers_schedule_repeats_each_controller_and_reference_over_seeds() -> None:
     assert builtin_schedules()["controllers"].startswith("The four controllers")
-    # By its file: in the checkout, the name alone finds the controllers/ package folder.
-    shipped = resources.files("daq.schedules").joinpath("controllers.toml")
-    with resources.as_file(shipped) as path:
-        trials = load_schedule(str(path)).trials
+    trials = load_schedule("controllers").trials  # by name, even beside controllers/
     cells: dict[tuple[str, str], list[int]] = {}
     settings: dict[tuple[str, str], set[str]] = {}
     for spec in trials:

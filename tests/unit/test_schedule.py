@@ -93,6 +93,15 @@ def test_the_paper_campaign_is_shipped() -> None:
         load_schedule("no-such-plan")
 
 
+def test_a_folder_with_a_schedules_name_does_not_hide_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The checkout itself has a controllers/ package beside the built-in controllers schedule.
+    (tmp_path / "controllers").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_schedule("controllers").source == "built-in schedule controllers"
+
+
 def test_schedule_runs_every_trial_and_reports(cli, tmp_path: Path) -> None:
     path = tmp_path / "plan.toml"
     path.write_text(SCHEDULE)

@@ -259,6 +259,9 @@ class TimingLoop:
         except asyncio.CancelledError as exc:
             status, reason = "abort", f"interrupted ({exc.args[0] if exc.args else 'Ctrl-C'})"
             pending = exc
+        except KeyboardInterrupt as exc:  # raised in the tick itself, e.g. by a subscriber
+            status, reason = "abort", "interrupted (Ctrl-C)"
+            pending = exc
         except DaqError as exc:
             status, reason = "fail", str(exc)
         except Exception as exc:

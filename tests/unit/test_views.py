@@ -113,6 +113,10 @@ def test_ctrl_c_in_a_view_still_interrupts_the_trial(tmp_path: Path) -> None:
     assert result.outcome.ticks == FAIL_AT_TICK  # it stopped the trial there
     assert daq.load(path).attrs["complete"]  # closed properly all the same
     assert view_events(path) == []
+    # Recorded as the interruption it was, not as a trial that completed.
+    assert result.outcome.exit_status == "abort"
+    assert result.outcome.reason.startswith("interrupted")
+    assert daq.load(path).attrs["outcome"]["exit_status"] == "abort"
 
 
 def test_the_recorders_failure_still_ends_the_trial(

@@ -333,14 +333,43 @@ def closed_loop_residuals(
     logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
 ) -> Array:
     """Simulated minus logged angles at every log time of every log, one array."""
+    return np.concatenate(closed_loop_parts(logs, params, unknowns))
+
+
+def closed_loop_parts(
+    logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
+) -> list[Array]:
+    """Simulated minus logged angles at every log time, one array per log."""
     gain = identified_gain_matrix(params)
     laws: dict[tuple[Any, ...], tuple[TrialSpec, LinearLaw]] = {}
-    return np.concatenate(
-        [
-            (rerun_batch(log, params, unknowns, gain=gain, laws=laws) - log.outputs).ravel()
-            for log in logs
-        ]
-    )
+    return [
+        (rerun_batch(log, params, unknowns, gain=gain, laws=laws) - log.outputs).ravel()
+        for log in logs
+    ]
+
+
+WEIGHTINGS = {
+    "sample": "each closed-loop sample weighs the same (long, slow logs dominate)",
+    "log": "each closed-loop log weighs the same, whatever its length (a 15 s trajectory "
+    "as much as a 120 s one)",
+}
+"""How the joint fit weighs the closed-loop logs against each other. The shipped limb is
+fitted with ``sample``; ``log`` gives the short, fast trajectories as much say as the slow
+ones (held-out comparison: benchmarks/README.md, *Simulated limb fidelity*)."""
+
+
+def closed_loop_divisors(lengths: Sequence[int], weighting: str = "sample") -> list[float]:
+    """What each closed-loop log's residuals are divided by in the joint fit, for logs of
+    ``lengths`` samples: the group's squared residuals weigh 1 in all, shared out per
+    sample (``sample``: the root of the group's sample count) or per log (``log``: the
+    root of the number of logs times the log's own count), see :data:`WEIGHTINGS`."""
+    if weighting not in WEIGHTINGS:
+        raise ConfigError(
+            f"unknown weighting {weighting!r}; choose one of: {', '.join(WEIGHTINGS)}"
+        )
+    if weighting == "sample":
+        return [math.sqrt(max(sum(lengths), 1)) for _ in lengths]
+    return [math.sqrt(len(lengths) * max(n, 1)) for n in lengths]
 
 
 def fit_joint(
@@ -353,12 +382,14 @@ def fit_joint(
     pi_form: str = "standard",
     start_scale: float = 1.0,
     max_nfev: int = 40,
+    weighting: str = "sample",
     progress: Callable[[str], None] | None = None,
 ) -> JointFit:
     """Least squares over the plant's free parameters and the controller-model scale, on
     open-loop runs (per-run mean offset, training only) and closed-loop logs (simulated
     minus logged angles) together, each group weighted by its own sample count so that
-    neither swamps the other."""
+    neither swamps the other; within the closed-loop group, ``weighting`` (one of
+    :data:`WEIGHTINGS`) weighs the logs."""
     from scipy.optimize import least_squares
 
     from daq.sim import fit
@@ -366,7 +397,7 @@ def fit_joint(
     base = base or LimbParams()
     free = tuple(free_set if free_set is not None else fit.FREE + fit.CREEP)
     n_open = max(sum(r.samples for r in runs), 1)
-    n_closed = max(sum(len(log.times) for log in logs), 1)
+    divisors = closed_loop_divisors([len(log.times) for log in logs], weighting)
     calls = [0]
 
     def split(vector: Array) -> tuple[LimbParams, LoopUnknowns]:
@@ -381,7 +412,8 @@ def fit_joint(
             for r in runs
         ]
         if logs:
-            parts.append(closed_loop_residuals(logs, params, unknowns) / np.sqrt(n_closed))
+            closed = closed_loop_parts(logs, params, unknowns)
+            parts += [r / d for r, d in zip(closed, divisors, strict=True)]
         return np.concatenate(parts)
 
     start = [_current(base, f) for f in free]
@@ -557,6 +589,7 @@ def fit_joint_from_starts(
     rate_hz: float = 100.0,
     pi_form: str = "standard",
     max_nfev: int = 30,
+    weighting: str = "sample",
     progress: Callable[[str], None] | None = None,
 ) -> JointFit:
     """The joint fit from two starting scales, the better kept: the scale that re-runs the
@@ -577,6 +610,7 @@ def fit_joint_from_starts(
             pi_form=pi_form,
             start_scale=scale,
             max_nfev=max_nfev,
+            weighting=weighting,
         )
         if best is None or result.cost < best.cost:
             best = result
@@ -623,6 +657,7 @@ def calibrate_all(
     max_nfev: int = 30,
     pi_form: str = "standard",
     rate_hz: float = 100.0,
+    weighting: str = "sample",
     progress: Callable[[str], None] | None = None,
 ) -> FullCalibration:
     """The open-loop fit, then (with closed-loop logs) the joint fit from it."""
@@ -650,6 +685,7 @@ def calibrate_all(
         rate_hz=rate_hz,
         pi_form=pi_form,
         max_nfev=max_nfev,
+        weighting=weighting,
         progress=say,
     )
     source = (
@@ -720,6 +756,7 @@ def validate_all(
     pi_form: str = "standard",
     rate_hz: float = 100.0,
     parts: tuple[str, ...] = ("open-loop", "closed-loop"),
+    weighting: str = "sample",
     progress: Callable[[str], None] | None = None,
 ) -> Validation:
     """Leave-one-run-out over the open-loop runs and leave-one-trial-out over the
@@ -738,7 +775,13 @@ def validate_all(
         if not train_logs:
             return JointFit(stage, unknowns, math.nan, 0)
         return fit_joint_from_starts(
-            train_runs, train_logs, stage, rate_hz=rate_hz, pi_form=pi_form, max_nfev=max_nfev
+            train_runs,
+            train_logs,
+            stage,
+            rate_hz=rate_hz,
+            pi_form=pi_form,
+            max_nfev=max_nfev,
+            weighting=weighting,
         )
 
     folds = []

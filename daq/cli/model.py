@@ -66,6 +66,14 @@ def fit(
         int,
         typer.Option(help="Joint fit: at most this many least-squares iterations per start."),
     ] = 30,
+    weighting: Annotated[
+        str,
+        typer.Option(
+            "--closed-loop-weighting",
+            help="How the joint fit weighs the closed-loop logs: sample (each sample the "
+            "same; the shipped fit's) or log (each log the same, whatever its length).",
+        ),
+    ] = "sample",
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """Fit the simulated limb's parameters to logs and write them to a file.
@@ -81,13 +89,14 @@ def fit(
     import sys
     import tempfile
 
-    from daq.closedloop import calibrate_all, load_data
+    from daq.closedloop import calibrate_all, closed_loop_divisors, load_data
 
     fmt = _format(fmt)
     if max_evaluations < 1:
         raise ConfigError(f"--max-evaluations must be at least 1, got {max_evaluations}")
     if out.suffix.lower() != ".json":
         raise ConfigError(f"--out {out} must name a .json file")
+    closed_loop_divisors([], weighting)  # refuses an unknown weighting before any work
     with tempfile.TemporaryDirectory(prefix="daq-fit-") as work:
         runs, logs = load_data(paths, Path(work))
         calibration = calibrate_all(
@@ -96,6 +105,7 @@ def fit(
             include_misaligned=include_misaligned,
             leave_one_out=leave_one_out,
             max_nfev=max_evaluations,
+            weighting=weighting,
             progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
         )
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -310,6 +320,14 @@ def validate(
             help="Joint fit per fold: at most this many least-squares iterations per start."
         ),
     ] = 30,
+    weighting: Annotated[
+        str,
+        typer.Option(
+            "--closed-loop-weighting",
+            help="How the joint fit weighs the closed-loop logs: sample (each sample the "
+            "same; the shipped fit's) or log (each log the same, whatever its length).",
+        ),
+    ] = "sample",
     part: Annotated[
         str | None,
         typer.Option(help="Only one part: open-loop or closed-loop (default: both)."),
@@ -325,7 +343,7 @@ def validate(
     import tempfile
     import time
 
-    from daq.closedloop import load_data, validate_all
+    from daq.closedloop import closed_loop_divisors, load_data, validate_all
     from daq.sim.fit import OFFSET_RULES
     from daq.sim.validate import pooled_folds
 
@@ -335,6 +353,7 @@ def validate(
     if part not in (None, "open-loop", "closed-loop"):
         raise ConfigError(f"unknown part {part!r}; choose open-loop or closed-loop")
     parts = ("open-loop", "closed-loop") if part is None else (part,)
+    closed_loop_divisors([], weighting)  # refuses an unknown weighting before any work
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="daq-validate-") as work:
         runs, logs = load_data(paths, Path(work))
@@ -345,6 +364,7 @@ def validate(
             logs,
             max_nfev=max_evaluations,
             parts=parts,
+            weighting=weighting,
             progress=lambda line: print(line, file=sys.stderr, flush=True),
         )
     elapsed = time.monotonic() - started

@@ -4,6 +4,7 @@ controller model, plausible limbs and ``daq model validate`` — on small inputs
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -15,12 +16,14 @@ import daq
 from daq.closedloop import (
     LoopUnknowns,
     best_start_scale,
+    closed_loop_divisors,
     fit_joint,
     load_closed_loop,
     load_data,
     rerun,
     rerun_batch,
 )
+from daq.errors import ConfigError
 from daq.sim.model import (
     SHIPPED_CALIBRATED_MATRIX,
     calibrated_matrix,
@@ -113,6 +116,17 @@ def test_the_joint_fit_recovers_the_controller_model_scale(
     assert np.sqrt(np.mean((fitted - logs[0].outputs) ** 2)) < 0.5
 
 
+def test_the_joint_fit_weighs_closed_loop_logs_by_sample_or_by_log() -> None:
+    lengths = [90, 600, 1210]  # a 15 s, a 60 s and a 120 s log at 10 Hz
+    per_log = [n / d**2 for d, n in zip(closed_loop_divisors(lengths, "log"), lengths, strict=True)]
+    assert per_log == pytest.approx([1 / 3] * 3)
+    per_sample = closed_loop_divisors(lengths)  # the default, the shipped fit's
+    assert per_sample == [math.sqrt(sum(lengths))] * 3
+    assert sum(n / d**2 for d, n in zip(per_sample, lengths, strict=True)) == pytest.approx(1)
+    with pytest.raises(ConfigError, match="unknown weighting 'equal'"):
+        closed_loop_divisors(lengths, "equal")
+
+
 def test_data_are_sorted_into_open_loop_runs_and_closed_loop_logs(
     cli: Callable[..., Any], tmp_path: Path
 ) -> None:
@@ -129,6 +143,15 @@ def test_fit_needs_open_loop_runs(cli: Callable[..., Any], tmp_path: Path) -> No
     result = cli("model", "fit", closed, "--out", tmp_path / "p.json")
     assert_one_clear_line(result, "no open-loop runs")
     assert not (tmp_path / "p.json").exists()
+
+
+def test_an_unknown_closed_loop_weighting_is_refused_before_any_work(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    for command in ("fit", "validate"):
+        result = cli("model", command, tmp_path, "--closed-loop-weighting", "equal")
+        assert_one_clear_line(result, "unknown weighting 'equal'", "sample, log")
+    assert not any(tmp_path.iterdir())
 
 
 def test_plausible_limbs_are_seeded_valid_draws(cli: Callable[..., Any], tmp_path: Path) -> None:

@@ -17,7 +17,7 @@ import numpy as np
 
 from daq.samples import Measurement, Vector
 from daq.sim.faults import STALL_RAMP_S, STALL_VALUE_DEG, Faults
-from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, coil_duties, lag_factors, ramp
+from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, lag_factors, pair_duties, ramp
 from daq.sim.params import LimbParams
 
 MAX_STEP_S = 0.01
@@ -199,11 +199,11 @@ class SimulatedLimb:
 
     def send(self, t: float, command: Vector) -> None:
         """The host sends ``command`` (u1, u2) at ``t``; it acts after the link delay."""
-        u = np.clip(np.asarray(command, dtype=float), -1.0, 1.0)
+        u1, u2 = (min(max(float(v), -1.0), 1.0) for v in command)
         link = self.params.link
         at = self._through_link(t + link.command_delay_s + self._jitter(), self._last_command_t)
         self._last_command_t = at
-        self._pending.append((at, [float(d) for d in coil_duties(u)]))
+        self._pending.append((at, pair_duties(u1, u2)))
 
     def advance(self, t: float) -> None:
         """Run physics, commands and sensor samples up to time ``t``."""

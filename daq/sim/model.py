@@ -59,13 +59,19 @@ def ramp_array(x: Array) -> Array:
 
 def coil_duties(u: Array) -> Array:
     """Pair commands (u1, u2) to the four coils' duties (u1+, u1−, u2+, u2−): shape (..., 2)
-    to (..., 4), so one command or a whole series. The one place this mapping lives."""
+    to (..., 4), so one command or a whole series (:func:`pair_duties` for one, in floats)."""
     u = np.asarray(u, dtype=float)
     return np.stack(
         [np.maximum(u[..., 0], 0.0), np.maximum(-u[..., 0], 0.0), np.maximum(u[..., 1], 0.0),
          np.maximum(-u[..., 1], 0.0)],
         axis=-1,
     )  # fmt: skip
+
+
+def pair_duties(u1: float, u2: float) -> list[float]:
+    """:func:`coil_duties` of one command, in plain floats: the simulated limb's per-tick
+    path, where numpy's per-call cost is most of the work (a test keeps the two equal)."""
+    return [max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0)]
 
 
 def shared_power(duties: Array, share: float) -> Array:

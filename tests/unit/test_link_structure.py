@@ -5,11 +5,12 @@ from __future__ import annotations
 
 import ast
 import importlib.util
+import math
 from pathlib import Path
 
 import numpy as np
 
-from daq.sim.model import coil_duties
+from daq.sim.model import coil_duties, pair_duties
 
 PACKAGE = Path(__file__).resolve().parents[2] / "daq"
 
@@ -36,6 +37,16 @@ def test_coil_duties_exists_once_for_one_command_and_for_a_series() -> None:
     np.testing.assert_array_equal(coil_duties(np.array([0.5, -0.25])), [0.5, 0.0, 0.0, 0.25])
     series = coil_duties(np.array([[0.5, -0.25], [-1.0, 1.0]]))
     np.testing.assert_array_equal(series, [[0.5, 0.0, 0.0, 0.25], [0.0, 1.0, 1.0, 0.0]])
+
+
+def test_the_float_form_of_the_coil_mapping_is_the_array_form() -> None:
+    grid = np.linspace(-1.0, 1.0, 41)
+    for u1 in grid:
+        for u2 in grid:
+            expected = coil_duties(np.array([u1, u2]))
+            assert pair_duties(float(u1), float(u2)) == expected.tolist()
+    assert all(math.isnan(d) for d in pair_duties(math.nan, math.nan))  # as numpy does
+    assert np.isnan(coil_duties(np.array([math.nan, math.nan]))).all()
 
 
 def test_no_driver_reads_the_environment() -> None:

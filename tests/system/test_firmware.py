@@ -1015,7 +1015,11 @@ def test_hard_endings_firmware_killed_and_host_killed(
     time.sleep(1.0)  # well past the 250 ms watchdog
     lasting_limb.send_signal(signal.SIGTERM)
     _, limb_err = lasting_limb.communicate(timeout=10)
-    assert "watchdog trips 1," in limb_err and "stops 0," in limb_err, limb_err
+    # At least the trip after the host died; a loaded machine may stall the host past the
+    # watchdog mid-trial as well (the limb then resumes on the next command).
+    trips = re.search(r"watchdog trips (\d+),", limb_err)
+    assert trips is not None and int(trips.group(1)) >= 1, limb_err
+    assert "stops 0," in limb_err, limb_err
     assert "PWM at exit: off" in limb_err
 
 

@@ -93,7 +93,9 @@ def test_ctrl_c_mid_trial_then_resume_runs_every_trial_once(tmp_path: Path) -> N
     assert sha256_of(partial) == rows[1].sha256
     for row in (rows[0], rows[2], rows[3]):
         assert sha256_of(folder / row.file) == row.sha256
-    assert len(daq.load(folder / rows[2].file)) > 700  # the rerun ran its whole 8 s
+    rerun = daq.load(folder / rows[2].file)  # the rerun ran its whole 8 s (a loaded
+    assert rerun["time_s"].iloc[-1] >= 7.9  # machine may skip ticks, not end early)
+    assert rerun.attrs["outcome"]["exit_status"] == "success"
 
 
 @pytest.fixture

@@ -103,3 +103,46 @@ def synthetic_run(
     np.savetxt(u_path, np.column_stack([times, commands]), delimiter=",", fmt="%.5f")
     np.savetxt(y_path, np.column_stack([out_t, y]), delimiter=",", fmt="%.4f")
     return u_path, y_path
+
+
+# -- sweeps --------------------------------------------------------------------------------
+
+from typing import TYPE_CHECKING  # noqa: E402 -- pandas only for the annotations below
+
+TINY_SWEEP = """
+[trial]
+controller = "svd-hanus"
+reference = "paper"
+period_s = 3
+duration_s = 3
+[grid]
+kp = [0.5, 1.0, 4.0]
+ki = [0.5, 1.5]
+[random]
+samples = 2
+seed = { integers = [0, 1000] }
+[stability]
+beta = "dynamics"
+"""
+"""12 three-second svd-hanus trials over K_P × K_I × two seeds, with β (paper's w(s)), which
+crosses 1 between K_P 1.0 and 4.0."""
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+SWEEP_TIMING = ("trial_wall_s", "task_wall_s", "worker")
+"""The columns of a sweep's table that say when and where a trial ran, not what it gave."""
+
+
+def run_tiny_sweep(out: Path) -> Path:
+    """:data:`TINY_SWEEP` run in this process into ``out``."""
+    from daq.sweep import InlineExecutor, parse_plan, run_sweep
+
+    run_sweep(parse_plan(TINY_SWEEP, "tiny", "tiny.toml"), out, InlineExecutor())
+    return out
+
+
+def sweep_results(frame: pd.DataFrame) -> pd.DataFrame:
+    """A sweep's table without :data:`SWEEP_TIMING`: what must be equal wherever it ran."""
+    timing = [column for column in SWEEP_TIMING if column in frame.columns]
+    return frame.drop(columns=timing).reset_index(drop=True)

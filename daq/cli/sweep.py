@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import contextlib
 import datetime as dt
-from collections.abc import Iterator
+import math
+import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -13,6 +15,7 @@ import typer
 from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
 
 if TYPE_CHECKING:
+    from rich.console import Console
     from rich.progress import Progress as RichProgress
 
     from daq.sweep import Progress
@@ -133,7 +136,8 @@ def _sweep(
             display.stop()
     print(
         f"{folder}: {summary.ran} points run, {summary.skipped} already done, "
-        f"{summary.failed} did not succeed, {summary.wall_s:.1f} s"
+        f"{summary.failed} did not succeed, {summary.wall_s:.1f} s "
+        f"(and {summary.startup_s:.1f} s preloading the workers)"
     )
     if summary.failed:
         print("the failed points have rows with their outcome and reason (daq.load_sweep)")
@@ -232,18 +236,40 @@ def _sigint_ignored() -> Iterator[None]:
 
 
 class _Display:
-    """A rich bar on stderr: done, failed, rate and time left."""
+    """Progress on stderr: a rich bar at a terminal; elsewhere (a log file, a pipe) a plain
+    line every ``every_s`` seconds and one at the end, so a log shows how it went without
+    a bar's control codes."""
 
-    def __init__(self, quiet: bool) -> None:
+    def __init__(
+        self,
+        quiet: bool,
+        console: Console | None = None,
+        *,
+        every_s: float = 5.0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
         from daq.console import stderr
 
-        self.console = stderr
-        self.quiet = quiet or not stderr.is_terminal
+        self.console = console or stderr
+        self.quiet = quiet
+        self.terminal = self.console.is_terminal
+        self.every_s = every_s
+        self.clock = clock
         self.bar: RichProgress | None = None
         self.task: Any = None
+        self.last: Progress | None = None
+        self.printed_at: float | None = None
+        self.printed: tuple[int, int] | None = None
 
     def update(self, progress: Progress) -> None:
         if self.quiet:
+            return
+        if not self.terminal:
+            self.last = progress
+            now = self.clock()
+            if progress.done and (self.printed_at is None or now - self.printed_at >= self.every_s):
+                self._line(progress)
+                self.printed_at = now
             return
         if self.bar is None:
             from rich.progress import (
@@ -280,6 +306,22 @@ class _Display:
             rate=f"{progress.rate:.2f} trials/s" if progress.done else "starting",
         )
 
+    def _line(self, progress: Progress) -> None:
+        finished = progress.skipped + progress.done
+        rate = progress.rate
+        left = (progress.total - finished) / rate if rate > 0 else math.nan
+        text = (
+            f"sweep: {finished} of {progress.total} done, {progress.failed} failed, "
+            f"{rate:.2f} trials/s"
+        )
+        if finished < progress.total and math.isfinite(left):
+            text += f", about {left:.0f} s left"
+        self.console.print(text, markup=False, highlight=False, soft_wrap=True)
+        self.printed = (progress.done, progress.failed)
+
     def stop(self) -> None:
         if self.bar is not None:
             self.bar.stop()
+        last = self.last
+        if last is not None and last.done and self.printed != (last.done, last.failed):
+            self._line(last)  # where it ended, unless the last line already said so

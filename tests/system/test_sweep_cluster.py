@@ -16,33 +16,13 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from daq.sweep import InlineExecutor, SweepStore, load_sweep, parse_plan, run_sweep
-from tests.support import CliResult, default_sigint
+from daq.sweep import SweepStore, load_sweep
+from tests.support import TINY_SWEEP, CliResult, default_sigint, run_tiny_sweep, sweep_results
 
 DASK = str(Path(sys.executable).with_name("dask"))
 DAQ = str(Path(sys.executable).with_name("daq"))
 
-PLAN = """
-[trial]
-controller = "svd-hanus"
-reference = "paper"
-period_s = 3
-duration_s = 3
-[grid]
-kp = [0.5, 2.0, 4.0]
-ki = [0.5, 1.5]
-[random]
-samples = 2
-seed = { integers = [0, 1000] }
-[stability]
-beta = "dynamics"
-"""
-
-TIMING = ["trial_wall_s", "task_wall_s", "worker"]
-
-
-def comparable(frame: pd.DataFrame) -> pd.DataFrame:
-    return frame.drop(columns=[c for c in TIMING if c in frame.columns]).reset_index(drop=True)
+PLAN = TINY_SWEEP
 
 
 def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None:
@@ -130,9 +110,7 @@ def plan_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def inline_table(tmp_path_factory: pytest.TempPathFactory) -> pd.DataFrame:
     """The same plan run in this process: what every cluster must reproduce."""
-    out = tmp_path_factory.mktemp("inline") / "sweep"
-    run_sweep(parse_plan(PLAN, "tiny", "tiny.toml"), out, InlineExecutor())
-    return load_sweep(out)
+    return load_sweep(run_tiny_sweep(tmp_path_factory.mktemp("inline") / "sweep"))
 
 
 def test_the_default_local_cluster_writes_the_table_and_the_heat_map(
@@ -151,7 +129,7 @@ def test_the_default_local_cluster_writes_the_table_and_the_heat_map(
     assert frame.attrs["sweep"]["runs"][0]["executor"]["workers"] == 2
     assert frame["worker"].nunique() >= 1
     assert frame["beta"].notna().all()
-    pd.testing.assert_frame_equal(comparable(frame), comparable(inline_table))
+    pd.testing.assert_frame_equal(sweep_results(frame), sweep_results(inline_table))
     assert list((out / "parts").glob("*.parquet"))
 
     picture = tmp_path / "map.png"
@@ -180,7 +158,7 @@ def test_an_external_scheduler_gives_the_same_table(
     assert (
         frame["worker"].nunique() == 1 and not frame["worker"].str.endswith(f":{os.getpid()}").any()
     )
-    pd.testing.assert_frame_equal(comparable(frame), comparable(inline_table))
+    pd.testing.assert_frame_equal(sweep_results(frame), sweep_results(inline_table))
 
 
 def test_a_scheduler_that_is_not_there_is_one_error_line(
@@ -271,3 +249,59 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
     rows = pd.concat(pd.read_parquet(path) for path in SweepStore(out).part_files("trials"))
     assert sorted(rows["point"]) == list(range(16))  # every point exactly once
     assert set(load_sweep(out)["outcome"]) == {"success"}
+
+
+TRIAL_STACK = ("daq.trial", "daq.loop", "daq.sim.limb", "daq.recording.writer", "mcap", "pandas")
+
+
+def test_every_worker_is_preloaded_before_its_first_task_even_one_that_joins_later() -> None:
+    from distributed import Client, LocalCluster
+
+    from daq.sweep import PRELOAD_PLUGIN, DaskExecutor, Task, parse_plan
+
+    def loaded() -> dict[str, bool]:
+        return {name: name in sys.modules for name in TRIAL_STACK}
+
+    plan = parse_plan(TINY_SWEEP, "tiny", "tiny.toml")
+    assert plan.trials is not None
+    first = plan.trials[0]
+    with (
+        LocalCluster(
+            n_workers=1, threads_per_worker=1, processes=True, dashboard_address=None
+        ) as cluster,
+        Client(cluster) as client,
+    ):
+        before = client.run(loaded)
+        assert [set(found.values()) for found in before.values()] == [{False}]  # a fresh one
+        DaskExecutor(client).warm(Task(first.point, first.spec, first.plant, None))
+        after = client.run(loaded)  # warm() returns once every worker has run it
+        assert [set(found.values()) for found in after.values()] == [{True}]
+        cluster.scale(2)
+        client.wait_for_workers(2, timeout=120)
+        # A worker that joins runs the plugin before it takes its first task: a task is
+        # what sees the modules here, on each worker.
+        for address in client.scheduler_info()["workers"]:
+            at_start = client.submit(loaded, workers=[address], pure=False).result(timeout=120)
+            assert set(at_start.values()) == {True}, (address, at_start)
+        plugins = client.run(lambda dask_worker: sorted(dask_worker.plugins))
+        assert len(plugins) == 2
+        assert all(PRELOAD_PLUGIN in names for names in plugins.values()), plugins
+
+
+def test_off_a_terminal_stderr_holds_progress_lines_and_nothing_from_dask(
+    tmp_path: Path, plan_file: Path
+) -> None:
+    out = tmp_path / "sweep"
+    result = subprocess.run(
+        [DAQ, "sweep", str(plan_file), "--out", str(out), "--workers", "1"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        preexec_fn=default_sigint,
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.startswith(f"{out}: 12 points run, 0 already done, 0 did not succeed")
+    lines = result.stderr.splitlines()
+    assert lines and all(line.startswith("sweep: ") for line in lines), result.stderr
+    assert lines[-1].startswith("sweep: 12 of 12 done, 0 failed")
+    assert "\x1b" not in result.stderr

@@ -30,7 +30,7 @@ from daq.sweep import (
     run_sweep,
 )
 from daq.trial import TrialSpec, run_trial
-from tests.support import CliResult
+from tests.support import CliResult, assert_one_clear_line
 
 BASE = """
 [trial]
@@ -522,3 +522,193 @@ plant_sample = { integers = [1, 1000] }
         assert result.outcome.exit_status == "success"
         traces.append(daq.load(tmp_path / f"limb{n}.mcap")[["yaw_deg", "pitch_deg"]].to_numpy())
     assert not np.array_equal(traces[0], traces[1])
+
+
+# --- each point checked once, on the client ---------------------------------------------
+
+
+def test_workers_run_the_spec_checked_on_the_client_and_build_none_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    built: list[int] = []
+    real_build = sweep_module.build_spec
+
+    def counting(point: sweep_module.Point, where: str) -> TrialSpec:
+        built.append(point.index)
+        return real_build(point, where)
+
+    monkeypatch.setattr(sweep_module, "build_spec", counting)
+    plan = plan_of(GRID)
+    assert built == list(range(6)) and plan.trials is not None  # checked once, when parsed
+    ran: list[TrialSpec] = []
+    real_run = sweep_module.run_spec
+
+    def recording(
+        spec: TrialSpec, path: Path, collector: sweep_module.Collector
+    ) -> tuple[str, str]:
+        ran.append(spec)
+        return real_run(spec, path, collector)
+
+    monkeypatch.setattr(sweep_module, "run_spec", recording)
+    executor = InlineExecutor()
+    run_sweep(plan, tmp_path / "s", executor)
+    assert built == list(range(6))  # no point was built or checked again to run it
+    assert all(a is b.spec for a, b in zip(ran, plan.trials, strict=True))
+    # What a Dask worker gets is the task pickled: the same spec, the same row.
+    import pickle
+
+    rows = load_sweep(tmp_path / "s")
+    task = pickle.loads(pickle.dumps(executor.ran[4]))
+    assert task.spec == plan.trials[4].spec
+    again = sweep_module.run_point(task)
+    for key in ("yaw_error_deg", "pitch_error_deg", "saturation_share", "samples", "outcome"):
+        assert again[key] == rows.loc[4, key], key
+    assert built == list(range(6))
+
+
+def test_a_bad_point_is_refused_in_one_line_before_anything_runs(
+    tmp_path: Path, cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    started: list[object] = []
+    monkeypatch.setattr(sweep_module, "run_point", started.append)
+    import daq.cli.sweep
+
+    def no_cluster(*args: object) -> None:
+        started.append("a cluster")  # the check failed to stop it: no cluster may start
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(daq.cli.sweep, "_Cluster", no_cluster)
+    plan = tmp_path / "plan.toml"
+    plan.write_text(BASE + "[grid]\nkp = [0.5, 2.0, -1.0]\n")
+    result = cli("sweep", plan, "--out", tmp_path / "out")
+    assert_one_clear_line(result, "point 2", "kp must be a number from 0 to")
+    assert started == [] and not (tmp_path / "out").exists()
+    dry = cli("sweep", plan, "--dry-run")
+    assert_one_clear_line(dry, "point 2", "kp must be")
+
+
+def test_rows_equal_a_direct_run_trial_of_the_same_settings(tmp_path: Path) -> None:
+    text = (
+        BASE.replace('reference = "step"', 'reference = "figure8"')
+        + """
+[grid]
+kp = [0.5, 2.0]
+"safety.input_limit" = [0.6, 1.0]
+[random]
+samples = 2
+seed = { integers = [0, 1000] }
+plant_sample = { integers = [1, 1000] }
+[stability]
+beta = "off"
+"""
+    )
+    plan = plan_of(text)
+    run_sweep(plan, tmp_path / "s", InlineExecutor())
+    rows = load_sweep(tmp_path / "s")
+    assert len(rows) == 8 and rows["yaw_error_deg"].nunique() == 8
+    for point in expand(plan):
+        # As `daq run` would run these settings: the spec from the table of settings alone.
+        spec = TrialSpec.from_mapping(dict(point.settings))
+        path = tmp_path / f"direct-{point.index}.mcap"
+        assert run_trial(spec, path).outcome.exit_status == "success"
+        direct = daq.metrics.summary(daq.load(path))
+        row = rows.iloc[point.index]
+        assert row["point_id"] == point.point_id
+        for key in ("yaw_error_deg", "pitch_error_deg", "saturation_share", "samples"):
+            assert row[key] == direct[key], (point.index, key)
+        assert row["ran_s"] == direct["duration_s"] and row["outcome"] == direct["exit_status"]
+
+
+def test_scratch_files_are_deleted_after_each_trial_whatever_happens(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    text = (
+        BASE + '[grid]\n"plant.actuators.heating_time_s" = [0.5, 3.0]\n[stability]\nbeta = "off"\n'
+    )
+    seen: list[list[str]] = []
+    real = sweep_module.run_spec
+
+    def looking(spec: TrialSpec, path: Path, collector: sweep_module.Collector) -> tuple[str, str]:
+        assert Path(spec.driver_options["plant"]).parent == path.parent  # the scratch folder
+        result = real(spec, path, collector)
+        seen.append(sorted(p.suffix for p in path.parent.iterdir()))
+        if len(seen) == 2:
+            raise RuntimeError("the simulator fell over")
+        return result
+
+    monkeypatch.setattr(sweep_module, "run_spec", looking)
+    run_sweep(plan_of(text), tmp_path / "s", InlineExecutor())
+    assert seen == [[".json", ".mcap"], [".json", ".mcap"]]  # one task's files at a time
+    assert list(load_sweep(tmp_path / "s")["outcome"]) == ["success", ERROR]
+    assert list(sweep_module.scratch_folder().iterdir()) == []  # the failed one's too
+
+
+def test_warm_up_runs_a_short_trial_and_leaves_nothing(monkeypatch: pytest.MonkeyPatch) -> None:
+    plan = plan_of(GRID)
+    assert plan.trials is not None
+    checked = plan.trials[0]
+    task = sweep_module.Task(checked.point, checked.spec, checked.plant, None)
+    durations: list[float] = []
+    real = sweep_module.run_spec
+
+    def short(spec: TrialSpec, path: Path, collector: sweep_module.Collector) -> tuple[str, str]:
+        durations.append(spec.duration_s)
+        return real(spec, path, collector)
+
+    monkeypatch.setattr(sweep_module, "run_spec", short)
+    sweep_module.warm_up(task)
+    assert durations == [0.1] and list(sweep_module.scratch_folder().iterdir()) == []
+
+
+# --- progress ---------------------------------------------------------------------------
+
+
+def test_progress_off_a_terminal_is_a_line_every_few_seconds_and_one_at_the_end() -> None:
+    import io
+
+    from rich.console import Console
+
+    from daq.cli.sweep import _Display
+
+    stream = io.StringIO()
+    now = [0.0]
+    display = _Display(
+        False, Console(file=stream, force_terminal=False), every_s=5.0, clock=lambda: now[0]
+    )
+    assert not display.terminal
+    progress = Progress(total=10, skipped=2)
+    display.update(progress)  # nothing done yet: nothing to say
+    for second in range(8):
+        now[0] = float(second)
+        progress.done += 1
+        progress.failed += second == 3
+        display.update(progress)
+    display.stop()
+    lines = stream.getvalue().splitlines()
+    assert [line.split(",")[0] for line in lines] == [
+        "sweep: 3 of 10 done",  # the first finished trial, at 0 s
+        "sweep: 8 of 10 done",  # 5 s later
+        "sweep: 10 of 10 done",  # the end
+    ]
+    assert "1 failed" in lines[1] and "trials/s" in lines[1] and "left" in lines[1]
+    assert "left" not in lines[2]
+    assert "\x1b" not in stream.getvalue()  # no control codes in a log
+
+
+def test_progress_is_silent_when_quiet_and_says_nothing_twice() -> None:
+    import io
+
+    from rich.console import Console
+
+    from daq.cli.sweep import _Display
+
+    stream = io.StringIO()
+    quiet = _Display(True, Console(file=stream, force_terminal=False), clock=lambda: 0.0)
+    progress = Progress(total=2, done=2)
+    quiet.update(progress)
+    quiet.stop()
+    assert stream.getvalue() == ""
+    once = _Display(False, Console(file=stream, force_terminal=False), clock=lambda: 0.0)
+    once.update(progress)
+    once.stop()  # the last line already said where it ended
+    assert stream.getvalue().count("\n") == 1

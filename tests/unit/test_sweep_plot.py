@@ -16,30 +16,14 @@ from matplotlib.lines import Line2D
 from daq.errors import ConfigError
 from daq.plot import beta_crossing, sweep_axes, sweep_figure
 from daq.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
-from tests.support import CliResult
+from tests.support import TINY_SWEEP, CliResult, run_tiny_sweep
 
-PLAN = """
-[trial]
-controller = "svd-hanus"
-reference = "paper"
-period_s = 3
-duration_s = 3
-[grid]
-kp = [0.5, 1.0, 4.0]
-ki = [0.5, 1.5]
-[random]
-samples = 2
-seed = { integers = [0, 1000] }
-[stability]
-beta = "dynamics"
-"""
+PLAN = TINY_SWEEP
 
 
 @pytest.fixture(scope="module")
 def sweep_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("sweep") / "s"
-    run_sweep(parse_plan(PLAN, "tiny", "tiny.toml"), out, InlineExecutor())
-    return out
+    return run_tiny_sweep(tmp_path_factory.mktemp("sweep") / "s")
 
 
 def test_beta_crossing_interpolates_between_grid_points() -> None:

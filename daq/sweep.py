@@ -854,6 +854,22 @@ class DaskExecutor:
         }
 
 
+DASK_CONFIG: dict[str, Any] = {
+    # A sweep's tasks are long and alike and nobody watches its cluster live, so Dask's
+    # health checks and monitors poll less often and workers do not profile the trials
+    # they run. At Dask's defaults an idle local cluster costs 40 ms of CPU a second in
+    # this process and as much in each worker (7 and 3 ms with these), taken from trials
+    # on a machine with as many workers as cores. benchmarks/bench_sweep.py measures it.
+    "distributed.admin.tick.interval": "1s",
+    "distributed.admin.system-monitor.interval": "5s",
+    "distributed.worker.profile.enabled": False,
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.deploy.cluster-repr-interval": "10s",
+    "distributed.client.scheduler-info-interval": "10s",
+}
+"""Dask settings for a local cluster of sweep workers (``dask.config.set(DASK_CONFIG)``
+around its creation: the nannies hand them to the worker processes)."""
+
 PRELOAD_PLUGIN = "daq-sweep-preload"
 
 

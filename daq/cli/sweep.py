@@ -151,6 +151,7 @@ class _Cluster:
         self.scheduler = scheduler
         self.cluster: Any = None
         self.client: Any = None
+        self.settings = contextlib.ExitStack()
 
     def __enter__(self) -> Any:
         import logging
@@ -159,9 +160,12 @@ class _Cluster:
         # Dask logs every worker start and stop; a user wants the bar and errors only. The
         # variable reaches the local cluster's worker processes, which log on their own.
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
+        import dask
         from distributed import Client, LocalCluster
 
-        from daq.sweep import DaskExecutor
+        from daq.sweep import DASK_CONFIG, DaskExecutor
+
+        self.settings.enter_context(dask.config.set(DASK_CONFIG))
 
         logging.getLogger("distributed").setLevel(logging.ERROR)
         # distributed's client can race its own teardown when a sweep is cancelled, and
@@ -199,6 +203,7 @@ class _Cluster:
                 self.client.close()
             if self.cluster is not None:
                 self.cluster.close()
+        self.settings.close()
 
 
 @contextlib.contextmanager

@@ -595,6 +595,7 @@ SUMMARY_RENAMES = {"duration_s": "ran_s", "exit_status": "outcome"}
 SUMMARY_DROPPED = ("recording", "source")
 
 _scratch: tempfile.TemporaryDirectory[str] | None = None
+_scratch_lock = threading.Lock()
 
 
 def scratch_folder() -> Path:
@@ -602,9 +603,10 @@ def scratch_folder() -> Path:
     first use and removed when the process exits, so a task only creates and deletes its
     own files in it."""
     global _scratch
-    if _scratch is None:
-        _scratch = tempfile.TemporaryDirectory(prefix="daq-sweep-")
-    return Path(_scratch.name)
+    with _scratch_lock:  # a worker may run several tasks at once, one per thread
+        if _scratch is None:
+            _scratch = tempfile.TemporaryDirectory(prefix="daq-sweep-")
+        return Path(_scratch.name)
 
 
 def run_point(task: Task) -> dict[str, Any]:

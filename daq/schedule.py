@@ -49,7 +49,6 @@ import tomllib
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -73,6 +72,7 @@ from daq.manifest import (
     utc_now,
     write_manifest,
 )
+from daq.plans import read_plan, shipped_plans
 from daq.safety import SafetyLimits
 from daq.samples import Subscriber
 from daq.trial import TrialSpec, output_target
@@ -287,12 +287,7 @@ class Schedule:
 
 def builtin_schedules() -> dict[str, str]:
     """Shipped schedules by name, with their first comment line as a summary."""
-    found = {}
-    for entry in resources.files("daq.schedules").iterdir():
-        if entry.name.endswith(".toml"):
-            first = entry.read_text(encoding="utf-8").splitlines()[0].lstrip("# ").strip()
-            found[entry.name.removesuffix(".toml")] = first
-    return dict(sorted(found.items()))
+    return shipped_plans("daq.schedules")
 
 
 def load_schedule(
@@ -316,28 +311,10 @@ def load_schedule(
 
 
 def _read_schedule(name_or_path: str) -> Schedule:
-    if name_or_path.endswith(".toml") or Path(name_or_path).is_file():
-        path = Path(name_or_path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise InputFileError(path, "no such schedule file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputFileError(path, f"cannot be read: {exc}") from None
-        return parse_schedule(text, path.stem, str(path), given=name_or_path)
-    builtins = builtin_schedules()
-    if name_or_path not in builtins:
-        raise ConfigError(
-            f"unknown schedule {name_or_path!r}; give a .toml file or one of: {', '.join(builtins)}"
-        )
-    text = (
-        resources.files("daq.schedules")
-        .joinpath(f"{name_or_path}.toml")
-        .read_text(encoding="utf-8")
+    text, name, source = read_plan(
+        name_or_path, "daq.schedules", kind="schedule", missing="no such schedule file"
     )
-    return parse_schedule(
-        text, name_or_path, f"built-in schedule {name_or_path}", given=name_or_path
-    )
+    return parse_schedule(text, name, source, given=name_or_path)
 
 
 def parse_schedule(text: str, name: str, source: str, *, given: str = "") -> Schedule:

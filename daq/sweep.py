@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from daq.errors import ConfigError, DaqError, InputFileError, InterruptedByUserError
+from daq.plans import read_plan, shipped_plans
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -174,36 +175,14 @@ class Point:
 
 def builtin_sweeps() -> dict[str, str]:
     """Shipped sweep plans by name, with their first comment line as a summary."""
-    from importlib import resources
-
-    found = {}
-    for entry in resources.files("daq.sweeps").iterdir():
-        if entry.name.endswith(".toml"):
-            first = entry.read_text(encoding="utf-8").splitlines()[0].lstrip("# ").strip()
-            found[entry.name.removesuffix(".toml")] = first
-    return dict(sorted(found.items()))
+    return shipped_plans("daq.sweeps")
 
 
 def load_plan(name_or_path: str) -> SweepPlan:
     """A plan from a ``.toml`` file or a shipped one by name, every point checked."""
-    from importlib import resources
-
-    if name_or_path.endswith(".toml") or Path(name_or_path).exists():
-        path = Path(name_or_path)
-        try:
-            text = path.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise InputFileError(path, "no such sweep plan") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise InputFileError(path, f"cannot be read: {exc}") from None
-        return parse_plan(text, path.stem, str(path))
-    builtins = builtin_sweeps()
-    if name_or_path not in builtins:
-        raise ConfigError(
-            f"unknown sweep {name_or_path!r}; give a .toml file or one of: {', '.join(builtins)}"
-        )
-    text = resources.files("daq.sweeps").joinpath(f"{name_or_path}.toml").read_text("utf-8")
-    return parse_plan(text, name_or_path, f"built-in sweep {name_or_path}")
+    return parse_plan(
+        *read_plan(name_or_path, "daq.sweeps", kind="sweep", missing="no such sweep plan")
+    )
 
 
 def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> SweepPlan:

@@ -234,6 +234,14 @@ def test_the_built_in_plan_is_valid() -> None:
     assert plan.size == len(expand(plan)) > 50
 
 
+def test_a_folder_named_like_a_shipped_plan_does_not_hide_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    (tmp_path / "robust-vs-measured").mkdir()
+    monkeypatch.chdir(tmp_path)
+    assert load_plan("robust-vs-measured").source == "built-in sweep robust-vs-measured"
+
+
 # --- running: the table -----------------------------------------------------------------
 
 

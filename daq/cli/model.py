@@ -26,6 +26,17 @@ app = typer.Typer(
 FORMATS = ("table", "json")
 
 
+WeightingOption = Annotated[
+    str,
+    typer.Option(
+        "--closed-loop-weighting",
+        help="How the joint fit weighs the closed-loop logs: sample (each sample the "
+        "same; the shipped fit's) or log (each log the same, whatever its length).",
+    ),
+]
+"""``fit`` and ``validate`` alike (checked by ``daq.closedloop.closed_loop_divisors``)."""
+
+
 def _format(fmt: str) -> str:
     if fmt not in FORMATS:
         raise ConfigError(f"unknown format {fmt!r}; choose one of: {', '.join(FORMATS)}")
@@ -66,14 +77,7 @@ def fit(
         int,
         typer.Option(help="Joint fit: at most this many least-squares iterations per start."),
     ] = 30,
-    weighting: Annotated[
-        str,
-        typer.Option(
-            "--closed-loop-weighting",
-            help="How the joint fit weighs the closed-loop logs: sample (each sample the "
-            "same; the shipped fit's) or log (each log the same, whatever its length).",
-        ),
-    ] = "sample",
+    weighting: WeightingOption = "sample",
     fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
 ) -> None:
     """Fit the simulated limb's parameters to logs and write them to a file.
@@ -320,14 +324,7 @@ def validate(
             help="Joint fit per fold: at most this many least-squares iterations per start."
         ),
     ] = 30,
-    weighting: Annotated[
-        str,
-        typer.Option(
-            "--closed-loop-weighting",
-            help="How the joint fit weighs the closed-loop logs: sample (each sample the "
-            "same; the shipped fit's) or log (each log the same, whatever its length).",
-        ),
-    ] = "sample",
+    weighting: WeightingOption = "sample",
     part: Annotated[
         str | None,
         typer.Option(help="Only one part: open-loop or closed-loop (default: both)."),

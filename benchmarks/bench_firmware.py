@@ -11,37 +11,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import serial
-
 from benchmarks import Result
-from benchmarks.bench_link import ROUND_TRIPS, _summary
+from benchmarks.bench_link import _summary, heartbeat_round_trips
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.pty import PtyEmulator
-from daq.link.framing import FrameDecoder, encode_frame
-from daq.link.messages import Heartbeat, HeartbeatReply, Hello
 
 FIRMWARE = Path(__file__).resolve().parent.parent / "firmware"
-
-
-def _round_trips(path: str) -> list[float]:
-    port = serial.Serial(path, 115200, timeout=1.0)
-    try:
-        decoder = FrameDecoder("device")
-        port.write(encode_frame(Hello(1), 0))
-        times = []
-        for seq in range(1, ROUND_TRIPS + 1):
-            sent = time.perf_counter()
-            port.write(encode_frame(Heartbeat(), seq))
-            answered = False
-            while not answered:
-                for frame in decoder.feed(port.read(max(port.in_waiting, 1))):
-                    message = frame.message
-                    if isinstance(message, HeartbeatReply) and message.acked_seq == seq:
-                        answered = True
-            times.append(time.perf_counter() - sent)
-        return times
-    finally:
-        port.close()
 
 
 def run() -> list[Result]:
@@ -62,7 +37,7 @@ def run() -> list[Result]:
         )
         try:
             assert limb.stdout is not None
-            c_times = _round_trips(limb.stdout.readline().strip())
+            c_times = heartbeat_round_trips(limb.stdout.readline().strip())
         finally:
             limb.terminate()
             limb.communicate(timeout=10)
@@ -71,7 +46,7 @@ def run() -> list[Result]:
         subprocess.run([str(build / "fw_fuzz"), str(frames)], check=True, capture_output=True)
         fuzz_s = time.perf_counter() - start
     with PtyEmulator(LimbFirmware()) as emulator:
-        python_times = _round_trips(emulator.path)
+        python_times = heartbeat_round_trips(emulator.path)
     return [
         *_summary("pty, compiled firmware (daq-limb)", c_times),
         *_summary("pty, Python emulator (thread)", python_times),

@@ -49,25 +49,31 @@ def _summary(name: str, samples: list[float]) -> list[Result]:
     ]
 
 
+def heartbeat_round_trips(path: str) -> list[float]:
+    """Seconds from each HEARTBEAT written to the port at ``path`` to its reply read back."""
+    port = serial.Serial(path, 115200, timeout=1.0)
+    try:
+        decoder = FrameDecoder("device")
+        port.write(encode_frame(Hello(1), 0))
+        times = []
+        for seq in range(1, ROUND_TRIPS + 1):
+            sent = time.perf_counter()
+            port.write(encode_frame(Heartbeat(), seq))
+            answered = False
+            while not answered:
+                for frame in decoder.feed(port.read(max(port.in_waiting, 1))):
+                    message = frame.message
+                    if isinstance(message, HeartbeatReply) and message.acked_seq == seq:
+                        answered = True
+            times.append(time.perf_counter() - sent)
+        return times
+    finally:
+        port.close()
+
+
 def _pty() -> list[Result]:
     with PtyEmulator(LimbFirmware()) as limb:
-        port = serial.Serial(limb.path, 115200, timeout=1.0)
-        try:
-            decoder = FrameDecoder("device")
-            port.write(encode_frame(Hello(1), 0))
-            times = []
-            for seq in range(1, ROUND_TRIPS + 1):
-                sent = time.perf_counter()
-                port.write(encode_frame(Heartbeat(), seq))
-                answered = False
-                while not answered:
-                    for frame in decoder.feed(port.read(max(port.in_waiting, 1))):
-                        message = frame.message
-                        if isinstance(message, HeartbeatReply) and message.acked_seq == seq:
-                            answered = True
-                times.append(time.perf_counter() - sent)
-        finally:
-            port.close()
+        times = heartbeat_round_trips(limb.path)
     return _summary("pty (emulator thread)", times)
 
 

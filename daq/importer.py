@@ -247,6 +247,7 @@ def _write_atomically(
             temporary,
             epoch_ns=None if epoch_s is None else round(epoch_s * 1e9),
             overwrite=True,  # the empty file mkstemp made for us
+            background=False,  # no deadlines here
         )
         recorder.start(info)
         last = 0.0

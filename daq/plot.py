@@ -404,12 +404,16 @@ def _error_panel(ax: Axes, frame: pd.DataFrame) -> None:
     _legend(ax)
 
 
-def _held(mask: np.ndarray) -> np.ndarray:
-    """``fill_between(where=…, step="post")`` shades between flagged points: extend each run
-    of flags by the tick after it, to cover the time the flagged commands were held."""
-    held = mask.copy()
-    held[1:] |= mask[:-1]
-    return held
+def _flagged_spans(t: np.ndarray, mask: np.ndarray) -> list[tuple[float, float]]:
+    """(start, width) of each run of flagged ticks, each tick held until the next one (the
+    last for one median period): a single flagged tick shows, a one-tick gap stays open."""
+    if not mask.any():
+        return []
+    edges = np.diff(np.concatenate(([0], mask.astype(np.int8), [0])))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    period = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+    until = np.append(t[1:], t[-1] + period)
+    return [(float(t[a]), float(until[b - 1] - t[a])) for a, b in zip(starts, ends, strict=True)]
 
 
 def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
@@ -421,13 +425,9 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
     share = float(saturated.mean()) if len(saturated) else math.nan
     # A command is held until the next tick: a flagged tick shades [t_k, t_k+1), so that a
     # single flagged tick shows and a run of n ticks spans n periods.
-    saturated, thermal = _held(saturated), _held(thermal)
-    ax.fill_between(
-        t,
-        0,
-        1,
-        where=saturated,
-        step="post",
+    ax.broken_barh(
+        _flagged_spans(t, saturated),
+        (0, 1),
         transform=transform,
         color=SATURATION_COLOUR,
         alpha=0.25,
@@ -435,12 +435,9 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
         label=f"saturated ({_percent(share)} of ticks)" if len(saturated) else "saturated",
     )
     if thermal.any():
-        ax.fill_between(
-            t,
-            0,
-            0.06,
-            where=thermal,
-            step="post",
+        ax.broken_barh(
+            _flagged_spans(t, thermal),
+            (0, 0.06),
             transform=transform,
             color=THERMAL_COLOUR,
             alpha=0.7,

@@ -489,7 +489,10 @@ def run_trial(
     if driver is None:
         driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
     safety = SafetyMonitor(spec.safety, spec.loop_settings().period_s)
-    recorder = McapRecorder(path, overwrite=overwrite)
+    # Chunks are written off the tick only where ticks have real deadlines.
+    recorder = McapRecorder(
+        path, overwrite=overwrite, background=not isinstance(clock, VirtualClock)
+    )
     loop = TimingLoop(
         driver,
         controller,

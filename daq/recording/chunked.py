@@ -24,6 +24,11 @@ again, as the same ``OSError``, by the next :meth:`~ChunkedWriter.flush_chunks`,
 :meth:`~ChunkedWriter.flush` or :meth:`~ChunkedWriter.finish`. Chunks handed over are
 written however the program ends: the thread is not a daemon, and if its owner's thread
 ends without :meth:`~ChunkedWriter.finish`, it writes what it holds and stops.
+
+The thread is for trials with deadlines in real time. On simulated time nothing waits for
+a deadline, and two threads handing the interpreter lock back and forth cost more than
+the compression they share (a 60 s simulated trial: 65 µs a tick with the thread, 40 µs
+without), so ``background=False`` does the same work in place, at the flush.
 """
 
 from __future__ import annotations
@@ -95,10 +100,13 @@ def message_index(channel_id: int, entries: list[tuple[int, int]]) -> bytes:
 class ChunkedWriter:
     """Writes an MCAP file; :meth:`add_record` is the fast path for pre-packed messages."""
 
-    def __init__(self, stream: IO[bytes], *, compression: str = "zstd") -> None:
+    def __init__(
+        self, stream: IO[bytes], *, compression: str = "zstd", background: bool = True
+    ) -> None:
         if compression not in ("zstd", ""):
             raise ValueError(f"unsupported chunk compression {compression!r}")
         self._stream = stream
+        self._background = background
         self._compression = compression
         self._compression_name = struct.pack("<I", len(compression)) + compression.encode()
         self._compressor = zstandard.ZstdCompressor() if compression == "zstd" else None
@@ -216,7 +224,7 @@ class ChunkedWriter:
             if jobs:
                 data, index, _ = jobs[-1]
                 jobs[-1] = (data, index, True)
-            elif self._worker is not None:
+            elif self._worker is not None or not self._background:
                 jobs.append((bytearray(), {}, True))
             else:
                 self._stream.flush()
@@ -298,6 +306,9 @@ class ChunkedWriter:
 
     # -- the writer thread -----------------------------------------------------------------
     def _submit(self, job: _Job) -> None:
+        if not self._background:
+            self._do(job)
+            return
         if self._worker is None:
             self._worker = threading.Thread(target=self._work, name="daq-mcap-writer", daemon=False)
             self._worker.start()
@@ -332,15 +343,18 @@ class ChunkedWriter:
                 if job is None:
                     return
                 if self._error is None:
-                    data, index, flush_stream = job
-                    if data:
-                        self._write_chunk(data, index)
-                    if flush_stream:
-                        self._stream.flush()
+                    self._do(job)
             except BaseException as exc:
                 self._error = exc  # raised on the owner's thread; nothing more is written
             finally:
                 self._jobs.task_done()
+
+    def _do(self, job: _Job) -> None:
+        data, index, flush_stream = job
+        if data:
+            self._write_chunk(data, index)
+        if flush_stream:
+            self._stream.flush()
 
     def _write_chunk(self, raw: bytearray, index: dict[int, list[tuple[int, int]]]) -> None:
         # The earliest and the latest log time (entries are (log time, offset) pairs).

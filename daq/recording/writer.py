@@ -50,10 +50,13 @@ class McapRecorder:
         flush_period_s: float = 1.0,
         epoch_ns: int | None = None,
         overwrite: bool = False,
+        background: bool = True,
     ) -> None:
         """``epoch_ns`` is the Unix time of trial time zero; now, if not given. An existing
-        file is never replaced unless ``overwrite``."""
+        file is never replaced unless ``overwrite``. ``background``: chunks are compressed
+        and written by a thread, off the tick (for real time); else at each flush."""
         self.path = Path(path)
+        self.background = background
         self.overwrite = overwrite
         self.flush_period_s = flush_period_s
         self._given_epoch_ns = epoch_ns
@@ -91,7 +94,7 @@ class McapRecorder:
         self._epoch_ns = time.time_ns() if self._given_epoch_ns is None else self._given_epoch_ns
         from daq.recording.chunked import ChunkedWriter  # mcap and zstd: on the first trial
 
-        writer = ChunkedWriter(self._stream)
+        writer = ChunkedWriter(self._stream, background=self.background)
         writer.start(profile="", library=f"daq {info.get('versions', {}).get('daq', '')}".strip())
         sample_schema = writer.register_schema(
             SAMPLE_SCHEMA_NAME, "ros2msg", SAMPLE_MSGDEF.encode()

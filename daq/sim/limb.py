@@ -23,6 +23,35 @@ from daq.sim.params import LimbParams
 MAX_STEP_S = 0.01
 """Longest physics step; steps also end on every command change and sensor sample."""
 
+DRAW_BLOCK = 512
+"""Random numbers are drawn this many at a time (a draw of one costs as much as hundreds)."""
+
+
+class _Draws:
+    """One purpose's random numbers from its own seeded stream, drawn a block at a time.
+
+    Each purpose (sensor noise, link jitter) has a stream of its own, so the values one
+    gets never depend on how many the other took: a sweep over the link's jitter sees the
+    same sensor noise in every trial. A block holds exactly the values single draws would
+    have given, in order.
+    """
+
+    __slots__ = ("_block", "_draw", "_next")
+
+    def __init__(self, seed: int, purpose: int, kind: str) -> None:
+        rng = np.random.default_rng([seed, purpose])
+        self._draw = rng.standard_normal if kind == "normal" else rng.random
+        self._block: list[float] = []
+        self._next = 0
+
+    def take(self) -> float:
+        if self._next == len(self._block):
+            self._block = self._draw(DRAW_BLOCK).tolist()
+            self._next = 0
+        value = self._block[self._next]
+        self._next += 1
+        return value
+
 
 @dataclass
 class LimbState:
@@ -169,7 +198,8 @@ class SimulatedLimb:
     def reset(self, t: float = 0.0) -> None:
         """Back to rest at time ``t``, as if the sensor had been streaming for a while."""
         self.physics.reset()
-        self._rng = np.random.default_rng(self.seed)
+        self._noise = _Draws(self.seed, 2, "normal")
+        self._jitter_draws = _Draws(self.seed, 3, "uniform")
         self._fault_rng = np.random.default_rng([self.seed, 1])
         self._t = t
         self._start_t = t
@@ -199,7 +229,9 @@ class SimulatedLimb:
 
     def send(self, t: float, command: Vector) -> None:
         """The host sends ``command`` (u1, u2) at ``t``; it acts after the link delay."""
-        u1, u2 = (min(max(float(v), -1.0), 1.0) for v in command)
+        u1, u2 = command.tolist()
+        u1 = -1.0 if u1 < -1.0 else 1.0 if u1 > 1.0 else u1
+        u2 = -1.0 if u2 < -1.0 else 1.0 if u2 > 1.0 else u2
         link = self.params.link
         at = self._through_link(t + link.command_delay_s + self._jitter(), self._last_command_t)
         self._last_command_t = at
@@ -245,7 +277,7 @@ class SimulatedLimb:
     # -- link -----------------------------------------------------------------------------
     def _jitter(self) -> float:
         jitter = self.params.link.jitter_s
-        return float(self._rng.random()) * jitter if jitter > 0 else 0.0
+        return self._jitter_draws.take() * jitter if jitter > 0 else 0.0
 
     def _spike_gap(self) -> float:
         rate = self.faults.delay_spike_rate_hz
@@ -276,8 +308,8 @@ class SimulatedLimb:
         angles = self.physics.state.angles
         values = [angles[0], angles[1]]
         if s.noise_deg > 0:
-            noise = self._rng.normal(0.0, s.noise_deg, 2)
-            values = [values[0] + float(noise[0]), values[1] + float(noise[1])]
+            take, scale = self._noise.take, s.noise_deg
+            values = [values[0] + scale * take(), values[1] + scale * take()]
         if self._filter is not None:
             values = [self._filter(0, values[0]), self._filter(1, values[1])]
         if s.deadzone_deg > 0:

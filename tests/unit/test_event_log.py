@@ -164,7 +164,7 @@ def test_a_trials_own_events_are_logs_too(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("name", ["svd-hanus_step", "diag-pi_figure8"])
 def test_recordings_with_the_old_event_schema_still_read(name: str) -> None:
-    path = REPO / "data" / "golden" / f"{name}.mcap"
+    path = REPO / "tests" / "data" / "legacy-events" / f"{name}.mcap"
     schema, _, _ = event_messages(path)[0]
     assert schema.name == LEGACY_EVENT_SCHEMA_NAME  # written before events were logs
     events = daq.load(path).attrs["events"]

@@ -423,3 +423,17 @@ def test_thermal_budget_cuts_are_shown(cli, tmp_path: Path) -> None:
     runs = shaded["thermal budget cut"].get_paths()
     covered = sum(float(np.ptp(np.asarray(run.vertices)[:, 0])) for run in runs)
     assert covered == pytest.approx(cut.sum() * 0.01, abs=0.01 * len(runs))
+
+
+def test_a_one_tick_gap_between_saturated_runs_stays_unshaded() -> None:
+    from daq.plot import _flagged_spans
+
+    t = np.arange(8) * 0.01
+    mask = np.array([0, 1, 1, 0, 1, 0, 0, 1], dtype=bool)
+    spans = _flagged_spans(t, mask)
+    assert [(round(a, 6), round(w, 6)) for a, w in spans] == [
+        (0.01, 0.02),  # ticks 1-2, held until tick 3
+        (0.04, 0.01),  # tick 4 alone: the gap at tick 3 is open
+        (0.07, 0.01),  # the last tick, held one period
+    ]
+    assert _flagged_spans(t, np.zeros(8, dtype=bool)) == []

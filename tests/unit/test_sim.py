@@ -370,3 +370,36 @@ def test_parameters_round_trip_and_missing_ones_keep_their_defaults() -> None:
     partial = LimbParams.from_dict({"bend": {"lag_s": 1}})
     assert partial.bend.lag_s == 1.0 and isinstance(partial.bend.lag_s, float)
     assert partial.actuators == LimbParams().actuators
+
+
+def _readings(limb: SimulatedLimb, seconds: float) -> dict[int, tuple[float, float]]:
+    """Every sample that reaches the host, by sequence number, advancing 1 ms at a time."""
+    seen: dict[int, tuple[float, float]] = {}
+    for k in range(1, round(seconds * 1000) + 1):
+        limb.advance(k / 1000)
+        m = limb.latest()
+        seen[m.sequence] = (m.yaw_deg, m.pitch_deg)
+    return seen
+
+
+def test_sensor_noise_does_not_depend_on_the_link_jitter() -> None:
+    # At rest the readings are the noise alone (quantised); changing how much jitter the
+    # link draws must not change them: each purpose has a random stream of its own.
+    noisy = with_overrides(LimbParams(), sensor={"noise_deg": 0.5})
+    calm = with_overrides(noisy, link={"jitter_s": 0.0})
+    readings = [_readings(SimulatedLimb(params, seed=7), 2.0) for params in (noisy, calm)]
+    common = sorted(set(readings[0]) & set(readings[1]))
+    assert len(common) > 150
+    assert [readings[0][n] for n in common] == [readings[1][n] for n in common]
+    assert len({value for value, _ in readings[0].values()}) > 10  # it is noise, not a constant
+
+
+def test_block_draws_give_the_values_single_draws_would() -> None:
+    from daq.sim.limb import DRAW_BLOCK, _Draws
+
+    for kind, draw in (("normal", "standard_normal"), ("uniform", "random")):
+        draws = _Draws(5, 2, kind)
+        taken = [draws.take() for _ in range(2 * DRAW_BLOCK + 3)]
+        rng = np.random.default_rng([5, 2])
+        single = [float(getattr(rng, draw)()) for _ in range(2 * DRAW_BLOCK + 3)]
+        assert taken == single

@@ -658,7 +658,7 @@ def run_schedule(
     on_trial: Callable[[int, RunReport], None] | None = None,
     sleep: Callable[[float], None] = time.sleep,
     open_limb: Callable[[TrialSpec], tuple[Driver, Clock]] = _open_limb,
-    jobs: int = 1,
+    jobs: int | None = 1,
 ) -> ScheduleRun:
     """Run every trial of ``plan`` into ``folder``, in order, keeping its manifest.
 
@@ -678,12 +678,14 @@ def run_schedule(
 
     ``jobs`` > 1 runs the trials in that many worker processes (simulated trials only; no
     rests, since no limb warms up, and no ``subscribers``); the manifest keeps run order.
+    ``jobs=None`` picks: one process per CPU (at most one per trial) when every trial to run
+    is simulated, else one.
     """
     from daq.runner import execute
 
     if rest_s is not None and not (math.isfinite(rest_s) and rest_s >= 0):
         raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest_s:g}")
-    if not (isinstance(jobs, int) and jobs >= 1):
+    if jobs is not None and not (isinstance(jobs, int) and jobs >= 1):
         raise ConfigError(f"--jobs must be a whole number >= 1, got {jobs!r}")
     if output_target(folder)[1]:
         raise ConfigError(f"--out {folder}: a schedule records to a folder, not one .mcap file")
@@ -697,7 +699,9 @@ def run_schedule(
         raise ConfigError(f"{folder} holds no campaign to resume (no manifest.jsonl)")
     _check_against_plan(plan, campaign.rows, folder)
     to_run = campaign.to_run(retry_aborted)
-    if jobs > 1:
+    if jobs is None:
+        jobs = auto_jobs(to_run, rest_s)
+    elif jobs > 1:
         _check_parallel(to_run)
     if resume:
         write_manifest(folder, campaign.rows)
@@ -825,6 +829,18 @@ class _Campaign:
         return self.outcome
 
 
+def auto_jobs(to_run: Sequence[tuple[int, PlannedRun]], rest_s: float | None = None) -> int:
+    """Worker processes for a schedule left to choose: one per CPU this process may use,
+    at most one per trial, if every trial runs on simulated time and no rest between trials
+    was asked for; else one (a real limb's trials run one after another, with rests)."""
+    if len(to_run) < 2 or any(planned.spec.uses_wall_clock for _, planned in to_run):
+        return 1
+    if rest_s:
+        return 1
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(cpus or 1, len(to_run)))
+
+
 def _check_parallel(to_run: Sequence[tuple[int, PlannedRun]]) -> None:
     for number, planned in to_run:
         if planned.spec.uses_wall_clock:
@@ -872,8 +888,9 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
                 done, _ = concurrent.futures.wait(
                     running, return_when=concurrent.futures.FIRST_COMPLETED
                 )
-                for future in done:
-                    stop = stop or _collect(campaign, running.pop(future), future)
+                for future in done:  # every finished trial recorded, after a stop too
+                    error = _collect(campaign, running.pop(future), future)
+                    stop = stop or error
         except (KeyboardInterrupt, _Terminated) as exc:
             by = "SIGTERM" if isinstance(exc, _Terminated) else "Ctrl-C"
             if by == "SIGTERM":  # sent to this process alone: pass it on to the trials

@@ -47,8 +47,12 @@ def paper_data() -> Path:
 
 
 @pytest.fixture
-def cli(capsys: pytest.CaptureFixture[str]) -> Callable[..., CliResult]:
-    """Run ``daq ARGS`` in-process, as the console script would."""
+def cli(
+    capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> Callable[..., CliResult]:
+    """Run ``daq ARGS`` in-process, as the console script would. A schedule runs its trials
+    in this process (``DAQ_JOBS=1``): worker processes are for the system tests."""
+    monkeypatch.setenv("DAQ_JOBS", "1")
 
     def invoke(*args: str | os.PathLike[str]) -> CliResult:
         argv: Sequence[str] = [str(a) for a in args]

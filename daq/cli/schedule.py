@@ -48,11 +48,15 @@ def schedule(
         typer.Option(help="With --resume: run again the trials a safety stop aborted."),
     ] = False,
     jobs: Annotated[
-        int,
+        int | None,
         typer.Option(
-            "--jobs", "-j", help="Run simulated trials in this many processes side by side."
+            "--jobs",
+            "-j",
+            help="Run simulated trials in this many processes side by side.",
+            show_default="one per CPU if every trial is simulated and no --rest, else 1",
+            envvar="DAQ_JOBS",
         ),
-    ] = 1,
+    ] = None,
     as_json: Annotated[
         bool, typer.Option("--json", help="With --dry-run: every run's settings as JSON.")
     ] = False,

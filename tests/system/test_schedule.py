@@ -250,3 +250,68 @@ def test_an_interrupt_with_jobs_ends_every_running_trial_cleanly(tmp_path: Path,
         assert frame.attrs["complete"] is True
         assert "actuators" in [event["kind"] for event in frame.attrs["events"]]
         assert 0 < len(frame) < 2_000_000
+
+
+EARLY_STOP_PLAN = """\
+[defaults]
+controller = "svd-pi"
+reference = "step"
+step_on_s = 0.1
+step_off_s = 1.9
+duration_s = 2
+
+[[trial]]
+label = "a"
+safety = { angle_limit_deg = 5.0 }   # the step goes beyond it: a safety stop
+
+[[trial]]
+label = "b"
+duration_s = 60      # still running when "a" stops
+
+[[trial]]
+label = "c"
+"""
+
+
+def test_a_trial_that_ends_early_with_jobs_stops_the_schedule(tmp_path: Path) -> None:
+    # Trials already running when one stops are finished and recorded; none starts after.
+    plan = tmp_path / "plan.toml"
+    plan.write_text(EARLY_STOP_PLAN)
+    folder = tmp_path / "runs"
+    result = subprocess.run(
+        [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--jobs", "2"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    assert "angle limit" in result.stderr and "--resume" in result.stderr
+    rows = read_manifest(folder)
+    assert [(row.label, row.outcome) for row in rows] == [("a", "abort"), ("b", "success")]
+    assert sorted(path.name for path in folder.glob("*.mcap")) == sorted(row.file for row in rows)
+
+
+@pytest.mark.skipif(
+    len(os.sched_getaffinity(0)) < 2 if hasattr(os, "sched_getaffinity") else True,
+    reason="side-by-side trials need two CPUs",
+)
+def test_a_simulated_schedule_runs_its_trials_side_by_side_by_default(tmp_path: Path) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(PARALLEL_PLAN)
+    folder = tmp_path / "runs"
+    env = {key: value for key, value in os.environ.items() if key != "DAQ_JOBS"}
+    result = subprocess.run(
+        [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        env=env,
+    )
+    assert result.returncode == 0, result.stderr
+    rows = read_manifest(folder)
+    assert [row.outcome for row in rows] == ["success"] * 4
+    # The second trial was handed to a worker before the first one ended.
+    assert rows[1].started_utc < rows[0].ended_utc

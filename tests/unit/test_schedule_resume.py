@@ -414,3 +414,22 @@ def test_jobs_is_refused_for_trials_on_the_wall_clock(cli: Cli, tmp_path: Path) 
     assert_one_clear_line(
         cli("schedule", path, "--jobs", "0", "--out", tmp_path / "x"), "--jobs must be"
     )
+
+
+def test_jobs_left_to_choose_are_one_per_cpu_for_simulated_trials_only(tmp_path: Path) -> None:
+    import os
+
+    from daq.schedule import auto_jobs
+
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    path = tmp_path / "plan.toml"
+    path.write_text('[defaults]\nduration_s = 1\n[[trial]]\nlabel = "a"\nrepeat = 40\n')
+    runs = list(enumerate(load_schedule(str(path)).runs, start=1))
+    assert auto_jobs(runs) == min(cpus or 1, 40)
+    assert auto_jobs(runs[:1]) == 1  # one trial: no pool
+    assert auto_jobs(runs, rest_s=5.0) == 1  # rests between trials: one after another
+    path.write_text(
+        '[defaults]\nduration_s = 1\n[[trial]]\nlabel = "a"\n'
+        '[[trial]]\nlabel = "b"\nrealtime = true\n'
+    )
+    assert auto_jobs(list(enumerate(load_schedule(str(path)).runs, start=1))) == 1

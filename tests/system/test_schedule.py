@@ -314,4 +314,5 @@ def test_a_simulated_schedule_runs_its_trials_side_by_side_by_default(tmp_path: 
     rows = read_manifest(folder)
     assert [row.outcome for row in rows] == ["success"] * 4
     # The second trial was handed to a worker before the first one ended.
+    assert rows[0].ended_utc is not None
     assert rows[1].started_utc < rows[0].ended_utc

@@ -64,18 +64,41 @@ def execute(
     """Run ``spec`` to ``path`` and report on it (``driver`` and ``clock``, if given, as
     :func:`~daq.trial.run_trial` takes them). Warnings are logged before the trial starts
     (what it cannot measure) and after (what the result says)."""
-    from daq.recording.reader import load
-    from daq.report import report_row, row_warnings
+    result, before = run_only(
+        spec, path, overwrite=overwrite, subscribers=subscribers, driver=driver, clock=clock
+    )
+    return summarise(spec, result, before)
 
+
+def run_only(
+    spec: TrialSpec,
+    path: Path,
+    *,
+    overwrite: bool = False,
+    subscribers: Sequence[Subscriber] = (),
+    driver: Driver | None = None,
+    clock: Clock | None = None,
+) -> tuple[TrialResult, tuple[str, ...]]:
+    """The trial half of :func:`execute`: its warnings logged, the trial run; the report is
+    left to :func:`summarise` (which a schedule's worker processes leave to the schedule)."""
     before = spec_warnings(spec)
     for message in before:
         log.warning(message)
     result = run_trial(
         spec, path, driver=driver, clock=clock, subscribers=subscribers, overwrite=overwrite
     )
+    return result, tuple(before)
+
+
+def summarise(spec: TrialSpec, result: TrialResult, before: Sequence[str] = ()) -> RunReport:
+    """The report half of :func:`execute`: the recording read back into its report row (and
+    a replay's comparison), and what that row warns of, logged."""
+    from daq.recording.reader import load
+    from daq.report import report_row, row_warnings
+
     if not result.recorded:
         return RunReport(result, {}, tuple(before))
-    frame = load(path)
+    frame = load(result.path)
     row = report_row(frame)
     if spec.driver == "replay":
         from daq.replay import compare_commands
@@ -85,7 +108,7 @@ def execute(
     after = row_warnings(row)
     for message in after:
         log.warning(message)
-    return RunReport(result, row, tuple(before + after))
+    return RunReport(result, row, (*before, *after))
 
 
 def spec_warnings(spec: TrialSpec) -> list[str]:

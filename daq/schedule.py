@@ -75,7 +75,7 @@ from daq.manifest import (
 from daq.plans import read_plan, shipped_plans
 from daq.safety import SafetyLimits
 from daq.samples import Subscriber
-from daq.trial import TrialSpec, output_target
+from daq.trial import TrialResult, TrialSpec, output_target
 
 if TYPE_CHECKING:
     from daq.clock import Clock
@@ -767,6 +767,10 @@ class _Campaign:
             to_run.append((number, planned))
         return to_run
 
+    def spec_of(self, index: int) -> TrialSpec:
+        """The trial spec of the run that row ``index`` is for."""
+        return self.plan.runs[self.rows[index].run - 1].spec
+
     def start(self, number: int, planned: PlannedRun) -> tuple[int, Path]:
         """A ``running`` row for the run, written; (its index, the recording's path)."""
         from daq.runner import prepare
@@ -859,19 +863,14 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
     import multiprocessing
 
     waiting = list(to_run)
-    running: dict[concurrent.futures.Future[RunReport], int] = {}
+    running: dict[concurrent.futures.Future[Finished], int] = {}
     stop: BaseException | None = None
-    # Forked workers start with what this process has imported (numpy, pandas, the
-    # controllers): seconds saved per worker. Elsewhere, or with threads running (a fork
+    # Forked workers start with what this process has imported (numpy, the controllers, the
+    # simulated limb): seconds saved per worker. Elsewhere, or with threads running (a fork
     # copies only the calling thread), a fresh interpreter per worker.
     methods = multiprocessing.get_all_start_methods()
     single = threading.active_count() == 1
     context = multiprocessing.get_context("fork" if "fork" in methods and single else "spawn")
-    if context.get_start_method() == "fork":
-        import pandas  # noqa: F401  (each trial's report reads its recording with it)
-
-        import daq.recording.reader
-        import daq.report  # noqa: F401
     with concurrent.futures.ProcessPoolExecutor(
         jobs, mp_context=context, initializer=_worker_start
     ) as pool:
@@ -917,13 +916,20 @@ def _raise_terminated(signum: int, frame: object) -> None:
     raise _Terminated
 
 
+Finished = tuple[TrialResult, tuple[str, ...]]
+"""What a worker sends back: the trial's result and the warnings it logged before it."""
+
+
 def _collect(
-    campaign: _Campaign, index: int, future: concurrent.futures.Future[RunReport]
+    campaign: _Campaign, index: int, future: concurrent.futures.Future[Finished]
 ) -> DaqError | None:
-    """A finished worker's trial into the manifest; the error that should stop the
-    schedule, if any."""
+    """A finished worker's trial, reported on, into the manifest; the error that should
+    stop the schedule, if any."""
+    from daq.runner import summarise
+
     try:
-        report = future.result()
+        result, before = future.result()
+        report = summarise(campaign.spec_of(index), result, before)  # pandas: here only
     except Exception as exc:  # the worker could not run it (an error, a lost worker)
         campaign.failed(index, exc)
         run = campaign.rows[index].run
@@ -944,14 +950,14 @@ def _worker_start() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
 
-def _worker_trial(spec: TrialSpec, path: Path) -> RunReport:
+def _worker_trial(spec: TrialSpec, path: Path) -> Finished:
     """One trial in a worker; a Ctrl-C or SIGTERM during it ends it as ``daq run`` does."""
-    from daq.runner import execute
+    from daq.runner import run_only
 
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     try:
-        return execute(spec, path)
+        return run_only(spec, path)
     finally:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)

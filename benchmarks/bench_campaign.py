@@ -42,11 +42,11 @@ REPEATS = 3
 """Each measure is the median of this many runs, the trials and the reference in turn."""
 
 
-def _command() -> float:
+def _command(*options: str) -> float:
     with tempfile.TemporaryDirectory() as folder:
         start = time.perf_counter()
         subprocess.run(
-            [sys.executable, "-m", "daq", "schedule", "paper-campaign", "--out", folder],
+            [sys.executable, "-m", "daq", "schedule", "paper-campaign", "--out", folder, *options],
             check=True,
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -199,7 +199,7 @@ def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
                 monitor.limit(applied[k], times[k])
 
         def recorder() -> None:
-            rec = McapRecorder(Path(folder) / f"{time.perf_counter_ns()}.mcap")
+            rec = McapRecorder(Path(folder) / f"{time.perf_counter_ns()}.mcap", background=False)
             rec.start({"spec": spec.to_dict()})
             for sample in samples:
                 rec.sample(sample)
@@ -221,10 +221,50 @@ def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
     return best
 
 
+def writer_modes(spec: TrialSpec, repeats: int = REPEATS) -> tuple[float, float]:
+    """Wall µs per tick of ``spec``'s trial with its chunks written in place (as on simulated
+    time) and by the background thread (as in real time), alternated, best of ``repeats``."""
+    import asyncio
+
+    from daq.loop import TimingLoop
+
+    def once(background: bool, folder: str) -> float:
+        clock = VirtualClock()
+        driver = make_driver(spec.driver, clock, spec.driver_options, spec.seed)
+        recorder = McapRecorder(
+            Path(folder) / f"{time.perf_counter_ns()}.mcap", background=background
+        )
+        loop = TimingLoop(
+            driver,
+            spec.make_controller(),
+            spec.make_reference(),
+            clock,
+            spec.loop_settings(),
+            SafetyMonitor(spec.safety, spec.loop_settings().period_s),
+            [recorder],
+        )
+        start = time.perf_counter()
+        outcome = asyncio.run(loop.run({"spec": spec.to_dict()}))
+        return (time.perf_counter() - start) / outcome.ticks * 1e6
+
+    in_place, threaded = [], []
+    with tempfile.TemporaryDirectory() as folder:
+        for _ in range(repeats):
+            in_place.append(once(False, folder))
+            threaded.append(once(True, folder))
+    return min(in_place), min(threaded)
+
+
 def run() -> list[Result]:
     specs = load_schedule("paper-campaign").trials
     simulated = sum(spec.duration_s for spec in specs)
-    command = statistics.median(_command() for _ in range(REPEATS))
+    # The default (one worker process per CPU) and --jobs 1, alternated.
+    commands: list[float] = []
+    serial: list[float] = []
+    for _ in range(REPEATS):
+        commands.append(_command())
+        serial.append(_command("--jobs", "1"))
+    command, command_serial = statistics.median(commands), statistics.median(serial)
     # Interleaved, so that both see the same moments of a busy machine.
     runs, references, limbs = [], [], []
     for _ in range(REPEATS):
@@ -241,8 +281,9 @@ def run() -> list[Result]:
             "daq schedule paper-campaign, whole command",
             command,
             "s",
-            f"{simulated:g} s simulated, {ticks} ticks; target 1.5",
+            f"{simulated:g} s simulated, {ticks} ticks, default --jobs; target 1.5",
         ),
+        Result("the same with --jobs 1", command_serial, "s", "one process"),
         Result("paper-campaign trials, in one process", trials, "s", "target 1.0"),
         Result("python-control input_output_response, same loops", reference, "s", "reference"),
         Result(
@@ -254,6 +295,15 @@ def run() -> list[Result]:
         Result("per tick, whole trial (recording included)", trials / ticks * 1e6, "us"),
         Result("per tick, the simulated limb alone (daq/sim)", limb / ticks * 1e6, "us"),
         Result("per tick, everything else", (trials - limb) / ticks * 1e6, "us"),
+        *(
+            Result(f"per tick, 60 s K_P 2 trial, chunks written {how}", value, "us", note)
+            for how, value, note in zip(
+                ("in place", "by a background thread"),
+                writer_modes(specs[3]),
+                ("wall; as on simulated time", "as in real time"),
+                strict=True,
+            )
+        ),
     ] + [
         Result(f"split, {name}", value, "us/tick", "" if i else "CPU; 60 s K_P 2, best of 3")
         for i, (name, value) in enumerate(split(specs[3]).items())

@@ -46,6 +46,7 @@ import numpy as np
 from benchmarks import Result
 from daq.clock import WallClock
 from daq.drivers import make_driver
+from daq.errors import DaqError
 from daq.loop import TimingLoop
 from daq.recording.reader import load
 from daq.recording.writer import McapRecorder
@@ -167,9 +168,17 @@ async def _reference(rate: float, duration: float, margin: float) -> tuple[np.nd
     return np.array(lateness), skipped
 
 
-def _sim(rate: float, duration: float, folder: Path) -> tuple[np.ndarray, int, TracingClock]:
-    spec = TrialSpec(reference="figure8", rate_hz=rate, duration_s=duration, realtime=True)
-    path = folder / f"sim-{rate:g}.mcap"
+def _sim(
+    rate: float, duration: float, folder: Path, *, rt_priority: bool = False
+) -> tuple[np.ndarray, int, TracingClock]:
+    spec = TrialSpec(
+        reference="figure8",
+        rate_hz=rate,
+        duration_s=duration,
+        realtime=True,
+        rt_priority=rt_priority,
+    )
+    path = folder / f"sim-{rate:g}{'-rt' if rt_priority else ''}.mcap"
     with TracingClock() as clock:
         result = run_trial(spec, path, clock=clock)
     return load(path)["lateness_s"].to_numpy(), result.outcome.overruns, clock
@@ -269,6 +278,16 @@ def run() -> list[Result]:
             name = f"{tag} daq run --realtime, sim"
             results += _stats(name, lateness, skipped, "target p99 200")
             results += _causes(name, clock)
+            try:
+                lateness, skipped, clock = _sim(rate, duration, folder, rt_priority=True)
+            except DaqError as exc:  # SCHED_FIFO not allowed here: say so, go on
+                results.append(
+                    Result(f"{tag} daq run --realtime --rt-priority, sim", 0, "", str(exc))
+                )
+            else:
+                name = f"{tag} daq run --realtime --rt-priority, sim"
+                results += _stats(name, lateness, skipped, "SCHED_FIFO on one CPU")
+                results += _causes(name, clock)
             lateness, skipped, latency, clock = _serial(rate, duration, folder)
             name = f"{tag} daq run, serial emulator"
             results += _stats(name, lateness, skipped)

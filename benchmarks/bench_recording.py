@@ -13,6 +13,7 @@ from __future__ import annotations
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -108,6 +109,40 @@ def _mcap_reader(path: Path) -> float:
     return time.perf_counter() - start
 
 
+def _kept_per_chunk(chunks: int = 3600, per_chunk: int = 500) -> float:
+    """Bytes the writer keeps for the file's summary per chunk written (an hour at 500 Hz),
+    by tracemalloc; the file itself goes to a stream that keeps nothing."""
+    import io
+    import tracemalloc
+
+    from daq.recording.chunked import ChunkedWriter
+
+    class Discard(io.RawIOBase):
+        def writable(self) -> bool:
+            return True
+
+        def write(self, data: Any) -> int:
+            return len(data)
+
+    writer = ChunkedWriter(Discard(), background=False)  # type: ignore[arg-type]
+    writer.start()
+    channel = writer.register_channel(
+        SAMPLE_TOPIC, "cdr", writer.register_schema(SAMPLE_SCHEMA_NAME, "ros2msg", b"")
+    )
+    writer.set_fast_channel(channel)
+    record = bytes(100)
+    tracemalloc.start()
+    before = tracemalloc.get_traced_memory()[0]
+    for chunk in range(chunks):
+        for k in range(per_chunk):
+            writer.add_record(chunk * 1_000_000_000 + k, record)
+        writer.flush_chunks()
+    kept = tracemalloc.get_traced_memory()[0] - before
+    tracemalloc.stop()
+    writer.finish()
+    return kept / chunks
+
+
 def run() -> list[Result]:
     import pandas  # noqa: F401  (imported once, as in any analysis session)
 
@@ -146,5 +181,11 @@ def run() -> list[Result]:
             N_SAMPLES / older / 1e6,
             "M samples/s",
             f"{older:.3f} s; its sample-only chunks decode whole too",
+        ),
+        Result(
+            "memory the writer keeps per chunk (one a second)",
+            _kept_per_chunk(),
+            "B",
+            "3,600 chunks of 500 samples: the file's summary",
         ),
     ]

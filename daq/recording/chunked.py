@@ -113,7 +113,11 @@ class ChunkedWriter:
         self._offset = 0
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes = bytearray()
+        """The summary's ChunkIndex records, packed as each chunk is written: ~100 bytes a
+        chunk where the record objects took over a kilobyte (an hour in real time writes
+        3,600 chunks)."""
+        self._chunk_count = 0
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: defaultdict[int, int] = defaultdict(int)
         self._metadata = 0
@@ -256,7 +260,10 @@ class ChunkedWriter:
         def group(opcode: int, records: list[object]) -> None:
             start = summary.count
             for record in records:
-                record.write(summary)  # type: ignore[attr-defined]
+                if isinstance(record, bytes):  # already packed
+                    summary.write(record)
+                else:
+                    record.write(summary)  # type: ignore[attr-defined]
             offsets.append(
                 SummaryOffset(
                     group_opcode=opcode,
@@ -273,13 +280,13 @@ class ChunkedWriter:
             channel_count=len(self._channels),
             attachment_count=0,
             metadata_count=self._metadata,
-            chunk_count=len(self._chunk_indexes),
+            chunk_count=self._chunk_count,
             message_start_time=self._start_time or 0,
             message_end_time=self._end_time,
             channel_message_counts=dict(self._counts),
         )
         group(Opcode.STATISTICS, [statistics])
-        group(Opcode.CHUNK_INDEX, list(self._chunk_indexes))
+        group(Opcode.CHUNK_INDEX, [bytes(self._chunk_indexes)])
         group(Opcode.ATTACHMENT_INDEX, [])
         group(Opcode.METADATA_INDEX, list(self._metadata_indexes))
         summary_offset_start = summary_start + summary.count
@@ -385,16 +392,17 @@ class ChunkedWriter:
             offsets[channel_id] = self._offset + len(indexes)
             indexes += message_index(channel_id, entries)
         self._write(indexes)
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=start,
-                message_end_time=end,
-                chunk_start_offset=chunk_start,
-                chunk_length=chunk_length,
-                message_index_offsets=offsets,
-                message_index_length=len(indexes),
-                compression=self._compression,
-                compressed_size=len(data),
-                uncompressed_size=len(raw),
-            )
-        )
+        packed = RecordBuilder()
+        ChunkIndex(
+            message_start_time=start,
+            message_end_time=end,
+            chunk_start_offset=chunk_start,
+            chunk_length=chunk_length,
+            message_index_offsets=offsets,
+            message_index_length=len(indexes),
+            compression=self._compression,
+            compressed_size=len(data),
+            uncompressed_size=len(raw),
+        ).write(packed)
+        self._chunk_indexes += packed.end()
+        self._chunk_count += 1

@@ -239,26 +239,30 @@ class SimulatedLimb:
 
     def advance(self, t: float) -> None:
         """Run physics, commands and sensor samples up to time ``t``."""
-        physics = self.physics
-        while self._t < t:
-            next_event = min(t, self._next_sample_t)
-            if self._pending and self._pending[0][0] < next_event:
-                next_event = self._pending[0][0]
-            if self._dead_at is not None and self._t < self._dead_at < next_event:
-                next_event = self._dead_at
-            dt = min(next_event - self._t, MAX_STEP_S)
+        # Locals for what the loop reads every step (it runs a few times a tick).
+        now, next_sample, dead_at = self._t, self._next_sample_t, self._dead_at
+        pending, step = self._pending, self.physics.step
+        while now < t:
+            next_event = t if t <= next_sample else next_sample
+            if pending and pending[0][0] < next_event:
+                next_event = pending[0][0]
+            if dead_at is not None and now < dead_at < next_event:
+                next_event = dead_at
+            dt = next_event - now
+            if dt > MAX_STEP_S:
+                dt = MAX_STEP_S
             if dt > 0:
-                physics.step(self._duties, dt)
-                self._t += dt
-            if self._dead_at is not None and self._t >= self._dead_at:
-                physics.heating[self.faults.dead_coil or 0] = 0.0
-                self._dead_at = None
-            while self._pending and self._pending[0][0] <= self._t:
-                self._duties = self._pending.popleft()[1]
-            if self._t >= self._next_sample_t:
-                sample_t = self._next_sample_t
+                step(self._duties, dt)
+                now += dt
+            if dead_at is not None and now >= dead_at:
+                self.physics.heating[self.faults.dead_coil or 0] = 0.0
+                dead_at = self._dead_at = None
+            while pending and pending[0][0] <= now:
+                self._duties = pending.popleft()[1]
+            if now >= next_sample:
+                sample_t = next_sample
                 sample = self._take_sample(sample_t)
-                self._next_sample_t = self._sample_time(self._sequence)
+                next_sample = self._sample_time(self._sequence)
                 if not (
                     self.faults.drop_probability > 0
                     and self._fault_rng.random() < self.faults.drop_probability
@@ -267,8 +271,10 @@ class SimulatedLimb:
                     arrival = self._through_link(arrival, self._last_arrival_t)
                     self._last_arrival_t = arrival
                     self._in_flight.append((arrival, sample))
-        while self._in_flight and self._in_flight[0][0] <= t:
-            self._latest = self._in_flight.popleft()[1]
+        self._t, self._next_sample_t = now, next_sample
+        in_flight = self._in_flight
+        while in_flight and in_flight[0][0] <= t:
+            self._latest = in_flight.popleft()[1]
 
     def latest(self) -> Measurement:
         """The newest sample that has reached the host by the time last advanced to."""

@@ -12,12 +12,13 @@ Per coil i (u1+, u1−, u2+, u2−), with its duty d_i and normalised temperatur
     θ     = θ_b + θ_c
 
 A(T) is the heating branch (martensite → austenite between A_s and 1), M(T) the cooling
-branch (back between M_s and M_f); ξ only moves when it leaves the band between them
-(a play operator), so a coil cooled to ambient above M_f keeps some austenite — the limb
-does not return fully to rest. D holds each coil's bending direction from the geometry:
-a coil at (±d_x, ±d_y) bends yaw by the sign of its x and pitch by the sign of its y, so
-yaw follows u1 + u2 and pitch u1 − u2 (the lab's logs). Both branches use the cosine ramp
-of the Liang–Rogers model.
+branch (back between M_s and M_f; with ``stress_shift`` σ > 0 both move up by σ·ξ of the
+opposite coil, u1+ ↔ u1−, u2+ ↔ u2−: the antagonist's pull, off by default); ξ only moves
+when it leaves the band between them (a play operator), so a coil cooled to ambient above
+M_f keeps some austenite — the limb does not return fully to rest. D holds each coil's
+bending direction from the geometry: a coil at (±d_x, ±d_y) bends yaw by the sign of its x
+and pitch by the sign of its y, so yaw follows u1 + u2 and pitch u1 − u2 (the lab's logs).
+Both branches use the cosine ramp of the Liang–Rogers model.
 
 Held duties make the thermal step exact; ξ is exact at any instant (the play operator is
 rate independent and T is monotone between steps); θ uses a first-order hold on θ*.
@@ -28,6 +29,7 @@ from __future__ import annotations
 import functools
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -144,17 +146,73 @@ def simulate(
 
     temps[0] = 0.0
     temps[1:] = lfilter([gain], [1.0, -decay], mean_power[:-1], axis=0)
-    heating = ramp_array((temps - tr.austenite_start) / (1.0 - tr.austenite_start))
-    cooling = ramp_array(
-        (temps - tr.martensite_finish) / (tr.martensite_start - tr.martensite_finish)
-    )
-    fraction = clamp_scan(np.minimum(heating, cooling), np.maximum(heating, cooling), 0.0)
+    if tr.stress_shift:
+        fraction = stressed_fractions(params, temps)
+    else:
+        heating = ramp_array((temps - tr.austenite_start) / (1.0 - tr.austenite_start))
+        cooling = ramp_array(
+            (temps - tr.martensite_finish) / (tr.martensite_start - tr.martensite_finish)
+        )
+        fraction = clamp_scan(np.minimum(heating, cooling), np.maximum(heating, cooling), 0.0)
     target = bend_targets(params, fraction)
     angles = first_order_hold_lag(target, b.lag_s, dt)
     if b.creep_gain > 0:
         angles = angles + first_order_hold_lag(b.creep_gain * target, b.creep_time_s, dt)
     out: Array = np.stack([np.interp(output_times, grid, angles[:, j]) for j in (0, 1)], axis=1)
     return out
+
+
+def stressed_fractions(params: LimbParams, temps: Array) -> Array:
+    """The austenite fractions for (N, 4) temperatures on the grid when the martensite
+    temperatures shift with the antagonist's pull: each coil's cooling branch moves up by
+    ``stress_shift`` x its opposite coil's fraction one step earlier, so the coils depend on
+    each other and the play operator runs step by step (compiled)."""
+    tr = params.transformation
+    out: Array = _stress_kernel()(
+        np.ascontiguousarray(temps, dtype=float),
+        float(tr.austenite_start),
+        float(1.0 - tr.austenite_start),
+        float(tr.martensite_finish),
+        float(tr.martensite_start - tr.martensite_finish),
+        float(tr.stress_shift),
+    )
+    return out
+
+
+def _stressed_play(
+    temps: Array, a_start: float, a_width: float, m_finish: float, m_width: float, shift: float
+) -> Array:
+    n = temps.shape[0]
+    out = np.zeros((n, 4))
+    before = np.zeros(4)
+    now = np.zeros(4)
+    for k in range(n):
+        for i in range(4):
+            felt = temps[k, i] - shift * before[i ^ 1]
+            x = (temps[k, i] - a_start) / a_width
+            heating = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * math.cos(math.pi * x)
+            x = (felt - m_finish) / m_width
+            cooling = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * math.cos(math.pi * x)
+            low, high = (heating, cooling) if heating <= cooling else (cooling, heating)
+            frac = before[i]
+            now[i] = low if frac < low else high if frac > high else frac
+        for i in range(4):
+            before[i] = now[i]
+            out[k, i] = now[i]
+    return out
+
+
+_STRESS_KERNEL: Any = None
+
+
+def _stress_kernel() -> Any:
+    """:func:`_stressed_play`, compiled by numba on first use (and cached on disk)."""
+    global _STRESS_KERNEL
+    if _STRESS_KERNEL is None:
+        import numba
+
+        _STRESS_KERNEL = numba.njit(cache=True)(_stressed_play)
+    return _STRESS_KERNEL
 
 
 def bend_targets(params: LimbParams, fraction: Array) -> Array:

@@ -75,6 +75,14 @@ class TransformationParams:
         "T/T_Af",
         "cooling: fully martensite below this; under 0 leaves residual strain at rest (fit)",
     )
+    stress_shift: float = param(
+        0.0,
+        "T/T_Af",
+        "an antagonist's pull raises a coil's martensite start and finish (stress shifts "
+        "transformation temperatures): both shift up by this x the opposite coil's austenite "
+        "fraction, so a hot coil turns back sooner while its antagonist contracts (0 = off; "
+        "tried, not fitted by default)",
+    )
 
 
 @dataclass(frozen=True)
@@ -220,6 +228,7 @@ class LimbParams:
             "strength": min(a.strength),
             "stiffening": b.stiffening,
             "creep_gain": b.creep_gain,
+            "stress_shift": tr.stress_shift,
             "noise_deg": s.noise_deg,
             "filter_hz": s.filter_hz,
             "deadzone_deg": s.deadzone_deg,

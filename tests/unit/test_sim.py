@@ -80,6 +80,25 @@ def test_the_transformation_has_hysteresis() -> None:
     assert abs(physics.state.angles[0]) < 0.05 * peak
 
 
+def test_an_antagonist_s_pull_turns_a_hot_coil_back_only_with_a_stress_shift() -> None:
+    """With ``stress_shift`` > 0 a hot coil returns sooner while its opposite coil contracts;
+    resting, with the antagonist cold, it returns exactly as without the shift."""
+
+    def fraction_of_coil_0(shift: float, then: list[float]) -> float:
+        physics = LimbPhysics(with_overrides(LimbParams(), transformation={"stress_shift": shift}))
+        for _ in range(100):
+            physics.step([1.0, 0, 0, 0], 0.01)
+        for _ in range(150):
+            physics.step(then, 0.01)
+        return physics.state.fraction[0]
+
+    pulled = [0.0, 1.0, 0.0, 0.0]
+    assert fraction_of_coil_0(0.3, pulled) < 0.95 * fraction_of_coil_0(0.0, pulled)
+    resting = [0.0, 0.0, 0.0, 0.0]
+    assert fraction_of_coil_0(0.3, resting) == fraction_of_coil_0(0.0, resting)
+    assert fraction_of_coil_0(0.0, resting) > 0.5  # still contracted: the test means something
+
+
 def test_heating_rate_sets_the_bend_rate() -> None:
     """Above ~0.2 duty the duty sets how fast the limb bends (FACTS), not just how far."""
     angles = {}
@@ -180,10 +199,21 @@ def test_on_board_filter_and_deadzone() -> None:
     assert len(set(dead)) > 1  # the real bend does
 
 
-def test_the_streaming_limb_matches_the_fitter_s_simulation() -> None:
+@pytest.mark.parametrize(
+    ("stress_shift", "within"),
+    # The stress shift couples each coil to its antagonist one step late: first order in the
+    # step on both sides (the driver's steps are <= 10 ms), so the two agree less closely.
+    [(0.0, (0.3, 0.06)), (0.3, (0.6, 0.25))],
+)
+def test_the_streaming_limb_matches_the_fitter_s_simulation(
+    stress_shift: float, within: tuple[float, float]
+) -> None:
     """The fit and the check simulate with daq.sim.model; the driver with LimbPhysics."""
     params = with_overrides(
-        LimbParams(), sensor={"noise_deg": 0.0, "resolution_deg": 1e-9}, link={"jitter_s": 0.0}
+        LimbParams(),
+        sensor={"noise_deg": 0.0, "resolution_deg": 1e-9},
+        link={"jitter_s": 0.0},
+        transformation={"stress_shift": stress_shift},
     )
     rng = np.random.default_rng(0)
     times = np.cumsum(rng.uniform(0.1, 0.4, 100))
@@ -202,8 +232,8 @@ def test_the_streaming_limb_matches_the_fitter_s_simulation() -> None:
         dt: model.simulate(params, times, commands, sample_times, dt=dt) for dt in (0.02, 0.005)
     }
     assert np.abs(np.array(seen)).max() > 20
-    assert np.abs(np.array(seen) - offline[0.02]).max() < 0.3
-    assert np.abs(np.array(seen) - offline[0.005]).max() < 0.06
+    assert np.abs(np.array(seen) - offline[0.02]).max() < within[0]
+    assert np.abs(np.array(seen) - offline[0.005]).max() < within[1]
 
 
 def test_identified_gain_matrix_has_the_limb_s_sign_pattern() -> None:
@@ -324,6 +354,7 @@ def test_the_defaults_are_the_shipped_parameter_file() -> None:
         ('{"transformation": {"martensite_finish": 0.99}}', "martensite_finish <"),
         ('{"sensor": {"filter_hz": 80}}', "half the sensor rate"),
         ('{"link": {"jitter_s": -0.1}}', "cannot be negative"),
+        ('{"transformation": {"stress_shift": -0.1}}', "stress_shift cannot be negative"),
     ],
 )
 def test_bad_parameter_files_name_the_problem(tmp_path: Path, content: str, message: str) -> None:

@@ -108,7 +108,7 @@ def run_closed_loop(
             k.command_delay_s,
             k.sensor_delay_s,
             1.0 if lowpass is not None else 0.0,
-            physics._stress_shift,
+            physics._antagonist_cooling,
         ]
     )
     coefficients = np.array([physics._yaw, physics._pitch], dtype=float)
@@ -179,7 +179,7 @@ def _closed_loop(
     stiffening, lag_s, creep_gain, creep_s = limb[7], limb[8], limb[9], limb[10]
     sensor_rate, resolution, deadzone = limb[11], limb[12], limb[13]
     command_delay, sensor_delay, use_filter = limb[14], limb[15], limb[16] > 0.0
-    shift = limb[17]
+    faster = limb[17]
     angle_limit, sensor_range, stall_s, silence_s = checks[0], checks[1], checks[2], checks[3]
 
     measured = np.zeros((ticks, 2))
@@ -256,19 +256,20 @@ def _closed_loop(
                     pull_yaw = 0.0
                     pull_pitch = 0.0
                     contracted = 0.0
-                    if shift != 0.0:
+                    if faster != 0.0:
                         for i in range(4):
                             before[i] = fracs[i]
                     for i in range(4):
                         dd = duties[i]
                         power = 1.0 * dd / (1.0 + share * (total - dd))
+                        if faster != 0.0:
+                            rate = 1.0 + faster * before[i ^ 1]
+                            decay = math.exp(-dt * rate / cooling)
+                            gain = (1.0 - decay) * heat_gain / rate
                         temp = decay * temps[i] + gain * power
                         temps[i] = temp
-                        felt = temp
-                        if shift != 0.0:
-                            felt = temp - shift * before[i ^ 1]
                         heating = _ramp_numba((temp - a_start) / a_width)
-                        cooling_b = _ramp_numba((felt - m_finish) / m_width)
+                        cooling_b = _ramp_numba((temp - m_finish) / m_width)
                         if heating <= cooling_b:
                             low, high = heating, cooling_b
                         else:

@@ -368,8 +368,10 @@ CREEP: tuple[Free, ...] = (
     Free("bend", "creep_time_s", None, 1.0, 60.0, (10.0, 20.0)),
 )
 """The slow creep, fitted when the model structure includes it."""
-STRESS: tuple[Free, ...] = (Free("transformation", "stress_shift", None, 0.0, 1.0, (0.1, 0.1)),)
-"""The antagonist's stress shift of the transformation temperatures: tried, held out
+ANTAGONIST_COOLING: tuple[Free, ...] = (
+    Free("actuators", "antagonist_cooling", None, 0.0, 10.0, (0.5, 0.5)),
+)
+"""Faster heat loss while the antagonist contracts: tried and validated held out
 (benchmarks/README.md, *Simulated limb fidelity*), not part of the shipped structure."""
 SCALE_BOUNDS = (0.01, 100.0)
 """Search range of the lab loop's controller-model scale (x the limb's identified gain)."""

@@ -62,7 +62,7 @@ class LimbPhysics:
         self._a_width = 1.0 - tr.austenite_start
         self._m_finish = tr.martensite_finish
         self._m_width = tr.martensite_start - tr.martensite_finish
-        self._stress_shift = tr.stress_shift
+        self._antagonist_cooling = a.antagonist_cooling
         self._yaw = [b.gain_deg[0] * s * y for s, y in zip(a.strength, YAW_SIGNS, strict=True)]
         self._pitch = [b.gain_deg[1] * s * p for s, p in zip(a.strength, PITCH_SIGNS, strict=True)]
         self._stiffening = b.stiffening
@@ -98,18 +98,20 @@ class LimbPhysics:
         total = d0 + d1 + d2 + d3
         share = self._share
         temps, fracs = st.temperature, st.fraction
-        shift = self._stress_shift
-        before = fracs[:] if shift else fracs
+        faster = self._antagonist_cooling
+        before = fracs[:] if faster else fracs
         pull_yaw = pull_pitch = contracted = 0.0
         for i, d in enumerate((d0, d1, d2, d3)):
             power = self.heating[i] * d / (1.0 + share * (total - d))
+            if faster:
+                # Heat lost faster while the antagonist contracts (at the start of the step).
+                rate = 1.0 + faster * before[i ^ 1]
+                decay = math.exp(-dt * rate / self._cooling)
+                gain = (1.0 - decay) * self._heat_gain / rate
             temp = decay * temps[i] + gain * power
             temps[i] = temp
-            # The cooling branch shifted by the antagonist's (u1+ <-> u1-, u2+ <-> u2-)
-            # fraction at the start of the step.
-            felt = temp - shift * before[i ^ 1] if shift else temp
             heating = ramp((temp - self._a_start) / self._a_width)
-            cooling = ramp((felt - self._m_finish) / self._m_width)
+            cooling = ramp((temp - self._m_finish) / self._m_width)
             low, high = (heating, cooling) if heating <= cooling else (cooling, heating)
             frac = fracs[i]
             frac = low if frac < low else high if frac > high else frac

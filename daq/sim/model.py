@@ -4,7 +4,7 @@ Per coil i (u1+, u1−, u2+, u2−), with its duty d_i and normalised temperatur
 (0 ambient, 1 austenite finish):
 
     p_i   = d_i / (1 + share·Σ_{j≠i} d_j)                 the coils share one power wire
-    dT_i  = p_i / t_heat − T_i / t_cool                   heated by PWM, cooled passively
+    dT_i  = p_i / t_heat − (1 + β·ξ_ī)·T_i / t_cool       heated by PWM, cooled passively
     ξ_i   = play(ξ_i; A(T_i), M(T_i))                     austenite fraction, with hysteresis
     θ*    = g ∘ (D · (s ∘ ξ)) / (1 + κ·Σ ξ)               antagonistic pull through the beam
     τ θ̇_b = θ* − θ_b                                      the silicone body's lag
@@ -12,13 +12,15 @@ Per coil i (u1+, u1−, u2+, u2−), with its duty d_i and normalised temperatur
     θ     = θ_b + θ_c
 
 A(T) is the heating branch (martensite → austenite between A_s and 1), M(T) the cooling
-branch (back between M_s and M_f; with ``stress_shift`` σ > 0 both move up by σ·ξ of the
-opposite coil, u1+ ↔ u1−, u2+ ↔ u2−: the antagonist's pull, off by default); ξ only moves
-when it leaves the band between them (a play operator), so a coil cooled to ambient above
-M_f keeps some austenite — the limb does not return fully to rest. D holds each coil's
-bending direction from the geometry: a coil at (±d_x, ±d_y) bends yaw by the sign of its x
-and pitch by the sign of its y, so yaw follows u1 + u2 and pitch u1 − u2 (the lab's logs).
-Both branches use the cosine ramp of the Liang–Rogers model.
+branch (back between M_s and M_f); ξ only moves when it leaves the band between them (a
+play operator), so a coil cooled to ambient above M_f keeps some austenite — the limb does
+not return fully to rest. D holds each coil's bending direction from the geometry: a coil
+at (±d_x, ±d_y) bends yaw by the sign of its x and pitch by the sign of its y, so yaw
+follows u1 + u2 and pitch u1 − u2 (the lab's logs). Both branches use the cosine ramp of
+the Liang–Rogers model. ī is coil i's antagonist (u1+ ↔ u1−, u2+ ↔ u2−): with β
+(``antagonist_cooling``) > 0 a coil loses heat faster while its antagonist contracts,
+taking the antagonist's fraction one step late (the coils are then simulated step by
+step); β = 0, off, in the shipped limb.
 
 Held duties make the thermal step exact; ξ is exact at any instant (the play operator is
 rate independent and T is monotone between steps); θ uses a first-order hold on θ*.
@@ -138,17 +140,17 @@ def simulate(
     edges = np.concatenate([grid, [grid[-1] + dt]])
     power = shared_power(coil_duties(commands), a.supply_share)
     mean_power = held_average(command_times + delay, power, edges)[: len(grid)]
-    # Exact thermal step for each interval's mean power: T_k+1 = e·T_k + (1 − e)·T∞.
-    decay = math.exp(-dt / a.cooling_time_s)
-    gain = (1.0 - decay) * a.cooling_time_s / a.heating_time_s
-    temps = np.empty_like(mean_power)
-    from scipy.signal import lfilter  # local: keeps `import daq` light
-
-    temps[0] = 0.0
-    temps[1:] = lfilter([gain], [1.0, -decay], mean_power[:-1], axis=0)
-    if tr.stress_shift:
-        fraction = stressed_fractions(params, temps)
+    if a.antagonist_cooling:
+        fraction = coupled_fractions(params, mean_power, dt)
     else:
+        # Exact thermal step for each interval's mean power: T_k+1 = e·T_k + (1 − e)·T∞.
+        decay = math.exp(-dt / a.cooling_time_s)
+        gain = (1.0 - decay) * a.cooling_time_s / a.heating_time_s
+        temps = np.empty_like(mean_power)
+        from scipy.signal import lfilter  # local: keeps `import daq` light
+
+        temps[0] = 0.0
+        temps[1:] = lfilter([gain], [1.0, -decay], mean_power[:-1], axis=0)
         heating = ramp_array((temps - tr.austenite_start) / (1.0 - tr.austenite_start))
         cooling = ramp_array(
             (temps - tr.martensite_finish) / (tr.martensite_start - tr.martensite_finish)
@@ -162,36 +164,53 @@ def simulate(
     return out
 
 
-def stressed_fractions(params: LimbParams, temps: Array) -> Array:
-    """The austenite fractions for (N, 4) temperatures on the grid when the martensite
-    temperatures shift with the antagonist's pull: each coil's cooling branch moves up by
-    ``stress_shift`` x its opposite coil's fraction one step earlier, so the coils depend on
-    each other and the play operator runs step by step (compiled)."""
-    tr = params.transformation
-    out: Array = _stress_kernel()(
-        np.ascontiguousarray(temps, dtype=float),
+def coupled_fractions(params: LimbParams, mean_power: Array, dt: float) -> Array:
+    """The austenite fractions on the grid, for (N, 4) mean powers, when each coil loses
+    heat ``1 + antagonist_cooling`` x its antagonist's fraction (one step earlier) times as
+    fast. The coils no longer evolve apart, so the thermal step and the play operator run
+    step by step (compiled)."""
+    a, tr = params.actuators, params.transformation
+    out: Array = _coupled_kernel()(
+        np.ascontiguousarray(mean_power, dtype=float),
+        float(dt),
+        float(a.cooling_time_s),
+        float(a.cooling_time_s / a.heating_time_s),
         float(tr.austenite_start),
         float(1.0 - tr.austenite_start),
         float(tr.martensite_finish),
         float(tr.martensite_start - tr.martensite_finish),
-        float(tr.stress_shift),
+        float(a.antagonist_cooling),
     )
     return out
 
 
-def _stressed_play(
-    temps: Array, a_start: float, a_width: float, m_finish: float, m_width: float, shift: float
+def _coupled_play(
+    mean_power: Array,
+    dt: float,
+    cooling_s: float,
+    heat_gain: float,
+    a_start: float,
+    a_width: float,
+    m_finish: float,
+    m_width: float,
+    faster: float,
 ) -> Array:
-    n = temps.shape[0]
+    n = mean_power.shape[0]
     out = np.zeros((n, 4))
+    temps = np.zeros(4)
     before = np.zeros(4)
     now = np.zeros(4)
     for k in range(n):
         for i in range(4):
-            felt = temps[k, i] - shift * before[i ^ 1]
-            x = (temps[k, i] - a_start) / a_width
+            if k > 0:
+                rate = 1.0 + faster * before[i ^ 1]
+                decay = math.exp(-dt * rate / cooling_s)
+                temps[i] = (
+                    decay * temps[i] + (1.0 - decay) * heat_gain / rate * mean_power[k - 1, i]
+                )
+            x = (temps[i] - a_start) / a_width
             heating = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * math.cos(math.pi * x)
-            x = (felt - m_finish) / m_width
+            x = (temps[i] - m_finish) / m_width
             cooling = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * math.cos(math.pi * x)
             low, high = (heating, cooling) if heating <= cooling else (cooling, heating)
             frac = before[i]
@@ -202,17 +221,17 @@ def _stressed_play(
     return out
 
 
-_STRESS_KERNEL: Any = None
+_COUPLED_KERNEL: Any = None
 
 
-def _stress_kernel() -> Any:
-    """:func:`_stressed_play`, compiled by numba on first use (and cached on disk)."""
-    global _STRESS_KERNEL
-    if _STRESS_KERNEL is None:
+def _coupled_kernel() -> Any:
+    """:func:`_coupled_play`, compiled by numba on first use (and cached on disk)."""
+    global _COUPLED_KERNEL
+    if _COUPLED_KERNEL is None:
         import numba
 
-        _STRESS_KERNEL = numba.njit(cache=True)(_stressed_play)
-    return _STRESS_KERNEL
+        _COUPLED_KERNEL = numba.njit(cache=True)(_coupled_play)
+    return _COUPLED_KERNEL
 
 
 def bend_targets(params: LimbParams, fraction: Array) -> Array:

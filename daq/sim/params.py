@@ -51,6 +51,12 @@ class ActuatorParams:
         "1",
         "coils share one power wire: a coil's heating is divided by 1 + this x the others' duty",
     )
+    antagonist_cooling: float = param(
+        0.0,
+        "1",
+        "a coil whose opposite coil contracts returns faster: it loses heat 1 + this x the "
+        "opposite coil's austenite fraction times as fast (0 = off; tried, not fitted by default)",
+    )
     strength: tuple[float, float, float, float] = param(
         (0.7463147784626009, 1.4886094635832139, 1.2277513088204914, 0.48711748117558523),
         "1",
@@ -74,14 +80,6 @@ class TransformationParams:
         0.06547196636068221,
         "T/T_Af",
         "cooling: fully martensite below this; under 0 leaves residual strain at rest (fit)",
-    )
-    stress_shift: float = param(
-        0.0,
-        "T/T_Af",
-        "an antagonist's pull raises a coil's martensite start and finish (stress shifts "
-        "transformation temperatures): both shift up by this x the opposite coil's austenite "
-        "fraction, so a hot coil turns back sooner while its antagonist contracts (0 = off; "
-        "tried, not fitted by default)",
     )
 
 
@@ -228,7 +226,7 @@ class LimbParams:
             "strength": min(a.strength),
             "stiffening": b.stiffening,
             "creep_gain": b.creep_gain,
-            "stress_shift": tr.stress_shift,
+            "antagonist_cooling": a.antagonist_cooling,
             "noise_deg": s.noise_deg,
             "filter_hz": s.filter_hz,
             "deadzone_deg": s.deadzone_deg,

@@ -80,23 +80,44 @@ def test_the_transformation_has_hysteresis() -> None:
     assert abs(physics.state.angles[0]) < 0.05 * peak
 
 
-def test_an_antagonist_s_pull_turns_a_hot_coil_back_only_with_a_stress_shift() -> None:
-    """With ``stress_shift`` > 0 a hot coil returns sooner while its opposite coil contracts;
-    resting, with the antagonist cold, it returns exactly as without the shift."""
+def test_an_antagonist_s_pull_cools_a_hot_coil_faster_only_with_antagonist_cooling() -> None:
+    """With ``antagonist_cooling`` > 0 a hot coil loses heat faster while its opposite coil
+    contracts; resting, with the antagonist cold, it cools exactly as without."""
 
-    def fraction_of_coil_0(shift: float, then: list[float]) -> float:
-        physics = LimbPhysics(with_overrides(LimbParams(), transformation={"stress_shift": shift}))
+    def coil_0(faster: float, then: list[float]) -> tuple[float, float]:
+        physics = LimbPhysics(
+            with_overrides(LimbParams(), actuators={"antagonist_cooling": faster})
+        )
         for _ in range(100):
             physics.step([1.0, 0, 0, 0], 0.01)
         for _ in range(150):
             physics.step(then, 0.01)
-        return physics.state.fraction[0]
+        return physics.state.temperature[0], physics.state.fraction[0]
 
     pulled = [0.0, 1.0, 0.0, 0.0]
-    assert fraction_of_coil_0(0.3, pulled) < 0.95 * fraction_of_coil_0(0.0, pulled)
+    assert coil_0(1.0, pulled)[0] < 0.85 * coil_0(0.0, pulled)[0]
+    assert coil_0(1.0, pulled)[1] < 0.9 * coil_0(0.0, pulled)[1]
     resting = [0.0, 0.0, 0.0, 0.0]
-    assert fraction_of_coil_0(0.3, resting) == fraction_of_coil_0(0.0, resting)
-    assert fraction_of_coil_0(0.0, resting) > 0.5  # still contracted: the test means something
+    assert coil_0(1.0, resting) == coil_0(0.0, resting)
+
+
+@pytest.mark.parametrize(
+    "coupling",
+    [{"actuators": {"antagonist_cooling": 1e-300}}],
+)
+def test_the_coupled_simulation_reduces_to_the_vectorised_one(
+    coupling: dict[str, dict[str, float]],
+) -> None:
+    """A vanishing coupling takes the step-by-step (compiled) path of the fitter's simulation:
+    it gives the vectorised path's angles."""
+    rng = np.random.default_rng(1)
+    times = np.cumsum(rng.uniform(0.1, 0.4, 200))
+    commands = rng.uniform(-1, 1, (200, 2))
+    out = np.arange(0.05, 50.0, 0.1)
+    plain = model.simulate(LimbParams(), times, commands, out)
+    coupled = model.simulate(with_overrides(LimbParams(), **coupling), times, commands, out)
+    assert np.abs(plain).max() > 20
+    assert np.abs(coupled - plain).max() < 1e-9
 
 
 def test_heating_rate_sets_the_bend_rate() -> None:
@@ -199,21 +220,14 @@ def test_on_board_filter_and_deadzone() -> None:
     assert len(set(dead)) > 1  # the real bend does
 
 
-@pytest.mark.parametrize(
-    ("stress_shift", "within"),
-    # The stress shift couples each coil to its antagonist one step late: first order in the
-    # step on both sides (the driver's steps are <= 10 ms), so the two agree less closely.
-    [(0.0, (0.3, 0.06)), (0.3, (0.6, 0.25))],
-)
-def test_the_streaming_limb_matches_the_fitter_s_simulation(
-    stress_shift: float, within: tuple[float, float]
-) -> None:
+@pytest.mark.parametrize("antagonist_cooling", [0.0, 1.0])
+def test_the_streaming_limb_matches_the_fitter_s_simulation(antagonist_cooling: float) -> None:
     """The fit and the check simulate with daq.sim.model; the driver with LimbPhysics."""
     params = with_overrides(
         LimbParams(),
         sensor={"noise_deg": 0.0, "resolution_deg": 1e-9},
         link={"jitter_s": 0.0},
-        transformation={"stress_shift": stress_shift},
+        actuators={"antagonist_cooling": antagonist_cooling},
     )
     rng = np.random.default_rng(0)
     times = np.cumsum(rng.uniform(0.1, 0.4, 100))
@@ -232,8 +246,8 @@ def test_the_streaming_limb_matches_the_fitter_s_simulation(
         dt: model.simulate(params, times, commands, sample_times, dt=dt) for dt in (0.02, 0.005)
     }
     assert np.abs(np.array(seen)).max() > 20
-    assert np.abs(np.array(seen) - offline[0.02]).max() < within[0]
-    assert np.abs(np.array(seen) - offline[0.005]).max() < within[1]
+    assert np.abs(np.array(seen) - offline[0.02]).max() < 0.3
+    assert np.abs(np.array(seen) - offline[0.005]).max() < 0.06
 
 
 def test_identified_gain_matrix_has_the_limb_s_sign_pattern() -> None:
@@ -354,7 +368,7 @@ def test_the_defaults_are_the_shipped_parameter_file() -> None:
         ('{"transformation": {"martensite_finish": 0.99}}', "martensite_finish <"),
         ('{"sensor": {"filter_hz": 80}}', "half the sensor rate"),
         ('{"link": {"jitter_s": -0.1}}', "cannot be negative"),
-        ('{"transformation": {"stress_shift": -0.1}}', "stress_shift cannot be negative"),
+        ('{"actuators": {"antagonist_cooling": -1}}', "antagonist_cooling cannot be negative"),
     ],
 )
 def test_bad_parameter_files_name_the_problem(tmp_path: Path, content: str, message: str) -> None:

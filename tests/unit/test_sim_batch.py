@@ -89,10 +89,10 @@ NO_BUDGET = SafetyLimits(thermal_max_mean_duty=1.0, stall_s=1e6)
         ("svd-pi", "circle", 100.0, noiseless(creep_gain=0.3), {"pi_form": "parallel"}),
         ("diag-pi", "figure8", 20.0, noiseless(), {"discretisation": "zoh"}),
         (
-            "svd-hanus",
+            "svd-pi",
             "figure8",
             100.0,
-            with_overrides(noiseless(), transformation={"stress_shift": 0.4}),
+            with_overrides(noiseless(), actuators={"antagonist_cooling": 1.5}),
             {},
         ),
     ],
@@ -150,20 +150,20 @@ def test_the_batch_path_refuses_what_it_does_not_simulate() -> None:
         run_closed_loop(noiseless(), law, np.zeros((10, 2)), rate_hz=100.0, ticks=100)
 
 
-def test_the_stress_shift_changes_the_batch_path_s_trial() -> None:
-    """The stressed case above is not the unstressed one in disguise."""
+def test_antagonist_cooling_changes_the_batch_path_s_trial() -> None:
+    """The coupled case above is not the uncoupled one in disguise."""
     spec = TrialSpec(reference="figure8", duration_s=15.0, plant_units="si", safety=NO_BUDGET)
     law = law_of(spec.make_controller())
     ticks = spec.loop_settings().ticks
     reference = tick_reference(spec.make_reference(), spec.rate_hz, ticks)
     measured = [
         run_closed_loop(
-            with_overrides(noiseless(), transformation={"stress_shift": shift}),
+            with_overrides(noiseless(), actuators={"antagonist_cooling": faster}),
             law,
             reference,
             rate_hz=spec.rate_hz,
             ticks=ticks,
         ).measured
-        for shift in (0.0, 0.4)
+        for faster in (0.0, 1.5)
     ]
     assert np.max(np.abs(measured[0] - measured[1])) > 1.0

@@ -250,3 +250,16 @@ def test_fit_refuses_recordings_it_cannot_learn_from(
     assert cli("run", "-d", "2", "--out", closed, "-q").code == 0
     assert_one_clear_line(cli("model", "fit", closed, "--out", tmp_path / "p.json"), "closed-loop")
     assert not (tmp_path / "p.json").exists()
+
+
+def test_the_tried_antagonist_cooling_entry_sets_its_parameter_and_is_not_fitted_by_default() -> (
+    None
+):
+    """``fit.ANTAGONIST_COOLING`` (benchmarks/README.md) names a real parameter within its
+    bounds; the shipped structure does not fit it, so ``daq model fit`` keeps it at 0."""
+    (free,) = fit.ANTAGONIST_COOLING
+    assert free.low == 0.0 < free.starts[0] < free.high
+    params = fit.to_params([0.7], LimbParams(), fit.ANTAGONIST_COOLING)
+    assert params.actuators.antagonist_cooling == 0.7
+    assert free.dotted not in {f.dotted for f in (*fit.FREE, *fit.CREEP)}
+    assert LimbParams().actuators.antagonist_cooling == 0.0

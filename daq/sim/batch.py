@@ -108,6 +108,7 @@ def run_closed_loop(
             k.command_delay_s,
             k.sensor_delay_s,
             1.0 if lowpass is not None else 0.0,
+            physics._antagonist_cooling,
         ]
     )
     coefficients = np.array([physics._yaw, physics._pitch], dtype=float)
@@ -178,6 +179,7 @@ def _closed_loop(
     stiffening, lag_s, creep_gain, creep_s = limb[7], limb[8], limb[9], limb[10]
     sensor_rate, resolution, deadzone = limb[11], limb[12], limb[13]
     command_delay, sensor_delay, use_filter = limb[14], limb[15], limb[16] > 0.0
+    faster = limb[17]
     angle_limit, sensor_range, stall_s, silence_s = checks[0], checks[1], checks[2], checks[3]
 
     measured = np.zeros((ticks, 2))
@@ -188,6 +190,7 @@ def _closed_loop(
     # -- limb state (LimbPhysics / SimulatedLimb.reset(0)) --
     temps = np.zeros(4)
     fracs = np.zeros(4)
+    before = np.zeros(4)
     target = np.zeros(2)
     body = np.zeros(2)
     creep = np.zeros(2)
@@ -253,9 +256,16 @@ def _closed_loop(
                     pull_yaw = 0.0
                     pull_pitch = 0.0
                     contracted = 0.0
+                    if faster != 0.0:
+                        for i in range(4):
+                            before[i] = fracs[i]
                     for i in range(4):
                         dd = duties[i]
                         power = 1.0 * dd / (1.0 + share * (total - dd))
+                        if faster != 0.0:
+                            rate = 1.0 + faster * before[i ^ 1]
+                            decay = math.exp(-dt * rate / cooling)
+                            gain = (1.0 - decay) * heat_gain / rate
                         temp = decay * temps[i] + gain * power
                         temps[i] = temp
                         heating = _ramp_numba((temp - a_start) / a_width)

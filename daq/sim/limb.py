@@ -123,15 +123,22 @@ class LimbPhysics:
         decay, gain, lag_a, lag_old, creep_a, creep_old = self._step_factors(dt)
         lag_new = 1.0 - lag_a - lag_old
         st = self.state
-        d0, d1, d2, d3 = (float(d) for d in duties)
+        if type(duties) is not list:
+            duties = [float(d) for d in duties]
+        d0, d1, d2, d3 = duties
         total = d0 + d1 + d2 + d3
-        share = self._share
+        share, heated = self._share, self.heating
+        a_start, a_width = self._a_start, self._a_width
+        m_finish, m_width = self._m_finish, self._m_width
+        yaw_pull, pitch_pull = self._yaw, self._pitch
+        cos, pi = math.cos, math.pi
         temps, fracs = st.temperature, st.fraction
         faster = self._antagonist_cooling
         before = fracs[:] if faster else fracs
         pull_yaw = pull_pitch = contracted = 0.0
-        for i, d in enumerate((d0, d1, d2, d3)):
-            power = self.heating[i] * d / (1.0 + share * (total - d))
+        for i in range(4):
+            d = duties[i]
+            power = heated[i] * d / (1.0 + share * (total - d))
             if faster:
                 # Heat lost faster while the antagonist contracts (at the start of the step).
                 rate = 1.0 + faster * before[i ^ 1]
@@ -139,14 +146,18 @@ class LimbPhysics:
                 gain = (1.0 - decay) * self._heat_gain / rate
             temp = decay * temps[i] + gain * power
             temps[i] = temp
-            heating = ramp((temp - self._a_start) / self._a_width)
-            cooling = ramp((temp - self._m_finish) / self._m_width)
+            # The two branches of the hysteresis, :func:`ramp` written out (it runs 8 times
+            # a step, several steps a tick).
+            x = (temp - a_start) / a_width
+            heating = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * cos(pi * x)
+            x = (temp - m_finish) / m_width
+            cooling = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * cos(pi * x)
             low, high = (heating, cooling) if heating <= cooling else (cooling, heating)
             frac = fracs[i]
             frac = low if frac < low else high if frac > high else frac
             fracs[i] = frac
-            pull_yaw += self._yaw[i] * frac
-            pull_pitch += self._pitch[i] * frac
+            pull_yaw += yaw_pull[i] * frac
+            pull_pitch += pitch_pull[i] * frac
             contracted += frac
         stiffness = 1.0 + self._stiffening * contracted
         new_yaw, new_pitch = pull_yaw / stiffness, pull_pitch / stiffness

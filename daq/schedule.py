@@ -865,6 +865,7 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
     waiting = list(to_run)
     running: dict[concurrent.futures.Future[Finished], int] = {}
     stop: BaseException | None = None
+    warmed = False
     # Forked workers start with what this process has imported (numpy, the controllers, the
     # simulated limb): seconds saved per worker. Elsewhere, or with threads running (a fork
     # copies only the calling thread), a fresh interpreter per worker.
@@ -884,6 +885,15 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
                     running[pool.submit(_worker_trial, planned.spec, path)] = index
                 if not running:
                     break
+                if not warmed:
+                    # What reading a recording back for its report needs (pandas): imported
+                    # while the first trials run, not after the first one ends (its worker
+                    # would wait for it) nor before the fork (the workers do not need it).
+                    import pandas  # noqa: F401
+
+                    import daq.report  # noqa: F401
+
+                    warmed = True
                 done, _ = concurrent.futures.wait(
                     running, return_when=concurrent.futures.FIRST_COMPLETED
                 )

@@ -678,8 +678,8 @@ def run_schedule(
 
     ``jobs`` > 1 runs the trials in that many worker processes (simulated trials only; no
     rests, since no limb warms up, and no ``subscribers``); the manifest keeps run order.
-    ``jobs=None`` picks: one process per CPU (at most one per trial) when every trial to run
-    is simulated, else one.
+    ``jobs=None`` picks (:func:`auto_jobs`): one process per CPU, at most one per trial, when
+    every trial to run is simulated and no ``rest_s`` is asked for; else one.
     """
     from daq.runner import execute
 

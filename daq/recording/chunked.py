@@ -114,9 +114,9 @@ class ChunkedWriter:
         self._schemas: list[Schema] = []
         self._channels: list[Channel] = []
         self._chunk_indexes = bytearray()
-        """The summary's ChunkIndex records, packed as each chunk is written: ~100 bytes a
-        chunk where the record objects took over a kilobyte (an hour in real time writes
-        3,600 chunks)."""
+        """The summary's ChunkIndex records, packed as each chunk is written: about 100 bytes
+        a chunk kept, where the record objects kept about 580 (an hour in real time writes
+        3,600 chunks; ``python -m benchmarks recording``)."""
         self._chunk_count = 0
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: defaultdict[int, int] = defaultdict(int)

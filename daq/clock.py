@@ -14,13 +14,22 @@ few tens of seconds plus a guard, kept between a floor and a ceiling. It never s
 more than half the interval between deadlines (but at least the floor): on a busy machine
 a loop that spins all the time is the one the scheduler sets aside, and it then misses
 more ticks, not fewer.
+
+Both clocks do *idle work* while they wait (:class:`IdleWork`: a live panel's redraw, a
+progress line), on the loop's own thread, so it never competes with a tick for the
+interpreter. The wall clock runs it before it sleeps, only if it fits before the spin
+must start; never while spinning. The virtual clock runs it when it hands control to the
+event loop, rate-limited in wall time, so a trial that runs flat out still shows progress.
 """
 
 from __future__ import annotations
 
 import asyncio
+import math
 import os
+import statistics
 import time
+from collections import deque
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -28,7 +37,101 @@ from typing import Protocol
 from daq.errors import ConfigError
 
 
+class IdleJob:
+    """One piece of :class:`IdleWork`, and how it has fared (for a note at the end)."""
+
+    def __init__(self, work: Callable[[], None], every_s: float, added_s: float) -> None:
+        self.work = work
+        self.every_s = every_s
+        self.added_s = added_s
+        """When it was added, on the work's wall clock."""
+        self.next_due_s = added_s + every_s
+        self.costs: deque[float] = deque(maxlen=IdleWork.RECENT)
+        """What its recent runs took, the first one when it was added."""
+        self.runs = 0
+        """Runs while the clock waited (the one when it was added not counted)."""
+        self.postponed = 0
+        """Waits at which it was due but did not fit."""
+        self.longest_wait_s = 0.0
+        """The longest it was due without running, up to its last run."""
+
+    @property
+    def cost_s(self) -> float:
+        """What a run is expected to take: the median of its recent runs (the lower of the
+        middle two), so one run the OS interrupted neither shuts it out nor lets it in."""
+        return statistics.median_low(self.costs)
+
+    def waited_s(self, now_s: float) -> float:
+        """The longest it has been due without running, counting a wait still going on."""
+        return max(self.longest_wait_s, now_s - self.next_due_s)
+
+
+class IdleWork:
+    """Work a clock does while it waits for a deadline: on the loop's thread, between ticks.
+
+    A job asks to run every ``every_s`` seconds of wall time, and never more often on
+    average, whatever the waits offer (its rate cap). When
+    the clock waits it offers :meth:`run` the time it can spare (until ``until_s``); a job
+    that is due runs only if the cost of its recent runs times :attr:`SAFETY` fits in what
+    is left of that, and is otherwise postponed to a later wait. So a job that never fits
+    never runs: it is counted (:attr:`IdleJob.postponed`, :meth:`IdleJob.waited_s`) for
+    its owner to report. Costs are measured on ``monotonic`` (the clock's own for the wall
+    clock, so tests can script it), starting with one run when the job is added: add jobs
+    before the ticks start. A job's exception comes out of :meth:`run` (and so out of the
+    clock's wait): guard the work if its failure must not end the trial.
+    """
+
+    SAFETY = 1.5
+    """How many times its expected cost a job needs before the clock's next commitment."""
+
+    RECENT = 5
+    """How many recent runs a job's cost is the median of."""
+
+    def __init__(self, monotonic: Callable[[], float] = time.monotonic) -> None:
+        self.jobs: list[IdleJob] = []
+        self.monotonic = monotonic
+
+    def add(self, work: Callable[[], None], every_s: float) -> IdleJob:
+        """Run ``work`` once now to learn its cost, then at most every ``every_s``
+        seconds while the clock waits and it fits."""
+        if not every_s > 0:
+            raise ValueError("idle work needs a positive interval")
+        start = self.monotonic()
+        job = IdleJob(work, every_s, start)
+        work()
+        job.costs.append(self.monotonic() - start)
+        self.jobs.append(job)
+        return job
+
+    def remove(self, job: IdleJob) -> None:
+        if job in self.jobs:
+            self.jobs.remove(job)
+
+    def run(self, until_s: float = math.inf) -> None:
+        """Run the jobs that are due and fit before ``until_s`` (on :attr:`monotonic`)."""
+        now = self.monotonic()
+        for job in list(self.jobs):  # a job's owner may remove it while it runs
+            if now < job.next_due_s:
+                continue
+            if now + self.SAFETY * job.cost_s > until_s:
+                job.postponed += 1
+                continue
+            job.longest_wait_s = max(job.longest_wait_s, now - job.next_due_s)
+            # On the job's own beat, so the rate is what it asked for; never two in a row
+            # to catch up after a long wait.
+            due = job.next_due_s + job.every_s
+            job.next_due_s = due if due > now else now + job.every_s
+            job.work()
+            after = self.monotonic()
+            job.costs.append(after - now)
+            job.runs += 1
+            now = after
+
+
 class Clock(Protocol):
+    idle: IdleWork
+    """What to do while waiting (see :class:`IdleWork`)."""
+
     def now(self) -> float:
         """Seconds on a monotonic scale; only differences matter."""
         ...
@@ -43,13 +146,19 @@ class VirtualClock:
 
     ``work_s`` charges a fixed cost per sleep, so tests can make ticks late on purpose.
     Every ``yield_every`` sleeps it hands control to the event loop once, so signals
-    (Ctrl-C) and other tasks are served even when no real waiting happens.
+    (Ctrl-C) and other tasks are served even when no real waiting happens, and runs its
+    :attr:`idle` work that is due then (in wall time: the jobs' rate caps are in seconds of
+    ``idle.monotonic``, ``time.monotonic`` unless given). Simulated time has no deadline to
+    keep, so that work has no budget to fit in.
     """
 
-    def __init__(self, start: float = 0.0, *, yield_every: int = 64) -> None:
+    def __init__(
+        self, start: float = 0.0, *, yield_every: int = 64, idle: IdleWork | None = None
+    ) -> None:
         self._now = start
         self._sleeps = 0
         self._yield_every = yield_every
+        self.idle = idle or IdleWork()
 
     def now(self) -> float:
         return self._now
@@ -67,11 +176,16 @@ class VirtualClock:
     def reach(self, deadline: float) -> bool:
         """:meth:`sleep_until` without the await, for a loop that knows its clock is virtual:
         jumps to ``deadline`` and says whether it is this sleep's turn to hand control to
-        the event loop (the caller then does ``await asyncio.sleep(0)``)."""
+        the event loop (the caller then does ``await asyncio.sleep(0)``). On that turn
+        it first runs the idle work that is due."""
         if deadline > self._now:
             self._now = deadline
         self._sleeps += 1
-        return self._sleeps % self._yield_every == 0
+        if self._sleeps % self._yield_every:
+            return False
+        if self.idle.jobs:
+            self.idle.run()
+        return True
 
 
 class SleepMargin:
@@ -126,8 +240,13 @@ class WallClock:
     """The host's monotonic clock, for hardware and ``--realtime`` trials: sleeps to a margin
     before each deadline, then spins on the event loop (see the module's docstring).
 
-    ``monotonic`` and ``sleep`` are injectable so the sleep-then-spin logic can be tested on
-    simulated time.
+    Before it sleeps it offers its :attr:`idle` work the time until it must wake (the
+    deadline less the margin); work that does not fit waits for a later sleep, and none
+    runs in the spin.
+
+    ``monotonic``, ``sleep`` and ``yield_`` are injectable so the sleep-then-spin logic (and
+    the idle work's budget) can be tested on simulated time; ``idle``, if given, must time
+    its work on the same ``monotonic``.
     """
 
     def __init__(
@@ -137,8 +256,10 @@ class WallClock:
         monotonic: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], Awaitable[None]] = asyncio.sleep,
         yield_: Callable[[], Awaitable[None]] = _yield,
+        idle: IdleWork | None = None,
     ) -> None:
         self.margin = margin or SleepMargin()
+        self.idle = idle or IdleWork(monotonic)
         self._monotonic = monotonic
         self._sleep = sleep
         self._yield = yield_
@@ -166,6 +287,9 @@ class WallClock:
         self._last_deadline = deadline
         self.last_margin = margin
         wake = deadline - margin
+        if self.idle.jobs:
+            self.idle.run(wake)  # only what fits before the wake: never in the spin
+            now = self._monotonic()
         if wake > now:
             await self._sleep(wake - now)
             woke = self.last_wake = self._monotonic()

@@ -10,16 +10,16 @@ During a trial (:class:`ProgressDisplay`, a :class:`~daq.views.View`):
   within five seconds: it prints just its start and end lines.
 
 Drawing is off the tick's path: ``sample`` only keeps the latest sample and three counts;
-a daemon thread redraws (or writes the next line) from them on its own schedule. If that
-thread fails, the failure is raised from the next ``sample`` (or ``stop``), so the trial's
-view guard (:class:`~daq.views.ViewGroup`) records it and drops the view.
+the redraw (or the next line) is the view's idle work (:meth:`ProgressDisplay.idle`), which
+the trial's clock runs between ticks, on the loop's own thread, when it fits before the next
+deadline (:class:`~daq.clock.IdleWork`). A redraw that raises is the view guard's
+(:class:`~daq.views.ViewGroup`): it records the failure and drops the view.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import threading
 import time
 from typing import TYPE_CHECKING, Any, ClassVar
 
@@ -50,9 +50,9 @@ PRINTED_KINDS = ("safety", "link")
 class ProgressDisplay(View):
     """The live view of a trial on ``console`` (see the module's doc).
 
-    ``auto_refresh=False`` leaves the drawing to whoever calls :meth:`refresh` (tests do,
-    on the virtual clock); ``refresh_per_second`` bounds the panel's redraws and
-    ``line_every_s`` spaces the progress lines off a terminal.
+    ``refresh_per_second`` bounds the panel's redraws and ``line_every_s`` spaces the
+    progress lines off a terminal, in wall time; ``auto_refresh=False`` asks for no idle
+    time and leaves the drawing to whoever calls :meth:`refresh`.
     """
 
     name: ClassVar[str] = "live view"
@@ -75,8 +75,7 @@ class ProgressDisplay(View):
         self._duration_s = math.nan
         self._has_link = False
         self._latest: tuple[TickSample, int] | None = None
-        """The latest sample with the count of samples up to it, set together: the drawing
-        thread reads both at once."""
+        """The latest sample with the count of samples up to it."""
         self._samples = 0
         self._saturated = 0
         self._max_lateness_s = 0.0
@@ -85,9 +84,7 @@ class ProgressDisplay(View):
         self._last_link = ""
         self._device = ""
         self._live: Live | None = None
-        self._thread: threading.Thread | None = None
-        self._stopping = threading.Event()
-        self._failure: Exception | None = None
+        self.idle_every_s: float | None = None
         self._wall_start = 0.0
         self._panel_width = 0
 
@@ -103,7 +100,7 @@ class ProgressDisplay(View):
 
             self._live = Live(
                 console=self.console,
-                auto_refresh=False,  # our thread redraws, and survives a failed draw
+                auto_refresh=False,  # redrawn in the loop's idle time, never by rich's thread
                 transient=True,
                 get_renderable=self.render,
             )
@@ -112,16 +109,10 @@ class ProgressDisplay(View):
         else:
             log.info("running %s for %g s", self._label, self._duration_s)
             interval = self.line_every_s
-        if self.auto_refresh:
-            self._thread = threading.Thread(
-                target=self._redraw_every, args=(interval,), name="daq-live-view", daemon=True
-            )
-            self._thread.start()
+        self.idle_every_s = interval if self.auto_refresh else None
 
     def sample(self, sample: TickSample) -> None:
         # The tick's path: keep the sample and three counts, draw nothing.
-        if self._failure is not None:
-            self._raise_drawing_failure()
         self._samples += 1
         self._latest = (sample, self._samples)
         self._saturated += sample.saturated
@@ -142,7 +133,6 @@ class ProgressDisplay(View):
             log.warning("%s at %.2f s: %s", kind, time_s, message)
 
     def stop(self, outcome: Outcome) -> None:
-        self._stop_thread()
         live, self._live = self._live, None
         if live is not None:
             live.stop()
@@ -155,11 +145,8 @@ class ProgressDisplay(View):
                 self._duration_s,
                 time.monotonic() - self._wall_start,
             )
-        if self._failure is not None:
-            self._raise_drawing_failure()
 
     def close(self) -> None:
-        self._stop_thread()
         live, self._live = self._live, None
         if live is not None:
             try:
@@ -168,6 +155,9 @@ class ProgressDisplay(View):
                 log.debug("could not stop the live panel: %s", exc)
 
     # -- drawing, off the tick's path -----------------------------------------------------
+    def idle(self) -> None:
+        self.refresh()
+
     def refresh(self) -> None:
         """Redraw the panel, or write a progress line off a terminal."""
         if self._live is not None:
@@ -177,25 +167,6 @@ class ProgressDisplay(View):
         else:
             return  # no tick yet: no line to write
         self.redraws += 1
-
-    def _raise_drawing_failure(self) -> None:
-        exc = self._failure
-        assert exc is not None
-        raise RuntimeError(f"drawing failed: {type(exc).__name__}: {exc}") from exc
-
-    def _redraw_every(self, interval_s: float) -> None:
-        while not self._stopping.wait(interval_s):
-            try:
-                self.refresh()
-            except Exception as exc:  # raised again on the trial's side, by sample or stop
-                self._failure = exc
-                return
-
-    def _stop_thread(self) -> None:
-        self._stopping.set()
-        thread, self._thread = self._thread, None
-        if thread is not None and thread is not threading.current_thread():
-            thread.join(timeout=2.0)
 
     def _state(self, s: TickSample, samples: int) -> dict[str, Any]:
         """The figures both the panel and the progress line show: from sample ``s``, the
@@ -209,7 +180,7 @@ class ProgressDisplay(View):
             "left": max(self._duration_s - s.time_s, 0.0),
             "error_yaw": s.yaw_deg - s.reference_yaw_deg,
             "error_pitch": s.pitch_deg - s.reference_pitch_deg,
-            "saturated": min(self._saturated / samples, 1.0),  # counted a moment apart
+            "saturated": self._saturated / samples,
             "overruns": s.tick + 1 - samples,
             "fresh": (s.sensor_sequence - base.sensor_sequence) / ticks_between
             if ticks_between > 0

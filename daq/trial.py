@@ -497,7 +497,7 @@ def run_trial(
         clock,
         spec.loop_settings(),
         safety,
-        with_views(recorder, subscribers),  # a view's failure is not the trial's
+        with_views(recorder, subscribers, clock.idle),  # a view's failure is not the trial's
     )
     info = trial_info(spec, controller, reference, driver.describe(), type(clock).__name__)
     interrupted: str | None = None

@@ -1,5 +1,5 @@
-"""The live view's drawing thread on the wall clock: how often it draws, and a failure in it
-costing only the view."""
+"""The live view on the wall clock, drawn in the loop's idle time: how often it draws, and a
+failed redraw costing only the view."""
 
 from __future__ import annotations
 
@@ -42,8 +42,9 @@ def test_off_a_terminal_a_line_every_few_seconds(
 
 
 class BrokenTerminal(StringIO):
-    """A terminal that goes away when the first panel with a tick in it is drawn (by the
-    drawing thread: ``start`` draws the panel before any tick)."""
+    """A terminal that goes away when the first panel with a tick in it is drawn (between
+    ticks: ``start`` draws the panel before any tick, and so does the run that measures the
+    redraw)."""
 
     def write(self, text: str) -> int:
         if "s left" in text:
@@ -51,7 +52,7 @@ class BrokenTerminal(StringIO):
         return super().write(text)
 
 
-def test_a_drawing_thread_that_fails_costs_only_the_view(tmp_path: Path) -> None:
+def test_a_redraw_that_fails_costs_only_the_view(tmp_path: Path) -> None:
     terminal = BrokenTerminal()
     view = ProgressDisplay(Console(file=terminal, force_terminal=True, width=100))
     path = tmp_path / "t.mcap"
@@ -60,7 +61,5 @@ def test_a_drawing_thread_that_fails_costs_only_the_view(tmp_path: Path) -> None
     frame = daq.load(path)
     assert frame.attrs["complete"] and len(frame) == 200
     (failure,) = [e for e in frame.attrs["events"] if e["kind"] == "view"]
-    assert failure["message"].startswith(
-        "the live view failed in sample: RuntimeError: drawing failed: OSError"
-    )
+    assert failure["message"].startswith("the live view failed in idle: OSError")
     assert "Input/output error" in failure["message"]

@@ -130,7 +130,7 @@ def test_off_a_terminal_it_writes_a_start_line_progress_lines_and_an_end_line(
     with caplog.at_level(logging.INFO, logger="daq.console"):
         view.start(info())
         feed(view, 1000)
-        view.refresh()  # what the line thread does every five seconds
+        view.refresh()  # what the idle work does every five seconds
         view.stop(Outcome("abort", "angle limit", 1000, 0, 6e-4, 9.99))
     lines = [r.getMessage() for r in caplog.records if r.name == "daq.console"]
     assert len(lines) == 3, lines

@@ -27,7 +27,6 @@ from __future__ import annotations
 import asyncio
 import math
 import os
-import statistics
 import time
 from collections import deque
 from collections.abc import Awaitable, Callable
@@ -59,7 +58,8 @@ class IdleJob:
     def cost_s(self) -> float:
         """What a run is expected to take: the median of its recent runs (the lower of the
         middle two), so one run the OS interrupted neither shuts it out nor lets it in."""
-        return statistics.median_low(self.costs)
+        costs = sorted(self.costs)
+        return costs[(len(costs) - 1) // 2]
 
     def waited_s(self, now_s: float) -> float:
         """The longest it has been due without running, counting a wait still going on."""

@@ -10,7 +10,7 @@ warnings go through :mod:`logging` to stderr (``-v`` for more); results go to st
 from __future__ import annotations
 
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Annotated, Any
 
 import typer
@@ -37,14 +37,6 @@ try:  # recent typer carries its own copy of click; older typer uses click's
 except ImportError:  # pragma: no cover
     from click import ClickException as _CliError
 
-app = typer.Typer(
-    name="daq",
-    help="Run, record and compare controllers on SMA-driven soft robot limbs.",
-    no_args_is_help=True,
-    pretty_exceptions_enable=False,
-    context_settings={"help_option_names": ["-h", "--help"]},
-)
-
 
 def _version(value: bool) -> None:
     if value:
@@ -54,7 +46,6 @@ def _version(value: bool) -> None:
         raise typer.Exit()
 
 
-@app.callback()
 def _options(
     verbose: Annotated[
         int,
@@ -75,28 +66,62 @@ def _options(
     setup_logging(verbose)
 
 
-app.command("run")(run.run)
-app.command("report")(report.report)
-app.command("plot")(plot_command)
-app.command("schedule")(schedule.schedule)
-app.command("sweep")(sweep_command)
-app.command("import")(importing.import_log)
-app.command("import-paper")(importing.import_paper)
-app.command("stability")(stability.stability)
-app.command("controllers")(controllers.controllers)
-app.command("scan")(links.scan)
-app.command("emulate")(links.emulate)
-app.add_typer(golden.app, name="golden")
-app.add_typer(model.app, name="model")
-app.add_typer(export.app, name="export")
+COMMANDS: dict[str, Callable[..., Any]] = {
+    "run": run.run,
+    "report": report.report,
+    "plot": plot_command,
+    "schedule": schedule.schedule,
+    "sweep": sweep_command,
+    "import": importing.import_log,
+    "import-paper": importing.import_paper,
+    "stability": stability.stability,
+    "controllers": controllers.controllers,
+    "scan": links.scan,
+    "emulate": links.emulate,
+}
+GROUPS: dict[str, typer.Typer] = {"golden": golden.app, "model": model.app, "export": export.app}
+
+
+def make_app(only: str | None = None) -> typer.Typer:
+    """The ``daq`` command line; with ``only``, the same with just that command or group.
+
+    typer builds every registered command's options before it parses the arguments, so a
+    command run by name is given an app of its own: ``daq run`` does not build the options
+    of ``daq sweep``. What it parses and prints is the same (a test checks ``--help``)."""
+    app = typer.Typer(
+        name="daq",
+        help="Run, record and compare controllers on SMA-driven soft robot limbs.",
+        no_args_is_help=True,
+        pretty_exceptions_enable=False,
+        context_settings={"help_option_names": ["-h", "--help"]},
+    )
+    app.callback()(_options)
+    for name, command in COMMANDS.items():
+        if only in (None, name):
+            app.command(name)(command)
+    for name, group in GROUPS.items():
+        if only in (None, name):
+            app.add_typer(group, name=name)
+    return app
+
+
+app = make_app()
+
+
+def _command_named(args: Sequence[str]) -> str | None:
+    """The command or group ``args`` run, if it is one: the first argument, unless it is an
+    option (``daq -v run`` is parsed by the whole app)."""
+    if args and (args[0] in COMMANDS or args[0] in GROUPS):
+        return args[0]
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: every failure is one ``error: …`` line and an exit code."""
+    args = list(argv) if argv is not None else sys.argv[1:]
+    name = _command_named(args)
     try:
-        code = app(
-            args=list(argv) if argv is not None else None, prog_name="daq", standalone_mode=False
-        )
+        code = (make_app(name) if name else app)(args=args, prog_name="daq", standalone_mode=False)
     except DaqError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 from pathlib import Path
 from typing import Annotated
 
@@ -138,6 +137,8 @@ def controller(
 
 def _write_whole(path: Path, text: str) -> None:
     """All or nothing: a temporary file beside ``path``, renamed over it when complete."""
+    import tempfile  # here, not at the top: every command's start-up would pay for it
+
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise ConfigError(f"--out {path}: the folder {folder} does not exist")

@@ -446,8 +446,7 @@ def run_and_print(
     run, which returns None). ``foxglove_port``: also serve the trial live to Foxglove
     there. The caller decides what an unfinished trial means."""
     from daq import runner
-    from daq.console import ProgressDisplay, stdout, summary_lines
-    from daq.report import jsonable
+    from daq.console import stdout
 
     path = runner.prepare(spec, out, overwrite=overwrite)
     if dry_run:
@@ -455,6 +454,10 @@ def run_and_print(
             log.warning(message)
         stdout.print_json(json.dumps(spec.to_dict()))
         return None
+    # Only a trial that runs needs these (the report reads its recording back).
+    from daq.console import ProgressDisplay, summary_lines
+    from daq.report import jsonable
+
     subscribers: list[Subscriber] = [] if quiet or as_json else [ProgressDisplay()]
     server = None
     if foxglove_port is not None:

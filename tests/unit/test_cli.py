@@ -6,9 +6,11 @@ import os
 from pathlib import Path
 
 import pytest
+import typer.main
 
 import daq
 from controllers import CONTROLLERS, controller_names
+from daq.cli import COMMANDS, GROUPS, app, make_app
 from tests.support import assert_one_clear_line
 
 
@@ -172,3 +174,19 @@ def test_a_trial_of_a_plant_file(cli, tmp_path: Path) -> None:
     assert_one_clear_line(
         cli("run", "--plant", plant, "--out", tmp_path / "q.mcap"), str(plant), "cooling_time_s"
     )
+
+
+@pytest.mark.parametrize("name", [*COMMANDS, *GROUPS])
+def test_a_command_run_by_name_gets_an_app_of_its_own_that_parses_and_helps_alike(
+    name: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """``main`` gives the command it runs an app with only that command (start-up): its help,
+    options and all, is the whole app's."""
+    helps = []
+    for whole in (app, make_app(name)):
+        whole(args=[name, "--help"], prog_name="daq", standalone_mode=False)
+        helps.append(capsys.readouterr().out)
+    assert helps[0] == helps[1]
+    assert f"Usage: daq {name}" in helps[0]
+    solo = typer.main.get_command(make_app(name))
+    assert list(getattr(solo, "commands", {})) == [name]

@@ -214,7 +214,7 @@ class ProgressDisplay(View):
 
         latest = self._latest
         if latest is None:
-            return Panel(Text("waiting for the first tick", style="dim"), title=self._label)
+            return self._waiting()
         s, samples = latest
         state = self._state(s, samples)
         done = min(s.time_s, self._duration_s) / self._duration_s
@@ -271,6 +271,37 @@ class ProgressDisplay(View):
             title=Text(self._label, style="bold"),
             subtitle=Text(f"{s.time_s:.1f} / {self._duration_s:g} s · {state['left']:.1f} s left"),
             width=min(self._panel_width, self.console.width),
+        )
+
+    def _waiting(self) -> RenderableType:
+        """The panel before the first tick: the same lines, no figures yet. Its draw, right
+        after ``start``, is what the first redraws are budgeted by (see ``View.idle``), so
+        it costs about what they will."""
+        from rich.cells import cell_len
+        from rich.panel import Panel
+        from rich.text import Text
+
+        blank = "–"
+        text = Text(no_wrap=True, overflow="crop")
+        text.append("━" * BAR_WIDTH, style="grey23")
+        text.append("   0 %\n")
+        text.append(f"{'':8} {'reference':>10} {'measured':>10} {'error':>9}\n", style="dim")
+        for axis in ("yaw", "pitch"):
+            text.append(f"{axis:<8} {blank:>10} {blank:>10} ")
+            text.append(f"{blank:>9}\n", style="bold")
+        lines = [
+            f"PWM      u1 {blank}  u2 {blank}  (controller {blank} {blank})",
+            f"limits   saturated {blank} % of ticks",
+            f"timing   lateness {blank} ms · worst {blank} ms · overruns {blank}",
+            *([f"link     {self._link_line()}"] if self._has_link else []),
+        ]
+        text.append("\n".join(lines))
+        widest = max(cell_len(line) for line in text.plain.splitlines())
+        return Panel(
+            text,
+            title=Text(self._label, style="bold"),
+            subtitle=Text("waiting for the first tick", style="dim"),
+            width=min(max(widest + 4, cell_len(self._label) + 8), self.console.width),
         )
 
 

@@ -162,3 +162,18 @@ def test_a_trial_runs_with_the_panel_and_its_recording_is_whole(tmp_path: Path) 
     assert len(daq.load(path)) == 200
     assert isinstance(console.file, StringIO)
     assert "svd-hanus · figure8 · sim" in console.file.getvalue()  # drawn when it started
+
+
+def test_before_the_first_tick_the_panel_has_its_lines_without_figures() -> None:
+    """What is drawn right after start is what the first redraws are budgeted by: the same
+    lines as the panel with a tick in it, so it costs about what they will."""
+    view = ProgressDisplay(terminal(), auto_refresh=False)
+    view.start(info())
+    waiting = as_text(view).splitlines()
+    view.sample(tick(0))
+    drawn = as_text(view).splitlines()
+    view.stop(Outcome("success", "completed", 1, 0, 0.0, 0.0))
+    assert len(waiting) == len(drawn)
+    assert "waiting for the first tick" in waiting[-1]
+    assert not any("°" in line for line in waiting)  # no figures yet
+    assert [line.split()[1] for line in waiting[1:-1]] == [line.split()[1] for line in drawn[1:-1]]

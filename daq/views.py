@@ -63,7 +63,9 @@ class View:
     def idle(self) -> None:
         """Work done in the loop's idle time (a redraw): on the loop's thread, between
         ticks, only when it fits before the next deadline, at most every
-        :attr:`idle_every_s`; once more right after ``start``, to measure what it costs."""
+        :attr:`idle_every_s`; once more right after ``start``, to measure what it costs, so
+        it should then do about as much as it will later (the live panel draws its lines
+        without figures)."""
 
     def close(self) -> None:
         """Release what the view holds (a terminal panel, a thread, a server) after it

@@ -11,8 +11,11 @@ python -m benchmarks views
 * per sample: the panel's ``sample`` and the view guard, the Foxglove view's without and
   with a subscriber;
 * one redraw of the panel;
-* real time: a 500 Hz trial's lateness and skipped ticks with and without the panel
-  (``DAQ_BENCH_SECONDS``, 10 by default), as the drawing thread competes for the GIL.
+* real time: lateness p99 and max and skipped ticks of a 500 Hz trial (and a 100 Hz one)
+  with no view and with the live panel (forced on: a rich terminal writing to /dev/null),
+  interleaved (``DAQ_BENCH_PAIRS`` pairs at 500 Hz, 2 by default, one at 100 Hz),
+  ``DAQ_BENCH_SECONDS`` each (10 by default), and how often the panel was redrawn: it
+  draws in the loop's idle time, only when a redraw fits before the next tick.
 """
 
 from __future__ import annotations
@@ -38,6 +41,8 @@ from daq.trial import TrialSpec, run_trial
 from daq.views import View, ViewGroup
 
 REPEATS = 5
+REALTIME_PAIRS = int(os.environ.get("DAQ_BENCH_PAIRS", "2"))
+"""500 Hz real-time trials with no view and with the panel, one after the other."""
 SPEC = TrialSpec(controller="svd-hanus", reference="figure8", duration_s=60.0)
 INFO = {
     "spec": {"controller": "svd-hanus", "reference": "figure8", "driver": "sim"},
@@ -109,12 +114,15 @@ def _subscribed_client(port: int) -> Iterator[None]:
         thread.join(10)
 
 
-def _lateness(folder: Path, views: Sequence[Subscriber], seconds: float) -> tuple[float, int]:
-    spec = TrialSpec(duration_s=seconds, rate_hz=500.0, realtime=True)
+def _lateness(
+    folder: Path, views: Sequence[Subscriber], seconds: float, rate_hz: float
+) -> tuple[float, float, int]:
+    """Lateness p99 and max (s) and skipped ticks of a real-time trial."""
+    spec = TrialSpec(duration_s=seconds, rate_hz=rate_hz, realtime=True)
     path = folder / f"rt{len(os.listdir(folder))}.mcap"
     result = run_trial(spec, path, subscribers=views)
-    frame = load(path)
-    return float(frame["lateness_s"].quantile(0.99)), result.outcome.overruns
+    lateness = load(path)["lateness_s"]
+    return float(lateness.quantile(0.99)), float(lateness.max()), result.outcome.overruns
 
 
 def _configurations() -> dict[str, Callable[[], Sequence[Subscriber]]]:
@@ -192,18 +200,21 @@ def run() -> list[Result]:
             results.append(Result("Foxglove sample(), a client", watched, "µs/sample"))
 
         seconds = float(os.environ.get("DAQ_BENCH_SECONDS", "10"))
-        realtime: list[tuple[str, Callable[[], list[Subscriber]]]] = [
-            ("no view", list),
-            ("live panel", lambda: [ProgressDisplay(_terminal())]),
-        ]
-        for label, watching in realtime:
-            p99, skipped = _lateness(folder, watching(), seconds)
-            results.append(
-                Result(
-                    f"500 Hz real time, {label}: lateness p99",
-                    p99 * 1e6,
-                    "µs",
-                    f"{skipped} of {round(seconds * 500)} ticks skipped",
-                )
-            )
+        # Interleaved pairs, so each panel run has a no-view run beside it.
+        for rate_hz, pairs in ((500.0, REALTIME_PAIRS), (100.0, 1)):
+            for _ in range(pairs):
+                for label in ("no view", "live panel"):
+                    panel = ProgressDisplay(_terminal())
+                    watching: list[Subscriber] = [] if label == "no view" else [panel]
+                    p99, worst, skipped = _lateness(folder, watching, seconds, rate_hz)
+                    drawn = f", {panel.redraws} redraws" if watching else ""
+                    results.append(
+                        Result(
+                            f"{rate_hz:g} Hz real time, {label}: lateness p99",
+                            p99 * 1e6,
+                            "µs",
+                            f"max {worst * 1e6:.0f} µs, {skipped} of "
+                            f"{round(seconds * rate_hz)} ticks skipped{drawn}",
+                        )
+                    )
     return results

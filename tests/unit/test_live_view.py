@@ -130,7 +130,7 @@ def test_off_a_terminal_it_writes_a_start_line_progress_lines_and_an_end_line(
     with caplog.at_level(logging.INFO, logger="daq.console"):
         view.start(info())
         feed(view, 1000)
-        view.refresh()  # what the line thread does every five seconds
+        view.refresh()  # what the idle work does every five seconds
         view.stop(Outcome("abort", "angle limit", 1000, 0, 6e-4, 9.99))
     lines = [r.getMessage() for r in caplog.records if r.name == "daq.console"]
     assert len(lines) == 3, lines
@@ -162,3 +162,18 @@ def test_a_trial_runs_with_the_panel_and_its_recording_is_whole(tmp_path: Path) 
     assert len(daq.load(path)) == 200
     assert isinstance(console.file, StringIO)
     assert "svd-hanus · figure8 · sim" in console.file.getvalue()  # drawn when it started
+
+
+def test_before_the_first_tick_the_panel_has_its_lines_without_figures() -> None:
+    """What is drawn right after start is what the first redraws are budgeted by: the same
+    lines as the panel with a tick in it, so it costs about what they will."""
+    view = ProgressDisplay(terminal(), auto_refresh=False)
+    view.start(info())
+    waiting = as_text(view).splitlines()
+    view.sample(tick(0))
+    drawn = as_text(view).splitlines()
+    view.stop(Outcome("success", "completed", 1, 0, 0.0, 0.0))
+    assert len(waiting) == len(drawn)
+    assert "waiting for the first tick" in waiting[-1]
+    assert not any("°" in line for line in waiting)  # no figures yet
+    assert [line.split()[1] for line in waiting[1:-1]] == [line.split()[1] for line in drawn[1:-1]]

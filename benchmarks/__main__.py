@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 import pkgutil
 import sys
 
@@ -29,4 +30,7 @@ def main(names: list[str]) -> None:
 
 
 if __name__ == "__main__":
+    # Commands timed in fresh processes run as an installed package does, with bytecode
+    # caches: without them every process compiles daq and its libraries from source.
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
     main(sys.argv[1:])

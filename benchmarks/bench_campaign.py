@@ -261,6 +261,7 @@ def run() -> list[Result]:
     # The default (one worker process per CPU) and --jobs 1, alternated.
     commands: list[float] = []
     serial: list[float] = []
+    _command()  # not counted: writes the bytecode caches a first run has to
     for _ in range(REPEATS):
         commands.append(_command())
         serial.append(_command("--jobs", "1"))

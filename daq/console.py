@@ -86,7 +86,6 @@ class ProgressDisplay(View):
         self._live: Live | None = None
         self.idle_every_s: float | None = None
         self._wall_start = 0.0
-        self._panel_width = 0
 
     # -- the subscriber -------------------------------------------------------------------
     def start(self, info: dict[str, Any]) -> None:
@@ -206,10 +205,10 @@ class ProgressDisplay(View):
         return ", ".join(f"{LINK_KINDS[kind]} {n}" for kind, n in self._link_counts.items())
 
     def render(self) -> RenderableType:
-        """The panel as it stands (what the live display redraws). Plain aligned text in a
-        panel: rich's tables cost several milliseconds a redraw, this a fraction of one."""
-        from rich.cells import cell_len
-        from rich.panel import Panel
+        """The panel as it stands (what the live display redraws): plain aligned lines under
+        a title line. rich's tables cost several milliseconds a redraw, and a box around the
+        lines 0.2 ms more (0.49 against 0.30 ms): at 500 Hz only the box-less lines fit
+        in the time a tick leaves free."""
         from rich.text import Text
 
         latest = self._latest
@@ -220,6 +219,11 @@ class ProgressDisplay(View):
         done = min(s.time_s, self._duration_s) / self._duration_s
         filled = round(done * BAR_WIDTH)
         text = Text(no_wrap=True, overflow="crop")  # wrapping is most of a redraw's cost
+        text.append(self._label, style="bold")
+        text.append(
+            f"  {s.time_s:.1f} / {self._duration_s:g} s · {state['left']:.1f} s left\n",
+            style="dim",
+        )
         text.append("━" * filled, style="green")
         text.append("━" * (BAR_WIDTH - filled), style="grey23")
         text.append(f" {100 * done:3.0f} %\n")
@@ -262,27 +266,18 @@ class ProgressDisplay(View):
             if self._device:
                 lines.append(f"device   {self._device}")
         text.append("\n".join(lines))
-        # As wide as the widest it has been: a panel that narrows and widens as the
-        # figures change would jitter.
-        widest = max(cell_len(line) for line in text.plain.splitlines())
-        self._panel_width = max(self._panel_width, widest + 4, cell_len(self._label) + 8)
-        return Panel(
-            text,
-            title=Text(self._label, style="bold"),
-            subtitle=Text(f"{s.time_s:.1f} / {self._duration_s:g} s · {state['left']:.1f} s left"),
-            width=min(self._panel_width, self.console.width),
-        )
+        return text
 
     def _waiting(self) -> RenderableType:
         """The panel before the first tick: the same lines, no figures yet. Its draw, right
         after ``start``, is what the first redraws are budgeted by (see ``View.idle``), so
         it costs about what they will."""
-        from rich.cells import cell_len
-        from rich.panel import Panel
         from rich.text import Text
 
         blank = "–"
         text = Text(no_wrap=True, overflow="crop")
+        text.append(self._label, style="bold")
+        text.append("  waiting for the first tick\n", style="dim")
         text.append("━" * BAR_WIDTH, style="grey23")
         text.append("   0 %\n")
         text.append(f"{'':8} {'reference':>10} {'measured':>10} {'error':>9}\n", style="dim")
@@ -296,13 +291,7 @@ class ProgressDisplay(View):
             *([f"link     {self._link_line()}"] if self._has_link else []),
         ]
         text.append("\n".join(lines))
-        widest = max(cell_len(line) for line in text.plain.splitlines())
-        return Panel(
-            text,
-            title=Text(self._label, style="bold"),
-            subtitle=Text("waiting for the first tick", style="dim"),
-            width=min(max(widest + 4, cell_len(self._label) + 8), self.console.width),
-        )
+        return text
 
 
 def summary_lines(row: dict[str, Any]) -> list[str]:

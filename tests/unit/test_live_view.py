@@ -76,8 +76,8 @@ def test_the_panel_shows_the_trials_latest_state() -> None:
     view.stop(Outcome("success", "completed", 1200, 3, 6e-4, 11.99))
     assert "svd-hanus · figure8 · serial" in text
     yaw, pitch = (line.split() for line in text.splitlines() if "yaw" in line or "pitch" in line)
-    assert yaw[1:5] == ["yaw", "+30.0°", "+28.0°", "-2.0°"]  # reference, measured, error
-    assert pitch[1:5] == ["pitch", "-20.0°", "-21.5°", "-1.5°"]
+    assert yaw == ["yaw", "+30.0°", "+28.0°", "-2.0°"]  # reference, measured, error
+    assert pitch == ["pitch", "-20.0°", "-21.5°", "-1.5°"]
     assert "u1 +1.00  u2 -0.31  (controller +1.30 -0.40)" in text
     assert "saturated 25.0 % of ticks · input limit" in text
     assert "overruns 3" in text
@@ -174,6 +174,6 @@ def test_before_the_first_tick_the_panel_has_its_lines_without_figures() -> None
     drawn = as_text(view).splitlines()
     view.stop(Outcome("success", "completed", 1, 0, 0.0, 0.0))
     assert len(waiting) == len(drawn)
-    assert "waiting for the first tick" in waiting[-1]
+    assert "waiting for the first tick" in waiting[0]  # the title line
     assert not any("°" in line for line in waiting)  # no figures yet
-    assert [line.split()[1] for line in waiting[1:-1]] == [line.split()[1] for line in drawn[1:-1]]
+    assert [line.split()[0] for line in waiting[1:]] == [line.split()[0] for line in drawn[1:]]

@@ -694,7 +694,8 @@ def calibrate_all(
         + " and closed-loop "
         + ", ".join(log.name for log in logs)
     )
-    params = replace(joint.params, source=source)
+    # The rest offset's relaxation last and alone: it changes no simulated sample.
+    params = fit.fit_offset_relax(replace(joint.params, source=source), used)
     say("scoring the closed-loop logs (timing loop, the limb as shipped)")
     scores = [score_log(log, params, joint.unknowns) for log in logs]
     final = {r.name: fit.check(params, r) for r in runs}
@@ -790,6 +791,7 @@ def validate_all(
             rest = [r for r in used if r is not held]
             say(f"open loop: fitting without {held.name}")
             model = joint_on(rest, logs, fit.fit_model(rest, fit.a_priori()).params).params
+            model = fit.fit_offset_relax(model, rest)  # as calibrate_all does
             baseline = fit.fit_baseline(rest)
             folds.append(
                 OpenLoopFold(
@@ -798,6 +800,7 @@ def validate_all(
                     fit.score_prediction(fit.hold_first(held), held),
                     fit.check_baseline(baseline, held),
                     tuple(r.name for r in rest),
+                    model.bend.offset_relax_per_s,
                 )
             )
             m = folds[-1].model

@@ -100,8 +100,13 @@ def synthetic_run(
     times = np.cumsum(rng.uniform(0.1, 0.4, int(seconds / 0.25) + 10))
     commands = rng.uniform(-1, 1, (len(times), 2))
     out_t = np.arange(0.05, seconds, 0.1)
-    y = model.simulate(params or LimbParams(), times, commands, out_t)
-    y += rng.normal(0, 0.3, y.shape) + np.array([-9.0, 18.0])  # an unknown rest offset
+    params = params or LimbParams()
+    y = model.simulate(params, times, commands, out_t)
+    # An unknown rest offset, relaxing as the plant says from the last sample before the
+    # first command (where daq.sim.fit.place starts it).
+    start = out_t[out_t < times[0]].max(initial=out_t[0])
+    left = np.exp(-params.bend.offset_relax_per_s * np.maximum(out_t - start, 0.0))
+    y += rng.normal(0, 0.3, y.shape) + np.outer(left, [-9.0, 18.0])
     u_path, y_path = (
         tmp_path / f"pwm_babble{number}.csv",
         tmp_path / f"pwm-babble-output-{number}.csv",

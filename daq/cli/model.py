@@ -138,14 +138,14 @@ def _strict(calibration: FullCalibration, name: str) -> Score:
 def _fit_json(
     calibration: FullCalibration, rescored: list[tuple[Any, Score]], out: Path
 ) -> dict[str, Any]:
-    from daq.sim.fit import OFFSET_RULES, pooled
+    from daq.sim.fit import offset_rule, pooled
 
     stage = calibration.open_loop
     used = [(r, s) for r, s in rescored if r.used]
     result: dict[str, Any] = {
         "plant": str(out),
         "scores_on": "training data (daq model validate gives held-out scores)",
-        "offset_rule": OFFSET_RULES["rest"],
+        "offset_rule": offset_rule("rest", calibration.params.bend.offset_relax_per_s),
         "runs": [r.to_dict() | {"model": s.to_dict()} for r, s in rescored],
         "pooled": {
             "model": pooled([s for _, s in used]).to_dict(),
@@ -183,7 +183,8 @@ def _fit_table(calibration: FullCalibration, rescored: list[tuple[Any, Score]]) 
         head += f"  {'LOO stage':^11}  {'LOO 1st-ord':^11}"
     lines = [
         "Open loop, training runs: RMS error, yaw/pitch deg (strict: rest offset from the "
-        "samples before the first command, not scored)",
+        "samples before the first command, not scored, relaxing at "
+        f"{calibration.params.bend.offset_relax_per_s:.4g}/s)",
         head,
     ]
     for r, s in rescored:
@@ -240,7 +241,8 @@ def check(
         str,
         typer.Option(
             help="The run's rest offset: rest (samples before the first non-zero command, "
-            "else the first sample) or first (the first sample). Either is left unscored."
+            "else the first sample) or first (the first sample). Either is left unscored; "
+            "the offset relaxes as the plant's bend.offset_relax_per_s says (0 holds it)."
         ),
     ] = "rest",
     time_scale: Annotated[
@@ -263,7 +265,7 @@ def check(
 
     Example: daq model check --inputs pwm_babble1.csv --outputs pwm-babble-output-1.csv
     """
-    from daq.sim.fit import OFFSET_RULES, load_csv_pair, place, score, simulate_run
+    from daq.sim.fit import OFFSET_RULES, load_csv_pair, offset_rule, place, score, simulate_run
 
     fmt = _format(fmt)
     if offset not in OFFSET_RULES:
@@ -274,7 +276,8 @@ def check(
         raise ConfigError(f"--out {out} must name a .csv file")
     params = _params(plant)
     run = load_csv_pair(inputs, outputs).scaled(time_scale)
-    placed = place(simulate_run(params, run), run, offset)
+    relax = params.bend.offset_relax_per_s
+    placed = place(simulate_run(params, run), run, offset, relax)
     result = score(placed.residual(run), len(run.output_times), placed.dropped)
     if out is not None:
         from daq.sim.fit import write_angles
@@ -287,9 +290,10 @@ def check(
                     "run": run.name,
                     **result.to_dict(),
                     "offset": {
-                        "rule": OFFSET_RULES[offset],
+                        "rule": offset_rule(offset, relax),
                         "yaw_deg": round(float(placed.offset[0]), 4),
                         "pitch_deg": round(float(placed.offset[1]), 4),
+                        "relax_per_s": relax,
                     },
                     "time_scale": time_scale,
                     "open_loop": True,
@@ -304,7 +308,7 @@ def check(
         f"{result.rms_pitch_deg:.2f} deg over {result.samples} of {result.rows} samples "
         f"(left out: {dropped}; open loop)"
     )
-    print(f"offset: {OFFSET_RULES[offset]}")
+    print(f"offset: {offset_rule(offset, relax)}")
     if out is not None:
         print(f"wrote {out}")
 
@@ -341,8 +345,7 @@ def validate(
     import time
 
     from daq.closedloop import closed_loop_divisors, load_data, validate_all
-    from daq.sim.fit import OFFSET_RULES
-    from daq.sim.validate import pooled_folds
+    from daq.sim.validate import OFFSET_RULE, pooled_folds
 
     fmt = _format(fmt)
     if max_evaluations < 1:
@@ -371,7 +374,7 @@ def validate(
         print(
             json.dumps(
                 {
-                    "offset_rule": OFFSET_RULES["rest"],
+                    "offset_rule": OFFSET_RULE,
                     "open_loop": [f.to_dict() for f in result.open_loop],
                     "open_loop_pooled": {k: v.to_dict() for k, v in pooled.items()},
                     "left_out_as_misaligned": result.skipped,
@@ -392,7 +395,7 @@ def validate(
     if result.open_loop:
         lines += [
             "Open loop, each run held out: strict RMS error, yaw/pitch deg",
-            f"  ({OFFSET_RULES['rest']})",
+            f"  ({OFFSET_RULE})",
             f"{'held-out run':<22} {'samples':>7}  {'model':^11}  {'hold first':^11}  "
             f"{'1st-order':^11}",
         ]

@@ -10,9 +10,11 @@ Conventions, the same for the model and the first-order baseline:
 * The limb's rest angle at the start of a log is unknown (it drifts by 5-35° between runs).
   Scoring is strict: the offset is the mean of the samples logged before the run's first
   non-zero command (its first sample if none), and those samples are not scored
-  (:data:`OFFSET_RULES`). Only the fit's training objective estimates a per-run offset
-  (the mean residual) on the runs it trains on. Everything else is simulated open loop
-  from rest on the logged commands.
+  (:data:`OFFSET_RULES`). The offset relaxes towards 0 as exp(-t x the plant's
+  ``bend.offset_relax_per_s``), fitted last and alone on the training runs
+  (:func:`fit_offset_relax`; 0 holds it). Only the fit's training objective estimates a
+  per-run offset (the mean residual) on the runs it trains on. Everything else is
+  simulated open loop from rest on the logged commands.
 * Runs whose outputs line up with their inputs only under a stretched time axis (babble
   set 7, FACTS) are flagged as misaligned and left out of the fit unless asked.
 
@@ -191,6 +193,17 @@ OFFSET_RULES = {
 estimated from the scored outputs."""
 
 
+def offset_rule(rule: str, relax_per_s: float = 0.0) -> str:
+    """The words for how a run's rest offset is placed: ``rule`` (OFFSET_RULES), and how
+    it relaxes (``bend.offset_relax_per_s``; 0 holds it for the whole run)."""
+    if relax_per_s == 0.0:
+        return OFFSET_RULES[rule]
+    return (
+        f"{OFFSET_RULES[rule]}; the offset relaxes towards 0 as exp(-{relax_per_s:.4g}/s x "
+        "the time since that sample)"
+    )
+
+
 def first_command_time(run: Run) -> float:
     """When the run's first non-zero command was sent (inf if it never commands anything)."""
     moving = np.flatnonzero(np.any(run.commands != 0.0, axis=1))
@@ -227,8 +240,20 @@ class Scored:
         return out
 
 
-def place(predicted: Array, run: Run, rule: str = "rest") -> Scored:
-    """``predicted`` (from rest, no offset) shifted by the run's rest offset under ``rule``."""
+def relaxation(run: Run, rest: Mask, relax_per_s: float) -> Array:
+    """How much of the rest offset is left at each log time: 1 throughout when
+    ``relax_per_s`` is 0 (held), else exp(-relax_per_s x the time since the last rest sample)."""
+    if relax_per_s == 0.0:
+        return np.ones(len(run.output_times))
+    since = np.maximum(run.output_times - run.output_times[rest].max(), 0.0)
+    out: Array = np.exp(-relax_per_s * since)
+    return out
+
+
+def place(predicted: Array, run: Run, rule: str = "rest", relax_per_s: float = 0.0) -> Scored:
+    """``predicted`` (from rest, no offset) shifted by the run's rest offset under ``rule``,
+    the offset relaxing towards 0 at ``relax_per_s`` (``bend.offset_relax_per_s``; 0 holds
+    it for the whole run)."""
     rest = rest_samples(run, rule)
     offset = np.mean(run.outputs[rest] - predicted[rest], axis=0)
     scored = run.valid & ~rest
@@ -236,18 +261,21 @@ def place(predicted: Array, run: Run, rule: str = "rest") -> Scored:
         "stalled": int((~run.valid).sum()),
         "rest": int((rest & run.valid).sum()),
     }
-    return Scored(predicted + offset, offset, rule, scored, dropped)
+    if relax_per_s == 0.0:
+        return Scored(predicted + offset, offset, rule, scored, dropped)
+    left = relaxation(run, rest, relax_per_s)
+    return Scored(predicted + offset * left[:, None], offset, rule, scored, dropped)
 
 
-def residuals(predicted: Array, run: Run, offset: str = "mean") -> Array:
+def residuals(predicted: Array, run: Run, offset: str = "mean", relax_per_s: float = 0.0) -> Array:
     """Valid-sample residuals after a per-run offset. ``mean`` estimates it as the mean
     residual — for training only, never for scoring; ``rest`` and ``first`` are the
-    honest rules of :data:`OFFSET_RULES`."""
+    honest rules of :data:`OFFSET_RULES`, the offset relaxing at ``relax_per_s``."""
     if offset == "mean":
         error = predicted[run.valid] - run.outputs[run.valid]
         out: Array = error - error.mean(axis=0)
         return out
-    return place(predicted, run, offset).residual(run)
+    return place(predicted, run, offset, relax_per_s).residual(run)
 
 
 def rms(values: Array) -> float:
@@ -283,9 +311,11 @@ def score(residual: Array, rows: int = 0, dropped: dict[str, int] | None = None)
     return Score(rms(residual[:, 0]), rms(residual[:, 1]), len(residual), rows, dropped or {})
 
 
-def score_prediction(predicted: Array, run: Run, rule: str = "rest") -> Score:
+def score_prediction(
+    predicted: Array, run: Run, rule: str = "rest", relax_per_s: float = 0.0
+) -> Score:
     """The strict score of a prediction from rest: offset by ``rule``, nothing else fitted."""
-    placed = place(predicted, run, rule)
+    placed = place(predicted, run, rule, relax_per_s)
     return score(placed.residual(run), len(run.output_times), placed.dropped)
 
 
@@ -305,8 +335,9 @@ def simulate_run(params: LimbParams, run: Run) -> Array:
 
 
 def check(params: LimbParams, run: Run, offset: str = "rest") -> Score:
-    """The model's open-loop error on one run, scored strictly (see OFFSET_RULES)."""
-    return score_prediction(simulate_run(params, run), run, offset)
+    """The model's open-loop error on one run, scored strictly (see OFFSET_RULES), the
+    offset relaxing as the plant's ``bend.offset_relax_per_s`` says."""
+    return score_prediction(simulate_run(params, run), run, offset, params.bend.offset_relax_per_s)
 
 
 def hold_first(run: Run) -> Array:
@@ -373,6 +404,11 @@ ANTAGONIST_COOLING: tuple[Free, ...] = (
 )
 """Faster heat loss while the antagonist contracts: tried and validated held out
 (benchmarks/README.md, *Simulated limb fidelity*), not part of the shipped structure."""
+OFFSET_RELAX: tuple[Free, ...] = (Free("bend", "offset_relax_per_s", None, 0.0, 1.0, (0.02, 0.02)),)
+"""The run's rest offset relaxing towards 0 (1/tau). The shipped fits fit it last and alone
+(:func:`fit_offset_relax`, on the final plant, strict offset). Fitting it with the others
+needs a strict training offset (``fit_model(..., offset="rest")``), as a mean offset absorbs
+it: tried and validated held out (benchmarks/README.md), not the shipped procedure."""
 SCALE_BOUNDS = (0.01, 100.0)
 """Search range of the lab loop's controller-model scale (x the limb's identified gain)."""
 
@@ -436,7 +472,10 @@ def fit_model(
 
     def objective(vector: Array) -> Array:
         params = to_params(vector, base, free_set)
-        return np.concatenate([residuals(simulate_run(params, r), r, offset).ravel() for r in runs])
+        relax = params.bend.offset_relax_per_s
+        return np.concatenate(
+            [residuals(simulate_run(params, r), r, offset, relax).ravel() for r in runs]
+        )
 
     low = np.array([f.low for f in free_set])
     high = np.array([f.high for f in free_set])
@@ -454,6 +493,34 @@ def fit_model(
     assert best is not None
     params = normalised(to_params(best.x, base, free_set))
     return FitResult(params, float(best.cost), evaluations)
+
+
+def fit_offset_relax(params: LimbParams, runs: Sequence[Run], rule: str = "rest") -> LimbParams:
+    """``params`` with ``bend.offset_relax_per_s`` fitted alone to ``runs`` under the strict
+    offset ``rule`` (everything else held: the runs are simulated once)."""
+    from scipy.optimize import least_squares
+
+    (free,) = OFFSET_RELAX
+    predicted = [simulate_run(params, r) for r in runs]
+
+    def objective(vector: Array) -> Array:
+        return np.concatenate(
+            [
+                residuals(p, r, rule, float(vector[0])).ravel()
+                for p, r in zip(predicted, runs, strict=True)
+            ]
+        )
+
+    result = least_squares(
+        objective,
+        [free.starts[0]],
+        bounds=([free.low], [free.high]),
+        x_scale=(free.high - free.low) / 20,
+    )
+    relax = float(result.x[0])
+    if np.sum(objective(np.array([0.0])) ** 2) <= 2 * result.cost:
+        relax = 0.0  # holding the offset explains the runs as well
+    return with_overrides(params, bend={"offset_relax_per_s": relax})
 
 
 # -- the first-order baseline -------------------------------------------------------------
@@ -607,6 +674,7 @@ def calibrate(
         raise ConfigError("every run looks misaligned; pass --include-misaligned to fit anyway")
     say(f"fitting on {len(fitted)} of {len(runs)} runs")
     result = fit_model(fitted, a_priori())
+    result = replace(result, params=fit_offset_relax(result.params, fitted))
     baseline = fit_baseline(fitted)
     reports = [
         RunReport(r.name, r.samples, s, u, check(result.params, r), check_baseline(baseline, r))
@@ -618,7 +686,8 @@ def calibrate(
                 continue
             say(f"leaving out {run.name}")
             rest = [r for r in fitted if r is not run]
-            report.loo_model = check(fit_model(rest, a_priori()).params, run)
+            stage = fit_model(rest, a_priori()).params
+            report.loo_model = check(fit_offset_relax(stage, rest), run)
             report.loo_baseline = check_baseline(fit_baseline(rest), run)
     source = "daq model fit on " + ", ".join(r.name for r in fitted)
     return Calibration(replace(result.params, source=source), baseline, reports, result.evaluations)

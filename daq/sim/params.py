@@ -110,6 +110,14 @@ class BendParams:
     creep_time_s: float = param(
         27.234862080735486, "s", "time constant of the slow creep, building up and relaxing (fit)"
     )
+    offset_relax_per_s: float = param(
+        0.016149175304466912,
+        "1/s",
+        "a logged run's starting bend (set left by the run before) relaxes towards straight as "
+        "exp(-this x t): how the run's rest offset is placed when a log is fitted or scored; "
+        "the simulated limb itself starts straight (0 = held for the whole run; fitted last "
+        "and alone on the final plant, strict offset)",
+    )
 
 
 @dataclass(frozen=True)
@@ -226,6 +234,7 @@ class LimbParams:
             "strength": min(a.strength),
             "stiffening": b.stiffening,
             "creep_gain": b.creep_gain,
+            "offset_relax_per_s": b.offset_relax_per_s,
             "antagonist_cooling": a.antagonist_cooling,
             "noise_deg": s.noise_deg,
             "filter_hz": s.filter_hz,

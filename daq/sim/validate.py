@@ -3,7 +3,8 @@
 Leave-one-run-out: for each usable run, the model and the first-order baseline are fitted
 on the other runs only and scored on it strictly (:data:`daq.sim.fit.OFFSET_RULES`), beside
 the do-nothing baseline that holds the rest offset. Nothing about the held-out run enters
-its prediction except its commands and its rest offset.
+its prediction except its commands and its rest offset (which relaxes at the rate fitted on
+the other runs, :data:`OFFSET_RULE`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,12 @@ from daq.errors import ConfigError
 from daq.sim import fit
 from daq.sim.fit import Run, Score
 
+OFFSET_RULE = (
+    f"{fit.OFFSET_RULES['rest']}; the offset relaxes towards 0 as exp(-t x the fold's "
+    "bend.offset_relax_per_s, fitted on its training runs)"
+)
+"""How ``daq model validate`` places each held-out run's rest offset."""
+
 
 @dataclass(frozen=True)
 class OpenLoopFold:
@@ -24,11 +31,14 @@ class OpenLoopFold:
     hold: Score
     first_order: Score
     trained_on: tuple[str, ...]
+    offset_relax_per_s: float = 0.0
+    """The model's fitted ``bend.offset_relax_per_s`` (from the training runs)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "run": self.run,
             "trained_on": list(self.trained_on),
+            "offset_relax_per_s": self.offset_relax_per_s,
             "model": self.model.to_dict(),
             "hold_first_sample": self.hold.to_dict(),
             "first_order_lag": self.first_order.to_dict(),
@@ -59,7 +69,8 @@ def leave_one_run_out(
     for held in runs:
         rest = [r for r in runs if r is not held]
         say(f"open loop: fitting without {held.name}")
-        params = fitter(rest).params
+        # The rest offset's relaxation is fitted last and alone, as in daq model fit.
+        params = fit.fit_offset_relax(fitter(rest).params, rest)
         baseline = fit.fit_baseline(rest)
         folds.append(
             OpenLoopFold(
@@ -68,6 +79,7 @@ def leave_one_run_out(
                 fit.score_prediction(fit.hold_first(held), held),
                 fit.check_baseline(baseline, held),
                 tuple(r.name for r in rest),
+                params.bend.offset_relax_per_s,
             )
         )
     return folds

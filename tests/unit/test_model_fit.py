@@ -162,8 +162,10 @@ def test_the_fit_recovers_a_known_limb_from_its_own_logs(tmp_path: Path) -> None
     )
     runs = [fit.load_csv_pair(*synthetic_run(tmp_path, n, 12.0, truth)) for n in (1, 2)]
     result = fit.fit_model(runs)
+    # As daq model fit does: the offset's relaxation last and alone.
+    relaxed = fit.fit_offset_relax(result.params, runs)
     for run in runs:
-        score = fit.check(result.params, run)
+        score = fit.check(relaxed, run)
         assert score.rms_yaw_deg < 0.6 and score.rms_pitch_deg < 0.6
     assert result.params.actuators.cooling_time_s == pytest.approx(3.0, rel=0.25)
     assert np.mean(result.params.actuators.strength) == pytest.approx(1.0)
@@ -263,3 +265,34 @@ def test_the_tried_antagonist_cooling_entry_sets_its_parameter_and_is_not_fitted
     assert params.actuators.antagonist_cooling == 0.7
     assert free.dotted not in {f.dotted for f in (*fit.FREE, *fit.CREEP)}
     assert LimbParams().actuators.antagonist_cooling == 0.0
+
+
+def test_the_offset_relaxation_is_fitted_last_and_alone_and_recovers_a_known_rate(
+    tmp_path: Path,
+) -> None:
+    """``fit.fit_offset_relax`` (run by daq model fit and validate after every other fit)
+    recovers a known relaxation and gives 0 when the offset is held; ``fit.OFFSET_RELAX``
+    fitted with the strict training offset does too. The shipped fits keep it out of
+    their free sets (a mean training offset absorbs it)."""
+    (free,) = fit.OFFSET_RELAX
+    assert free.low == 0.0 < free.starts[0] < free.high
+    assert free.dotted not in {f.dotted for f in (*fit.FREE, *fit.CREEP)}
+    assert LimbParams().bend.offset_relax_per_s > 0.0
+    held = with_overrides(LimbParams(), bend={"offset_relax_per_s": 0.0})
+    truth = with_overrides(LimbParams(), bend={"offset_relax_per_s": 0.2})
+    (tmp_path / "r").mkdir()
+    (tmp_path / "s").mkdir()
+    relaxing = fit.load_csv_pair(*synthetic_run(tmp_path / "r", 9, seconds=12, params=truth))
+    steady = fit.load_csv_pair(*synthetic_run(tmp_path / "s", 9, seconds=12, params=held))
+    alone = fit.fit_offset_relax(held, [relaxing])
+    assert alone.bend.offset_relax_per_s == pytest.approx(0.2, rel=0.1)
+    assert replace_relax(alone, 0.0) == held
+    assert fit.fit_offset_relax(truth, [steady]).bend.offset_relax_per_s < 0.01
+    strict = fit.fit_model([relaxing], held, free_set=fit.OFFSET_RELAX, offset="rest")
+    assert strict.params.bend.offset_relax_per_s == pytest.approx(0.2, rel=0.1)
+    assert fit.check(alone, relaxing).rms_pitch_deg < 0.6
+    assert fit.check(held, relaxing).rms_pitch_deg > 5.0
+
+
+def replace_relax(params: LimbParams, relax: float) -> LimbParams:
+    return with_overrides(params, bend={"offset_relax_per_s": relax})

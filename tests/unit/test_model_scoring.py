@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from daq.sim import fit
-from daq.sim.params import LimbParams
+from daq.sim.params import LimbParams, with_overrides
 from tests.support import assert_one_clear_line, synthetic_run
 
 
@@ -118,3 +118,61 @@ def test_check_out_must_be_a_csv_and_nothing_is_written_on_bad_input(
         cli("model", "check", "--inputs", u_path, "--outputs", y_path, "--offset", "mean"),
         "unknown offset 'mean'",
     )
+
+
+def test_a_relaxing_offset_starts_at_the_rest_samples_and_decays_towards_zero(
+    tmp_path: Path,
+) -> None:
+    run = fit.load_csv_pair(*synthetic_run(tmp_path, 7, seconds=8))
+    predicted = fit.simulate_run(LimbParams(), run)
+    held = fit.place(predicted, run)
+    # 0 holds the offset for the whole run: the same samples, bit for bit.
+    neutral = fit.place(predicted, run, relax_per_s=0.0)
+    assert np.array_equal(neutral.predicted, held.predicted)
+    assert np.allclose(held.predicted - predicted, held.offset, rtol=0.0, atol=1e-12)
+    relaxing = fit.place(predicted, run, relax_per_s=0.25)
+    assert np.array_equal(relaxing.offset, held.offset)
+    assert np.array_equal(relaxing.scored, held.scored)
+    rest = fit.rest_samples(run)
+    since = np.maximum(run.output_times - run.output_times[rest].max(), 0.0)
+    left = (relaxing.predicted - predicted) / held.offset
+    assert np.allclose(left, np.exp(-0.25 * since)[:, None], rtol=1e-12)
+    assert np.allclose(relaxing.predicted[rest], held.predicted[rest])
+    assert np.all(np.abs(relaxing.predicted - predicted)[-1] < 0.2 * np.abs(held.offset))
+    # Still nothing from the scored outputs: changing them leaves the prediction as it was.
+    changed = fit.Run(
+        run.name,
+        run.command_times,
+        run.commands,
+        run.output_times,
+        np.where(relaxing.scored[:, None], run.outputs - 30.0, run.outputs),
+    )
+    again = fit.place(predicted, changed, relax_per_s=0.25)
+    assert np.array_equal(again.predicted, relaxing.predicted)
+
+
+def test_check_scores_with_the_plant_s_offset_relaxation_and_says_so(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    """A limb whose logged offset relaxes: the plant that knows it scores better, and
+    ``daq model check`` states the rule it placed the offset by, relaxation included."""
+    truth = with_overrides(LimbParams(), bend={"offset_relax_per_s": 0.3})
+    u_path, y_path = synthetic_run(tmp_path, 8, seconds=12, params=truth)
+    plants = {"held": tmp_path / "held.json", "relaxing": tmp_path / "relaxing.json"}
+    with_overrides(truth, bend={"offset_relax_per_s": 0.0}).save(plants["held"])
+    truth.save(plants["relaxing"])
+    rows = {}
+    for name, plant in plants.items():
+        args = ("model", "check", "--inputs", u_path, "--outputs", y_path, "--plant", plant)
+        result = cli(*args, "-f", "json")
+        assert result.code == 0, result.err
+        rows[name] = json.loads(result.out)
+    assert rows["held"]["offset"]["rule"] == fit.OFFSET_RULES["rest"]
+    assert rows["held"]["offset"]["relax_per_s"] == 0.0
+    assert rows["relaxing"]["offset"]["relax_per_s"] == 0.3
+    assert "exp(-0.3/s" in rows["relaxing"]["offset"]["rule"]
+    assert rows["relaxing"]["rms_pitch_deg"] < 0.6 < 5 < rows["held"]["rms_pitch_deg"]
+    table = cli(
+        "model", "check", "--inputs", u_path, "--outputs", y_path, "--plant", plants["relaxing"]
+    )
+    assert "offset relaxes towards 0 as exp(-0.3/s" in table.out

@@ -26,9 +26,9 @@ written however the program ends: the thread is not a daemon, and if its owner's
 ends without :meth:`~ChunkedWriter.finish`, it writes what it holds and stops.
 
 The thread is for trials with deadlines in real time. On simulated time nothing waits for
-a deadline, and two threads handing the interpreter lock back and forth cost more than
-the compression they share (a 60 s simulated trial: 65 µs a tick with the thread, 40 µs
-without), so ``background=False`` does the same work in place, at the flush.
+a deadline, and handing the interpreter lock between two threads costs a little more than
+the compression takes (``python -m benchmarks campaign``: 31.4 against 30.6 µs a tick), so
+``background=False`` does the same work in place, at the flush, with no thread at all.
 """
 
 from __future__ import annotations

@@ -8,8 +8,8 @@ discrete linear controller with optional Hanus conditioning and its saturation, 
 host's input limit and angle checks — and is tested to give the timing loop's samples to
 1e-9 (``tests/test_sim_batch.py``).
 
-What it leaves out, and refuses rather than ignores: sensor noise and link jitter (they
-draw from the limb's random stream in an order only the timing loop reproduces), faults,
+What it leaves out, and refuses rather than ignores: sensor noise and link jitter (the
+limb draws them from streams of its own, which the kernel does not take yet), faults,
 and the thermal budget. The controller arrives as its discrete matrices, so the simulator
 still knows nothing of the ``controllers`` package.
 """

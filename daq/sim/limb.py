@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 
@@ -38,7 +39,7 @@ class _Draws:
 
     __slots__ = ("_block", "_draw", "_next")
 
-    def __init__(self, seed: int, purpose: int, kind: str) -> None:
+    def __init__(self, seed: int, purpose: int, kind: Literal["normal", "uniform"]) -> None:
         rng = np.random.default_rng([seed, purpose])
         self._draw = rng.standard_normal if kind == "normal" else rng.random
         self._block: list[float] = []

@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 import pytest
@@ -442,7 +443,11 @@ def test_sensor_noise_does_not_depend_on_the_link_jitter() -> None:
 def test_block_draws_give_the_values_single_draws_would() -> None:
     from daq.sim.limb import DRAW_BLOCK, _Draws
 
-    for kind, draw in (("normal", "standard_normal"), ("uniform", "random")):
+    kinds: tuple[tuple[Literal["normal", "uniform"], str], ...] = (
+        ("normal", "standard_normal"),
+        ("uniform", "random"),
+    )
+    for kind, draw in kinds:
         draws = _Draws(5, 2, kind)
         taken = [draws.take() for _ in range(2 * DRAW_BLOCK + 3)]
         rng = np.random.default_rng([5, 2])

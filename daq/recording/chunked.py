@@ -228,7 +228,7 @@ class ChunkedWriter:
             if jobs:
                 data, index, _ = jobs[-1]
                 jobs[-1] = (data, index, True)
-            elif self._worker is not None or not self._background:
+            elif self._worker is not None:
                 jobs.append((bytearray(), {}, True))
             else:
                 self._stream.flush()

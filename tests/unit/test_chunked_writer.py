@@ -24,8 +24,10 @@ def tick(k: int) -> TickSample:
                       0.1, -0.2, 0.1, -0.2, k % 3 == 0, k % 4)  # fmt: skip
 
 
-def write_trial(stream: io.BytesIO, chunks: int = 5, per_chunk: int = 500) -> None:
-    writer = ChunkedWriter(stream)
+def write_trial(
+    stream: io.BytesIO, chunks: int = 5, per_chunk: int = 500, *, background: bool = True
+) -> None:
+    writer = ChunkedWriter(stream, background=background)
     writer.start(profile="", library="test")
     schema = writer.register_schema("daq_msgs/msg/TickSample", "ros2msg", b"float64 x\n")
     channel = writer.register_channel("/daq/sample", "cdr", schema)
@@ -116,3 +118,34 @@ def test_finish_waits_for_every_chunk_and_stops_the_thread() -> None:
     write_trial(stream, chunks=3)
     assert not [t for t in threading.enumerate() if t.name == "daq-mcap-writer"]
     assert stream.getvalue().endswith(MCAP0_MAGIC)
+
+
+def test_in_place_writing_gives_the_same_file_with_no_thread() -> None:
+    threaded, in_place = io.BytesIO(), io.BytesIO()
+    write_trial(threaded)
+    started = threading.active_count()
+    write_trial(in_place, background=False)
+    assert threading.active_count() == started
+    assert in_place.getvalue() == threaded.getvalue()
+
+
+def test_in_place_a_failed_write_is_raised_by_the_flush_itself() -> None:
+    stream = FailingStream(room=20_000)
+    writer = ChunkedWriter(stream, background=False)  # type: ignore[arg-type]
+    writer.start()
+    channel = writer.register_channel(
+        "/daq/sample", "cdr", writer.register_schema("s", "ros2msg", b"")
+    )
+    writer.set_fast_channel(channel)
+    noise = random.Random(1)
+    raised: list[OSError] = []
+    for k in range(5000):
+        writer.add_record(1_000_000 * k, noise.randbytes(SAMPLE_RECORD_LENGTH + 9))
+        if k % 500 == 499 and not raised:
+            try:
+                writer.flush()
+            except OSError as exc:
+                raised.append(exc)
+    assert [exc.errno for exc in raised] == [errno.ENOSPC]  # at the flush that hit it
+    assert len(stream.written) <= stream.room
+    assert stream.writers == {threading.current_thread().name}

@@ -395,7 +395,9 @@ def fit_joint(
     from daq.sim import fit
 
     base = base or LimbParams()
-    free = tuple(free_set if free_set is not None else fit.FREE + fit.CREEP)
+    free = tuple(
+        free_set if free_set is not None else fit.FREE + fit.CREEP + fit.THERMAL_TIME_SCALE
+    )
     n_open = max(sum(r.samples for r in runs), 1)
     divisors = closed_loop_divisors([len(log.times) for log in logs], weighting)
     calls = [0]
@@ -708,6 +710,8 @@ class Validation:
     """:class:`daq.sim.validate.OpenLoopFold` per held-out run."""
     closed_loop: list[tuple[LogScore, LoopUnknowns]]
     skipped: list[str]
+    closed_loop_thermal: list[float] = field(default_factory=list)
+    """Per closed-loop fold, its fitted ``actuators.thermal_time_scale``."""
 
     def targets(self) -> list[tuple[str, bool, str]]:
         """(target, met, figures) for each fidelity target that this run can tell."""
@@ -806,6 +810,7 @@ def validate_all(
             m = folds[-1].model
             say(f"  held out {held.name}: {m.rms_yaw_deg:.2f}/{m.rms_pitch_deg:.2f} deg RMS")
     closed = []
+    thermal = []
     if logs and used and "closed-loop" in parts:
         # The open-loop stage sees no closed-loop log: one for every closed-loop fold.
         stage = fit.fit_model(used, fit.a_priori()).params
@@ -814,10 +819,11 @@ def validate_all(
             say(f"closed loop: fitting without {held_log.name}")
             joint = joint_on(used, others, stage)
             closed.append((score_log(held_log, joint.params, joint.unknowns), joint.unknowns))
+            thermal.append(joint.params.actuators.thermal_time_scale)
             s = closed[-1][0]
             say(
                 f"  held out {held_log.name}: sim {s.sim_mae[0]:.2f}/{s.sim_mae[1]:.2f}, log "
                 f"{s.log_mae[0]:.2f}/{s.log_mae[1]:.2f} deg MAE, scale "
-                f"{joint.unknowns.model_scale:.4g}"
+                f"{joint.unknowns.model_scale:.4g}, thermal time scale {thermal[-1]:.3g}"
             )
-    return Validation(folds, closed, [r.name for r in skipped])
+    return Validation(folds, closed, [r.name for r in skipped], thermal)

@@ -95,13 +95,14 @@ def png_size(path: Path) -> tuple[int, int]:
 def synthetic_run(
     tmp_path: Path, number: int, seconds: float = 15.0, params: LimbParams | None = None
 ) -> tuple[Path, Path]:
-    """Babble-like logs made by the model itself, with sensor noise."""
+    """Babble-like logs made by the model itself, with sensor noise (a CSV pair is read as
+    a babble run: simulated at the babble runs' thermal speed, ``babble=True``)."""
     rng = np.random.default_rng(number)
     times = np.cumsum(rng.uniform(0.1, 0.4, int(seconds / 0.25) + 10))
     commands = rng.uniform(-1, 1, (len(times), 2))
     out_t = np.arange(0.05, seconds, 0.1)
     params = params or LimbParams()
-    y = model.simulate(params, times, commands, out_t)
+    y = model.simulate(params, times, commands, out_t, babble=True)
     # An unknown rest offset, relaxing as the plant says from the last sample before the
     # first command (where daq.sim.fit.place starts it).
     start = out_t[out_t < times[0]].max(initial=out_t[0])

@@ -296,6 +296,7 @@ def check(
                         "relax_per_s": relax,
                     },
                     "time_scale": time_scale,
+                    "thermal_speed": BABBLE_SPEED,
                     "open_loop": True,
                     **({"out": str(out)} if out is not None else {}),
                 }
@@ -309,8 +310,15 @@ def check(
         f"(left out: {dropped}; open loop)"
     )
     print(f"offset: {offset_rule(offset, relax)}")
+    print(f"limb: {BABBLE_SPEED}")
     if out is not None:
         print(f"wrote {out}")
+
+
+BABBLE_SPEED = (
+    "the babble runs' thermal speed (a lab CSV log is a babble run: "
+    "actuators.thermal_time_scale is not applied)"
+)
 
 
 @app.command("validate")
@@ -379,8 +387,14 @@ def validate(
                     "open_loop_pooled": {k: v.to_dict() for k, v in pooled.items()},
                     "left_out_as_misaligned": result.skipped,
                     "closed_loop": [
-                        score.to_dict() | {"lab_loop_fitted": unknowns.to_dict()}
-                        for score, unknowns in result.closed_loop
+                        score.to_dict()
+                        | {
+                            "lab_loop_fitted": unknowns.to_dict(),
+                            "thermal_time_scale_fitted": thermal,
+                        }
+                        for (score, unknowns), thermal in zip(
+                            result.closed_loop, result.closed_loop_thermal, strict=True
+                        )
                     ],
                     "targets": [
                         {"target": name, "met": met, "figures": figures}

@@ -69,6 +69,9 @@ class Run:
     valid: Mask = field(default_factory=lambda: np.zeros(0, dtype=bool))
     """Samples used: not stalled."""
     source: str = ""
+    lab_babble: bool = False
+    """One of the lab's babble logs (a CSV pair): simulated with the babble runs' own
+    heating and cooling (``actuators.thermal_time_scale`` not applied)."""
 
     def __post_init__(self) -> None:
         if self.valid.size == 0:
@@ -112,7 +115,10 @@ def load_csv_pair(inputs: Path | str, outputs: Path | str) -> Run:
         )
     if np.max(np.abs(y[:, 1:])) > 360.0:
         raise InputFileError(outputs, "holds bends beyond 360 deg: is this an output log?")
-    run = Run(Path(outputs).stem, u[:, 0], u[:, 1:], y[:, 0], y[:, 1:], source=f"{inputs}")
+    run = Run(
+        Path(outputs).stem, u[:, 0], u[:, 1:], y[:, 0], y[:, 1:], source=f"{inputs}",
+        lab_babble=True,
+    )  # fmt: skip
     if run.samples < 5:
         raise InputFileError(outputs, "has fewer than 5 samples that are not stalled")
     return run
@@ -331,7 +337,10 @@ def pooled(scores: Sequence[Score]) -> Score:
 
 
 def simulate_run(params: LimbParams, run: Run) -> Array:
-    return model.simulate(params, run.command_times, run.commands, run.output_times, dt=FIT_DT_S)
+    return model.simulate(
+        params, run.command_times, run.commands, run.output_times, dt=FIT_DT_S,
+        babble=run.lab_babble,
+    )  # fmt: skip
 
 
 def check(params: LimbParams, run: Run, offset: str = "rest") -> Score:
@@ -399,6 +408,11 @@ CREEP: tuple[Free, ...] = (
     Free("bend", "creep_time_s", None, 1.0, 60.0, (10.0, 20.0)),
 )
 """The slow creep, fitted when the model structure includes it."""
+THERMAL_TIME_SCALE: tuple[Free, ...] = (
+    Free("actuators", "thermal_time_scale", None, 0.05, 2.0, (1.0, 1.0)),
+)
+"""How much quicker the closed-loop logs' limb heats and cools than the babble runs' (the
+babble alone cannot tell it): fitted in the joint fit only, from 1."""
 ANTAGONIST_COOLING: tuple[Free, ...] = (
     Free("actuators", "antagonist_cooling", None, 0.0, 10.0, (0.5, 0.5)),
 )
@@ -654,8 +668,13 @@ class Calibration:
 
 def a_priori() -> LimbParams:
     """The shipped limb with what the fits estimate from closed-loop logs switched off (no
-    creep): the base of every fit, so that no fold starts from what the shipped fit saw."""
-    return with_overrides(LimbParams(), bend={"creep_gain": 0.0, "creep_time_s": 10.0})
+    creep, the babble runs' thermal speed): the base of every fit, so that no fold starts
+    from what the shipped fit saw."""
+    return with_overrides(
+        LimbParams(),
+        actuators={"thermal_time_scale": 1.0},
+        bend={"creep_gain": 0.0, "creep_time_s": 10.0},
+    )
 
 
 def calibrate(

@@ -87,7 +87,7 @@ class LimbPhysics:
         a, tr, b = params.actuators, params.transformation, params.bend
         self._share = a.supply_share
         self._heat_gain = a.cooling_time_s / a.heating_time_s
-        self._cooling = a.cooling_time_s
+        self._cooling = a.cooling_s()
         self._a_start = tr.austenite_start
         self._a_width = 1.0 - tr.austenite_start
         self._m_finish = tr.martensite_finish

@@ -11,6 +11,10 @@ Per coil i (u1+, u1−, u2+, u2−), with its duty d_i and normalised temperatur
     τ_c θ̇_c = c·θ* − θ_c                                  slow creep under sustained pull
     θ     = θ_b + θ_c
 
+t_heat and t_cool run times ``thermal_time_scale``: the constants are the lab's babble
+runs', the scale the quicker limb its closed-loop logs show (a lab babble run is simulated
+unscaled).
+
 A(T) is the heating branch (martensite → austenite between A_s and 1), M(T) the cooling
 branch (back between M_s and M_f); ξ only moves when it leaves the band between them (a
 play operator), so a coil cooled to ambient above M_f keeps some austenite — the limb does
@@ -126,9 +130,12 @@ def simulate(
     output_times: Array,
     *,
     dt: float = 0.02,
+    babble: bool = False,
 ) -> Array:
     """True (yaw, pitch) the host would see at ``output_times`` (no noise, no quantisation),
-    for pair commands held from ``command_times``, starting at rest at time 0.
+    for pair commands held from ``command_times``, starting at rest at time 0; ``babble``
+    for one of the lab's babble runs, whose limb heated and cooled at the unscaled time
+    constants (``actuators.thermal_time_scale``).
 
     Both link delays shift the commands: a reading at host time t shows the limb at
     t − sensor delay, driven by commands sent before that − command delay.
@@ -140,11 +147,12 @@ def simulate(
     edges = np.concatenate([grid, [grid[-1] + dt]])
     power = shared_power(coil_duties(commands), a.supply_share)
     mean_power = held_average(command_times + delay, power, edges)[: len(grid)]
+    cooling_s = a.cooling_s(babble=babble)
     if a.antagonist_cooling:
-        fraction = coupled_fractions(params, mean_power, dt)
+        fraction = coupled_fractions(params, mean_power, dt, cooling_s)
     else:
         # Exact thermal step for each interval's mean power: T_k+1 = e·T_k + (1 − e)·T∞.
-        decay = math.exp(-dt / a.cooling_time_s)
+        decay = math.exp(-dt / cooling_s)
         gain = (1.0 - decay) * a.cooling_time_s / a.heating_time_s
         temps = np.empty_like(mean_power)
         from scipy.signal import lfilter  # local: keeps `import daq` light
@@ -164,7 +172,7 @@ def simulate(
     return out
 
 
-def coupled_fractions(params: LimbParams, mean_power: Array, dt: float) -> Array:
+def coupled_fractions(params: LimbParams, mean_power: Array, dt: float, cooling_s: float) -> Array:
     """The austenite fractions on the grid, for (N, 4) mean powers, when each coil loses
     heat ``1 + antagonist_cooling`` x its antagonist's fraction (one step earlier) times as
     fast. The coils no longer evolve apart, so the thermal step and the play operator run
@@ -173,7 +181,7 @@ def coupled_fractions(params: LimbParams, mean_power: Array, dt: float) -> Array
     out: Array = _coupled_kernel()(
         np.ascontiguousarray(mean_power, dtype=float),
         float(dt),
-        float(a.cooling_time_s),
+        float(cooling_s),
         float(a.cooling_time_s / a.heating_time_s),
         float(tr.austenite_start),
         float(1.0 - tr.austenite_start),
@@ -303,7 +311,7 @@ def computed_calibrated_matrix(
     )
 
 
-SHIPPED_CALIBRATED_MATRIX = ((15.351415, 11.779219), (15.00646, -11.514534))
+SHIPPED_CALIBRATED_MATRIX = ((36.303687, 31.183891), (34.177963, -29.357951))
 """``calibrated_matrix()`` of the shipped limb, written down so that resolving a default
 spec (every ``daq run``) needs no simulation and no scipy import; a test recomputes it."""
 

@@ -1,9 +1,10 @@
 """The simulated limb's parameters: one place, each with a unit and a reason, loadable
 from and savable to a JSON file (``daq run --plant FILE``).
 
-``LimbParams()`` is the shipped default: the fit to the lab's open-loop babble runs 1-7
-(``daq model fit``), also shipped as ``daq/sim/default_plant.json``. Temperatures are
-normalised: 0 is ambient, 1 the coil's austenite-finish temperature.
+``LimbParams()`` is the shipped default: ``daq model fit`` on the lab's open-loop babble
+runs 1-6 jointly with the paper's eight closed-loop logs, also shipped as
+``daq/sim/default_plant.json``. Temperatures are normalised: 0 is ambient, 1 the coil's
+austenite-finish temperature.
 """
 
 from __future__ import annotations
@@ -37,17 +38,19 @@ def param(default: Any, unit: str, why: str) -> Any:
 @dataclass(frozen=True)
 class ActuatorParams:
     heating_time_s: float = param(
-        1.0136950316865978,
+        1.0281652778058044,
         "s",
-        "full duty heats a cold coil to its austenite finish in this time, losses ignored (fit)",
+        "full duty heats a cold coil to its austenite finish in this time, losses ignored "
+        "(fit; as in the babble runs, see thermal_time_scale)",
     )
     cooling_time_s: float = param(
-        5.0145842061101105,
+        5.345688331498216,
         "s",
-        "passive cooling time constant; slower than heating (FACTS: 1-5 s; fit)",
+        "passive cooling time constant; slower than heating (FACTS: 1-5 s; fit; as in the "
+        "babble runs, see thermal_time_scale)",
     )
     supply_share: float = param(
-        3.226413175233419,
+        3.4632688189428014,
         "1",
         "coils share one power wire: a coil's heating is divided by 1 + this x the others' duty",
     )
@@ -57,27 +60,41 @@ class ActuatorParams:
         "a coil whose opposite coil contracts returns faster: it loses heat 1 + this x the "
         "opposite coil's austenite fraction times as fast (0 = off; tried, not fitted by default)",
     )
+    thermal_time_scale: float = param(
+        0.4662800810609352,
+        "1",
+        "the simulated limb heats and cools with the two time constants above times this: "
+        "they are the lab's babble runs', and its closed-loop logs (another session) show a "
+        "limb this much quicker (fit to them; 1 = the babble runs' limb)",
+    )
     strength: tuple[float, float, float, float] = param(
-        (0.7463147784626009, 1.4886094635832139, 1.2277513088204914, 0.48711748117558523),
+        (0.7850115262180669, 1.5587287224601136, 1.3862928082793955, 0.6269170635402486),
         "1",
         "relative pull of coils u1+, u1-, u2+, u2- (coils and anchorings differ; fit, mean 1)",
     )
+
+    def cooling_s(self, *, babble: bool = False) -> float:
+        """The cooling time constant a simulation runs with: scaled by ``thermal_time_scale``,
+        except for a lab babble run (``babble``), which the unscaled constants describe. The
+        heating time scales with it, so only this one is needed: heating and cooling keep
+        their ratio (the coil's equilibrium) and run that much faster or slower."""
+        return self.cooling_time_s * (1.0 if babble else self.thermal_time_scale)
 
 
 @dataclass(frozen=True)
 class TransformationParams:
     austenite_start: float = param(
-        0.05004029132691442,
+        0.05005695462492692,
         "T/T_Af",
         "heating: martensite turns to austenite from here up to 1 (fit)",
     )
     martensite_start: float = param(
-        0.9413742308084146,
+        0.9498342976509594,
         "T/T_Af",
         "cooling: austenite turns back from here; below A_s gives hysteresis (fit)",
     )
     martensite_finish: float = param(
-        0.06547196636068221,
+        0.061289721984692826,
         "T/T_Af",
         "cooling: fully martensite below this; under 0 leaves residual strain at rest (fit)",
     )
@@ -86,32 +103,32 @@ class TransformationParams:
 @dataclass(frozen=True)
 class BendParams:
     gain_deg: tuple[float, float] = param(
-        (49.96554921486085, 48.84279733677848),
+        (46.3690503031357, 43.65395897210141),
         "deg",
         "(yaw, pitch) bend of one fully contracted unit-strength coil: the beam's L*d/(E*I) per "
         "axis times the coil's pull; pitch > yaw on the real limb (FACTS; fit)",
     )
     stiffening: float = param(
-        5.57794662800116e-05,
+        4.635611151395021e-05,
         "1 per coil",
         "contracted (austenite) coils stiffen the limb against each other: the bend is divided "
         "by 1 + this x the summed austenite fraction (antagonistic pairs; fit)",
     )
     lag_s: float = param(
-        0.03911963101953675, "s", "the silicone body's mechanical lag behind the coils (fit)"
+        0.04059374164995137, "s", "the silicone body's mechanical lag behind the coils (fit)"
     )
     creep_gain: float = param(
-        0.07721107692666666,
+        0.11046204768407351,
         "1",
         "under sustained pull the silicone keeps creeping: a slow extra bend of this x the pull "
         "builds up over creep_time_s and relaxes as slowly (rate-like while heated, stays bent "
         "after; 0 = none; fit)",
     )
     creep_time_s: float = param(
-        27.234862080735486, "s", "time constant of the slow creep, building up and relaxing (fit)"
+        26.67653037429735, "s", "time constant of the slow creep, building up and relaxing (fit)"
     )
     offset_relax_per_s: float = param(
-        0.016149175304466912,
+        0.024613437264266697,
         "1/s",
         "a logged run's starting bend (set left by the run before) relaxes towards straight as "
         "exp(-this x t): how the run's rest offset is placed when a log is fitted or scored; "
@@ -136,7 +153,7 @@ class SensorParams:
 @dataclass(frozen=True)
 class LinkParams:
     command_delay_s: float = param(
-        0.02955491336294577, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
+        0.04654079324552339, "s", "host to coils: link and PWM update (fit, with the sensor delay)"
     )
     sensor_delay_s: float = param(0.02, "s", "sensor to host: a BLE notification and the relay")
     jitter_s: float = param(
@@ -150,7 +167,7 @@ class LabLoopParams:
     with. Fitted to the paper's closed-loop logs by ``daq model fit``."""
 
     model_scale: float = param(
-        0.053348843051523945,
+        0.12678250207482736,
         "1",
         "the lab's controller model G was this x the limb's identified gain (the firmware's "
         "scaling of eq. 2 is unknown, FACTS): its loop ran 1/this as strong as designed. The "
@@ -223,6 +240,7 @@ class LimbParams:
             "cooling_time_s": a.cooling_time_s,
             "lag_s": b.lag_s,
             "creep_time_s": b.creep_time_s,
+            "thermal_time_scale": a.thermal_time_scale,
             "rate_hz": s.rate_hz,
             "resolution_deg": s.resolution_deg,
         }

@@ -764,7 +764,7 @@ def test_where_the_c_core_is_stricter_than_the_emulator(core: ctypes.CDLL) -> No
 
 MILD = (30.0, 20.0, 20.0)
 """Figure-eight amplitudes (yaw, pitch, degrees) and period (s): saturated now and then."""
-HARD = (60.0, 40.0, 10.0)
+HARD = (80.0, 60.0, 6.0)
 """Saturated nearly all the time: Hanus conditioning carries the trial."""
 
 

@@ -30,7 +30,7 @@ from daq.sim.model import (
     computed_calibrated_matrix,
     identified_gain_matrix,
 )
-from daq.sim.params import DEFAULT_PLANT_FILE, LimbParams, Uncertainty
+from daq.sim.params import DEFAULT_PLANT_FILE, LimbParams, Uncertainty, with_overrides
 from daq.sim.uncertainty import sample
 from daq.trial import TrialSpec
 from tests.support import assert_one_clear_line, synthetic_run
@@ -114,6 +114,36 @@ def test_the_joint_fit_recovers_the_controller_model_scale(
     assert names == ("lab_loop.log10_model_scale",) and result.params.uncertainty.std[0] >= 0
     fitted = rerun_batch(logs[0], noiseless(LimbParams()), result.unknowns)
     assert np.sqrt(np.mean((fitted - logs[0].outputs) ** 2)) < 0.5
+
+
+def test_the_joint_fit_frees_and_recovers_how_much_quicker_the_closed_loop_limb_is(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    """Logs of a limb heating and cooling twice as quickly as the fit's start: the joint
+    fit, from the a priori 1, finds the thermal time scale (0.5) and the controller model."""
+    from daq.closedloop import noiseless
+    from daq.sim import fit
+
+    limb = noiseless(with_overrides(LimbParams(), actuators={"thermal_time_scale": 1.0}))
+    quick = tmp_path / "quick.json"
+    with_overrides(limb, actuators={"thermal_time_scale": 0.5}).save(quick)
+    logs = []
+    for traj in ("figure8", "circle"):
+        path = record(
+            cli, tmp_path / f"{traj}.mcap", "-t", traj, "-d", "6", "--plant", str(quick),
+            "--plant-units", "identified", "--plant-matrix", identified_times(0.3),
+            "--thermal-max-duty", "1",
+        )  # fmt: skip
+        logs.append(load_closed_loop(path))
+    start = best_start_scale(logs, limb, LoopUnknowns())
+    result = fit_joint([], logs, limb, free_set=fit.THERMAL_TIME_SCALE, start_scale=start)
+    assert result.params.actuators.thermal_time_scale == pytest.approx(0.5, rel=0.03)
+    assert result.params.uncertainty.names[0] == "actuators.thermal_time_scale"
+    fitted = rerun_batch(logs[0], result.params, result.unknowns)
+    assert np.sqrt(np.mean((fitted - logs[0].outputs) ** 2)) < 0.5
+    # Unless told otherwise the joint fit frees it with the plant's other parameters.
+    default = fit_joint([], logs, limb, start_scale=start, max_nfev=1)
+    assert "actuators.thermal_time_scale" in default.params.uncertainty.names
 
 
 def test_the_joint_fit_weighs_closed_loop_logs_by_sample_or_by_log() -> None:

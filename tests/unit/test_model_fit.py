@@ -36,6 +36,8 @@ def test_csv_files_pair_by_number(tmp_path: Path) -> None:
         synthetic_run(tmp_path, n, seconds=4)
     runs = fit.pair_files([tmp_path])
     assert [r.name for r in runs] == ["pwm-babble-output-1", "pwm-babble-output-2"]
+    # The lab's babble format: simulated at the babble runs' thermal speed.
+    assert all(r.lab_babble for r in runs)
     (tmp_path / "pwm_babble3.csv").write_text("0.1,0.5,0.5\n")
     with pytest.raises(Exception, match="has no output log for run 3"):
         fit.pair_files([tmp_path])
@@ -100,6 +102,9 @@ def test_check_scores_the_model_on_its_own_output(cli: Callable[..., Any], tmp_p
     table = cli("model", "check", "--inputs", u_path, "--outputs", y_path)
     assert "RMS yaw" in table.out and f"{150 - rest} of 150 samples" in table.out
     assert "before its first non-zero command" in table.out
+    # A lab CSV log is a babble run: simulated at the babble runs' thermal speed, and said so.
+    assert "thermal_time_scale is not applied" in row["thermal_speed"]
+    assert "limb: the babble runs' thermal speed" in table.out
 
 
 def test_check_on_an_open_loop_recording_of_the_simulated_limb(
@@ -110,6 +115,7 @@ def test_check_on_an_open_loop_recording_of_the_simulated_limb(
     assert result.code == 0, result.err
     run = fit.load_recording(out)
     assert run.samples > 1900 and np.abs(run.commands).max() > 0.1
+    assert not run.lab_babble  # our own limb: simulated as it ran
     score = fit.check(LimbParams(), run)
     # The same limb, seen through its own noise (0.3 deg), jitter and quantisation.
     assert score.rms_yaw_deg < 0.6 and score.rms_pitch_deg < 0.6
@@ -157,8 +163,13 @@ def test_runs_use_the_identified_matrix_and_faults(cli: Callable[..., Any], tmp_
 
 # -- fitting --------------------------------------------------------------------------------
 def test_the_fit_recovers_a_known_limb_from_its_own_logs(tmp_path: Path) -> None:
+    # The logs' rest offset relaxes with a minute's time constant: the shape fit trains with
+    # a constant offset (as daq model fit does), which a faster drift over these 12 s runs
+    # would pull the limb away from.
     truth = with_overrides(
-        LimbParams(), actuators={"cooling_time_s": 3.0}, bend={"gain_deg": (60.0, 90.0)}
+        LimbParams(),
+        actuators={"cooling_time_s": 3.0},
+        bend={"gain_deg": (60.0, 90.0), "offset_relax_per_s": 0.016},
     )
     runs = [fit.load_csv_pair(*synthetic_run(tmp_path, n, 12.0, truth)) for n in (1, 2)]
     result = fit.fit_model(runs)
@@ -252,6 +263,22 @@ def test_fit_refuses_recordings_it_cannot_learn_from(
     assert cli("run", "-d", "2", "--out", closed, "-q").code == 0
     assert_one_clear_line(cli("model", "fit", closed, "--out", tmp_path / "p.json"), "closed-loop")
     assert not (tmp_path / "p.json").exists()
+
+
+def test_the_thermal_time_scale_starts_at_1_and_the_babble_stage_leaves_it_there(
+    tmp_path: Path,
+) -> None:
+    """The babble alone cannot tell how much quicker the closed-loop logs' limb is: the
+    open-loop stage leaves the scale at the a priori 1 (the joint fit frees it, see
+    test_model_closed_loop.py)."""
+    (free,) = fit.THERMAL_TIME_SCALE
+    assert free.dotted == "actuators.thermal_time_scale" and free.low < 1.0 < free.high
+    assert free.dotted not in {f.dotted for f in (*fit.FREE, *fit.CREEP)}
+    assert fit.a_priori().actuators.thermal_time_scale == 1.0
+    assert LimbParams().actuators.thermal_time_scale < 1.0  # the shipped joint fit's
+    runs = [fit.load_csv_pair(*synthetic_run(tmp_path, n, seconds=4)) for n in (1, 2)]
+    stage = fit.fit_model(runs, fit.a_priori(), max_nfev=2)
+    assert stage.params.actuators.thermal_time_scale == 1.0
 
 
 def test_the_tried_antagonist_cooling_entry_sets_its_parameter_and_is_not_fitted_by_default() -> (

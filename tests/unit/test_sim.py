@@ -102,6 +102,39 @@ def test_an_antagonist_s_pull_cools_a_hot_coil_faster_only_with_antagonist_cooli
     assert coil_0(1.0, resting) == coil_0(0.0, resting)
 
 
+def test_the_thermal_time_scale_runs_heating_and_cooling_that_much_quicker() -> None:
+    """``thermal_time_scale`` k is the limb with both thermal time constants times k, to the
+    bit, in the simulated limb and in the fitter's simulation; a lab babble run is simulated
+    at the unscaled constants."""
+    scaled = with_overrides(LimbParams(), actuators={"thermal_time_scale": 0.5})
+    a = LimbParams().actuators
+    halved = with_overrides(
+        LimbParams(),
+        actuators={
+            "thermal_time_scale": 1.0,
+            "heating_time_s": a.heating_time_s * 0.5,
+            "cooling_time_s": a.cooling_time_s * 0.5,
+        },
+    )
+    unscaled = with_overrides(LimbParams(), actuators={"thermal_time_scale": 1.0})
+    limbs = [LimbPhysics(p) for p in (scaled, halved, unscaled)]
+    for k in range(300):
+        duties = [1.0, 0, 0, 0] if k < 100 else [0.0, 0.6, 0.3, 0]
+        for limb in limbs:
+            limb.step(duties, 0.01)
+    assert limbs[0].state == limbs[1].state
+    assert limbs[0].state.temperature != limbs[2].state.temperature
+    rng = np.random.default_rng(4)
+    times = np.cumsum(rng.uniform(0.1, 0.4, 100))
+    commands = rng.uniform(-1, 1, (100, 2))
+    out = np.arange(0.05, 20.0, 0.1)
+    quick = model.simulate(scaled, times, commands, out)
+    assert np.array_equal(quick, model.simulate(halved, times, commands, out))
+    babble = model.simulate(scaled, times, commands, out, babble=True)
+    assert np.array_equal(babble, model.simulate(unscaled, times, commands, out))
+    assert np.abs(quick - babble).max() > 5
+
+
 @pytest.mark.parametrize(
     "coupling",
     [{"actuators": {"antagonist_cooling": 1e-300}}],
@@ -122,11 +155,14 @@ def test_the_coupled_simulation_reduces_to_the_vectorised_one(
 
 
 def test_heating_rate_sets_the_bend_rate() -> None:
-    """Above ~0.2 duty the duty sets how fast the limb bends (FACTS), not just how far."""
+    """Above ~0.2 duty the duty sets how fast the limb bends (FACTS), not just how far:
+    over the heating 1 s gives the babble runs' limb (the shipped one runs its thermal time
+    constants x ``thermal_time_scale``), before the strongest drive saturates."""
     angles = {}
+    steps = round(100 * LimbParams().actuators.thermal_time_scale)
     for duty in (0.2, 0.4, 0.8):
         physics = LimbPhysics(LimbParams())
-        for _ in range(100):
+        for _ in range(steps):
             physics.step([duty, 0, 0, 0], 0.01)
         angles[duty] = physics.state.angles[0]
     assert 0 < angles[0.2] < angles[0.4] / 3 < angles[0.8] / 6
@@ -243,12 +279,17 @@ def test_the_streaming_limb_matches_the_fitter_s_simulation(antagonist_cooling: 
             k += 1
         limb.advance(t)
         seen.append(limb.latest().vector())
-    offline = {
-        dt: model.simulate(params, times, commands, sample_times, dt=dt) for dt in (0.02, 0.005)
+    error = {
+        dt: np.abs(
+            np.array(seen) - model.simulate(params, times, commands, sample_times, dt=dt)
+        ).max()
+        for dt in (0.02, 0.005)
     }
     assert np.abs(np.array(seen)).max() > 20
-    assert np.abs(np.array(seen) - offline[0.02]).max() < 0.3
-    assert np.abs(np.array(seen) - offline[0.005]).max() < 0.06
+    # The fitter's fixed step converges on the limb's: first order, a quarter the step
+    # about a quarter the error (the shipped limb heats in 0.5 s, hence 0.3-0.4 deg at 20 ms).
+    assert error[0.02] < 0.4 and error[0.005] < 0.1
+    assert error[0.005] < 0.35 * error[0.02]
 
 
 def test_identified_gain_matrix_has_the_limb_s_sign_pattern() -> None:
@@ -370,6 +411,7 @@ def test_the_defaults_are_the_shipped_parameter_file() -> None:
         ('{"sensor": {"filter_hz": 80}}', "half the sensor rate"),
         ('{"link": {"jitter_s": -0.1}}', "cannot be negative"),
         ('{"actuators": {"antagonist_cooling": -1}}', "antagonist_cooling cannot be negative"),
+        ('{"actuators": {"thermal_time_scale": 0}}', "thermal_time_scale must be positive"),
     ],
 )
 def test_bad_parameter_files_name_the_problem(tmp_path: Path, content: str, message: str) -> None:

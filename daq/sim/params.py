@@ -65,7 +65,8 @@ class ActuatorParams:
         "1",
         "the simulated limb heats and cools with the two time constants above times this: "
         "they are the lab's babble runs', and its closed-loop logs (another session) show a "
-        "limb this much quicker (fit to them; 1 = the babble runs' limb)",
+        "limb this much quicker (fit to them; 1 = the babble runs' limb, and what a plant "
+        "file that sets actuators but not this means)",
     )
     strength: tuple[float, float, float, float] = param(
         (0.7850115262180669, 1.5587287224601136, 1.3862928082793955, 0.6269170635402486),
@@ -303,7 +304,12 @@ class LimbParams:
     def from_dict(cls, data: dict[str, Any]) -> LimbParams:
         """Strict: numbers must be numbers (not text or booleans), lists have their length,
         unknown parameters are refused, each by its dotted name; missing ones keep the
-        default."""
+        default — except ``actuators.thermal_time_scale``, which is 1 in a file that sets
+        actuators but not it (written before the scale existed, or by hand): its time
+        constants are then the limb's as it runs."""
+        actuators = data.get("actuators") if isinstance(data, dict) else None
+        if isinstance(actuators, dict) and "thermal_time_scale" not in actuators:
+            data = {**data, "actuators": {**actuators, "thermal_time_scale": 1.0}}
         try:
             parsed: Any = msgspec.convert(data, _schema(cls), strict=True)
         except msgspec.ValidationError as exc:

@@ -392,6 +392,24 @@ def test_parameter_files_round_trip(tmp_path: Path) -> None:
     assert loaded.to_dict() | {"source": ""} == params.to_dict() | {"source": ""}
 
 
+def test_a_plant_file_setting_actuators_but_not_the_thermal_scale_means_its_constants(
+    tmp_path: Path,
+) -> None:
+    """A file written before ``thermal_time_scale`` existed, or by hand, gives the time
+    constants the limb runs with: the scale is 1 there, and the shipped one elsewhere."""
+    path = tmp_path / "plant.json"
+    path.write_text('{"actuators": {"cooling_time_s": 4.0}}')
+    by_hand = LimbParams.load(path)
+    assert by_hand.actuators.thermal_time_scale == 1.0
+    assert LimbPhysics(by_hand)._cooling == 4.0
+    path.write_text('{"sensor": {"noise_deg": 0.5}}')
+    assert LimbParams.load(path).actuators.thermal_time_scale == (
+        LimbParams().actuators.thermal_time_scale
+    )
+    path.write_text('{"actuators": {"thermal_time_scale": 0.25}}')
+    assert LimbParams.load(path).actuators.thermal_time_scale == 0.25
+
+
 def test_the_defaults_are_the_shipped_parameter_file() -> None:
     shipped = LimbParams.load(DEFAULT_PLANT_FILE)
     assert shipped.to_dict() == LimbParams().to_dict()

@@ -64,14 +64,15 @@ class ActuatorParams:
         0.4662800810609352,
         "1",
         "the simulated limb heats and cools with the two time constants above times this: "
-        "they are the lab's babble runs', and its closed-loop logs (another session) show a "
+        "they are the lab's babble runs', and its closed-loop logs (likely another session) show a "
         "limb this much quicker (fit to them; 1 = the babble runs' limb, and what a plant "
         "file that sets actuators but not this means)",
     )
     strength: tuple[float, float, float, float] = param(
         (0.7850115262180669, 1.5587287224601136, 1.3862928082793955, 0.6269170635402486),
         "1",
-        "relative pull of coils u1+, u1-, u2+, u2- (coils and anchorings differ; fit, mean 1)",
+        "relative pull of coils u1+, u1-, u2+, u2- (coils and anchorings differ; fit: mean 1 "
+        "after the open-loop stage, the joint fit moves them on)",
     )
 
     def cooling_s(self, *, babble: bool = False) -> float:

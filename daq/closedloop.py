@@ -395,9 +395,7 @@ def fit_joint(
     from daq.sim import fit
 
     base = base or LimbParams()
-    free = tuple(
-        free_set if free_set is not None else fit.FREE + fit.CREEP + fit.THERMAL_TIME_SCALE
-    )
+    free = tuple(free_set if free_set is not None else fit.JOINT)
     n_open = max(sum(r.samples for r in runs), 1)
     divisors = closed_loop_divisors([len(log.times) for log in logs], weighting)
     calls = [0]
@@ -768,7 +766,7 @@ def validate_all(
     closed-loop logs (``parts`` picks either); every fold is fitted without the data it is
     scored on. Each fold's score is reported to ``progress`` as soon as it is known."""
     from daq.sim import fit
-    from daq.sim.validate import OpenLoopFold, usable
+    from daq.sim.validate import leave_one_run_out, usable
 
     say = progress or (lambda _: None)
     used, skipped = usable(runs)
@@ -791,24 +789,14 @@ def validate_all(
 
     folds = []
     if len(used) >= 2 and "open-loop" in parts:
-        for held in used:
-            rest = [r for r in used if r is not held]
-            say(f"open loop: fitting without {held.name}")
-            model = joint_on(rest, logs, fit.fit_model(rest, fit.a_priori()).params).params
-            model = fit.fit_offset_relax(model, rest)  # as calibrate_all does
-            baseline = fit.fit_baseline(rest)
-            folds.append(
-                OpenLoopFold(
-                    held.name,
-                    fit.check(model, held),
-                    fit.score_prediction(fit.hold_first(held), held),
-                    fit.check_baseline(baseline, held),
-                    tuple(r.name for r in rest),
-                    model.bend.offset_relax_per_s,
-                )
-            )
-            m = folds[-1].model
-            say(f"  held out {held.name}: {m.rms_yaw_deg:.2f}/{m.rms_pitch_deg:.2f} deg RMS")
+        # Each fold as daq model fit: the open-loop stage, then the joint fit with every log.
+        folds = leave_one_run_out(
+            used,
+            fitter=lambda rest: (
+                joint_on(rest, logs, fit.fit_model(rest, fit.a_priori()).params).params
+            ),
+            progress=say,
+        )
     closed = []
     thermal = []
     if logs and used and "closed-loop" in parts:

@@ -837,9 +837,7 @@ def auto_jobs(to_run: Sequence[tuple[int, PlannedRun]], rest_s: float | None = N
     """Worker processes for a schedule left to choose: one per CPU this process may use,
     at most one per trial, if every trial runs on simulated time and no rest between trials
     was asked for; else one (a real limb's trials run one after another, with rests)."""
-    if len(to_run) < 2 or any(planned.spec.uses_wall_clock for _, planned in to_run):
-        return 1
-    if rest_s:
+    if len(to_run) < 2 or rest_s or any(planned.spec.uses_wall_clock for _, planned in to_run):
         return 1
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min(cpus or 1, len(to_run)))

@@ -267,8 +267,6 @@ def place(predicted: Array, run: Run, rule: str = "rest", relax_per_s: float = 0
         "stalled": int((~run.valid).sum()),
         "rest": int((rest & run.valid).sum()),
     }
-    if relax_per_s == 0.0:
-        return Scored(predicted + offset, offset, rule, scored, dropped)
     left = relaxation(run, rest, relax_per_s)
     return Scored(predicted + offset * left[:, None], offset, rule, scored, dropped)
 
@@ -413,6 +411,8 @@ THERMAL_TIME_SCALE: tuple[Free, ...] = (
 )
 """How much quicker the closed-loop logs' limb heats and cools than the babble runs' (the
 babble alone cannot tell it): fitted in the joint fit only, from 1."""
+JOINT: tuple[Free, ...] = FREE + CREEP + THERMAL_TIME_SCALE
+"""What the joint fit on open-loop runs and closed-loop logs frees by default."""
 ANTAGONIST_COOLING: tuple[Free, ...] = (
     Free("actuators", "antagonist_cooling", None, 0.0, 10.0, (0.5, 0.5)),
 )

@@ -78,8 +78,7 @@ def bounds() -> dict[str, tuple[float, float]]:
     """Every free parameter's physical bounds, by dotted name."""
     from daq.sim import fit
 
-    free = fit.FREE + fit.CREEP + fit.THERMAL_TIME_SCALE
-    out = {f.dotted: (f.low, f.high) for f in free}
+    out = {f.dotted: (f.low, f.high) for f in fit.JOINT}
     low, high = fit.SCALE_BOUNDS
     out["lab_loop.log10_model_scale"] = (float(np.log10(low)), float(np.log10(high)))
     return out

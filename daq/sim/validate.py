@@ -16,6 +16,7 @@ from typing import Any
 from daq.errors import ConfigError
 from daq.sim import fit
 from daq.sim.fit import Run, Score
+from daq.sim.params import LimbParams
 
 OFFSET_RULE = (
     f"{fit.OFFSET_RULES['rest']}; the offset relaxes towards 0 as exp(-t x the fold's "
@@ -57,20 +58,21 @@ def usable(runs: Sequence[Run]) -> tuple[list[Run], list[Run]]:
 def leave_one_run_out(
     runs: Sequence[Run],
     *,
-    fitter: Callable[[Sequence[Run]], fit.FitResult] | None = None,
+    fitter: Callable[[Sequence[Run]], LimbParams] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> list[OpenLoopFold]:
-    """Each run held out in turn: fit on the others, score strictly on it."""
+    """Each run held out in turn: fit on the others (``fitter``: the open-loop stage, or
+    ``daq model validate``'s joint fit), score strictly on it."""
     if len(runs) < 2:
         raise ConfigError("leave-one-run-out needs at least two usable open-loop runs")
     say = progress or (lambda _: None)
-    fitter = fitter or (lambda train: fit.fit_model(train, fit.a_priori()))
+    fitter = fitter or (lambda train: fit.fit_model(train, fit.a_priori()).params)
     folds = []
     for held in runs:
         rest = [r for r in runs if r is not held]
         say(f"open loop: fitting without {held.name}")
         # The rest offset's relaxation is fitted last and alone, as in daq model fit.
-        params = fit.fit_offset_relax(fitter(rest).params, rest)
+        params = fit.fit_offset_relax(fitter(rest), rest)
         baseline = fit.fit_baseline(rest)
         folds.append(
             OpenLoopFold(
@@ -82,6 +84,8 @@ def leave_one_run_out(
                 params.bend.offset_relax_per_s,
             )
         )
+        m = folds[-1].model
+        say(f"  held out {held.name}: {m.rms_yaw_deg:.2f}/{m.rms_pitch_deg:.2f} deg RMS")
     return folds
 
 

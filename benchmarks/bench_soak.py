@@ -6,8 +6,10 @@ The emulated limb runs in its own process on a pseudo-terminal (as ``daq emulate
 drops and corrupts a share of the frames it sends, with a seeded generator, and stalls its
 transmissions once a minute (a delay spike: the frames are held, then sent together). The
 host runs ``svd-hanus`` on a figure eight at 500 Hz in real time, with full recording, and a
-subscriber reads its resident memory every minute. Afterwards the benchmark checks, from
-the recording and the two sides' counters:
+subscriber reads its resident memory every minute. Both sides run at real-time priority
+(SCHED_FIFO, as the README advises for long real-time trials) where the system allows it,
+so that the figures are the harness's and not the neighbours' on a shared machine.
+Afterwards the benchmark checks, from the recording and the two sides' counters:
 
 * samples lost: ticks the loop ran that the recording does not hold (0);
 * bad frames the host counted against the frames the limb corrupted (equal), and frames the
@@ -73,6 +75,15 @@ def worst_window_mean_duty(
     return worst
 
 
+def _rt_allowed() -> bool:
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except (OSError, AttributeError):
+        return False
+    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    return True
+
+
 def _counter(line: str, name: str) -> int:
     found = re.search(rf"\b{name}=(\d+)", line)
     return int(found.group(1)) if found else -1
@@ -105,6 +116,7 @@ def run() -> list[Result]:
             driver="serial",
             driver_options={"port": port},
             realtime=True,
+            rt_priority=_rt_allowed(),
         )
         with tempfile.TemporaryDirectory() as folder:
             path = Path(folder) / "soak.mcap"
@@ -124,6 +136,7 @@ def run() -> list[Result]:
     figures: dict[str, Any] = {
         "duration_s": duration,
         "rate_hz": RATE_HZ,
+        "rt_priority": spec.rt_priority,
         "exit_status": outcome.exit_status,
         "reason": outcome.reason,
         "ticks": outcome.ticks,
@@ -239,6 +252,8 @@ def _emulate() -> None:
                 due, self.held = self.held + due, []
             return due
 
+    if _rt_allowed():
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
     firmware = SpikyFirmware()
     emulator = PtyEmulator(firmware)
     signal.signal(signal.SIGTERM, lambda signum, frame: emulator.stop_soon())

@@ -70,14 +70,42 @@ def test_every_pi_variant_exports_with_its_own_law() -> None:
     )
 
 
+FLOAT = re.compile(r"[-+]?(?:\d+\.\d*(?:[eE][-+]?\d+)?|\d+[eE][-+]?\d+)")
+"""A double literal as the header writes it (repr): integers and text are left as they are."""
+
+
+def _text_and_doubles(text: str) -> tuple[str, list[float]]:
+    made_by = re.compile(r"^ \* by daq .*$", re.M)  # the versions that wrote it may differ
+    text = made_by.sub("", text)
+    return FLOAT.sub("<double>", text), [float(x) for x in FLOAT.findall(text)]
+
+
 def test_the_committed_default_header_is_what_export_writes_now(
     cli: Callable[..., CliResult], tmp_path: Path
 ) -> None:
-    """firmware/controller/default.h is generated: regenerate it if this fails."""
+    """firmware/controller/default.h is generated: regenerate it if this fails.
+
+    The text must match exactly and the doubles to 1e-12 relative (1e-15 absolute): the SVD
+    behind them runs in the machine's LAPACK, whose kernels differ between CPUs in the last
+    digit or two (a few ulp, 1e-16 relative; an entry that is rounding noise around zero,
+    ~1e-18, may change sign). Any real change is far larger: the settings that make the
+    matrices are whole milli-units, and 0.001 in K_P moves D by 5e-4 relative."""
     out = tmp_path / "default.h"
     assert export(cli, "--out", out).code == 0
-    made_by = re.compile(r"^ \* by daq .*$", re.M)  # the versions that wrote it may differ
-    assert made_by.sub("", out.read_text()) == made_by.sub("", DEFAULT_HEADER.read_text())
+    written, written_doubles = _text_and_doubles(out.read_text())
+    committed, committed_doubles = _text_and_doubles(DEFAULT_HEADER.read_text())
+    assert written == committed
+    np.testing.assert_allclose(written_doubles, committed_doubles, rtol=1e-12, atol=1e-15)
+
+
+def test_the_header_comparison_sees_a_change_in_the_last_meaningful_digit() -> None:
+    """The tolerance above cannot hide a change of settings: K_P 2 against 2.001."""
+    def doubles(kp: float) -> list[float]:
+        text = header(build("svd-hanus", ControllerSettings(kp=kp)), versions={}, command=["daq"])
+        return _text_and_doubles(text)[1]
+
+    doubles_a, doubles_b = doubles(2.0), doubles(2.001)
+    assert not np.allclose(doubles_a, doubles_b, rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize(

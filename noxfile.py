@@ -9,7 +9,7 @@ from pathlib import Path
 import nox
 
 nox.options.default_venv_backend = "uv|virtualenv"
-nox.options.sessions = ["tests", "lint"]
+nox.options.sessions = ["tests", "slow", "lint"]
 nox.options.reuse_venv = "yes"
 
 HERE = Path(__file__).parent
@@ -25,16 +25,24 @@ def paper_data() -> Path:
 
 @nox.session
 def tests(session: nox.Session) -> None:
-    """The whole test suite, unit and system (includes the paper-data and golden checks)."""
+    """The test suite, unit and system (the paper-data and golden checks included), but for
+    the tests marked ``slow``: ``nox -s slow`` runs those, and CI runs both sessions."""
     session.install("-e", ".[test]", "-e", EXAMPLE_PLUGIN)
-    session.run("pytest", *session.posargs)
+    session.run("pytest", "-m", "not slow", *session.posargs)
+
+
+@nox.session
+def slow(session: nox.Session) -> None:
+    """The tests marked ``slow``: the fits of the lab's logs, the LMI sweeps, Dask clusters."""
+    session.install("-e", ".[test]", "-e", EXAMPLE_PLUGIN)
+    session.run("pytest", "-m", "slow", *session.posargs)
 
 
 @nox.session(default=False)
 def unit(session: nox.Session) -> None:
     """The unit tests only (``tests/unit/``, in-process on the virtual clock): quick."""
     session.install("-e", ".[test]", "-e", EXAMPLE_PLUGIN)
-    session.run("pytest", "-m", "not system", *session.posargs)
+    session.run("pytest", "-m", "not system and not slow", *session.posargs)
 
 
 @nox.session

@@ -4,10 +4,11 @@ apart: every test under ``system/`` is marked ``system``, and a unit test may no
 from __future__ import annotations
 
 import os
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
 import numpy as np
+import psutil
 import pytest
 
 from daq.cli import main
@@ -36,6 +37,44 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             "tests in the wrong folder (system tests go in tests/system/, which marks them):\n  "
             + "\n  ".join(wrong)
         )
+
+
+LONG_LIVED = ("multiprocessing.resource_tracker", "multiprocessing.forkserver")
+"""Helpers Python starts once and keeps for the session, whichever test first needs them."""
+
+
+def _children() -> dict[int, psutil.Process]:
+    found = {}
+    for child in psutil.Process().children(recursive=True):
+        try:
+            if not any(helper in " ".join(child.cmdline()) for helper in LONG_LIVED):
+                found[child.pid] = child
+        except psutil.Error:  # gone while we looked: not a leak
+            pass
+    return found
+
+
+@pytest.fixture(autouse=True)
+def no_process_outlives_its_test(request: pytest.FixtureRequest) -> Iterator[None]:
+    """A test may start processes (the CLI, emulators, workers) but must end them: one left
+    running loads the machine, or holds a port or a folder, under the tests after it. Its
+    leftovers get a grace period to exit, then are killed and fail the test."""
+    before = set(_children())
+    yield
+    leftover = [child for pid, child in _children().items() if pid not in before]
+    if not leftover:
+        return
+    _, alive = psutil.wait_procs(leftover, timeout=10)
+    if alive:
+        names = []
+        for child in alive:
+            try:
+                names.append(f"{child.pid} ({' '.join(child.cmdline())[:120]})")
+                child.kill()
+            except psutil.Error:
+                pass
+        psutil.wait_procs(alive, timeout=5)
+        pytest.fail(f"the test left processes running: {'; '.join(names)}", pytrace=False)
 
 
 @pytest.fixture

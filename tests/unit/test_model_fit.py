@@ -201,6 +201,7 @@ def babble_fit(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, Any]
     return json.loads(stdout.getvalue()), out
 
 
+@pytest.mark.slow
 def test_fitting_the_babble_logs_alone_gives_the_open_loop_stage(
     babble_fit: tuple[dict[str, Any], Path],
 ) -> None:
@@ -230,6 +231,7 @@ CONTINUOUS, BURST = [f"pwm-babble-output-{n}" for n in range(1, 7)], "pwm-babble
 plant from (FACTS, "More of the lab's logs"). Run 7 is of the burst kind too."""
 
 
+@pytest.mark.slow
 def test_the_babble_fit_uses_every_aligned_run_and_leaves_out_stalls(
     babble_fit: tuple[dict[str, Any], Path],
 ) -> None:
@@ -250,6 +252,7 @@ def test_the_babble_fit_uses_every_aligned_run_and_leaves_out_stalls(
     )
 
 
+@pytest.mark.slow
 def test_the_babble_fit_beats_the_first_order_baseline_on_the_continuous_runs(
     babble_fit: tuple[dict[str, Any], Path],
 ) -> None:
@@ -259,6 +262,7 @@ def test_the_babble_fit_beats_the_first_order_baseline_on_the_continuous_runs(
         assert _pooled(runs, "model", axis) < margin * _pooled(runs, "baseline", axis)
 
 
+@pytest.mark.slow
 def test_the_babble_fit_beats_the_first_order_baseline_on_the_burst_run_in_pitch(
     babble_fit: tuple[dict[str, Any], Path],
 ) -> None:
@@ -267,6 +271,7 @@ def test_the_babble_fit_beats_the_first_order_baseline_on_the_burst_run_in_pitch
     assert burst["model"]["rms_pitch_deg"] < burst["baseline"]["rms_pitch_deg"]
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(
     reason="the limb's structure does not hold the bend a burst leaves: on the burst run the "
     "fitted limb's yaw error exceeds the first-order lag's, even on training data",
@@ -280,6 +285,7 @@ def test_the_babble_fit_beats_the_first_order_baseline_on_the_burst_run_in_yaw(
     assert burst["model"]["rms_yaw_deg"] < burst["baseline"]["rms_yaw_deg"]
 
 
+@pytest.mark.slow
 def test_check_prints_each_babble_run_s_rms(
     cli: Callable[..., Any], babble_fit: tuple[dict[str, Any], Path]
 ) -> None:

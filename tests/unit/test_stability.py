@@ -61,6 +61,7 @@ def sweep_optimised_beta(m: Realisation) -> float:
     return float(min(minimize(peak, s, method="Nelder-Mead", options=options).fun for s in starts))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("kp", "timing"), [(0.5, "continuous"), (3.0, "continuous"), (0.5, "discrete+delay")]
 )
@@ -116,6 +117,7 @@ def test_classical_check_is_the_high_frequency_limit_of_w_ti(kp: float) -> None:
     assert value is not None and abs(value - 1.5 * kp / (1 + kp)) < 1e-3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("timing", ["continuous", "discrete+delay"])
 def test_beta_does_not_change_with_the_plant_gain_matrix(timing: str) -> None:
     plants = [

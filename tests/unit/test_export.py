@@ -100,6 +100,7 @@ def test_the_committed_default_header_is_what_export_writes_now(
 
 def test_the_header_comparison_sees_a_change_in_the_last_meaningful_digit() -> None:
     """The tolerance above cannot hide a change of settings: K_P 2 against 2.001."""
+
     def doubles(kp: float) -> list[float]:
         text = header(build("svd-hanus", ControllerSettings(kp=kp)), versions={}, command=["daq"])
         return _text_and_doubles(text)[1]

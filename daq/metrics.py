@@ -165,7 +165,8 @@ def _normalised(y: Samples, initial: float, target: float) -> Samples:
     """0 at the value before the step, 1 at its target, whichever way it steps."""
     if target == initial:
         raise ValueError("a step needs a target other than its initial value")
-    return (np.asarray(y, dtype=float) - initial) / (target - initial)
+    normalised: Samples = (np.asarray(y, dtype=float) - initial) / (target - initial)
+    return normalised
 
 
 def rise_time(t: Samples, y: Samples, initial: float, target: float) -> float:

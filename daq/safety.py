@@ -107,7 +107,8 @@ class ThermalBudget:
 
     def mean_duties(self) -> Vector:
         """Mean duty per coil over the window, as charged so far."""
-        return np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
+        charged: Vector = np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
+        return charged
 
 
 _INPUT_LIMIT, _THERMAL = int(LimitFlag.INPUT_LIMIT), int(LimitFlag.THERMAL)

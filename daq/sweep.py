@@ -72,6 +72,12 @@ PARTS = "parts"
 RECORDINGS = "recordings"
 FORMAT_VERSION = 1
 
+MAX_TRIALS = 100_000
+"""The most trials a sweep runs unless given a higher limit (``--max-trials``). Every point
+is built and checked on the client before anything runs, about a millisecond and 1.3 kB
+each (some 100 s and 130 MB here), and at a few minute-long trials a second on two cores
+this many is a day's run: a plan past it is likelier an axis typed wrong than a sweep meant."""
+
 ERROR = "error"
 """The outcome of a point whose trial could not be run at all (an exception, a lost worker).
 ``resume`` runs such points again; every other outcome is a result and is kept."""
@@ -178,16 +184,21 @@ def builtin_sweeps() -> dict[str, str]:
     return shipped_plans("daq.sweeps")
 
 
-def load_plan(name_or_path: str) -> SweepPlan:
-    """A plan from a ``.toml`` file or a shipped one by name, every point checked."""
-    return parse_plan(
-        *read_plan(name_or_path, "daq.sweeps", kind="sweep", missing="no such sweep plan")
+def load_plan(name_or_path: str, *, check: bool = True, max_trials: int = MAX_TRIALS) -> SweepPlan:
+    """A plan from a ``.toml`` file or a shipped one by name, every point checked (unless
+    not ``check``: see :func:`parse_plan`)."""
+    text, name, source = read_plan(
+        name_or_path, "daq.sweeps", kind="sweep", missing="no such sweep plan"
     )
+    return parse_plan(text, name, source, check=check, max_trials=max_trials)
 
 
-def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> SweepPlan:
-    """The plan in ``text``; with ``check``, every point is built and checked too, so a bad
-    value fails here, before anything runs."""
+def parse_plan(
+    text: str, name: str, source: str, *, check: bool = True, max_trials: int = MAX_TRIALS
+) -> SweepPlan:
+    """The plan in ``text``; with ``check``, every point is built and checked too
+    (:func:`checked_points`), so a bad value or a plan of more than ``max_trials`` fails here,
+    before anything runs."""
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -216,6 +227,8 @@ def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> Swee
         raise InputFileError(
             source, f"[random] draw_seed must be a whole number >= 0, got {draw_seed!r}"
         )
+    if "grid" in data and not grid_in:
+        raise InputFileError(source, "[grid] is empty; give it an axis: NAME = [VALUE, ...]")
     grid: dict[str, tuple[Value | dict[str, Value], ...]] = {}
     for axis, values in grid_in.items():
         if not isinstance(values, list) or not values:
@@ -250,9 +263,26 @@ def parse_plan(text: str, name: str, source: str, *, check: bool = True) -> Swee
         draw_seed=int(draw_seed),
         stability=_stability(data.get("stability", {}), source),
     )
-    if check:
-        return replace(plan, trials=tuple(check_plan(plan)))
-    return plan
+    return replace(plan, trials=checked_points(plan, max_trials)) if check else plan
+
+
+def check_size(plan: SweepPlan, max_trials: int = MAX_TRIALS) -> None:
+    """Refuse a plan of more than ``max_trials`` points, counted from its axes' sizes
+    (nothing expanded)."""
+    if plan.size > max_trials:
+        raise ConfigError(
+            f"{plan.source}: {plan.size:,} trials is more than the limit of {max_trials:,}; "
+            f"to run them all, raise it with --max-trials {plan.size}"
+        )
+
+
+def checked_points(plan: SweepPlan, max_trials: int = MAX_TRIALS) -> tuple[CheckedPoint, ...]:
+    """Every point of the plan built and checked (:func:`check_plan`), once its size is
+    within ``max_trials``; those of a plan parsed with ``check``, as they are."""
+    if plan.trials is not None:
+        return plan.trials
+    check_size(plan, max_trials)
+    return tuple(check_plan(plan))
 
 
 def _whole(value: Any) -> bool:
@@ -1059,7 +1089,7 @@ def run_sweep(
     the rest and raises :class:`~daq.errors.InterruptedByUserError` (exit 130, or 143 for
     SIGTERM).
     """
-    trials = plan.trials if plan.trials is not None else check_plan(plan)
+    trials = checked_points(plan)
     points = [trial.point for trial in trials]
     store = SweepStore(out)
     manifest = store.open(plan, resume=resume)

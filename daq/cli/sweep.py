@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
+from daq.sweep import MAX_TRIALS  # the module imports nothing heavy at its top
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -53,8 +54,14 @@ def sweep(
         typer.Option(help="Write finished rows at least this often, seconds (and on any exit)."),
     ] = 10.0,
     dry_run: Annotated[
-        bool, typer.Option(help="Check every point and print the plan's size; run nothing.")
+        bool, typer.Option(help="Print the plan's size, then check every point; run nothing.")
     ] = False,
+    max_trials: Annotated[
+        int,
+        typer.Option(
+            help="Refuse a plan of more trials than this (a typo in an axis, most likely)."
+        ),
+    ] = MAX_TRIALS,
     list_builtin: Annotated[bool, typer.Option("--list", help="List the shipped plans.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -80,6 +87,8 @@ def sweep(
         )
     if resume and out is None:
         raise ConfigError("--resume needs the sweep's folder: --out DIR")
+    if max_trials < 1:
+        raise ConfigError(f"--max-trials must be at least 1, got {max_trials}")
     try:
         with _sigterm_as_interrupt():
             _sweep(
@@ -91,6 +100,7 @@ def sweep(
                 keep_recordings,
                 flush_every,
                 dry_run,
+                max_trials,
                 quiet,
             )
     except KeyboardInterrupt as exc:  # before the sweep started: nothing was written
@@ -107,17 +117,24 @@ def _sweep(
     keep_recordings: bool,
     flush_every: float,
     dry_run: bool,
+    max_trials: int,
     quiet: bool,
 ) -> None:
-    from daq.sweep import load_plan, run_sweep
+    from dataclasses import replace
 
-    plan = load_plan(plan_name)
+    from daq.sweep import check_size, checked_points, load_plan, run_sweep
+
+    plan = load_plan(plan_name, check=False)  # counted from its axes, before any is expanded
     if dry_run:
         axes = ", ".join(
             [f"{axis} ({len(values)})" for axis, values in plan.grid.items()]
             + [f"{axis} (random)" for axis in plan.random]
         )
-        print(f"{plan.source}: {plan.size} points, all valid; axes: {axes or 'none'}")
+        print(f"{plan.source}: {plan.size} points; axes: {axes or 'none'}", flush=True)
+    check_size(plan, max_trials)
+    plan = replace(plan, trials=checked_points(plan, max_trials))
+    if dry_run:
+        print(f"all {plan.size} points valid")
         return
     folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
     with _Cluster(workers, scheduler) as executor:

@@ -169,6 +169,7 @@ def test_every_trial_spec_field_is_a_valid_axis_name() -> None:
     [
         (BASE + "[grid]\nkpp = [1]\n", "unknown axis 'kpp'"),
         (BASE + "[grid]\nkp = []\n", "kp must be a non-empty list"),
+        (BASE + "[grid]\n[random]\nsamples = 2\nseed = { integers = [0, 9] }\n", "[grid] is empty"),
         (BASE + "[grid]\nkp = [1, 1]\n", "lists a value twice"),
         (BASE + "[grid]\nsafety = [1]\n", "safety is a table"),
         (BASE + '[grid]\n"safety.nope" = [1]\n', "unknown safety limit 'nope'"),
@@ -472,6 +473,7 @@ def test_cli_refuses_a_real_limb_in_one_line_and_writes_nothing(
         (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
         (["--workers", "0"], "--workers must be between 1 and 256"),
         (["--resume"], "--resume needs the sweep's folder"),
+        (["--max-trials", "0"], "--max-trials must be at least 1"),
     ],
 )
 def test_cli_option_errors(
@@ -487,11 +489,50 @@ def test_cli_dry_run_and_list(tmp_path: Path, cli: Callable[..., CliResult]) -> 
     plan = tmp_path / "plan.toml"
     plan.write_text(GRID)
     result = cli("sweep", plan, "--dry-run")
-    assert result.code == 0 and "6 points, all valid; axes: kp (2), ki (3)" in result.out
+    assert result.code == 0, result.err
+    assert result.out.splitlines() == [
+        f"{plan}: 6 points; axes: kp (2), ki (3)",
+        "all 6 points valid",
+    ]
     listed = cli("sweep", "--list")
     assert listed.code == 0 and "robust-vs-measured" in listed.out
     missing = cli("sweep", tmp_path / "nope.toml")
     assert missing.code == 1 and "no such sweep plan" in missing.err
+
+
+HUGE_AXIS = ", ".join(f"{0.001 * i:.3f}" for i in range(1, 2001))
+HUGE = BASE + f"[grid]\nkp = [{HUGE_AXIS}]\nki = [{HUGE_AXIS}]\n[stability]\nbeta = 'off'\n"
+
+
+def test_a_huge_plan_is_counted_from_its_axes_and_refused_in_one_line(
+    tmp_path: Path, cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def never(plan: sweep_module.SweepPlan) -> list[sweep_module.Point]:
+        raise AssertionError("the plan was expanded")
+
+    monkeypatch.setattr(sweep_module, "expand", never)
+    plan = tmp_path / "huge.toml"
+    plan.write_text(HUGE)
+    assert parse_plan(HUGE, "huge", "huge.toml", check=False).size == 4_000_000
+    with pytest.raises(ConfigError, match="4,000,000 trials is more than the limit of 100,000"):
+        parse_plan(HUGE, "huge", "huge.toml")
+
+    dry = cli("sweep", plan, "--dry-run")  # the count first, then the same refusal as a run
+    assert dry.out == f"{plan}: 4000000 points; axes: kp (2000), ki (2000)\n"
+    refusal = f"{plan}: 4,000,000 trials is more than the limit of 100,000"
+    assert_one_clear_line(dry, refusal, "raise it with --max-trials 4000000")
+    out = tmp_path / "s"
+    assert_one_clear_line(cli("sweep", plan, "--out", out), refusal, "--max-trials 4000000")
+    assert not out.exists()
+
+
+def test_max_trials_sets_the_limit(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(GRID)
+    refused = cli("sweep", plan, "--dry-run", "--max-trials", "5")
+    assert_one_clear_line(refused, "6 trials is more than the limit of 5", "--max-trials 6")
+    allowed = cli("sweep", plan, "--dry-run", "--max-trials", "6")
+    assert allowed.code == 0 and "all 6 points valid" in allowed.out
 
 
 def test_run_sweep_checks_a_plan_parsed_unchecked_before_writing_anything(tmp_path: Path) -> None:

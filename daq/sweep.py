@@ -883,6 +883,44 @@ around its creation: the nannies hand them to the worker processes)."""
 
 PRELOAD_PLUGIN = "daq-sweep-preload"
 
+SECURITY_KEYS = ("tls_ca_file", "tls_client_cert", "tls_client_key")
+"""A security file's keys: :class:`distributed.Security`'s own names for a client's side."""
+
+
+def read_security(path: Path) -> dict[str, str]:
+    """The TLS files a client presents to a running scheduler, as keywords of
+    :class:`distributed.Security`, from a TOML file that names them (relative to the file)::
+
+        tls_ca_file = "ca.pem"          # the CA that signed the cluster's certificates
+        tls_client_cert = "client.pem"  # this user's certificate
+        tls_client_key = "client.key"   # its key, unless it is in the certificate file
+    """
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise InputFileError(path, "no such security file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputFileError(path, f"cannot be read: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputFileError(path, f"is not valid TOML: {exc}") from None
+    unknown = sorted(set(data) - set(SECURITY_KEYS))
+    if unknown:
+        raise InputFileError(
+            path, f"unknown key {unknown[0]!r}; expected {', '.join(SECURITY_KEYS)}"
+        )
+    for key in SECURITY_KEYS[:2]:
+        if key not in data:
+            raise InputFileError(path, f'needs {key} = "FILE.pem"')
+    files: dict[str, str] = {}
+    for key, name in data.items():
+        if not isinstance(name, str) or not name:
+            raise InputFileError(path, f"{key} must name a file, got {name!r}")
+        file = path.parent / Path(name).expanduser()
+        if not file.is_file():
+            raise InputFileError(path, f"{key}: no such file {file}")
+        files[key] = str(file)
+    return files
+
 
 def _preload_plugin(task: Task) -> Any:
     """A Dask worker plugin that runs :func:`warm_up` on each worker, in a thread so the

@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
-from daq.sweep import MAX_TRIALS  # the module imports nothing heavy at its top
+from daq.sweep import MAX_TRIALS, read_security  # the module imports nothing heavy at its top
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -41,7 +41,16 @@ def sweep(
     ] = None,
     scheduler: Annotated[
         str | None,
-        typer.Option(help="A running Dask scheduler's address (tcp://HOST:PORT) instead."),
+        typer.Option(
+            help="A running Dask scheduler's address (tcp://HOST:PORT or tls://HOST:PORT) instead."
+        ),
+    ] = None,
+    security: Annotated[
+        Path | None,
+        typer.Option(
+            help="For a tls:// --scheduler: a TOML file naming this client's TLS files "
+            "(tls_ca_file, tls_client_cert, tls_client_key)."
+        ),
     ] = None,
     resume: Annotated[
         bool, typer.Option(help="Finish the sweep in --out: run only the points without a row.")
@@ -89,6 +98,11 @@ def sweep(
         raise ConfigError("--resume needs the sweep's folder: --out DIR")
     if max_trials < 1:
         raise ConfigError(f"--max-trials must be at least 1, got {max_trials}")
+    if security is not None and scheduler is None:
+        raise ConfigError("--security is for --scheduler: the local cluster makes its own")
+    if security is not None and not str(scheduler).startswith("tls://"):
+        raise ConfigError(f"--security needs a tls:// --scheduler address, got {scheduler}")
+    credentials = read_security(security) if security is not None else None
     try:
         with _sigterm_as_interrupt():
             _sweep(
@@ -96,6 +110,7 @@ def sweep(
                 out,
                 workers,
                 scheduler,
+                credentials,
                 resume,
                 keep_recordings,
                 flush_every,
@@ -113,6 +128,7 @@ def _sweep(
     out: Path | None,
     workers: int | None,
     scheduler: str | None,
+    credentials: dict[str, str] | None,
     resume: bool,
     keep_recordings: bool,
     flush_every: float,
@@ -137,7 +153,7 @@ def _sweep(
         print(f"all {plan.size} points valid")
         return
     folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
-    with _Cluster(workers, scheduler) as executor:
+    with _Cluster(workers, scheduler, credentials) as executor:
         display = _Display(quiet)
         try:
             summary = run_sweep(
@@ -161,11 +177,20 @@ def _sweep(
 
 
 class _Cluster:
-    """A Dask client on a local cluster or a running scheduler, closed on every exit."""
+    """A Dask client on a local cluster or a running scheduler, closed on every exit.
 
-    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+    The local cluster speaks TLS with credentials made for it and held in memory
+    (``Security.temporary()``): its scheduler and workers listen on 127.0.0.1, where any
+    local user could otherwise connect and run code as this one. A running scheduler is
+    reached with the TLS files of ``security`` (:func:`daq.sweep.read_security`), or with
+    Dask's own configuration (``distributed.comm.tls.*``) when none is given."""
+
+    def __init__(
+        self, workers: int | None, scheduler: str | None, security: dict[str, str] | None
+    ) -> None:
         self.workers = workers or 2
         self.scheduler = scheduler
+        self.security = security
         self.cluster: Any = None
         self.client: Any = None
         self.settings = contextlib.ExitStack()
@@ -178,10 +203,14 @@ class _Cluster:
         # variable reaches the local cluster's worker processes, which log on their own.
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
         import dask
-        from distributed import Client, LocalCluster
+        from distributed import Client, LocalCluster, Security
 
         from daq.sweep import DASK_CONFIG, DaskExecutor
 
+        if self.scheduler is not None:
+            security = self._credentials(Security)
+        else:
+            security = Security.temporary()
         self.settings.enter_context(dask.config.set(DASK_CONFIG))
 
         logging.getLogger("distributed").setLevel(logging.ERROR)
@@ -191,7 +220,7 @@ class _Cluster:
         logging.getLogger("tornado.application").setLevel(logging.CRITICAL)
         try:
             if self.scheduler is not None:
-                self.client = Client(self.scheduler, timeout="10s")
+                self.client = Client(self.scheduler, security=security, timeout="10s")
             else:
                 # Ctrl-C at a terminal reaches every process of the group. The workers start
                 # with SIGINT ignored (they inherit it), so only this process handles it: it
@@ -203,6 +232,7 @@ class _Cluster:
                         processes=True,
                         dashboard_address="127.0.0.1:0",  # no fixed port to clash on
                         host="127.0.0.1",
+                        security=security,
                     )
                 self.client = Client(self.cluster)
         except (OSError, TimeoutError) as exc:
@@ -213,6 +243,20 @@ class _Cluster:
             self.__exit__(None, None, None)
             raise SchedulerError(f"--scheduler {self.scheduler}: {exc}") from None
         return DaskExecutor(self.client)
+
+    def _credentials(self, security_class: Any) -> Any:
+        """The running scheduler's client credentials: the security file's, else Dask's
+        configuration; a tls:// address with neither is refused here, not by a TypeError
+        deep in distributed."""
+        if self.security is not None:
+            return security_class(require_encryption=True, **self.security)
+        configured = security_class()
+        if str(self.scheduler).startswith("tls://") and not configured.tls_ca_file:
+            raise ConfigError(
+                f"--scheduler {self.scheduler} speaks TLS: give --security FILE with "
+                "the cluster's CA and this client's certificate and key"
+            )
+        return configured
 
     def __exit__(self, *exc: object) -> None:
         with _sigint_ignored():  # a second Ctrl-C must not leave workers behind

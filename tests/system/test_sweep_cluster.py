@@ -1,7 +1,7 @@
 """``daq sweep`` on real Dask clusters: the default local cluster, an external scheduler and
-worker started here by hand (``dask scheduler``, ``dask worker`` on 127.0.0.1), and Ctrl-C
-of a real ``daq sweep`` process. Cluster start-up is slow, so the module shares one
-external cluster and one local-cluster run."""
+worker started here by hand (``dask scheduler``, ``dask worker`` on 127.0.0.1, over TLS
+with a certificate made here), and Ctrl-C of a real ``daq sweep`` process. Cluster
+start-up is slow, so the module shares one external cluster and one local-cluster run."""
 
 from __future__ import annotations
 
@@ -17,7 +17,14 @@ import pandas as pd
 import pytest
 
 from daq.sweep import SweepStore, load_sweep
-from tests.support import TINY_SWEEP, CliResult, default_sigint, run_tiny_sweep, sweep_results
+from tests.support import (
+    TINY_SWEEP,
+    CliResult,
+    assert_one_clear_line,
+    default_sigint,
+    run_tiny_sweep,
+    sweep_results,
+)
 
 DASK = str(Path(sys.executable).with_name("dask"))
 DAQ = str(Path(sys.executable).with_name("daq"))
@@ -33,9 +40,44 @@ def wait_for(condition: Callable[[], bool], timeout_s: float, what: str) -> None
         time.sleep(0.1)
 
 
+def write_credentials(folder: Path) -> Path:
+    """A new self-signed certificate and its key as PEM files in ``folder`` (the one
+    certificate is the CA too, as in ``Security.temporary()``), and a security file naming
+    them; returns the security file."""
+    from distributed import Security
+
+    made = Security.temporary()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "cert.pem").write_text(made.tls_client_cert)
+    key = folder / "key.pem"
+    key.touch(mode=0o600)
+    key.write_text(made.tls_client_key)
+    security = folder / "security.toml"
+    security.write_text(
+        'tls_ca_file = "cert.pem"\ntls_client_cert = "cert.pem"\ntls_client_key = "key.pem"\n'
+    )
+    return security
+
+
 @pytest.fixture(scope="module")
-def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """A scheduler and one single-threaded worker, started as separate processes."""
+def credentials(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The external cluster's security file: its scheduler, worker and clients share one
+    certificate."""
+    return write_credentials(tmp_path_factory.mktemp("tls"))
+
+
+@pytest.fixture(scope="module")
+def scheduler(tmp_path_factory: pytest.TempPathFactory, credentials: Path) -> Iterator[str]:
+    """A scheduler and one single-threaded worker, started as separate processes, speaking
+    TLS with :func:`credentials`' certificate."""
+    tls = [
+        "--tls-ca-file",
+        str(credentials.with_name("cert.pem")),
+        "--tls-cert",
+        str(credentials.with_name("cert.pem")),
+        "--tls-key",
+        str(credentials.with_name("key.pem")),
+    ]
     folder = tmp_path_factory.mktemp("dask")
     scheduler_file = folder / "scheduler.json"
     log = (folder / "dask.log").open("w")
@@ -54,6 +96,9 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
                 str(scheduler_file),
                 "--dashboard-address",
                 "127.0.0.1:0",
+                "--protocol",
+                "tls",
+                *tls,
             ],
             **common,  # type: ignore[call-overload]
         )
@@ -63,7 +108,7 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         import json
 
         address = json.loads(scheduler_file.read_text())["address"]
-        assert address.startswith("tcp://127.0.0.1:")
+        assert address.startswith("tls://127.0.0.1:")
         processes.append(
             subprocess.Popen(
                 [
@@ -79,13 +124,17 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
                     "--no-dashboard",
                     "--memory-limit",
                     "2GiB",
+                    *tls,
                 ],
                 **common,  # type: ignore[call-overload]
             )
         )
-        from distributed import Client
+        from distributed import Client, Security
 
-        with Client(address, timeout="60s") as client:
+        from daq.sweep import read_security
+
+        security = Security(require_encryption=True, **read_security(credentials))
+        with Client(address, security=security, timeout="60s") as client:
             client.wait_for_workers(1, timeout=120)
         yield address
     finally:
@@ -98,6 +147,12 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
                 process.kill()
                 process.wait()
         log.close()
+
+
+@pytest.fixture(scope="module")
+def external(scheduler: str, credentials: Path) -> list[str]:
+    """``daq sweep``'s options for the external cluster."""
+    return ["--scheduler", scheduler, "--security", str(credentials)]
 
 
 @pytest.fixture(scope="module")
@@ -126,6 +181,7 @@ def test_the_default_local_cluster_writes_the_table_and_the_heat_map(
     frame = load_sweep(out)
     assert len(frame) == 12 and set(frame["outcome"]) == {"success"}
     assert frame.attrs["sweep"]["runs"][0]["executor"]["kind"] == "dask"
+    assert frame.attrs["sweep"]["runs"][0]["executor"]["scheduler"].startswith("tls://127.0.0.1:")
     assert frame.attrs["sweep"]["runs"][0]["executor"]["workers"] == 2
     assert frame["worker"].nunique() >= 1
     assert frame["beta"].notna().all()
@@ -142,15 +198,50 @@ def test_the_default_local_cluster_writes_the_table_and_the_heat_map(
     assert 'id="beta-contour' in svg.read_text()  # β crosses 1 between K_P 0.5 and 4
 
 
+def test_the_local_cluster_speaks_tls_on_loopback_and_refuses_anyone_without_its_keys() -> None:
+    import asyncio
+
+    import psutil
+    from distributed import Client, Security
+    from distributed.comm.core import CommClosedError, connect
+
+    from daq.cli.sweep import _Cluster
+
+    with _Cluster(1, None, None) as executor:
+        client = executor.client
+        assert client.submit(sum, [1, 2]).result(timeout=120) == 3
+        address = client.scheduler.address
+        (worker,) = client.scheduler_info()["workers"]
+        assert address.startswith("tls://127.0.0.1:") and worker.startswith("tls://127.0.0.1:")
+        here = psutil.Process()
+        listening = {
+            connection.laddr.ip
+            for process in (here, *here.children(recursive=True))
+            for connection in process.net_connections(kind="inet")
+            if connection.status == psutil.CONN_LISTEN
+        }
+        assert listening == {"127.0.0.1"}
+        # Another local user: plain TCP, or TLS with a certificate of their own.
+        with pytest.raises(CommClosedError):
+            Client(address.replace("tls://", "tcp://"), timeout="20s")
+        with pytest.raises(OSError, match="TLS certificate does not match"):
+            Client(address, security=Security.temporary(), timeout="20s")
+        stranger = Security.temporary().get_connection_args("client")
+        with pytest.raises(CommClosedError, match="TLS certificate does not match"):
+            asyncio.run(connect(worker, timeout="20s", **stranger))
+        assert client.submit(sum, [3, 4]).result(timeout=120) == 7  # still serving its own
+
+
 def test_an_external_scheduler_gives_the_same_table(
     tmp_path: Path,
     plan_file: Path,
     scheduler: str,
+    external: list[str],
     inline_table: pd.DataFrame,
     cli: Callable[..., CliResult],
 ) -> None:
     out = tmp_path / "sweep"
-    result = cli("sweep", plan_file, "--out", out, "--scheduler", scheduler)
+    result = cli("sweep", plan_file, "--out", out, *external)
     assert result.code == 0, result.err
     frame = load_sweep(out)
     run = frame.attrs["sweep"]["runs"][0]["executor"]
@@ -159,6 +250,18 @@ def test_an_external_scheduler_gives_the_same_table(
         frame["worker"].nunique() == 1 and not frame["worker"].str.endswith(f":{os.getpid()}").any()
     )
     pd.testing.assert_frame_equal(sweep_results(frame), sweep_results(inline_table))
+
+
+def test_a_tls_scheduler_without_its_credentials_is_one_error_line(
+    tmp_path: Path, plan_file: Path, scheduler: str, cli: Callable[..., CliResult]
+) -> None:
+    out = tmp_path / "s"
+    none = cli("sweep", plan_file, "--out", out, "--scheduler", scheduler)
+    assert_one_clear_line(none, f"--scheduler {scheduler} speaks TLS: give --security FILE")
+    stranger = write_credentials(tmp_path / "stranger")
+    wrong = cli("sweep", plan_file, "--out", out, "--scheduler", scheduler, "--security", stranger)
+    assert_one_clear_line(wrong, f"cannot reach scheduler {scheduler}")
+    assert not out.exists()
 
 
 def test_a_scheduler_that_is_not_there_is_one_error_line(
@@ -193,7 +296,7 @@ beta = "off"
 )
 def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
     tmp_path: Path,
-    scheduler: str,
+    external: list[str],
     where: str,
     how: str,
     code: int,
@@ -204,7 +307,7 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
     plan = tmp_path / "slow.toml"
     plan.write_text(SLOW_PLAN)
     out = tmp_path / "sweep"
-    cluster = ["--scheduler", scheduler] if where == "external" else ["--workers", "1"]
+    cluster = external if where == "external" else ["--workers", "1"]
     process = subprocess.Popen(
         [DAQ, "sweep", str(plan), "--out", str(out), "--flush-every", "0.5", *cluster],
         stdout=subprocess.PIPE,

@@ -474,6 +474,11 @@ def test_cli_refuses_a_real_limb_in_one_line_and_writes_nothing(
         (["--workers", "0"], "--workers must be between 1 and 256"),
         (["--resume"], "--resume needs the sweep's folder"),
         (["--max-trials", "0"], "--max-trials must be at least 1"),
+        (["--security", "s.toml"], "--security is for --scheduler"),
+        (
+            ["--scheduler", "tcp://127.0.0.1:1", "--security", "s.toml"],
+            "--security needs a tls:// --scheduler address, got tcp://127.0.0.1:1",
+        ),
     ],
 )
 def test_cli_option_errors(
@@ -498,6 +503,47 @@ def test_cli_dry_run_and_list(tmp_path: Path, cli: Callable[..., CliResult]) -> 
     assert listed.code == 0 and "robust-vs-measured" in listed.out
     missing = cli("sweep", tmp_path / "nope.toml")
     assert missing.code == 1 and "no such sweep plan" in missing.err
+
+
+def test_a_security_file_names_the_client_tls_files_beside_it(tmp_path: Path) -> None:
+    for name in ("ca.pem", "client.pem", "client.key"):
+        (tmp_path / name).write_text("PEM")
+    security = tmp_path / "security.toml"
+    security.write_text(
+        'tls_ca_file = "ca.pem"\ntls_client_cert = "client.pem"\n'
+        f'tls_client_key = "{tmp_path / "client.key"}"\n'
+    )
+    assert sweep_module.read_security(security) == {
+        "tls_ca_file": str(tmp_path / "ca.pem"),
+        "tls_client_cert": str(tmp_path / "client.pem"),
+        "tls_client_key": str(tmp_path / "client.key"),
+    }
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ('tls_ca_file = "ca.pem"\n', 'needs tls_client_cert = "FILE.pem"'),
+        ('tls_ca_file = "ca.pem"\ntls_client_cert = "nope.pem"\n', "tls_client_cert: no such file"),
+        ('tls_ca_file = "ca.pem"\ntls_client_cert = 3\n', "tls_client_cert must name a file"),
+        ('tls_ca_file = "ca.pem"\ntls_cert = "ca.pem"\n', "unknown key 'tls_cert'"),
+        ("tls_ca_file = \n", "is not valid TOML"),
+    ],
+)
+def test_a_bad_security_file_is_one_clear_line(
+    tmp_path: Path, cli: Callable[..., CliResult], text: str, problem: str
+) -> None:
+    (tmp_path / "ca.pem").write_text("PEM")
+    security = tmp_path / "security.toml"
+    security.write_text(text)
+    plan = tmp_path / "plan.toml"
+    plan.write_text(GRID)
+    out = tmp_path / "s"
+    args = ("--out", out, "--scheduler", "tls://127.0.0.1:1", "--security", security)
+    assert_one_clear_line(cli("sweep", plan, *args), f"{security}: ", problem)
+    assert not out.exists()
+    missing = cli("sweep", plan, *args[:-1], tmp_path / "none.toml")
+    assert_one_clear_line(missing, "none.toml: no such security file")
 
 
 HUGE_AXIS = ", ".join(f"{0.001 * i:.3f}" for i in range(1, 2001))

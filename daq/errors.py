@@ -24,7 +24,7 @@ its own. The tree, with exit codes::
     ├── ReportError (1)              some recordings could not be reported
     ├── SchedulerError (1)           daq sweep: no Dask scheduler, or the local cluster failed
     ├── LiveServerError (1)          daq run --foxglove: no Foxglove SDK, or its port is taken
-    └── InterruptedByUserError (130) Ctrl-C (130) or SIGTERM (143) stopped a trial
+    └── InterruptedByUserError (130) Ctrl-C (130), SIGTERM (143) or SIGHUP (129) stopped a trial
 
 Usage errors (an unknown option, a bad choice) are typer's and exit 2.
 """
@@ -111,14 +111,14 @@ class ReportError(DaqError):
 
 
 class InterruptedByUserError(DaqError):
-    """Ctrl-C or SIGTERM stopped the trial; exits 130 or 143 as shells expect."""
+    """Ctrl-C, SIGTERM or SIGHUP stopped the trial; exits 130, 143 or 129 as shells expect."""
 
     exit_code = 130
 
     def __init__(self, by: str, message: str) -> None:
         super().__init__(message)
         self.by = by
-        self.exit_code = 143 if by == "SIGTERM" else 130
+        self.exit_code = {"SIGTERM": 143, "SIGHUP": 129}.get(by, 130)
 
 
 class LinkPathInUseError(ConfigError):

@@ -1125,7 +1125,7 @@ def run_sweep(
     Rows are written in batches (every ``batch_rows`` rows or ``flush_s`` seconds, and on
     any exit). A Ctrl-C (:class:`KeyboardInterrupt`) writes every finished row, cancels
     the rest and raises :class:`~daq.errors.InterruptedByUserError` (exit 130, or 143 for
-    SIGTERM).
+    SIGTERM and 129 for SIGHUP: :func:`interrupted_by`).
     """
     trials = checked_points(plan)
     points = [trial.point for trial in trials]
@@ -1226,7 +1226,7 @@ def run_sweep(
         flush()
         finished = progress.skipped + progress.done
         raise InterruptedByUserError(
-            "SIGTERM" if interrupt.args == ("SIGTERM",) else "Ctrl-C",
+            interrupted_by(interrupt),
             f"interrupted: {finished} of {len(points)} points done and kept in {out}; "
             f"finish with --resume",
         ) from None
@@ -1249,6 +1249,18 @@ def run_sweep(
         task_s,
         startup_s,
     )
+
+
+INTERRUPTING_SIGNALS = ("SIGTERM", "SIGHUP")
+"""Signals that stop a sweep as Ctrl-C does; the CLI raises ``KeyboardInterrupt(NAME)``."""
+
+
+def interrupted_by(interrupt: KeyboardInterrupt) -> str:
+    """``"SIGTERM"`` or ``"SIGHUP"`` for an interrupt raised for that signal, else
+    ``"Ctrl-C"``."""
+    if len(interrupt.args) == 1 and interrupt.args[0] in INTERRUPTING_SIGNALS:
+        return str(interrupt.args[0])
+    return "Ctrl-C"
 
 
 def _lost(kind: str, item: Any, exc: BaseException) -> dict[str, Any]:

@@ -13,7 +13,9 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
-from daq.sweep import MAX_TRIALS, read_security  # the module imports nothing heavy at its top
+
+# daq.sweep imports nothing heavy at its top.
+from daq.sweep import MAX_TRIALS, interrupted_by, read_security
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -104,7 +106,7 @@ def sweep(
         raise ConfigError(f"--security needs a tls:// --scheduler address, got {scheduler}")
     credentials = read_security(security) if security is not None else None
     try:
-        with _sigterm_as_interrupt():
+        with _signals_as_interrupt():
             _sweep(
                 plan_name,
                 out,
@@ -119,8 +121,9 @@ def sweep(
                 quiet,
             )
     except KeyboardInterrupt as exc:  # before the sweep started: nothing was written
-        by = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
-        raise InterruptedByUserError(by, "interrupted before any trial ran") from None
+        raise InterruptedByUserError(
+            interrupted_by(exc), "interrupted before any trial ran"
+        ) from None
 
 
 def _sweep(
@@ -222,10 +225,11 @@ class _Cluster:
             if self.scheduler is not None:
                 self.client = Client(self.scheduler, security=security, timeout="10s")
             else:
-                # Ctrl-C at a terminal reaches every process of the group. The workers start
-                # with SIGINT ignored (they inherit it), so only this process handles it: it
-                # keeps the finished rows, then closing the cluster stops the workers.
-                with _sigint_ignored():
+                # Ctrl-C at a terminal, and the hangup of a dropped SSH session, reach every
+                # process of the group. The workers start with SIGINT and SIGHUP ignored
+                # (they inherit that), so only this process handles them: it keeps the
+                # finished rows, then closing the cluster stops the workers.
+                with _interrupts_ignored():
                     self.cluster = LocalCluster(
                         n_workers=self.workers,
                         threads_per_worker=1,
@@ -259,7 +263,7 @@ class _Cluster:
         return configured
 
     def __exit__(self, *exc: object) -> None:
-        with _sigint_ignored():  # a second Ctrl-C must not leave workers behind
+        with _interrupts_ignored():  # a second Ctrl-C must not leave workers behind
             if self.client is not None:
                 self.client.close()
             if self.cluster is not None:
@@ -268,37 +272,41 @@ class _Cluster:
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops a sweep the way Ctrl-C does: finished rows kept, workers stopped."""
+def _signals_as_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP (a dropped SSH session) stop a sweep the way Ctrl-C does:
+    finished rows kept, workers stopped."""
     import signal
-    import threading
 
     def interrupt(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt("SIGTERM")
+        raise KeyboardInterrupt(signal.Signals(signum).name)
 
-    if threading.current_thread() is not threading.main_thread():
+    with _handled({signal.SIGTERM: interrupt, signal.SIGHUP: interrupt}):
         yield
-        return
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
+def _interrupts_ignored() -> Iterator[None]:
+    import signal
+
+    with _handled({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN}):
+        yield
+
+
+@contextlib.contextmanager
+def _handled(handlers: dict[Any, Any]) -> Iterator[None]:
+    """These signal handlers meanwhile (signals are the main thread's: elsewhere, none)."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 class _Display:

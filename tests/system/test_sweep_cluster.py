@@ -292,6 +292,7 @@ beta = "off"
         ("external", "ctrl-c", 130),
         ("local", "ctrl-c", 130),
         ("local", "sigterm", 143),
+        ("local", "sighup", 129),
     ],
 )
 def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
@@ -328,6 +329,9 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
         if how == "ctrl-c":
             # Ctrl-C at a terminal reaches the whole process group: the local workers too.
             os.killpg(process.pid, signal.SIGINT)
+        elif how == "sighup":
+            # A dropped SSH session: the shell hangs up each of its jobs, a whole group.
+            os.killpg(process.pid, signal.SIGHUP)
         else:
             process.send_signal(signal.SIGTERM)  # as `kill PID` does: this process only
         _, err = process.communicate(timeout=120)

@@ -379,10 +379,12 @@ def test_a_trial_that_raises_is_an_error_row_and_the_sweep_goes_on(
 # --- resume and interruption ------------------------------------------------------------
 
 
-def interrupt_after(count: int) -> Callable[[Progress], None]:
+def interrupt_after(count: int, *by: str) -> Callable[[Progress], None]:
+    """Interrupt the sweep as Ctrl-C does, or as the CLI's handler of signal ``by`` does."""
+
     def on_progress(progress: Progress) -> None:
         if progress.done >= count:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt(*by)
 
     return on_progress
 
@@ -412,6 +414,17 @@ def test_an_interrupted_sweep_keeps_every_finished_row_and_resume_runs_only_the_
     # Resuming a finished sweep runs nothing.
     executor = InlineExecutor()
     assert run_sweep(plan, out, executor, resume=True).ran == 0 and executor.ran == []
+
+
+@pytest.mark.parametrize(("by", "code"), [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_a_signal_stops_a_sweep_as_ctrl_c_does_with_its_own_exit_code(
+    tmp_path: Path, by: str, code: int
+) -> None:
+    out = tmp_path / "s"
+    with pytest.raises(InterruptedByUserError, match="2 of 6 points done") as caught:
+        run_sweep(plan_of(GRID), out, InlineExecutor(), on_progress=interrupt_after(2, by))
+    assert (caught.value.by, caught.value.exit_code) == (by, code)
+    assert list(load_sweep(out)["point"]) == [0, 1]
 
 
 def test_resume_refuses_another_plan_and_a_new_sweep_refuses_a_used_folder(

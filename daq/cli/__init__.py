@@ -9,6 +9,7 @@ warnings go through :mod:`logging` to stderr (``-v`` for more); results go to st
 
 from __future__ import annotations
 
+import contextlib
 import sys
 from collections.abc import Callable, Sequence
 from typing import Annotated, Any
@@ -123,7 +124,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     try:
         code = (make_app(name) if name else app)(args=args, prog_name="daq", standalone_mode=False)
     except DaqError as exc:
-        print(f"error: {exc}", file=sys.stderr)
+        with contextlib.suppress(OSError):  # a terminal that hung up: the exit code still says
+            print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
     except _CliError as exc:  # typer's (click's) usage errors: a bad option or choice
         error: Any = exc

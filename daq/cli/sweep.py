@@ -312,7 +312,8 @@ def _handled(handlers: dict[Any, Any]) -> Iterator[None]:
 class _Display:
     """Progress on stderr: a rich bar at a terminal; elsewhere (a log file, a pipe) a plain
     line every ``every_s`` seconds and one at the end, so a log shows how it went without
-    a bar's control codes."""
+    a bar's control codes. A terminal that has gone (a dropped SSH session) ends the
+    display, not the sweep."""
 
     def __init__(
         self,
@@ -338,6 +339,12 @@ class _Display:
     def update(self, progress: Progress) -> None:
         if self.quiet:
             return
+        try:
+            self._update(progress)
+        except OSError:  # nowhere to show it: the rows are what matters
+            self.quiet = True
+
+    def _update(self, progress: Progress) -> None:
         if not self.terminal:
             self.last = progress
             now = self.clock()
@@ -394,8 +401,15 @@ class _Display:
         self.printed = (progress.done, progress.failed)
 
     def stop(self) -> None:
+        # A terminal that has gone must not hide the error that ends the sweep.
+        with contextlib.suppress(OSError):
+            self._stop()
+
+    def _stop(self) -> None:
         if self.bar is not None:
             self.bar.stop()
+        if self.quiet:
+            return
         last = self.last
         if last is not None and last.done and self.printed != (last.done, last.failed):
             self._line(last)  # where it ended, unless the last line already said so

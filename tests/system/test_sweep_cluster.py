@@ -358,6 +358,60 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
     assert set(load_sweep(out)["outcome"]) == {"success"}
 
 
+def test_a_dropped_terminal_stops_the_sweep_as_sighup_does(tmp_path: Path) -> None:
+    """A dropped SSH session hangs up the sweep's terminal: the kernel sends SIGHUP to the
+    session, and the progress bar and the error line have nowhere to go."""
+    import contextlib
+    import pty
+    import select
+
+    import psutil
+
+    plan = tmp_path / "slow.toml"
+    plan.write_text(SLOW_PLAN)
+    out = tmp_path / "sweep"
+    master, slave = pty.openpty()
+    terminal = os.ttyname(slave)
+
+    def on_the_terminal() -> None:  # a login session's: the pty is its controlling terminal
+        os.setsid()
+        descriptor = os.open(terminal, os.O_RDWR)
+        for stream in (0, 1, 2):
+            os.dup2(descriptor, stream)
+        default_sigint()
+
+    process = subprocess.Popen(
+        [DAQ, "sweep", str(plan), "--out", str(out), "--flush-every", "0.5", "--workers", "1"],
+        preexec_fn=on_the_terminal,
+    )
+    os.close(slave)
+
+    def first_part() -> bool:
+        with contextlib.suppress(OSError):  # read what it draws, as a terminal does
+            while select.select([master], [], [], 0)[0]:
+                os.read(master, 65536)
+        return bool(SweepStore(out).part_files("trials")) or process.poll() is not None
+
+    try:
+        wait_for(first_part, 180, "the first part file")
+        children = psutil.Process(process.pid).children(recursive=True)
+        assert children  # the local cluster's worker processes
+    finally:
+        os.close(master)  # the session drops
+        try:
+            code = process.wait(timeout=120)
+        finally:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    assert code == 129
+    _, alive = psutil.wait_procs(children, timeout=30)
+    assert not alive, alive
+    kept = load_sweep(out)
+    assert 0 < len(kept) < 16
+    assert kept.attrs["sweep"]["runs"][0]["status"] == "interrupted"
+
+
 TRIAL_STACK = ("daq.trial", "daq.loop", "daq.sim.limb", "daq.recording.writer", "mcap", "pandas")
 
 

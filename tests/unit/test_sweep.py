@@ -803,6 +803,30 @@ def test_progress_off_a_terminal_is_a_line_every_few_seconds_and_one_at_the_end(
     assert "\x1b" not in stream.getvalue()  # no control codes in a log
 
 
+def test_a_stream_that_has_gone_ends_the_display_not_the_sweep() -> None:
+    import errno
+    import io
+
+    from rich.console import Console
+
+    from daq.cli.sweep import _Display
+
+    class HungUp(io.StringIO):
+        writes = 0
+
+        def write(self, text: str) -> int:
+            HungUp.writes += 1
+            raise OSError(errno.EIO, "Input/output error")
+
+    display = _Display(False, Console(file=HungUp(), force_terminal=False), clock=lambda: 0.0)
+    progress = Progress(total=3, done=1)
+    display.update(progress)  # the first line fails: the display stops drawing
+    progress.done = 2
+    display.update(progress)
+    display.stop()
+    assert HungUp.writes == 1
+
+
 def test_progress_is_silent_when_quiet_and_says_nothing_twice() -> None:
     import io
 

@@ -14,9 +14,6 @@ import typer
 
 from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
 
-# daq.sweep imports nothing heavy at its top.
-from daq.sweep import MAX_TRIALS, interrupted_by, read_security
-
 if TYPE_CHECKING:
     from rich.console import Console
     from rich.progress import Progress as RichProgress
@@ -68,11 +65,12 @@ def sweep(
         bool, typer.Option(help="Print the plan's size, then check every point; run nothing.")
     ] = False,
     max_trials: Annotated[
-        int,
+        int | None,
         typer.Option(
-            help="Refuse a plan of more trials than this (a typo in an axis, most likely)."
+            help="Refuse a plan of more trials than this (a typo in an axis, most likely).",
+            show_default="100000",
         ),
-    ] = MAX_TRIALS,
+    ] = None,
     list_builtin: Annotated[bool, typer.Option("--list", help="List the shipped plans.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -80,7 +78,7 @@ def sweep(
 
     Example: daq sweep robust-vs-measured --out runs/rvm --workers 2; daq plot runs/rvm -o map.png
     """
-    from daq.sweep import builtin_sweeps
+    from daq.sweep import MAX_TRIALS, builtin_sweeps, interrupted_by, read_security
 
     if list_builtin or plan_name is None:
         for name, about in builtin_sweeps().items():
@@ -98,6 +96,8 @@ def sweep(
         )
     if resume and out is None:
         raise ConfigError("--resume needs the sweep's folder: --out DIR")
+    if max_trials is None:
+        max_trials = MAX_TRIALS
     if max_trials < 1:
         raise ConfigError(f"--max-trials must be at least 1, got {max_trials}")
     if security is not None and scheduler is None:

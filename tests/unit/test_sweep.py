@@ -559,6 +559,24 @@ def test_a_bad_security_file_is_one_clear_line(
     assert_one_clear_line(missing, "none.toml: no such security file")
 
 
+def test_a_tls_scheduler_without_a_security_file_takes_dask_s_own_configuration(
+    tmp_path: Path,
+) -> None:
+    import dask
+    from distributed import Security
+
+    from daq.cli.sweep import _Cluster
+
+    cluster = _Cluster(None, "tls://127.0.0.1:1", None)
+    with pytest.raises(ConfigError, match="speaks TLS: give --security FILE"):
+        cluster._credentials(Security)
+    ca, cert = tmp_path / "ca.pem", tmp_path / "me.pem"
+    tls = {"distributed.comm.tls.ca-file": str(ca), "distributed.comm.tls.client.cert": str(cert)}
+    with dask.config.set(tls):
+        security = cluster._credentials(Security)
+    assert (security.tls_ca_file, security.tls_client_cert) == (str(ca), str(cert))
+
+
 HUGE_AXIS = ", ".join(f"{0.001 * i:.3f}" for i in range(1, 2001))
 HUGE = BASE + f"[grid]\nkp = [{HUGE_AXIS}]\nki = [{HUGE_AXIS}]\n[stability]\nbeta = 'off'\n"
 

@@ -40,7 +40,16 @@ def sweep(
     ] = None,
     scheduler: Annotated[
         str | None,
-        typer.Option(help="A running Dask scheduler's address (tcp://HOST:PORT) instead."),
+        typer.Option(
+            help="A running Dask scheduler's address (tcp://HOST:PORT or tls://HOST:PORT) instead."
+        ),
+    ] = None,
+    security: Annotated[
+        Path | None,
+        typer.Option(
+            help="For a tls:// --scheduler: a TOML file naming this client's TLS files "
+            "(tls_ca_file, tls_client_cert, tls_client_key)."
+        ),
     ] = None,
     resume: Annotated[
         bool, typer.Option(help="Finish the sweep in --out: run only the points without a row.")
@@ -53,8 +62,15 @@ def sweep(
         typer.Option(help="Write finished rows at least this often, seconds (and on any exit)."),
     ] = 10.0,
     dry_run: Annotated[
-        bool, typer.Option(help="Check every point and print the plan's size; run nothing.")
+        bool, typer.Option(help="Print the plan's size, then check every point; run nothing.")
     ] = False,
+    max_trials: Annotated[
+        int | None,
+        typer.Option(
+            help="Refuse a plan of more trials than this (a typo in an axis, most likely).",
+            show_default="100000",
+        ),
+    ] = None,
     list_builtin: Annotated[bool, typer.Option("--list", help="List the shipped plans.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -62,7 +78,7 @@ def sweep(
 
     Example: daq sweep robust-vs-measured --out runs/rvm --workers 2; daq plot runs/rvm -o map.png
     """
-    from daq.sweep import builtin_sweeps
+    from daq.sweep import MAX_TRIALS, builtin_sweeps, interrupted_by, read_security
 
     if list_builtin or plan_name is None:
         for name, about in builtin_sweeps().items():
@@ -80,22 +96,34 @@ def sweep(
         )
     if resume and out is None:
         raise ConfigError("--resume needs the sweep's folder: --out DIR")
+    if max_trials is None:
+        max_trials = MAX_TRIALS
+    if max_trials < 1:
+        raise ConfigError(f"--max-trials must be at least 1, got {max_trials}")
+    if security is not None and scheduler is None:
+        raise ConfigError("--security is for --scheduler: the local cluster makes its own")
+    if security is not None and not str(scheduler).startswith("tls://"):
+        raise ConfigError(f"--security needs a tls:// --scheduler address, got {scheduler}")
+    credentials = read_security(security) if security is not None else None
     try:
-        with _sigterm_as_interrupt():
+        with _signals_as_interrupt():
             _sweep(
                 plan_name,
                 out,
                 workers,
                 scheduler,
+                credentials,
                 resume,
                 keep_recordings,
                 flush_every,
                 dry_run,
+                max_trials,
                 quiet,
             )
     except KeyboardInterrupt as exc:  # before the sweep started: nothing was written
-        by = "SIGTERM" if exc.args == ("SIGTERM",) else "Ctrl-C"
-        raise InterruptedByUserError(by, "interrupted before any trial ran") from None
+        raise InterruptedByUserError(
+            interrupted_by(exc), "interrupted before any trial ran"
+        ) from None
 
 
 def _sweep(
@@ -103,24 +131,32 @@ def _sweep(
     out: Path | None,
     workers: int | None,
     scheduler: str | None,
+    credentials: dict[str, str] | None,
     resume: bool,
     keep_recordings: bool,
     flush_every: float,
     dry_run: bool,
+    max_trials: int,
     quiet: bool,
 ) -> None:
-    from daq.sweep import load_plan, run_sweep
+    from dataclasses import replace
 
-    plan = load_plan(plan_name)
+    from daq.sweep import check_size, checked_points, load_plan, run_sweep
+
+    plan = load_plan(plan_name, check=False)  # counted from its axes, before any is expanded
     if dry_run:
         axes = ", ".join(
             [f"{axis} ({len(values)})" for axis, values in plan.grid.items()]
             + [f"{axis} (random)" for axis in plan.random]
         )
-        print(f"{plan.source}: {plan.size} points, all valid; axes: {axes or 'none'}")
+        print(f"{plan.source}: {plan.size} points; axes: {axes or 'none'}", flush=True)
+    check_size(plan, max_trials)
+    plan = replace(plan, trials=checked_points(plan, max_trials))
+    if dry_run:
+        print(f"all {plan.size} points valid")
         return
     folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
-    with _Cluster(workers, scheduler) as executor:
+    with _Cluster(workers, scheduler, credentials) as executor:
         display = _Display(quiet)
         try:
             summary = run_sweep(
@@ -144,11 +180,20 @@ def _sweep(
 
 
 class _Cluster:
-    """A Dask client on a local cluster or a running scheduler, closed on every exit."""
+    """A Dask client on a local cluster or a running scheduler, closed on every exit.
 
-    def __init__(self, workers: int | None, scheduler: str | None) -> None:
+    The local cluster speaks TLS with credentials made for it and held in memory
+    (``Security.temporary()``): its scheduler and workers listen on 127.0.0.1, where any
+    local user could otherwise connect and run code as this one. A running scheduler is
+    reached with the TLS files of ``security`` (:func:`daq.sweep.read_security`), or with
+    Dask's own configuration (``distributed.comm.tls.*``) when none is given."""
+
+    def __init__(
+        self, workers: int | None, scheduler: str | None, security: dict[str, str] | None
+    ) -> None:
         self.workers = workers or 2
         self.scheduler = scheduler
+        self.security = security
         self.cluster: Any = None
         self.client: Any = None
         self.settings = contextlib.ExitStack()
@@ -161,10 +206,14 @@ class _Cluster:
         # variable reaches the local cluster's worker processes, which log on their own.
         os.environ.setdefault("DASK_LOGGING__DISTRIBUTED", "error")
         import dask
-        from distributed import Client, LocalCluster
+        from distributed import Client, LocalCluster, Security
 
         from daq.sweep import DASK_CONFIG, DaskExecutor
 
+        if self.scheduler is not None:
+            security = self._credentials(Security)
+        else:
+            security = Security.temporary()
         self.settings.enter_context(dask.config.set(DASK_CONFIG))
 
         logging.getLogger("distributed").setLevel(logging.ERROR)
@@ -174,18 +223,20 @@ class _Cluster:
         logging.getLogger("tornado.application").setLevel(logging.CRITICAL)
         try:
             if self.scheduler is not None:
-                self.client = Client(self.scheduler, timeout="10s")
+                self.client = Client(self.scheduler, security=security, timeout="10s")
             else:
-                # Ctrl-C at a terminal reaches every process of the group. The workers start
-                # with SIGINT ignored (they inherit it), so only this process handles it: it
-                # keeps the finished rows, then closing the cluster stops the workers.
-                with _sigint_ignored():
+                # Ctrl-C at a terminal, and the hangup of a dropped SSH session, reach every
+                # process of the group. The workers start with SIGINT and SIGHUP ignored
+                # (they inherit that), so only this process handles them: it keeps the
+                # finished rows, then closing the cluster stops the workers.
+                with _interrupts_ignored():
                     self.cluster = LocalCluster(
                         n_workers=self.workers,
                         threads_per_worker=1,
                         processes=True,
                         dashboard_address="127.0.0.1:0",  # no fixed port to clash on
                         host="127.0.0.1",
+                        security=security,
                     )
                 self.client = Client(self.cluster)
         except (OSError, TimeoutError) as exc:
@@ -197,8 +248,22 @@ class _Cluster:
             raise SchedulerError(f"--scheduler {self.scheduler}: {exc}") from None
         return DaskExecutor(self.client)
 
+    def _credentials(self, security_class: Any) -> Any:
+        """The running scheduler's client credentials: the security file's, else Dask's
+        configuration; a tls:// address with neither is refused here, not by a TypeError
+        deep in distributed."""
+        if self.security is not None:
+            return security_class(require_encryption=True, **self.security)
+        configured = security_class()
+        if str(self.scheduler).startswith("tls://") and not configured.tls_ca_file:
+            raise ConfigError(
+                f"--scheduler {self.scheduler} speaks TLS: give --security FILE with "
+                "the cluster's CA and this client's certificate and key"
+            )
+        return configured
+
     def __exit__(self, *exc: object) -> None:
-        with _sigint_ignored():  # a second Ctrl-C must not leave workers behind
+        with _interrupts_ignored():  # a second Ctrl-C must not leave workers behind
             if self.client is not None:
                 self.client.close()
             if self.cluster is not None:
@@ -207,43 +272,48 @@ class _Cluster:
 
 
 @contextlib.contextmanager
-def _sigterm_as_interrupt() -> Iterator[None]:
-    """SIGTERM stops a sweep the way Ctrl-C does: finished rows kept, workers stopped."""
+def _signals_as_interrupt() -> Iterator[None]:
+    """SIGTERM and SIGHUP (a dropped SSH session) stop a sweep the way Ctrl-C does:
+    finished rows kept, workers stopped."""
     import signal
-    import threading
 
     def interrupt(signum: int, frame: object) -> None:
-        raise KeyboardInterrupt("SIGTERM")
+        raise KeyboardInterrupt(signal.Signals(signum).name)
 
-    if threading.current_thread() is not threading.main_thread():
+    with _handled({signal.SIGTERM: interrupt, signal.SIGHUP: interrupt}):
         yield
-        return
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 @contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
+def _interrupts_ignored() -> Iterator[None]:
+    import signal
+
+    with _handled({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN}):
+        yield
+
+
+@contextlib.contextmanager
+def _handled(handlers: dict[Any, Any]) -> Iterator[None]:
+    """These signal handlers meanwhile (signals are the main thread's: elsewhere, none)."""
     import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 class _Display:
     """Progress on stderr: a rich bar at a terminal; elsewhere (a log file, a pipe) a plain
     line every ``every_s`` seconds and one at the end, so a log shows how it went without
-    a bar's control codes."""
+    a bar's control codes. A terminal that has gone (a dropped SSH session) ends the
+    display, not the sweep."""
 
     def __init__(
         self,
@@ -269,6 +339,12 @@ class _Display:
     def update(self, progress: Progress) -> None:
         if self.quiet:
             return
+        try:
+            self._update(progress)
+        except OSError:  # nowhere to show it: the rows are what matters
+            self.quiet = True
+
+    def _update(self, progress: Progress) -> None:
         if not self.terminal:
             self.last = progress
             now = self.clock()
@@ -325,8 +401,15 @@ class _Display:
         self.printed = (progress.done, progress.failed)
 
     def stop(self) -> None:
+        # A terminal that has gone must not hide the error that ends the sweep.
+        with contextlib.suppress(OSError):
+            self._stop()
+
+    def _stop(self) -> None:
         if self.bar is not None:
             self.bar.stop()
+        if self.quiet:
+            return
         last = self.last
         if last is not None and last.done and self.printed != (last.done, last.failed):
             self._line(last)  # where it ended, unless the last line already said so

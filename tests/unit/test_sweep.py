@@ -169,6 +169,7 @@ def test_every_trial_spec_field_is_a_valid_axis_name() -> None:
     [
         (BASE + "[grid]\nkpp = [1]\n", "unknown axis 'kpp'"),
         (BASE + "[grid]\nkp = []\n", "kp must be a non-empty list"),
+        (BASE + "[grid]\n[random]\nsamples = 2\nseed = { integers = [0, 9] }\n", "[grid] is empty"),
         (BASE + "[grid]\nkp = [1, 1]\n", "lists a value twice"),
         (BASE + "[grid]\nsafety = [1]\n", "safety is a table"),
         (BASE + '[grid]\n"safety.nope" = [1]\n', "unknown safety limit 'nope'"),
@@ -378,10 +379,12 @@ def test_a_trial_that_raises_is_an_error_row_and_the_sweep_goes_on(
 # --- resume and interruption ------------------------------------------------------------
 
 
-def interrupt_after(count: int) -> Callable[[Progress], None]:
+def interrupt_after(count: int, *by: str) -> Callable[[Progress], None]:
+    """Interrupt the sweep as Ctrl-C does, or as the CLI's handler of signal ``by`` does."""
+
     def on_progress(progress: Progress) -> None:
         if progress.done >= count:
-            raise KeyboardInterrupt
+            raise KeyboardInterrupt(*by)
 
     return on_progress
 
@@ -411,6 +414,17 @@ def test_an_interrupted_sweep_keeps_every_finished_row_and_resume_runs_only_the_
     # Resuming a finished sweep runs nothing.
     executor = InlineExecutor()
     assert run_sweep(plan, out, executor, resume=True).ran == 0 and executor.ran == []
+
+
+@pytest.mark.parametrize(("by", "code"), [("SIGTERM", 143), ("SIGHUP", 129)])
+def test_a_signal_stops_a_sweep_as_ctrl_c_does_with_its_own_exit_code(
+    tmp_path: Path, by: str, code: int
+) -> None:
+    out = tmp_path / "s"
+    with pytest.raises(InterruptedByUserError, match="2 of 6 points done") as caught:
+        run_sweep(plan_of(GRID), out, InlineExecutor(), on_progress=interrupt_after(2, by))
+    assert (caught.value.by, caught.value.exit_code) == (by, code)
+    assert list(load_sweep(out)["point"]) == [0, 1]
 
 
 def test_resume_refuses_another_plan_and_a_new_sweep_refuses_a_used_folder(
@@ -472,6 +486,12 @@ def test_cli_refuses_a_real_limb_in_one_line_and_writes_nothing(
         (["--workers", "2", "--scheduler", "tcp://127.0.0.1:1"], "not both"),
         (["--workers", "0"], "--workers must be between 1 and 256"),
         (["--resume"], "--resume needs the sweep's folder"),
+        (["--max-trials", "0"], "--max-trials must be at least 1"),
+        (["--security", "s.toml"], "--security is for --scheduler"),
+        (
+            ["--scheduler", "tcp://127.0.0.1:1", "--security", "s.toml"],
+            "--security needs a tls:// --scheduler address, got tcp://127.0.0.1:1",
+        ),
     ],
 )
 def test_cli_option_errors(
@@ -487,11 +507,109 @@ def test_cli_dry_run_and_list(tmp_path: Path, cli: Callable[..., CliResult]) -> 
     plan = tmp_path / "plan.toml"
     plan.write_text(GRID)
     result = cli("sweep", plan, "--dry-run")
-    assert result.code == 0 and "6 points, all valid; axes: kp (2), ki (3)" in result.out
+    assert result.code == 0, result.err
+    assert result.out.splitlines() == [
+        f"{plan}: 6 points; axes: kp (2), ki (3)",
+        "all 6 points valid",
+    ]
     listed = cli("sweep", "--list")
     assert listed.code == 0 and "robust-vs-measured" in listed.out
     missing = cli("sweep", tmp_path / "nope.toml")
     assert missing.code == 1 and "no such sweep plan" in missing.err
+
+
+def test_a_security_file_names_the_client_tls_files_beside_it(tmp_path: Path) -> None:
+    for name in ("ca.pem", "client.pem", "client.key"):
+        (tmp_path / name).write_text("PEM")
+    security = tmp_path / "security.toml"
+    security.write_text(
+        'tls_ca_file = "ca.pem"\ntls_client_cert = "client.pem"\n'
+        f'tls_client_key = "{tmp_path / "client.key"}"\n'
+    )
+    assert sweep_module.read_security(security) == {
+        "tls_ca_file": str(tmp_path / "ca.pem"),
+        "tls_client_cert": str(tmp_path / "client.pem"),
+        "tls_client_key": str(tmp_path / "client.key"),
+    }
+
+
+@pytest.mark.parametrize(
+    ("text", "problem"),
+    [
+        ('tls_ca_file = "ca.pem"\n', 'needs tls_client_cert = "FILE.pem"'),
+        ('tls_ca_file = "ca.pem"\ntls_client_cert = "nope.pem"\n', "tls_client_cert: no such file"),
+        ('tls_ca_file = "ca.pem"\ntls_client_cert = 3\n', "tls_client_cert must name a file"),
+        ('tls_ca_file = "ca.pem"\ntls_cert = "ca.pem"\n', "unknown key 'tls_cert'"),
+        ("tls_ca_file = \n", "is not valid TOML"),
+    ],
+)
+def test_a_bad_security_file_is_one_clear_line(
+    tmp_path: Path, cli: Callable[..., CliResult], text: str, problem: str
+) -> None:
+    (tmp_path / "ca.pem").write_text("PEM")
+    security = tmp_path / "security.toml"
+    security.write_text(text)
+    plan = tmp_path / "plan.toml"
+    plan.write_text(GRID)
+    out = tmp_path / "s"
+    args = ("--out", out, "--scheduler", "tls://127.0.0.1:1", "--security", security)
+    assert_one_clear_line(cli("sweep", plan, *args), f"{security}: ", problem)
+    assert not out.exists()
+    missing = cli("sweep", plan, *args[:-1], tmp_path / "none.toml")
+    assert_one_clear_line(missing, "none.toml: no such security file")
+
+
+def test_a_tls_scheduler_without_a_security_file_takes_dask_s_own_configuration(
+    tmp_path: Path,
+) -> None:
+    import dask
+    from distributed import Security
+
+    from daq.cli.sweep import _Cluster
+
+    cluster = _Cluster(None, "tls://127.0.0.1:1", None)
+    with pytest.raises(ConfigError, match="speaks TLS: give --security FILE"):
+        cluster._credentials(Security)
+    ca, cert = tmp_path / "ca.pem", tmp_path / "me.pem"
+    tls = {"distributed.comm.tls.ca-file": str(ca), "distributed.comm.tls.client.cert": str(cert)}
+    with dask.config.set(tls):
+        security = cluster._credentials(Security)
+    assert (security.tls_ca_file, security.tls_client_cert) == (str(ca), str(cert))
+
+
+HUGE_AXIS = ", ".join(f"{0.001 * i:.3f}" for i in range(1, 2001))
+HUGE = BASE + f"[grid]\nkp = [{HUGE_AXIS}]\nki = [{HUGE_AXIS}]\n[stability]\nbeta = 'off'\n"
+
+
+def test_a_huge_plan_is_counted_from_its_axes_and_refused_in_one_line(
+    tmp_path: Path, cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def never(plan: sweep_module.SweepPlan) -> list[sweep_module.Point]:
+        raise AssertionError("the plan was expanded")
+
+    monkeypatch.setattr(sweep_module, "expand", never)
+    plan = tmp_path / "huge.toml"
+    plan.write_text(HUGE)
+    assert parse_plan(HUGE, "huge", "huge.toml", check=False).size == 4_000_000
+    with pytest.raises(ConfigError, match="4,000,000 trials is more than the limit of 100,000"):
+        parse_plan(HUGE, "huge", "huge.toml")
+
+    dry = cli("sweep", plan, "--dry-run")  # the count first, then the same refusal as a run
+    assert dry.out == f"{plan}: 4000000 points; axes: kp (2000), ki (2000)\n"
+    refusal = f"{plan}: 4,000,000 trials is more than the limit of 100,000"
+    assert_one_clear_line(dry, refusal, "raise it with --max-trials 4000000")
+    out = tmp_path / "s"
+    assert_one_clear_line(cli("sweep", plan, "--out", out), refusal, "--max-trials 4000000")
+    assert not out.exists()
+
+
+def test_max_trials_sets_the_limit(tmp_path: Path, cli: Callable[..., CliResult]) -> None:
+    plan = tmp_path / "plan.toml"
+    plan.write_text(GRID)
+    refused = cli("sweep", plan, "--dry-run", "--max-trials", "5")
+    assert_one_clear_line(refused, "6 trials is more than the limit of 5", "--max-trials 6")
+    allowed = cli("sweep", plan, "--dry-run", "--max-trials", "6")
+    assert allowed.code == 0 and "all 6 points valid" in allowed.out
 
 
 def test_run_sweep_checks_a_plan_parsed_unchecked_before_writing_anything(tmp_path: Path) -> None:
@@ -701,6 +819,30 @@ def test_progress_off_a_terminal_is_a_line_every_few_seconds_and_one_at_the_end(
     assert "1 failed" in lines[1] and "trials/s" in lines[1] and "left" in lines[1]
     assert "left" not in lines[2]
     assert "\x1b" not in stream.getvalue()  # no control codes in a log
+
+
+def test_a_stream_that_has_gone_ends_the_display_not_the_sweep() -> None:
+    import errno
+    import io
+
+    from rich.console import Console
+
+    from daq.cli.sweep import _Display
+
+    class HungUp(io.StringIO):
+        writes = 0
+
+        def write(self, text: str) -> int:
+            HungUp.writes += 1
+            raise OSError(errno.EIO, "Input/output error")
+
+    display = _Display(False, Console(file=HungUp(), force_terminal=False), clock=lambda: 0.0)
+    progress = Progress(total=3, done=1)
+    display.update(progress)  # the first line fails: the display stops drawing
+    progress.done = 2
+    display.update(progress)
+    display.stop()
+    assert HungUp.writes == 1
 
 
 def test_progress_is_silent_when_quiet_and_says_nothing_twice() -> None:

@@ -8,9 +8,11 @@ its own. The tree, with exit codes::
 
     DaqError (1)
     ├── ConfigError (1)              a setting is unknown, out of range or inconsistent
-    │   └── LinkPathInUseError (1)   an emulator's --link path is served by another emulator
+    │   ├── LinkPathInUseError (1)   an emulator's --link path is served by another emulator
+    │   └── FolderInUseError (1)     another daq process is running a campaign in the folder
     ├── InputFileError (1)           a file given as input is missing or malformed
     │   └── RecordingError (1)       an MCAP recording is missing, corrupt or not ours
+    ├── OutputError (1)              a folder or file cannot be written (full disk, a limit)
     ├── DriverError (1)              the link to the limb failed
     │   ├── DeviceNotFoundError (1)  no limb at the port, address or name
     │   ├── LinkLostError (1)        the link dropped during a trial
@@ -24,20 +26,37 @@ its own. The tree, with exit codes::
     ├── ReportError (1)              some recordings could not be reported
     ├── SchedulerError (1)           daq sweep: no Dask scheduler, or the local cluster failed
     ├── LiveServerError (1)          daq run --foxglove: no Foxglove SDK, or its port is taken
-    └── InterruptedByUserError (130) Ctrl-C (130) or SIGTERM (143) stopped a trial
+    └── InterruptedByUserError (130) Ctrl-C (130), SIGTERM (143) or SIGHUP (129) stopped a trial
 
 Usage errors (an unknown option, a bad choice) are typer's and exit 2.
+
+Every error survives a process boundary (a schedule's worker raises, the schedule reports):
+:meth:`DaqError.__reduce__` pickles the message and attributes, not the constructor's
+arguments, so a class with its own ``__init__`` needs nothing more.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 
 class DaqError(Exception):
     """Root of every error the harness raises on purpose."""
 
     exit_code: int = 1
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Exception's own reduce calls cls(*args), which fails for an __init__ of its own.
+        return (_rebuilt, (type(self), self.args, self.__dict__))
+
+
+def _rebuilt(cls: type[DaqError], args: tuple[Any, ...], state: dict[str, Any]) -> DaqError:
+    """An error as :meth:`DaqError.__reduce__` pickled it, its ``__init__`` not called."""
+    error = cls.__new__(cls, *args)
+    error.args = args
+    error.__dict__.update(state)
+    return error
 
 
 class ConfigError(DaqError):
@@ -110,15 +129,19 @@ class ReportError(DaqError):
     """Some of the recordings asked for could not be read (the rest were reported)."""
 
 
+SIGNAL_EXIT_CODES = {"Ctrl-C": 130, "SIGTERM": 143, "SIGHUP": 129}
+"""128 + the signal's number, as shells report a process a signal ended."""
+
+
 class InterruptedByUserError(DaqError):
-    """Ctrl-C or SIGTERM stopped the trial; exits 130 or 143 as shells expect."""
+    """Ctrl-C, SIGTERM or SIGHUP stopped the trial; exits 130, 143 or 129 as shells expect."""
 
     exit_code = 130
 
     def __init__(self, by: str, message: str) -> None:
         super().__init__(message)
         self.by = by
-        self.exit_code = 143 if by == "SIGTERM" else 130
+        self.exit_code = SIGNAL_EXIT_CODES.get(by, 130)
 
 
 class LinkPathInUseError(ConfigError):
@@ -136,3 +159,12 @@ class SchedulerError(DaqError):
 
 class LiveServerError(DaqError):
     """The live Foxglove server could not start: the SDK is missing or the port is taken."""
+
+
+class OutputError(DaqError):
+    """A folder or file the harness writes cannot be made or written: a missing or read-only
+    folder, a full disk, a file-size limit."""
+
+
+class FolderInUseError(ConfigError):
+    """Another daq process holds the folder's lock: it is running a campaign there."""

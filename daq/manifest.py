@@ -9,23 +9,30 @@ manifest or the new one, never half of one.
 
 A row whose outcome is ``running`` is a trial in progress, or one the process did not live
 to finish (``--resume`` marks it ``crashed``).
+
+:func:`folder_lock` keeps two processes out of one campaign folder: whoever holds it is the
+only one that runs trials there or rewrites its manifest.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
+import fcntl
 import hashlib
 import json
 import os
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
 
-from daq.errors import InputFileError
+from daq.errors import FolderInUseError, InputFileError, OutputError
 
 MANIFEST_NAME = "manifest.jsonl"
+LOCK_NAME = ".daq.lock"
+"""In a campaign folder: locked while a process runs there, and names its pid."""
 
 RUNNING = "running"
 INTERRUPTED = "interrupted"
@@ -94,19 +101,74 @@ def read_manifest(folder: Path) -> list[ManifestRow]:
 
 
 def write_manifest(folder: Path, rows: Sequence[ManifestRow]) -> None:
-    """Replace the manifest with ``rows`` atomically: a reader sees the old one or this one."""
-    folder.mkdir(parents=True, exist_ok=True)
+    """Replace the manifest with ``rows`` atomically: a reader sees the old one or this one.
+    A write that fails (a full disk, a file-size limit) is an :class:`OutputError`, and the
+    old manifest is left as it was."""
+    make_folder(folder)
     text = "".join(json.dumps(asdict(row), sort_keys=False) + "\n" for row in rows)
-    handle, temporary = tempfile.mkstemp(dir=folder, prefix=".manifest-", suffix=".tmp")
+    temporary: str | None = None
     try:
+        handle, temporary = tempfile.mkstemp(dir=folder, prefix=".manifest-", suffix=".tmp")
         with os.fdopen(handle, "w", encoding="utf-8") as out:
             out.write(text)
             out.flush()
             os.fsync(out.fileno())
         os.replace(temporary, manifest_path(folder))
+    except OSError as exc:
+        raise OutputError(
+            f"{manifest_path(folder)} cannot be written: {exc.strerror or exc}"
+        ) from None
+    finally:
+        if temporary is not None:
+            Path(temporary).unlink(missing_ok=True)  # gone already once renamed
+
+
+def make_folder(folder: Path) -> None:
+    """``folder`` and its parents, made if missing; one that cannot be is an
+    :class:`OutputError` naming it."""
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot make the folder: {exc.strerror or exc}") from None
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path, work: str = "a campaign") -> Iterator[None]:
+    """Hold ``folder``'s advisory lock (``flock`` on :data:`LOCK_NAME`, made if missing,
+    with this process's pid written in it) for the block; a folder another process holds
+    is a :class:`FolderInUseError` naming that process. The kernel lets go of the lock when
+    its holder ends however it ends, so a killed process leaves nothing to clean up. A
+    folder made for the block and left holding only the lock file (the work was refused
+    before it began) is removed again."""
+    made = not folder.exists()
+    make_folder(folder)
+    path = folder / LOCK_NAME
+    try:
+        handle = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as exc:
+        raise OutputError(f"{folder}: cannot be written: {exc.strerror or exc}") from None
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(handle, 32, 0).decode(errors="replace").strip() or "unknown"
+            raise FolderInUseError(
+                f"{folder} is in use: daq process {holder} is running {work} there "
+                f"(it holds {path}); wait for it to end, or stop it"
+            ) from None
+        try:
+            os.ftruncate(handle, 0)
+            os.pwrite(handle, f"{os.getpid()}\n".encode(), 0)
+        except OSError as exc:
+            raise OutputError(f"{path} cannot be written: {exc.strerror or exc}") from None
+        yield
     except BaseException:
-        Path(temporary).unlink(missing_ok=True)
+        if made and os.listdir(folder) == [LOCK_NAME]:
+            path.unlink()
+            folder.rmdir()
         raise
+    finally:
+        os.close(handle)  # lets go of the lock
 
 
 def sha256_of(path: Path) -> str:

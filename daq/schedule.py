@@ -31,6 +31,7 @@ from __future__ import annotations
 import ast
 import asyncio
 import concurrent.futures
+import contextlib
 import dataclasses
 import difflib
 import functools
@@ -47,7 +48,7 @@ import threading
 import time
 import tomllib
 import typing
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -59,6 +60,7 @@ from daq.errors import (
     DaqError,
     InputFileError,
     InterruptedByUserError,
+    OutputError,
     ScheduleStoppedError,
     TrialEndedError,
 )
@@ -67,6 +69,7 @@ from daq.manifest import (
     INTERRUPTED,
     RUNNING,
     ManifestRow,
+    folder_lock,
     read_manifest,
     sha256_of,
     utc_now,
@@ -86,6 +89,20 @@ log = logging.getLogger(__name__)
 
 HARDWARE_REST_S = 30.0
 """Between trials on a real limb: several of the coils' cooling time constants (1-5 s)."""
+
+REAL_LIMB_DRIVERS = frozenset({"serial", "ble"})
+"""Drivers with coils that warm up: only their trials rest (a simulated limb, even on the
+wall clock, starts every trial cold and at rest; a replay has no coils)."""
+
+STOP_SIGNALS: dict[int, str] = {
+    signal.SIGINT: "Ctrl-C",
+    signal.SIGTERM: "SIGTERM",
+    signal.SIGHUP: "SIGHUP",
+}
+"""The signals that stop a schedule: each ends the trial running as Ctrl-C does."""
+
+SIGNAL_POLL_S = 0.2
+"""How often a parallel schedule looks for a stop signal while its workers run trials."""
 
 REPEAT_LIMIT = 1000
 """More repetitions of one trial than this are a typing mistake."""
@@ -349,7 +366,32 @@ def parse_schedule(text: str, name: str, source: str, *, given: str = "") -> Sch
                 source,
             )
         runs += _check_entry(defaults, entry, where, number)
+    _check_unique_labels(runs, lines, source)
     return Schedule(name, source, tuple(runs), given or name)
+
+
+def _check_unique_labels(runs: Sequence[PlannedRun], lines: _KeyLines, source: str) -> None:
+    """Two runs with one label would share a name in the manifest and the report (a
+    schedule is refused rather than have the second renamed)."""
+    first: dict[str, PlannedRun] = {}
+    for run in runs:
+        label = run.spec.label
+        if not label:
+            continue
+        if label not in first:
+            first[label] = run
+            continue
+        places = " and ".join(_label_place(planned, lines) for planned in (first[label], run))
+        raise ConfigError(
+            f"{source}: label {label!r} is given twice, by {places}; "
+            "each trial's label must be its own"
+        )
+
+
+def _label_place(run: PlannedRun, lines: _KeyLines) -> str:
+    line = lines.find(run.entry, "label") or lines.find("defaults", "label")
+    place = f"trial {run.entry}" + (f" (line {line})" if line is not None else "")
+    return place + (f", repetition {run.repetition}" if run.repetition is not None else "")
 
 
 def _check_entry(defaults: dict[str, Any], entry: Any, where: str, number: int) -> list[PlannedRun]:
@@ -681,47 +723,62 @@ def run_schedule(
     ``jobs=None`` picks (:func:`auto_jobs`): one process per CPU, at most one per trial, when
     every trial to run is simulated and no ``rest_s`` is asked for; else one.
     """
-    from daq.runner import execute
-
     if rest_s is not None and not (math.isfinite(rest_s) and rest_s >= 0):
         raise ConfigError(f"--rest must be a number of seconds >= 0, got {rest_s:g}")
     if jobs is not None and not (isinstance(jobs, int) and jobs >= 1):
         raise ConfigError(f"--jobs must be a whole number >= 1, got {jobs!r}")
     if output_target(folder)[1]:
         raise ConfigError(f"--out {folder}: a schedule records to a folder, not one .mcap file")
-    campaign = _Campaign(plan, folder, read_manifest(folder), on_trial, keep_going)
-    if campaign.rows and not resume:
-        raise ConfigError(
-            f"{folder} already holds a campaign (manifest.jsonl): continue it with --resume, "
-            "or choose another --out"
-        )
-    if resume and not campaign.rows:
-        raise ConfigError(f"{folder} holds no campaign to resume (no manifest.jsonl)")
-    _check_against_plan(plan, campaign.rows, folder)
-    to_run = campaign.to_run(retry_aborted)
-    if jobs is None:
-        jobs = auto_jobs(to_run, rest_s)
-    elif jobs > 1:
-        _check_parallel(to_run)
-    if resume:
-        write_manifest(folder, campaign.rows)
-        log.info("resuming %s: %d of %d runs to do", folder, len(to_run), len(plan.runs))
-    if jobs > 1:
-        _run_parallel(campaign, to_run, jobs)
+    with folder_lock(folder):  # one process at a time runs trials into a campaign folder
+        campaign = _Campaign(plan, folder, read_manifest(folder), on_trial, keep_going)
+        if campaign.rows and not resume:
+            raise ConfigError(
+                f"{folder} already holds a campaign (manifest.jsonl): continue it with "
+                "--resume, or choose another --out"
+            )
+        if resume and not campaign.rows:
+            raise ConfigError(f"{folder} holds no campaign to resume (no manifest.jsonl)")
+        _check_against_plan(plan, campaign.rows, folder)
+        to_run = campaign.to_run(retry_aborted)
+        if jobs is None:
+            jobs = auto_jobs(to_run, rest_s)
+        elif jobs > 1:
+            _check_parallel(to_run)
+        if resume:
+            write_manifest(folder, campaign.rows)
+            log.info("resuming %s: %d of %d runs to do", folder, len(to_run), len(plan.runs))
+        if jobs > 1:
+            _run_parallel(campaign, to_run, jobs)
+        else:
+            with _stop_signals_raised():
+                _run_in_turn(campaign, to_run, rest_s, subscribers, sleep, open_limb)
         return campaign.result()
-    for number, planned in to_run:
-        spec = planned.spec
-        if campaign.rows:  # not the campaign's very first trial: the limb may be warm
-            _rest(_rest_seconds(rest_s, spec), sleep, plan, folder)
-            _wait_for_rest_pose(planned, open_limb, plan, folder)
-        index, path = campaign.start(number, planned)
-        try:
-            report = execute(spec, path, subscribers=subscribers())
-        except DaqError as exc:  # the limb could not be reached: nothing was recorded
-            campaign.failed(index, exc)
-            raise
-        campaign.finish(index, report)
-    return campaign.result()
+
+
+def _run_in_turn(
+    campaign: _Campaign,
+    to_run: Sequence[tuple[int, PlannedRun]],
+    rest_s: float | None,
+    subscribers: Callable[[], Sequence[Subscriber]],
+    sleep: Callable[[float], None],
+    open_limb: Callable[[TrialSpec], tuple[Driver, Clock]],
+) -> None:
+    """The runs one after another in this process, resting between them as asked. A stop
+    signal ends the trial running (it comes back interrupted); between trials, it stops the
+    schedule as it is."""
+    plan, folder = campaign.plan, campaign.folder
+    try:
+        for number, planned in to_run:
+            if campaign.rows:  # not the campaign's very first trial: the limb may be warm
+                _rest(_rest_seconds(rest_s, planned.spec), sleep)
+                _wait_for_rest_pose(planned, open_limb)
+            campaign.run_one(number, planned, subscribers())
+    except (KeyboardInterrupt, _Terminated) as exc:
+        by = exc.args[0] if isinstance(exc, _Terminated) else "Ctrl-C"
+        raise InterruptedByUserError(
+            by,
+            f"interrupted by {by} between trials; the coils were off; {_resume_hint(plan, folder)}",
+        ) from None
 
 
 class _Campaign:
@@ -772,7 +829,8 @@ class _Campaign:
         return self.plan.runs[self.rows[index].run - 1].spec
 
     def start(self, number: int, planned: PlannedRun) -> tuple[int, Path]:
-        """A ``running`` row for the run, written; (its index, the recording's path)."""
+        """A ``running`` row for the run, written; (its index, the recording's path). If the
+        manifest cannot be written, the row is not kept either."""
         from daq.runner import prepare
 
         log.info("[%d/%d] %s", number, len(self.plan.runs), planned.name)
@@ -781,27 +839,58 @@ class _Campaign:
         while path in self.reserved:  # a parallel run took the name a moment ago
             path = path.with_name(f"{path.stem.rsplit('~', 1)[0]}~{counter}.mcap")
             counter += 1
-        self.reserved.add(path)
-        self.rows.append(
-            ManifestRow(
-                run=number,
-                label=planned.spec.label,
-                settings=planned.spec.to_dict(),
-                file=str(path.relative_to(self.folder)),
-                outcome=RUNNING,
-                reason="",
-                sha256=None,
-                started_utc=utc_now(),
-                ended_utc=None,
-            )
+        row = ManifestRow(
+            run=number,
+            label=planned.spec.label,
+            settings=planned.spec.to_dict(),
+            file=str(path.relative_to(self.folder)),
+            outcome=RUNNING,
+            reason="",
+            sha256=None,
+            started_utc=utc_now(),
+            ended_utc=None,
         )
+        write_manifest(self.folder, [*self.rows, row])
+        self.reserved.add(path)
+        self.rows.append(row)
         self.latest[number] = len(self.rows) - 1
-        write_manifest(self.folder, self.rows)
         return len(self.rows) - 1, path
+
+    def run_one(self, number: int, planned: PlannedRun, subscribers: Sequence[Subscriber]) -> None:
+        """Run one trial in this process, its row written as it starts and ends. A stop
+        signal that comes while the manifest is written waits for it; one that comes in the
+        instant between the trial's end and its row's update marks the row interrupted on
+        its way out."""
+        from daq.runner import run_only, summarise
+
+        with _signals_held():
+            index, path = self.start(number, planned)
+        try:
+            result, before = run_only(planned.spec, path, subscribers=subscribers)
+            with _signals_held():
+                self.finish(index, summarise(planned.spec, result, before))
+        except DaqError as exc:  # the limb could not be reached, or the recording not read
+            if self.rows[index].outcome == RUNNING:
+                with _signals_held():
+                    self.failed(index, exc)
+            raise
+        except (KeyboardInterrupt, _Terminated):
+            if self.rows[index].outcome == RUNNING:
+                with _signals_held():
+                    self.abandoned(index)
+            raise
 
     def failed(self, index: int, error: BaseException) -> None:
         row = self.rows[index]
         self.rows[index] = row.finished("fail", str(error), _digest(self.folder / row.file))
+        write_manifest(self.folder, self.rows)
+
+    def abandoned(self, index: int) -> None:
+        """The row of a trial a stop signal left without its outcome: interrupted."""
+        row = self.rows[index]
+        self.rows[index] = row.finished(
+            INTERRUPTED, "interrupted as the trial ended", _digest(self.folder / row.file)
+        )
         write_manifest(self.folder, self.rows)
 
     def finish(self, index: int, report: RunReport) -> None:
@@ -855,14 +944,19 @@ def _check_parallel(to_run: Sequence[tuple[int, PlannedRun]]) -> None:
 
 def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]], jobs: int) -> None:
     """Run simulated trials in ``jobs`` worker processes, at most ``jobs`` at a time, so
-    the manifest's ``running`` rows are the trials running. A Ctrl-C reaches the workers'
-    trials too (they end as interrupted, recordings closed); the schedule waits for them,
-    records them, and stops."""
+    the manifest's ``running`` rows are the trials running. A stop signal (Ctrl-C, SIGTERM,
+    SIGHUP) reaches the workers' trials too (they end as interrupted, recordings closed);
+    the schedule waits for them, records them, and stops.
+
+    Here a stop signal only sets a flag, which the schedule looks at between waits: raised
+    as an exception it could land inside the pool's own locking and leave it stuck."""
     import multiprocessing
 
     waiting = list(to_run)
     running: dict[concurrent.futures.Future[Finished], int] = {}
     stop: BaseException | None = None
+    signalled: list[int] = []
+    passed_on = False
     warmed = False
     # Forked workers start with what this process has imported (numpy, the controllers, the
     # simulated limb): seconds saved per worker. Elsewhere, or with threads running (a fork
@@ -870,58 +964,101 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
     methods = multiprocessing.get_all_start_methods()
     single = threading.active_count() == 1
     context = multiprocessing.get_context("fork" if "fork" in methods and single else "spawn")
-    with concurrent.futures.ProcessPoolExecutor(
-        jobs, mp_context=context, initializer=_worker_start
-    ) as pool:
-        main = threading.current_thread() is threading.main_thread()
-        previous = signal.signal(signal.SIGTERM, _raise_terminated) if main else None
-        try:
-            while waiting or running:
-                while waiting and len(running) < jobs and stop is None:
-                    number, planned = waiting.pop(0)
+    with (
+        _stop_signals_flagged(signalled),
+        concurrent.futures.ProcessPoolExecutor(
+            jobs, mp_context=context, initializer=_worker_start
+        ) as pool,
+    ):
+        while waiting or running:
+            while waiting and len(running) < jobs and stop is None and not signalled:
+                number, planned = waiting.pop(0)
+                try:
                     index, path = campaign.start(number, planned)
-                    running[pool.submit(_worker_trial, planned.spec, path)] = index
-                if not running:
+                except DaqError as exc:  # the manifest cannot be written: start no more
+                    stop = exc
                     break
-                if not warmed:
-                    # What reading a recording back for its report needs (pandas): imported
-                    # while the first trials run, not after the first one ends (its worker
-                    # would wait for it) nor before the fork (the workers do not need it).
-                    import pandas  # noqa: F401
+                running[pool.submit(_worker_trial, planned.spec, path)] = index
+            if not running:
+                break
+            if not warmed:
+                # What reading a recording back for its report needs (pandas): imported
+                # while the first trials run, not after the first one ends (its worker
+                # would wait for it) nor before the fork (the workers do not need it).
+                import pandas  # noqa: F401
 
-                    import daq.report  # noqa: F401
+                import daq.report  # noqa: F401
 
-                    warmed = True
-                done, _ = concurrent.futures.wait(
-                    running, return_when=concurrent.futures.FIRST_COMPLETED
-                )
-                for future in done:  # every finished trial recorded, after a stop too
-                    error = _collect(campaign, running.pop(future), future)
-                    stop = stop or error
-        except (KeyboardInterrupt, _Terminated) as exc:
-            by = "SIGTERM" if isinstance(exc, _Terminated) else "Ctrl-C"
-            if by == "SIGTERM":  # sent to this process alone: pass it on to the trials
-                for worker in multiprocessing.active_children():
-                    if worker.pid is not None:
-                        os.kill(worker.pid, signal.SIGTERM)
-            stop = InterruptedByUserError(
-                by, f"interrupted by {by}; {_resume_hint(campaign.plan, campaign.folder)}"
+                warmed = True
+            done, _ = concurrent.futures.wait(
+                running, timeout=SIGNAL_POLL_S, return_when=concurrent.futures.FIRST_COMPLETED
             )
-            for future, index in running.items():  # the workers' trials end as interrupted
-                _collect(campaign, index, future)
-        finally:
-            if main:
-                signal.signal(signal.SIGTERM, previous)
+            if signalled and not passed_on:
+                passed_on = True
+                by = STOP_SIGNALS[signalled[0]]
+                if signalled[0] != signal.SIGINT:  # a terminal's Ctrl-C reached them already
+                    for worker in multiprocessing.active_children():
+                        if worker.pid is not None:
+                            os.kill(worker.pid, signalled[0])
+                stop = InterruptedByUserError(
+                    by, f"interrupted by {by}; {_resume_hint(campaign.plan, campaign.folder)}"
+                )
+            for future in done:  # every finished trial recorded, after a stop too
+                error = _collect(campaign, running.pop(future), future)
+                stop = stop or error
     if stop is not None:
         raise stop
 
 
 class _Terminated(BaseException):
-    """SIGTERM while workers run trials: handled as Ctrl-C is."""
+    """SIGTERM or SIGHUP (its name the argument) outside a trial: handled as Ctrl-C is."""
 
 
-def _raise_terminated(signum: int, frame: object) -> None:
-    raise _Terminated
+@contextlib.contextmanager
+def _stop_signals_raised() -> Iterator[None]:
+    """SIGTERM and SIGHUP raise :class:`_Terminated` in the block, as Ctrl-C raises
+    KeyboardInterrupt (a trial takes them over while it runs, and gives them back)."""
+
+    def terminated(signum: int, frame: object) -> None:
+        raise _Terminated(STOP_SIGNALS[signum])
+
+    with _signal_handlers(dict.fromkeys((signal.SIGTERM, signal.SIGHUP), terminated)):
+        yield
+
+
+@contextlib.contextmanager
+def _stop_signals_flagged(signalled: list[int]) -> Iterator[None]:
+    """Every stop signal appended to ``signalled`` in the block, and nothing raised."""
+    with _signal_handlers(
+        dict.fromkeys(STOP_SIGNALS, lambda signum, frame: signalled.append(signum))
+    ):
+        yield
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Stop signals wait while the block writes the manifest; the first that came is
+    delivered after it, unless the block raised (the schedule stops then anyway)."""
+    arrived: list[int] = []
+    with _stop_signals_flagged(arrived):
+        yield
+    if arrived:
+        signal.raise_signal(arrived[0])
+
+
+@contextlib.contextmanager
+def _signal_handlers(handlers: Mapping[int, Any]) -> Iterator[None]:
+    """``handlers`` installed for the block, the previous ones put back after; nothing in
+    a thread other than the main one (only it receives signals)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 Finished = tuple[TrialResult, tuple[str, ...]]
@@ -935,15 +1072,17 @@ def _collect(
     stop the schedule, if any."""
     from daq.runner import summarise
 
+    hint = _resume_hint(campaign.plan, campaign.folder)
     try:
         result, before = future.result()
         report = summarise(campaign.spec_of(index), result, before)  # pandas: here only
     except Exception as exc:  # the worker could not run it (an error, a lost worker)
-        campaign.failed(index, exc)
         run = campaign.rows[index].run
-        return ScheduleStoppedError(
-            f"run {run} failed in its worker: {exc}; {_resume_hint(campaign.plan, campaign.folder)}"
-        )
+        try:
+            campaign.failed(index, exc)
+        except OutputError as unwritten:
+            return ScheduleStoppedError(f"run {run} failed in its worker: {exc}; {unwritten}")
+        return ScheduleStoppedError(f"run {run} failed in its worker: {exc}; {hint}")
     try:
         campaign.finish(index, report)
     except DaqError as exc:
@@ -952,30 +1091,28 @@ def _collect(
 
 
 def _worker_start() -> None:
-    """A worker ignores Ctrl-C and SIGTERM between trials (no traceback from an idle
-    process); the schedule's process decides."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    """A worker holds back stop signals between trials (no traceback from an idle
+    process; the schedule's process decides); its trials let them through (see
+    :func:`daq.trial.run_trial`), so one sent while a trial starts ends it at once."""
+    signal.pthread_sigmask(signal.SIG_BLOCK, set(STOP_SIGNALS))
+    # Not the schedule's own handlers, which a forked worker would otherwise start with.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGHUP, signal.SIG_DFL)
 
 
 def _worker_trial(spec: TrialSpec, path: Path) -> Finished:
-    """One trial in a worker; a Ctrl-C or SIGTERM during it ends it as ``daq run`` does."""
+    """One trial in a worker; a stop signal during it ends it as ``daq run`` does."""
     from daq.runner import run_only
 
-    signal.signal(signal.SIGINT, signal.default_int_handler)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    try:
-        return run_only(spec, path)
-    finally:
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    return run_only(spec, path)
 
 
 def _rest_seconds(rest_s: float | None, spec: TrialSpec) -> float:
     """The rest before a trial: ``--rest`` if given, else cooling time on a real limb only."""
     if rest_s is not None:
         return rest_s
-    return HARDWARE_REST_S if spec.uses_wall_clock else 0.0
+    return HARDWARE_REST_S if spec.driver in REAL_LIMB_DRIVERS else 0.0
 
 
 def _digest(path: Path) -> str | None:
@@ -986,40 +1123,24 @@ def _resume_hint(plan: Schedule, folder: Path) -> str:
     return f"`daq schedule {plan.given or plan.name} --resume --out {folder}` continues it"
 
 
-def _rest(seconds: float, sleep: Callable[[float], None], plan: Schedule, folder: Path) -> None:
-    if seconds <= 0:
-        return
-    log.info("resting %g s so the coils cool", seconds)
-    try:
+def _rest(seconds: float, sleep: Callable[[float], None]) -> None:
+    if seconds > 0:
+        log.info("resting %g s so the coils cool", seconds)
         sleep(seconds)
-    except KeyboardInterrupt:
-        raise InterruptedByUserError(
-            "Ctrl-C",
-            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}",
-        ) from None
 
 
 def _wait_for_rest_pose(
-    planned: PlannedRun,
-    open_limb: Callable[[TrialSpec], tuple[Driver, Clock]],
-    plan: Schedule,
-    folder: Path,
+    planned: PlannedRun, open_limb: Callable[[TrialSpec], tuple[Driver, Clock]]
 ) -> None:
     within = planned.keys.rest_until_within_deg
     if within is None:
         return
-    if not planned.spec.uses_wall_clock:
+    if planned.spec.driver not in REAL_LIMB_DRIVERS:
         log.info("the simulated limb starts every trial at rest: no wait for the rest pose")
         return
     driver, clock = open_limb(planned.spec)
     log.info("waiting (coils off) until the limb is within %g deg of rest", within)
-    try:
-        rest = asyncio.run(wait_for_rest_pose(driver, clock, within, planned.keys.rest_timeout_s))
-    except KeyboardInterrupt:
-        raise InterruptedByUserError(
-            "Ctrl-C",
-            f"interrupted between trials; the coils were off; {_resume_hint(plan, folder)}",
-        ) from None
+    rest = asyncio.run(wait_for_rest_pose(driver, clock, within, planned.keys.rest_timeout_s))
     if rest.reached:
         log.info("at rest after %.1f s (%s)", rest.waited_s, rest.pose)
     else:

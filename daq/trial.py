@@ -14,6 +14,7 @@ import datetime as dt
 import math
 import re
 import signal
+import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -146,6 +147,12 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             )
         if self.controller == "svd-hanus" and self.kp == 0:
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
+        if self.duration_s * self.rate_hz > TICK_LIMIT:  # checked before it is rounded
+            raise ConfigError(
+                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is more than "
+                f"{TICK_LIMIT} ticks, all the tick counter holds "
+                f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)"
+            )
         settings = LoopSettings(self.rate_hz, self.duration_s)
         if settings.ticks > TICK_LIMIT:
             raise ConfigError(
@@ -228,6 +235,12 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def make_reference(self) -> Reference:
         if self.driver == "replay":
             from daq.drivers.replay import RecordedReference
+
+            if "recording" not in self.driver_options:
+                raise ConfigError(
+                    "driver 'replay' needs the recording to replay: --from REC.mcap "
+                    '(in a schedule, driver_options = { recording = "REC.mcap" })'
+                )
 
             # A replay follows the reference the recording was made with, whatever it was.
             return RecordedReference(self.driver_options["recording"])
@@ -504,10 +517,11 @@ def run_trial(
     )
     info = trial_info(spec, controller, reference, driver.describe(), type(clock).__name__)
     interrupted: str | None = None
+    stopped_by: list[str] = []
     try:
-        asyncio.run(_run_with_signals(loop, info))
+        asyncio.run(_run_with_signals(loop, info, stopped_by))
     except asyncio.CancelledError:
-        interrupted = "SIGTERM"  # SIGTERM cancels the trial as Ctrl-C does
+        interrupted = stopped_by[0] if stopped_by else "SIGTERM"
     except KeyboardInterrupt:
         interrupted = "Ctrl-C"
     outcome = loop.outcome
@@ -518,19 +532,38 @@ def run_trial(
     return TrialResult(path, outcome, interrupted)
 
 
-async def _run_with_signals(loop: TimingLoop, info: dict[str, Any]) -> Outcome:
-    """Run the loop with SIGTERM treated like Ctrl-C: a cancellation, then a safe stop."""
+TRIAL_SIGNALS: dict[int, str] = {signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
+"""Signals that end a trial as Ctrl-C does: ``kill`` and a dropped terminal or SSH link."""
+
+
+async def _run_with_signals(
+    loop: TimingLoop, info: dict[str, Any], stopped_by: list[str]
+) -> Outcome:
+    """Run the loop with SIGTERM and SIGHUP treated like Ctrl-C: a cancellation, then a safe
+    stop; the first of them is appended to ``stopped_by`` (a second one changes nothing, so
+    the shutdown always ends). Ctrl-C and these signals, if the caller blocked them (a
+    schedule's worker between trials), are let through for the trial, so one that came
+    while it was starting ends it at once; the caller's handlers and mask come back after."""
     task = asyncio.current_task()
     event_loop = asyncio.get_running_loop()
-    installed = False
-    if task is not None:
-        try:
-            event_loop.add_signal_handler(signal.SIGTERM, task.cancel, "SIGTERM")
-            installed = True
-        except (NotImplementedError, RuntimeError, ValueError):
-            pass  # not the main thread, or a platform without loop signal handlers
+
+    def stop(name: str) -> None:
+        if task is not None and not stopped_by:
+            stopped_by.append(name)
+            task.cancel(name)
+
+    installed: dict[int, Any] = {}
+    mask: set[int] | None = None
     try:
+        if task is not None and threading.current_thread() is threading.main_thread():
+            for signum, name in TRIAL_SIGNALS.items():
+                installed[signum] = signal.getsignal(signum)
+                event_loop.add_signal_handler(signum, stop, name)
+            mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, *TRIAL_SIGNALS})
         return await loop.run(info)
     finally:
-        if installed:
-            event_loop.remove_signal_handler(signal.SIGTERM)
+        if mask is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        for signum, previous in installed.items():
+            event_loop.remove_signal_handler(signum)  # leaves SIG_DFL: the caller's, back
+            signal.signal(signum, previous)

@@ -380,9 +380,10 @@ def test_the_simulated_limb_rests_at_no_cost(tmp_path: Path) -> None:
     assert slept == []
 
 
-def test_a_real_limb_rests_then_waits_for_its_rest_pose(tmp_path: Path) -> None:
-    # The schedule's own rest-pose path, with the limb reached through the in-memory link;
-    # the trials themselves run on the simulated limb's driver, so only the wait is real.
+def test_a_real_limb_waits_for_its_rest_pose(tmp_path: Path) -> None:
+    # The schedule's own rest-pose path, with the limb reached through the in-memory link.
+    from daq.schedule import _wait_for_rest_pose
+
     opened: list[Watched] = []
     link, _, clock = bent_limb()
 
@@ -392,14 +393,32 @@ def test_a_real_limb_rests_then_waits_for_its_rest_pose(tmp_path: Path) -> None:
 
     plan = plan_file(
         tmp_path,
-        PLAN.replace("[defaults]", "[defaults]\nrealtime = true\nrest_until_within_deg = 5"),
+        PLAN.replace("[defaults]", '[defaults]\ndriver = "serial"\nport = "/dev/null"').replace(
+            'label = "b"', 'label = "b"\nrest_until_within_deg = 5'
+        ),
     )
-    plan = Schedule(plan.name, plan.source, plan.runs[:2], plan.given)
-    slept: list[float] = []
-    run_schedule(plan, tmp_path / "campaign", sleep=slept.append, open_limb=open_limb, rest_s=0.5)
-    assert slept == [0.5]  # the timed rest between the two trials, then the pose
+    _wait_for_rest_pose(plan.runs[1], open_limb)
     assert len(opened) == 1 and opened[0].closed
-    assert all(not command.any() for command in opened[0].sent)
+    assert opened[0].sent and all(not command.any() for command in opened[0].sent)
+
+
+def test_a_simulated_limb_on_the_wall_clock_rests_only_when_asked(tmp_path: Path) -> None:
+    # It starts every trial as a fresh, cold limb at rest: no cooling time, no pose wait.
+    realtime = PLAN.replace(
+        "[defaults]", "[defaults]\nrealtime = true\nrest_until_within_deg = 5"
+    ).replace("duration_s = 2", "duration_s = 0.2")
+    plan = plan_file(tmp_path, realtime)
+    plan = Schedule(plan.name, plan.source, plan.runs[:2], plan.given)
+
+    def no_limb(spec: Any) -> Any:
+        raise AssertionError("the simulated limb needs no rest-pose wait")
+
+    for rest_s, expected in ((None, []), (0.5, [0.5])):
+        slept: list[float] = []
+        folder = tmp_path / f"campaign-{len(expected)}"
+        run_schedule(plan, folder, sleep=slept.append, open_limb=no_limb, rest_s=rest_s)
+        assert slept == expected  # --rest, when given, is honoured
+        assert [row.outcome for row in read_manifest(folder)] == ["success"] * 2
 
 
 def test_jobs_is_refused_for_trials_on_the_wall_clock(cli: Cli, tmp_path: Path) -> None:

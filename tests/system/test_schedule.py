@@ -1,10 +1,14 @@
-"""``daq schedule`` as a process: Ctrl-C mid-trial then ``--resume``, and the rest-pose wait
-on the emulated limb over a real pseudo-terminal."""
+"""``daq schedule`` as a process: Ctrl-C, SIGTERM and SIGHUP mid-trial or between trials
+then ``--resume``, a full disk, two processes on one folder, and the rest-pose wait on the
+emulated limb over a real pseudo-terminal. Every process a test starts is killed (its whole
+group) when the test ends, however it ends."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import resource
 import signal
 import subprocess
 import time
@@ -47,27 +51,68 @@ def manifest_rows(folder: Path) -> list[dict[str, object]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def test_ctrl_c_mid_trial_then_resume_runs_every_trial_once(tmp_path: Path) -> None:
-    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
-    plan.write_text(PLAN)
-    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder)]
+@contextlib.contextmanager
+def started(command: list[str], **options: object) -> Iterator[subprocess.Popen[str]]:
+    """``command`` running in a process group of its own (as a terminal's foreground job),
+    the whole group killed when the block ends, so nothing outlives the test."""
     proc = subprocess.Popen(
         command,
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
         preexec_fn=default_sigint,
+        start_new_session=True,
+        **options,  # type: ignore[call-overload]
     )
-    deadline = time.monotonic() + 60
-    while not any(
-        row["label"] == "slow" and (folder / str(row["file"])).exists()
-        for row in manifest_rows(folder)
-    ):
-        assert time.monotonic() < deadline and proc.poll() is None
+    try:
+        yield proc
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+
+
+def wait_until(condition: Callable[[], bool], proc: subprocess.Popen[str], what: str) -> None:
+    """Poll ``condition`` until it holds; the process must not end meanwhile. The deadline is
+    only against a hang: a loaded machine takes as long as it takes."""
+    deadline = time.monotonic() + 240
+    while not condition():
+        assert proc.poll() is None, f"ended before {what}: {proc.communicate()[1]}"
+        assert time.monotonic() < deadline, f"no sign of {what}"
         time.sleep(0.05)
-    time.sleep(1.5)  # well inside the 8 s trial
-    proc.send_signal(signal.SIGINT)
-    _, err = proc.communicate(timeout=60)
+
+
+def recording_grows(path: Path) -> Callable[[], bool]:
+    """True once ``path`` has grown past its size when first seen: a trial's samples are
+    being written, so it has started ticking (not just opened its file)."""
+    first: list[int] = []
+
+    def grown() -> bool:
+        if not path.exists():
+            return False
+        size = path.stat().st_size
+        first[:] = first or [size]
+        return size > first[0]
+
+    return grown
+
+
+def test_ctrl_c_mid_trial_then_resume_runs_every_trial_once(tmp_path: Path) -> None:
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(PLAN)
+    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder)]
+    with started(command) as proc:
+
+        def slow_recording() -> Path | None:
+            rows = [row for row in manifest_rows(folder) if row["label"] == "slow"]
+            return folder / str(rows[0]["file"]) if rows else None
+
+        wait_until(lambda: slow_recording() is not None, proc, "the slow trial's row")
+        path = slow_recording()
+        assert path is not None
+        wait_until(recording_grows(path), proc, "the slow trial ticking")  # 1 s into its 8 s
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "Traceback" not in err and "--resume" in err
     assert [(r["label"], r["outcome"]) for r in manifest_rows(folder)] == [
@@ -213,32 +258,21 @@ label = "c"
 """
 
 
-@pytest.mark.parametrize("by", ["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("by", ["ctrl-c", "sigterm", "sighup"])
 def test_an_interrupt_with_jobs_ends_every_running_trial_cleanly(tmp_path: Path, by: str) -> None:
     plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
     plan.write_text(LONG_PLAN)
-    proc = subprocess.Popen(
-        [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--jobs", "2"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=default_sigint,
-        start_new_session=True,  # its own process group, as a terminal's foreground job
-    )
-    deadline = time.monotonic() + 120
-    while not (
-        len(rows := manifest_rows(folder)) == 2
-        and all((folder / str(row["file"])).exists() for row in rows)
-    ):
-        assert time.monotonic() < deadline and proc.poll() is None
-        time.sleep(0.05)
-    time.sleep(2.0)
-    if by == "ctrl-c":
-        os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the workers too
-    else:
-        proc.send_signal(signal.SIGTERM)  # as kill does: to the schedule's process alone
-    _, err = proc.communicate(timeout=120)
-    assert proc.returncode == (130 if by == "ctrl-c" else 143), err
+    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--jobs", "2"]
+    with started(command) as proc:
+        wait_until(lambda: len(manifest_rows(folder)) == 2, proc, "two trials handed out")
+        for row in manifest_rows(folder):
+            wait_until(recording_grows(folder / str(row["file"])), proc, f"{row['label']} ticking")
+        if by == "ctrl-c":
+            os.killpg(proc.pid, signal.SIGINT)  # as a terminal's Ctrl-C: to the workers too
+        else:  # as kill does: to the schedule's process alone
+            proc.send_signal(signal.SIGTERM if by == "sigterm" else signal.SIGHUP)
+        _, err = proc.communicate(timeout=240)
+    assert proc.returncode == {"ctrl-c": 130, "sigterm": 143, "sighup": 129}[by], err
     assert "Traceback" not in err and "--resume" in err
     rows = manifest_rows(folder)
     assert [(row["label"], row["outcome"]) for row in rows] == [
@@ -316,3 +350,141 @@ def test_a_simulated_schedule_runs_its_trials_side_by_side_by_default(tmp_path: 
     # The second trial was handed to a worker before the first one ended.
     assert rows[0].ended_utc is not None
     assert rows[1].started_utc < rows[0].ended_utc
+
+
+REALTIME_PLAN = """\
+[defaults]
+controller = "svd-pi"
+reference = "figure8"
+realtime = true      # on the wall clock, so a signal lands mid-trial
+duration_s = 6
+
+[[trial]]
+label = "a"
+
+[[trial]]
+label = "b"
+"""
+
+
+def test_sighup_mid_trial_ends_the_schedule_as_sigterm_does(tmp_path: Path) -> None:
+    # An SSH link that drops: the trial stops safely, its row says so, exit 129.
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(REALTIME_PLAN)
+    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder)]
+    with started(command) as proc:
+        wait_until(lambda: len(manifest_rows(folder)) == 1, proc, "the first trial's row")
+        wait_until(recording_grows(folder / str(manifest_rows(folder)[0]["file"])), proc, "ticking")
+        proc.send_signal(signal.SIGHUP)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 129, err
+    assert "Traceback" not in err and "--resume" in err
+    rows = read_manifest(folder)
+    assert [(row.label, row.outcome) for row in rows] == [("a", "interrupted")]
+    frame = daq.load(folder / rows[0].file)
+    assert frame.attrs["complete"] is True
+    assert "actuators" in [event["kind"] for event in frame.attrs["events"]]
+    assert frame.attrs["outcome"]["reason"] == "interrupted (SIGHUP)"
+
+
+def test_sighup_ends_daq_run_safely_with_129(tmp_path: Path) -> None:
+    out = tmp_path / "run.mcap"
+    command = [PYTHON, "-m", "daq", "run", "--realtime", "-d", "30", "--out", str(out)]
+    with started(command) as proc:
+        wait_until(recording_grows(out), proc, "the trial ticking")
+        proc.send_signal(signal.SIGHUP)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 129, err
+    assert "Traceback" not in err
+    frame = daq.load(out)
+    assert frame.attrs["complete"] is True
+    assert frame["time_s"].iloc[-1] < 29
+    assert "actuators" in [event["kind"] for event in frame.attrs["events"]]
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+def test_a_stop_signal_in_a_rest_is_one_line_with_the_resume_hint(
+    tmp_path: Path, signum: signal.Signals
+) -> None:
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(REALTIME_PLAN.replace("duration_s = 6", "duration_s = 1"))
+    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--rest", "600"]
+    with started(command) as proc:
+        wait_until(
+            lambda: [row["outcome"] for row in manifest_rows(folder)] == ["success"],
+            proc,
+            "the first trial's end",
+        )
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, err
+    lines = [line for line in err.splitlines() if line.startswith("error: ")]
+    assert len(lines) == 1 and "between trials" in lines[0] and "--resume" in lines[0], err
+    assert "Traceback" not in err
+    assert [row.outcome for row in read_manifest(folder)] == ["success"]
+
+
+def file_size_limit(kib: int) -> Callable[[], None]:
+    def limit() -> None:
+        default_sigint()
+        resource.setrlimit(resource.RLIMIT_FSIZE, (kib * 1024, kib * 1024))
+
+    return limit
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_file_size_limit_is_one_clear_line_with_or_without_workers(
+    tmp_path: Path, jobs: str
+) -> None:
+    # The manifest fits under the limit; the recordings do not.
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(PARALLEL_PLAN)
+    result = subprocess.run(
+        [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder), "--jobs", jobs],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+        preexec_fn=file_size_limit(8),
+    )
+    assert result.returncode == 1, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("error: ")]
+    assert len(lines) == 1 and "cannot be written: File too large" in lines[0], lines
+    rows = read_manifest(folder)
+    assert rows and all(row.outcome == "fail" for row in rows)
+
+
+def test_a_second_process_on_a_campaign_folder_is_refused_and_a_dead_ones_lock_taken_over(
+    tmp_path: Path,
+) -> None:
+    plan, folder = tmp_path / "plan.toml", tmp_path / "campaign"
+    plan.write_text(REALTIME_PLAN.replace("duration_s = 6", "duration_s = 60"))
+    command = [PYTHON, "-m", "daq", "schedule", str(plan), "--out", str(folder)]
+    with started(command) as first:
+        wait_until(lambda: len(manifest_rows(folder)) == 1, first, "the first trial's row")
+        second = subprocess.run(
+            [*command, "--resume"], capture_output=True, text=True, timeout=120, check=False
+        )
+        assert second.returncode == 1, second.stderr
+        lines = [line for line in second.stderr.splitlines() if line.strip()]
+        assert len(lines) == 1 and f"daq process {first.pid} is running" in lines[0], lines
+        assert [row["outcome"] for row in manifest_rows(folder)] == ["running"]
+        os.killpg(first.pid, signal.SIGKILL)  # dies holding the lock
+        first.wait(timeout=60)
+    # The kernel let go of the dead process's lock: the next process takes it over.
+    taken = subprocess.run(
+        [
+            PYTHON,
+            "-c",
+            "import os, sys; from pathlib import Path; from daq.manifest import folder_lock\n"
+            "with folder_lock(Path(sys.argv[1])): print(os.getpid())",
+            str(folder),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert taken.returncode == 0, taken.stderr
+    assert (folder / ".daq.lock").read_text() == taken.stdout

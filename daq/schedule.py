@@ -774,7 +774,7 @@ def _run_in_turn(
                 _wait_for_rest_pose(planned, open_limb)
             campaign.run_one(number, planned, subscribers())
     except (KeyboardInterrupt, _Terminated) as exc:
-        by = exc.args[0] if isinstance(exc, _Terminated) else "Ctrl-C"
+        by = _stopped_by(exc)
         raise InterruptedByUserError(
             by,
             f"interrupted by {by} between trials; the coils were off; {_resume_hint(plan, folder)}",
@@ -859,25 +859,26 @@ class _Campaign:
     def run_one(self, number: int, planned: PlannedRun, subscribers: Sequence[Subscriber]) -> None:
         """Run one trial in this process, its row written as it starts and ends. A stop
         signal that comes while the manifest is written waits for it; one that comes in the
-        instant between the trial's end and its row's update marks the row interrupted on
-        its way out."""
+        instant between the trial's end and its row's update (or as its row was written,
+        before it began) marks the row interrupted on its way out."""
         from daq.runner import run_only, summarise
 
-        with _signals_held():
-            index, path = self.start(number, planned)
+        index: int | None = None
         try:
+            with _signals_held():
+                index, path = self.start(number, planned)
             result, before = run_only(planned.spec, path, subscribers=subscribers)
             with _signals_held():
                 self.finish(index, summarise(planned.spec, result, before))
         except DaqError as exc:  # the limb could not be reached, or the recording not read
-            if self.rows[index].outcome == RUNNING:
+            if index is not None and self.rows[index].outcome == RUNNING:
                 with _signals_held():
                     self.failed(index, exc)
             raise
-        except (KeyboardInterrupt, _Terminated):
-            if self.rows[index].outcome == RUNNING:
+        except (KeyboardInterrupt, _Terminated) as exc:
+            if index is not None and self.rows[index].outcome == RUNNING:
                 with _signals_held():
-                    self.abandoned(index)
+                    self.abandoned(index, _stopped_by(exc))
             raise
 
     def failed(self, index: int, error: BaseException) -> None:
@@ -885,11 +886,11 @@ class _Campaign:
         self.rows[index] = row.finished("fail", str(error), _digest(self.folder / row.file))
         write_manifest(self.folder, self.rows)
 
-    def abandoned(self, index: int) -> None:
+    def abandoned(self, index: int, by: str) -> None:
         """The row of a trial a stop signal left without its outcome: interrupted."""
         row = self.rows[index]
         self.rows[index] = row.finished(
-            INTERRUPTED, "interrupted as the trial ended", _digest(self.folder / row.file)
+            INTERRUPTED, f"interrupted ({by})", _digest(self.folder / row.file)
         )
         write_manifest(self.folder, self.rows)
 
@@ -1012,6 +1013,10 @@ def _run_parallel(campaign: _Campaign, to_run: Sequence[tuple[int, PlannedRun]],
 
 class _Terminated(BaseException):
     """SIGTERM or SIGHUP (its name the argument) outside a trial: handled as Ctrl-C is."""
+
+
+def _stopped_by(stop: KeyboardInterrupt | _Terminated) -> str:
+    return stop.args[0] if isinstance(stop, _Terminated) else "Ctrl-C"
 
 
 @contextlib.contextmanager

@@ -20,7 +20,9 @@ import pytest
 import daq
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.pty import PtyEmulator
-from daq.manifest import read_manifest, sha256_of
+from daq.errors import InterruptedByUserError
+from daq.manifest import read_manifest, sha256_of, write_manifest
+from daq.schedule import load_schedule, run_schedule
 from tests.support import PYTHON, CliResult, default_sigint
 
 PLAN = """\
@@ -488,3 +490,41 @@ def test_a_second_process_on_a_campaign_folder_is_refused_and_a_dead_ones_lock_t
     )
     assert taken.returncode == 0, taken.stderr
     assert (folder / ".daq.lock").read_text() == taken.stdout
+
+
+@pytest.mark.parametrize(
+    ("signum", "write", "code", "outcomes"),
+    [
+        (signal.SIGINT, 1, 130, ["interrupted"]),  # as run 1's row is written: not started
+        (signal.SIGTERM, 2, 143, ["success"]),  # as run 1's outcome is written
+        (signal.SIGHUP, 3, 129, ["success", "interrupted"]),  # as run 2's row is written
+    ],
+)
+def test_a_stop_signal_while_the_manifest_is_written_waits_for_it(
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    signum: int,
+    write: int,
+    code: int,
+    outcomes: list[str],
+) -> None:
+    # In this process: the signal is raised in the middle of a manifest write, which ends
+    # before the signal stops the schedule; no row is left running.
+    plan = tmp_path / "plan.toml"
+    plan.write_text(PLAN.replace("realtime = true", "realtime = false"))
+    writes: list[int] = []
+
+    def signalled_midway(folder: Path, rows: object) -> None:
+        writes.append(1)
+        if len(writes) == write:
+            signal.raise_signal(signum)
+        write_manifest(folder, rows)  # type: ignore[arg-type]
+
+    monkeypatch.setattr("daq.schedule.write_manifest", signalled_midway)
+    folder = tmp_path / "campaign"
+    with pytest.raises(InterruptedByUserError, match="--resume") as caught:
+        run_schedule(load_schedule(str(plan)), folder)
+    assert caught.value.exit_code == code
+    rows = read_manifest(folder)
+    assert [row.outcome for row in rows] == outcomes
+    assert all(row.ended_utc is not None for row in rows)

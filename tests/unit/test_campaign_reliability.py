@@ -130,10 +130,8 @@ def test_a_manifest_that_cannot_be_written_is_one_error_and_the_old_one_stays(
 def test_a_run_whose_row_cannot_be_written_is_not_left_in_the_manifest(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import daq.schedule
-
     folder = tmp_path / "campaign"
-    real = daq.schedule.write_manifest
+    real = write_manifest
     writes: list[int] = []
 
     def second_start_fails(where: Path, rows: Any) -> None:
@@ -142,7 +140,7 @@ def test_a_run_whose_row_cannot_be_written_is_not_left_in_the_manifest(
             raise OutputError("disk full")
         real(where, rows)
 
-    monkeypatch.setattr(daq.schedule, "write_manifest", second_start_fails)
+    monkeypatch.setattr("daq.schedule.write_manifest", second_start_fails)
     with pytest.raises(OutputError, match="disk full"):
         run_schedule(load_schedule(str(plan_at(tmp_path))), folder)
     assert [(row.label, row.outcome) for row in read_manifest(folder)] == [("a", "success")]

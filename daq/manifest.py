@@ -22,7 +22,7 @@ import fcntl
 import hashlib
 import json
 import os
-import tempfile
+import secrets
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -106,9 +106,12 @@ def write_manifest(folder: Path, rows: Sequence[ManifestRow]) -> None:
     old manifest is left as it was."""
     make_folder(folder)
     text = "".join(json.dumps(asdict(row), sort_keys=False) + "\n" for row in rows)
-    temporary: str | None = None
+    # Not tempfile.mkstemp: its files are private (0600); the manifest is made as any
+    # other file, readable as the umask allows.
+    temporary: Path | None = None
     try:
-        handle, temporary = tempfile.mkstemp(dir=folder, prefix=".manifest-", suffix=".tmp")
+        temporary = folder / f".manifest-{os.getpid()}-{secrets.token_hex(4)}.tmp"
+        handle = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(handle, "w", encoding="utf-8") as out:
             out.write(text)
             out.flush()
@@ -120,7 +123,7 @@ def write_manifest(folder: Path, rows: Sequence[ManifestRow]) -> None:
         ) from None
     finally:
         if temporary is not None:
-            Path(temporary).unlink(missing_ok=True)  # gone already once renamed
+            temporary.unlink(missing_ok=True)  # gone already once renamed
 
 
 def make_folder(folder: Path) -> None:

@@ -127,6 +127,20 @@ def test_a_manifest_that_cannot_be_written_is_one_error_and_the_old_one_stays(
     assert not [path for path in folder.iterdir() if path.suffix == ".tmp"]  # none left over
 
 
+def test_the_manifest_is_readable_as_the_umask_allows_like_the_recordings(
+    tmp_path: Path,
+) -> None:
+    umask = os.umask(0o022)
+    try:
+        folder = tmp_path / "campaign"
+        run_schedule(load_schedule(str(plan_at(tmp_path))), folder)
+    finally:
+        os.umask(umask)
+    recording = next(folder.glob("*.mcap"))
+    assert (folder / "manifest.jsonl").stat().st_mode & 0o777 == 0o644
+    assert recording.stat().st_mode & 0o777 == 0o644
+
+
 def test_a_run_whose_row_cannot_be_written_is_not_left_in_the_manifest(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

@@ -23,6 +23,7 @@ import hashlib
 import json
 import os
 import secrets
+import time
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -154,7 +155,7 @@ def folder_lock(folder: Path, work: str = "a campaign") -> Iterator[None]:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
-            holder = os.pread(handle, 32, 0).decode(errors="replace").strip() or "unknown"
+            holder = _holder(handle)
             raise FolderInUseError(
                 f"{folder} is in use: daq process {holder} is running {work} there "
                 f"(it holds {path}); wait for it to end, or stop it"
@@ -180,3 +181,14 @@ def sha256_of(path: Path) -> str:
         for block in iter(lambda: data.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def _holder(handle: int) -> str:
+    """The pid in a lock file another process holds; it writes it just after it takes the
+    lock, so an empty file is read again for a moment."""
+    for _ in range(20):
+        pid = os.pread(handle, 32, 0).decode(errors="replace").strip()
+        if pid:
+            return pid
+        time.sleep(0.025)
+    return "unknown"

@@ -22,7 +22,6 @@ import fcntl
 import hashlib
 import json
 import os
-import secrets
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import asdict, dataclass, fields, replace
@@ -111,7 +110,7 @@ def write_manifest(folder: Path, rows: Sequence[ManifestRow]) -> None:
     # other file, readable as the umask allows.
     temporary: Path | None = None
     try:
-        temporary = folder / f".manifest-{os.getpid()}-{secrets.token_hex(4)}.tmp"
+        temporary = folder / f".manifest-{os.getpid()}-{os.urandom(4).hex()}.tmp"
         handle = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         with os.fdopen(handle, "w", encoding="utf-8") as out:
             out.write(text)

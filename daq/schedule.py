@@ -714,9 +714,10 @@ def run_schedule(
     on the simulated one), then, for a run with ``rest_until_within_deg``, waits for the
     limb's rest pose (``open_limb`` makes the driver to read it through). A trial that ends
     early raises :class:`ScheduleStoppedError` at once, unless ``keep_going``; then it is
-    listed in the result's ``failures``. A Ctrl-C or SIGTERM stops the schedule with
-    :class:`~daq.errors.InterruptedByUserError`. ``subscribers`` makes each trial's extra
-    subscribers (a progress display).
+    listed in the result's ``failures``. A Ctrl-C, SIGTERM or SIGHUP stops the schedule with
+    :class:`~daq.errors.InterruptedByUserError`, no row left ``running``. ``subscribers``
+    makes each trial's extra subscribers (a progress display). The folder is locked for the
+    run (:func:`~daq.manifest.folder_lock`): a second process is refused.
 
     ``jobs`` > 1 runs the trials in that many worker processes (simulated trials only; no
     rests, since no limb warms up, and no ``subscribers``); the manifest keeps run order.

@@ -381,7 +381,7 @@ class TrialResult:
     path: Path
     outcome: Outcome
     interrupted: str | None = None
-    """``"Ctrl-C"`` or ``"SIGTERM"`` if a signal stopped the trial, else None."""
+    """``"Ctrl-C"``, ``"SIGTERM"`` or ``"SIGHUP"`` if a signal stopped the trial, else None."""
 
     @property
     def exit_status(self) -> str:
@@ -490,9 +490,9 @@ def run_trial(
 
     Every piece is built from ``spec`` unless given: pass a ``driver`` already built (a test
     double, a link with an injected transport) together with the ``clock`` it runs on (else
-    its ``clock`` attribute is used). Ctrl-C and SIGTERM end the trial safely (actuators off,
-    recording closed) and come back as ``interrupted``; a limb that cannot be reached raises
-    its :class:`~daq.errors.DriverError` and leaves no recording.
+    its ``clock`` attribute is used). Ctrl-C, SIGTERM and SIGHUP end the trial safely
+    (actuators off, recording closed) and come back as ``interrupted``; a limb that cannot
+    be reached raises its :class:`~daq.errors.DriverError` and leaves no recording.
     """
     controller = spec.make_controller()
     reference = spec.make_reference()

@@ -147,19 +147,14 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             )
         if self.controller == "svd-hanus" and self.kp == 0:
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
-        if self.duration_s * self.rate_hz > TICK_LIMIT:  # checked before it is rounded
+        ticks = self.duration_s * self.rate_hz  # not rounded yet: 1e308 s would overflow
+        if ticks > TICK_LIMIT:
             raise ConfigError(
-                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is more than "
-                f"{TICK_LIMIT} ticks, all the tick counter holds "
-                f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)"
-            )
-        settings = LoopSettings(self.rate_hz, self.duration_s)
-        if settings.ticks > TICK_LIMIT:
-            raise ConfigError(
-                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is {settings.ticks} "
+                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is {ticks:.6g} "
                 f"ticks; the tick counter holds at most {TICK_LIMIT} "
                 f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)"
             )
+        LoopSettings(self.rate_hz, self.duration_s)  # its own checks
         driver_kind(self.driver)
         try:
             self.make_controller()

@@ -150,8 +150,8 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         ticks = self.duration_s * self.rate_hz  # not rounded yet: 1e308 s would overflow
         if ticks > TICK_LIMIT:
             raise ConfigError(
-                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is {ticks:.6g} "
-                f"ticks; the tick counter holds at most {TICK_LIMIT} "
+                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is more than the "
+                f"{TICK_LIMIT} ticks the tick counter holds "
                 f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)"
             )
         LoopSettings(self.rate_hz, self.duration_s)  # its own checks

@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from daq.errors import ConfigError, DaqError, InputFileError, InterruptedByUserError
+from daq.manifest import LOCK_NAME, folder_lock
 from daq.plans import read_plan, shipped_plans
 
 if TYPE_CHECKING:
@@ -981,7 +982,7 @@ class SweepStore:
                 f"--out {self.folder} already holds a sweep; pass --resume to finish it "
                 "or choose another --out"
             )
-        if self.folder.is_dir() and any(self.folder.iterdir()):
+        if self.folder.is_dir() and any(p.name != LOCK_NAME for p in self.folder.iterdir()):
             raise ConfigError(f"--out {self.folder} is not empty; choose a new or empty folder")
         try:
             self.parts.mkdir(parents=True, exist_ok=True)
@@ -1125,9 +1126,30 @@ def run_sweep(
     Rows are written in batches (every ``batch_rows`` rows or ``flush_s`` seconds, and on
     any exit). A Ctrl-C (:class:`KeyboardInterrupt`) writes every finished row, cancels
     the rest and raises :class:`~daq.errors.InterruptedByUserError` (exit 130, or 143 for
-    SIGTERM and 129 for SIGHUP: :func:`interrupted_by`).
+    SIGTERM and 129 for SIGHUP: :func:`interrupted_by`). The folder is locked for the run:
+    a second sweep, or a second ``--resume``, on it is a
+    :class:`~daq.errors.FolderInUseError` and touches nothing.
     """
     trials = checked_points(plan)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out} is a file, not a folder")
+    with folder_lock(out, "a sweep"):
+        return _run_locked(
+            plan, trials, out, executor, resume, keep_recordings, batch_rows, flush_s, on_progress
+        )
+
+
+def _run_locked(
+    plan: SweepPlan,
+    trials: Sequence[CheckedPoint],
+    out: Path,
+    executor: Executor,
+    resume: bool,
+    keep_recordings: bool,
+    batch_rows: int,
+    flush_s: float,
+    on_progress: Callable[[Progress], None] | None,
+) -> SweepSummary:
     points = [trial.point for trial in trials]
     store = SweepStore(out)
     manifest = store.open(plan, resume=resume)

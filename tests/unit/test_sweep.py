@@ -7,6 +7,7 @@ are in ``test_sweep_cluster.py``.
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,7 +17,8 @@ import pytest
 
 import daq
 from daq import sweep as sweep_module
-from daq.errors import ConfigError, InputFileError, InterruptedByUserError
+from daq.errors import ConfigError, FolderInUseError, InputFileError, InterruptedByUserError
+from daq.manifest import folder_lock
 from daq.sweep import (
     ERROR,
     InlineExecutor,
@@ -442,6 +444,36 @@ def test_resume_refuses_another_plan_and_a_new_sweep_refuses_a_used_folder(
     (tmp_path / "used" / "notes.txt").write_text("mine")
     with pytest.raises(ConfigError, match="is not empty"):
         run_sweep(plan_of(GRID), tmp_path / "used", InlineExecutor())
+
+
+def test_a_sweep_folder_in_use_by_another_sweep_is_refused_and_left_as_it_was(
+    tmp_path: Path,
+) -> None:
+    """Two ``--resume`` at once would run the same points twice and overwrite each other's
+    parts and manifest: the second is refused before it reads anything."""
+    plan = plan_of(GRID)
+    out = tmp_path / "s"
+    with pytest.raises(InterruptedByUserError):
+        run_sweep(plan, out, InlineExecutor(), batch_rows=100, on_progress=interrupt_after(3))
+    before = {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    with folder_lock(out, "a sweep"):  # another process's run, as the kernel sees it
+        executor = InlineExecutor()
+        with pytest.raises(FolderInUseError, match=rf"{out} is in use: daq process {os.getpid()}"):
+            run_sweep(plan, out, executor, resume=True)
+        assert executor.ran == []
+    assert {p.name: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    assert run_sweep(plan, out, InlineExecutor(), resume=True).ran == 3  # the lock is gone
+
+
+def test_a_new_sweep_takes_an_empty_folder_and_leaves_nothing_when_refused(
+    tmp_path: Path,
+) -> None:
+    out = tmp_path / "new"
+    with pytest.raises(ConfigError, match="holds no sweep to resume"):
+        run_sweep(plan_of(GRID), out, InlineExecutor(), resume=True)
+    assert not out.exists()  # the folder made for the lock is removed again
+    out.mkdir()
+    assert run_sweep(plan_of(GRID), out, InlineExecutor()).ran == 6
 
 
 def test_load_sweep_of_a_folder_that_is_not_a_sweep(tmp_path: Path) -> None:

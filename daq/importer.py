@@ -14,9 +14,7 @@ from __future__ import annotations
 import datetime as dt
 import hashlib
 import math
-import os
 import re
-import tempfile
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +26,7 @@ from numpy.typing import NDArray
 from daq.csvfile import read_numeric_csv
 from daq.environment import git_revision, versions
 from daq.errors import ConfigError, InputFileError
+from daq.files import check_folders_above, written_whole
 from daq.loop import OVERRUN_POLICY
 from daq.recording.writer import McapRecorder
 from daq.references import COMMAND_LIMITS, Step
@@ -142,6 +141,7 @@ class ImportRequest:
 def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) -> Path:
     """Write the recording for one lab log. Nothing is written unless the inputs are valid."""
     request = request.resolved()
+    check_folders_above(out)
     if out.exists() and not overwrite:
         raise ConfigError(f"{out} exists; choose another --out or pass --overwrite")
     log = read_numeric_csv(request.log, LOG_COLUMNS)
@@ -239,28 +239,30 @@ def _write_atomically(
     out: Path, info: dict[str, Any], samples: Iterable[TickSample], epoch_s: float | None
 ) -> None:
     """Write to a temporary file beside ``out`` and rename: never a half-written recording."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, temporary = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".part")
-    os.close(fd)
     try:
-        recorder = McapRecorder(
-            temporary,
-            epoch_ns=None if epoch_s is None else round(epoch_s * 1e9),
-            overwrite=True,  # the empty file mkstemp made for us
-            background=False,  # no deadlines here
-        )
-        recorder.start(info)
-        last = 0.0
-        count = 0
-        for sample in samples:
-            recorder.sample(sample)
-            last = sample.time_s
-            count += 1
-        recorder.stop(Outcome("success", "imported", count, 0, math.nan, last))
-        os.replace(temporary, out)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"--out {out}: cannot make the folder {out.parent} ({exc.strerror or exc})"
+        ) from None
+    try:
+        with written_whole(out) as temporary:
+            recorder = McapRecorder(
+                temporary,
+                epoch_ns=None if epoch_s is None else round(epoch_s * 1e9),
+                overwrite=True,  # the empty file written_whole made for us
+                background=False,  # no deadlines here
+            )
+            recorder.start(info)
+            last = 0.0
+            count = 0
+            for sample in samples:
+                recorder.sample(sample)
+                last = sample.time_s
+                count += 1
+            recorder.stop(Outcome("success", "imported", count, 0, math.nan, last))
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
 
 
 # The paper's eight logs and how FACTS says each was run (timing read off the logs).

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 from typing import Annotated
@@ -81,6 +80,8 @@ def controller(
     from daq.environment import versions
     from daq.trial import PAIRINGS
 
+    if out is not None:
+        _check_out(out)
     for option, value in (("--kp", kp), ("--ki", ki), ("--input-limit", input_limit)):
         if not value >= 0 or value == float("inf"):
             raise ConfigError(f"{option} must be a finite non-negative number, got {value:g}")
@@ -135,23 +136,20 @@ def controller(
     )
 
 
+def _check_out(path: Path) -> None:
+    """A header's name, in a folder that exists: checked before anything is computed."""
+    from daq.files import check_output_file
+
+    check_output_file(path)
+    if path.suffix != ".h":
+        raise ConfigError(f"--out {path}: the export is a C header; name a .h file")
+
+
 def _write_whole(path: Path, text: str) -> None:
     """All or nothing: a temporary file beside ``path``, renamed over it when complete."""
-    import tempfile  # here, not at the top: every command's start-up would pay for it
+    from daq.files import write_text_whole
 
-    folder = path.parent if str(path.parent) else Path(".")
-    if not folder.is_dir():
-        raise ConfigError(f"--out {path}: the folder {folder} does not exist")
-    if path.is_dir():
-        raise ConfigError(f"--out {path} is a folder; give the header's file name")
     try:
-        handle, temporary = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".tmp")
+        write_text_whole(path, text)
     except OSError as exc:
-        raise ConfigError(f"--out {path}: cannot write in {folder} ({exc.strerror})") from exc
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as file:
-            file.write(text)
-        os.replace(temporary, path)
-    except OSError as exc:
-        Path(temporary).unlink(missing_ok=True)
-        raise ConfigError(f"--out {path}: cannot write it ({exc.strerror})") from exc
+        raise ConfigError(f"--out {path}: cannot write it ({exc.strerror or exc})") from None

@@ -94,6 +94,7 @@ def fit(
     import tempfile
 
     from daq.closedloop import calibrate_all, closed_loop_divisors, load_data
+    from daq.files import check_folders_above
 
     fmt = _format(fmt)
     if max_evaluations < 1:
@@ -101,6 +102,11 @@ def fit(
     if out.suffix.lower() != ".json":
         raise ConfigError(f"--out {out} must name a .json file")
     closed_loop_divisors([], weighting)  # refuses an unknown weighting before any work
+    check_folders_above(out)
+    try:  # the folder before the fit, not after it: a fit takes minutes
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot make its folder ({exc.strerror or exc})") from None
     with tempfile.TemporaryDirectory(prefix="daq-fit-") as work:
         runs, logs = load_data(paths, Path(work))
         calibration = calibrate_all(
@@ -112,8 +118,10 @@ def fit(
             weighting=weighting,
             progress=(lambda line: print(line, file=sys.stderr)) if fmt == "table" else None,
         )
-    out.parent.mkdir(parents=True, exist_ok=True)
-    calibration.params.save(out)
+    try:
+        calibration.params.save(out)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
     rescored = _rescored(calibration)
     if fmt == "json":
         print(json.dumps(_fit_json(calibration, rescored, out)))
@@ -265,6 +273,7 @@ def check(
 
     Example: daq model check --inputs pwm_babble1.csv --outputs pwm-babble-output-1.csv
     """
+    from daq.files import check_output_file
     from daq.sim.fit import OFFSET_RULES, load_csv_pair, offset_rule, place, score, simulate_run
 
     fmt = _format(fmt)
@@ -272,8 +281,10 @@ def check(
         raise ConfigError(f"unknown offset {offset!r}; choose one of: {', '.join(OFFSET_RULES)}")
     if not (math.isfinite(time_scale) and time_scale > 0):
         raise ConfigError(f"--time-scale must be positive, got {time_scale:g}")
-    if out is not None and out.suffix.lower() != ".csv":
-        raise ConfigError(f"--out {out} must name a .csv file")
+    if out is not None:
+        if out.suffix.lower() != ".csv":
+            raise ConfigError(f"--out {out} must name a .csv file")
+        check_output_file(out)
     params = _params(plant)
     run = load_csv_pair(inputs, outputs).scaled(time_scale)
     relax = params.bend.offset_relax_per_s
@@ -282,7 +293,10 @@ def check(
     if out is not None:
         from daq.sim.fit import write_angles
 
-        write_angles(out, run.output_times, placed.predicted)
+        try:
+            write_angles(out, run.output_times, placed.predicted)
+        except OSError as exc:
+            raise ConfigError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
     if fmt == "json":
         print(
             json.dumps(

@@ -52,6 +52,7 @@ def plot(
     Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
     """
     from daq import load
+    from daq.files import check_output_file
 
     # Here, not at module level: matplotlib loads only when a plot is asked for.
     from daq.plot import (
@@ -63,7 +64,8 @@ def plot(
     )
     from daq.report import find_recordings
 
-    output_format(out)  # a wrong suffix fails before anything is read
+    output_format(out)  # a wrong suffix or a missing folder fails before anything is read
+    check_output_file(out)
     if compare:
         if axes is not None:
             raise ConfigError("--axes is for a sweep folder, not for --compare")

@@ -447,7 +447,10 @@ def run_and_print(
     there. The caller decides what an unfinished trial means."""
     from daq import runner
     from daq.console import stdout
+    from daq.files import check_folders_above
 
+    if out is not None:
+        check_folders_above(out)
     path = runner.prepare(spec, out, overwrite=overwrite)
     if dry_run:
         for message in runner.spec_warnings(spec):

@@ -354,20 +354,12 @@ def hold_first(run: Run) -> Array:
 
 def write_angles(path: Path, times: Array, angles: Array) -> None:
     """``time_s,yaw_deg,pitch_deg`` at every time, written whole or not at all."""
-    import os
-    import tempfile
+    from daq.files import write_text_whole
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w", encoding="utf-8") as file:
-            file.write("time_s,yaw_deg,pitch_deg\n")
-            for t, (yaw, pitch) in zip(times, angles, strict=True):
-                file.write(f"{t:.6f},{yaw:.6f},{pitch:.6f}\n")
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    rows = (
+        f"{t:.6f},{yaw:.6f},{pitch:.6f}\n" for t, (yaw, pitch) in zip(times, angles, strict=True)
+    )
+    write_text_whole(path, "time_s,yaw_deg,pitch_deg\n" + "".join(rows))
 
 
 # -- the model fit ------------------------------------------------------------------------

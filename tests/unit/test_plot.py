@@ -335,10 +335,12 @@ def test_a_failed_write_leaves_no_half_written_file(cli, recordings, tmp_path, m
     assert [p.name for p in tmp_path.iterdir()] == ["trial.png"]
 
 
-def test_the_output_folder_is_made_when_missing(cli, recordings, tmp_path: Path) -> None:
+def test_a_missing_output_folder_is_refused_not_made(cli, recordings, tmp_path: Path) -> None:
     out = tmp_path / "figures" / "2026" / "trial.svg"
-    assert cli("plot", recordings["step"], "-o", out).code == 0
-    assert ET.parse(out).getroot().tag.endswith("svg")
+    one_error_line(
+        cli("plot", recordings["step"], "-o", out), f"the folder {out.parent} does not exist"
+    )
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_out_is_required(cli, recordings) -> None:

@@ -1,0 +1,154 @@
+"""Bad input is one clear line and loses nothing; what the CLI prints says what it means:
+outputs that cannot be written, values no limb gives, damaged recordings, words that misled,
+and output files with the mode the umask gives."""
+
+from __future__ import annotations
+
+import os
+import stat
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+
+from tests.support import CliResult, assert_one_clear_line, synthetic_run
+
+Cli = Callable[..., CliResult]
+
+STEP_OPTIONS = ("--step-on", "1", "--step-off", "5", "--target", "-30")
+
+
+def lab_step_log(folder: Path, *, yaw_at_row_20: str | None = None) -> Path:
+    """A short lab-style step log (``host_time_s,yaw_deg,pitch_deg``)."""
+    rows = [f"{0.1 * i:.2f},{-1.0 * i:.3f},{-0.5 * i:.3f}" for i in range(60)]
+    if yaw_at_row_20 is not None:
+        rows[19] = f"1.90,{yaw_at_row_20},-9.5"
+    path = folder / "step_2_1-5.csv"
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+# -- outputs that cannot be written ------------------------------------------------------
+@pytest.fixture
+def blocker(tmp_path: Path) -> Path:
+    """A file where a folder is expected."""
+    path = tmp_path / "a-file"
+    path.write_text("not a folder")
+    return path
+
+
+def _import(cli: Cli, tmp_path: Path, out: Path) -> CliResult:
+    return cli("import", lab_step_log(tmp_path), *STEP_OPTIONS, "--out", out)
+
+
+def _model_check(cli: Cli, tmp_path: Path, out: Path) -> CliResult:
+    inputs, outputs = synthetic_run(tmp_path, 1, seconds=4.0)
+    return cli("model", "check", "--inputs", inputs, "--outputs", outputs, "--out", out)
+
+
+def _export(cli: Cli, tmp_path: Path, out: Path) -> CliResult:
+    return cli("export", "controller", "--out", out)
+
+
+def _run(cli: Cli, tmp_path: Path, out: Path) -> CliResult:
+    return cli("run", "-d", "0.5", "-q", "--out", out)
+
+
+NOWHERE = Path("/proc/camp")
+"""A folder that cannot be made, even by root."""
+
+
+@pytest.mark.parametrize(
+    ("command", "out", "fragments"),
+    [
+        (_import, NOWHERE, ["--out /proc/camp", "cannot make the folder /proc/camp"]),
+        (_import, NOWHERE / "x.mcap", ["cannot make the folder /proc/camp"]),
+        (_import, "BLOCKER/x.mcap", ["a-file is a file, not a folder"]),
+        (_model_check, NOWHERE / "x.csv", ["the folder /proc/camp does not exist"]),
+        (_model_check, "BLOCKER/x.csv", ["a-file is a file, not a folder"]),
+        (_model_check, "TMP/missing/x.csv", ["missing does not exist"]),
+        (_export, "TMP/x.mcap", ["--out", "a C header", ".h"]),
+        (_export, NOWHERE / "c.h", ["the folder /proc/camp does not exist"]),
+        (_run, "BLOCKER/x.mcap", ["--out", "a-file is a file, not a folder"]),
+    ],
+)
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs Linux's /proc")
+def test_an_output_that_cannot_be_written_is_one_clear_line(
+    cli: Cli,
+    tmp_path: Path,
+    blocker: Path,
+    command: Callable[[Cli, Path, Path], CliResult],
+    out: str | Path,
+    fragments: list[str],
+) -> None:
+    target = Path(str(out).replace("BLOCKER", str(blocker)).replace("TMP", str(tmp_path)))
+    line = assert_one_clear_line(command(cli, tmp_path, target), *fragments)
+    assert "exists" not in line
+    assert not (tmp_path / "missing").exists() and not target.exists()
+    assert not list(tmp_path.glob(".*"))  # no temporary file left behind
+
+
+# -- output files get the umask's mode ---------------------------------------------------
+@pytest.fixture
+def umask_027() -> Iterator[None]:
+    previous = os.umask(0o027)
+    try:
+        yield
+    finally:
+        os.umask(previous)
+
+
+def _plot(cli: Cli, tmp_path: Path) -> Path:
+    recording = tmp_path / "r.mcap"
+    assert cli("run", "-d", "0.5", "-q", "--out", recording).code == 0
+    out = tmp_path / "figure.png"
+    assert cli("plot", recording, "--out", out).code == 0
+    return out
+
+
+def _schedule_manifest(cli: Cli, tmp_path: Path) -> Path:
+    plan = tmp_path / "plan.toml"
+    plan.write_text("[[trial]]\nduration_s = 0.5\n")
+    assert cli("schedule", plan, "--out", tmp_path / "campaign").code == 0
+    return tmp_path / "campaign" / "manifest.jsonl"
+
+
+def _writes(
+    command: Callable[[Cli, Path, Path], CliResult], name: str
+) -> Callable[[Cli, Path], Path]:
+    def write(cli: Cli, tmp_path: Path) -> Path:
+        result = command(cli, tmp_path, tmp_path / name)
+        assert result.code == 0, result.err
+        return tmp_path / name
+
+    return write
+
+
+WRITERS: dict[str, Callable[[Cli, Path], Path]] = {
+    "daq run's recording": _writes(_run, "r.mcap"),
+    "daq import's recording": _writes(_import, "i.mcap"),
+    "daq export's header": _writes(_export, "c.h"),
+    "daq model check --out": _writes(_model_check, "m.csv"),
+    "daq plot's figure": _plot,
+    "a schedule's manifest": _schedule_manifest,
+}
+
+
+@pytest.mark.parametrize(
+    "writer",
+    [
+        pytest.param(
+            name,
+            marks=[pytest.mark.xfail(strict=True, reason="write_manifest's own mkstemp")]
+            if name == "a schedule's manifest"
+            else [],
+        )
+        for name in WRITERS
+    ],
+)
+@pytest.mark.usefixtures("umask_027")
+def test_every_output_file_gets_the_mode_open_would_give_it(
+    cli: Cli, tmp_path: Path, writer: str
+) -> None:
+    path = WRITERS[writer](cli, tmp_path)
+    assert stat.S_IMODE(path.stat().st_mode) == 0o640, oct(path.stat().st_mode)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -323,6 +324,9 @@ def run(
     if not foxglove and "foxglove_port" in given_on_command_line(ctx):
         raise ConfigError("--foxglove-port goes with --foxglove")
     try:
+        _check_tick_count(duration, rate)
+        if plant is not None and driver == DriverName.SIM:
+            _check_plant(plant, plant_units)
         spec = _spec(
             controller=controller.value,
             kp=kp,
@@ -381,11 +385,48 @@ def run(
         report.raise_for_outcome()
 
 
+def _check_tick_count(duration_s: float, rate_hz: float) -> None:
+    """A duration so long that its tick count overflows a float is refused in the tick
+    counter's terms, as a merely too long one is (a finite count is left to the spec)."""
+    from daq.trial import TICK_LIMIT
+
+    finite = math.isfinite(duration_s) and math.isfinite(rate_hz) and rate_hz > 0
+    if finite and not math.isfinite(duration_s * rate_hz):
+        raise ConfigError(
+            f"duration_s {duration_s:g} s at {rate_hz:g} Hz is more ticks than the tick "
+            f"counter holds: at most {TICK_LIMIT} ({TICK_LIMIT / rate_hz:.6g} s at this rate)"
+        )
+
+
 def _spec(*, safety: dict[str, float], **settings: Any) -> TrialSpec:
     from daq.safety import SafetyLimits
     from daq.trial import TrialSpec
 
     return TrialSpec(safety=SafetyLimits(**safety), **settings)
+
+
+def _check_plant(plant: Path, units: PlantUnits) -> None:
+    """A plant file whose limb barely bends is the file's fault, said as such (not as the
+    controller's, which then cannot invert the gain matrix derived from it)."""
+    import numpy as np
+
+    from daq.sim.model import calibrated_matrix
+    from daq.trial import identified_plant_matrix
+
+    if units in (PlantUnits.DEFAULT, PlantUnits.CALIBRATED):
+        matrix = calibrated_matrix(plant)  # cached: the spec resolves the same one
+    elif units == PlantUnits.IDENTIFIED:
+        matrix = identified_plant_matrix(plant)
+    else:
+        return
+    with np.errstate(all="ignore"):
+        condition = np.linalg.cond(np.array(matrix, dtype=float))
+    if not np.isfinite(condition) or condition > 1e12:
+        raise ConfigError(
+            f"--plant {plant}: the limb it describes barely bends (gain matrix {matrix} deg "
+            "per unit duty, singular), so no controller can be set up for it: check its "
+            "parameters for values no limb has"
+        )
 
 
 def _plant_matrix(
@@ -451,11 +492,14 @@ def run_and_print(
 
     if out is not None:
         check_folders_above(out)
-    path = runner.prepare(spec, out, overwrite=overwrite)
+    try:
+        path = runner.prepare(spec, out, overwrite=overwrite)
+    except ConfigError as exc:  # the reference's settings, checked as it is built
+        raise ConfigError(in_option_terms(str(exc))) from None
     if dry_run:
         for message in runner.spec_warnings(spec):
             log.warning(message)
-        stdout.print_json(json.dumps(spec.to_dict()))
+        stdout.print_json(json.dumps(_as_run(spec)))
         return None
     # Only a trial that runs needs these (the report reads its recording back).
     from daq.console import ProgressDisplay, summary_lines
@@ -480,3 +524,18 @@ def run_and_print(
         else:
             print("\n".join(summary_lines(report.row)))
     return report
+
+
+def _as_run(spec: TrialSpec) -> dict[str, Any]:
+    """The spec as it will run: the reference's settings left unset show the values it
+    takes for them (a figure eight's 45 deg and 20 s); None where one does not apply."""
+    settings = spec.to_dict()
+    reference = spec.make_reference()
+    window = getattr(reference, "window", None)
+    return settings | {
+        "amplitude_deg": getattr(reference, "amplitude_deg", None),
+        "period_s": getattr(reference, "period_s", None),
+        "step_on_s": getattr(reference, "on_s", None),
+        "step_off_s": getattr(reference, "off_s", None),
+        "step_window_start_s": window[0] if window is not None else None,
+    }

@@ -152,3 +152,42 @@ def test_every_output_file_gets_the_mode_open_would_give_it(
 ) -> None:
     path = WRITERS[writer](cli, tmp_path)
     assert stat.S_IMODE(path.stat().st_mode) == 0o640, oct(path.stat().st_mode)
+
+
+# -- daq run: numbers too large, a plant no limb has, what a dry run shows ---------------
+@pytest.mark.parametrize("extra", [(), ("--dry-run",)])
+def test_a_duration_whose_tick_count_overflows_is_one_clear_line(
+    cli: Cli, tmp_path: Path, extra: tuple[str, ...]
+) -> None:
+    result = cli("run", "-d", "1e308", "--out", tmp_path / "out", *extra)
+    assert_one_clear_line(result, "--duration 1e+308", "tick counter", "4294967295")
+    assert not (tmp_path / "out").exists()
+
+
+def test_a_plant_file_no_limb_could_have_is_named_as_the_plant(cli: Cli, tmp_path: Path) -> None:
+    plant = tmp_path / "plant.json"
+    plant.write_text('{"actuators": {"cooling_time_s": 1e308}}')
+    for units in ("default", "identified"):
+        result = cli("run", "--plant", plant, "--plant-units", units, "-d", "1", "--out", tmp_path)
+        line = assert_one_clear_line(result, f"--plant {plant}", "singular")
+        assert "controller settings" not in line
+    assert not list(tmp_path.glob("*.mcap"))
+
+
+def test_a_dry_run_shows_the_reference_values_that_will_be_used(cli: Cli, tmp_path: Path) -> None:
+    import json
+
+    figure8 = json.loads(cli("run", "--dry-run", "--out", tmp_path).out)
+    assert (figure8["amplitude_deg"], figure8["period_s"]) == (45.0, 20.0)
+    assert figure8["step_on_s"] is None
+    step = json.loads(cli("run", "--dry-run", "-t", "step", "--out", tmp_path).out)
+    assert (step["amplitude_deg"], step["step_on_s"], step["step_off_s"]) == (30.0, 6.2, 16.8)
+    assert step["step_window_start_s"] == pytest.approx(6.4) and step["period_s"] is None
+    given = json.loads(cli("run", "--dry-run", "--period", "7", "--out", tmp_path).out)
+    assert given["period_s"] == 7.0
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("option", ["--period", "--amplitude"])
+def test_a_reference_setting_is_named_as_its_option(cli: Cli, tmp_path: Path, option: str) -> None:
+    assert_one_clear_line(cli("run", option, "0", "--out", tmp_path), f"error: {option} must")

@@ -298,7 +298,9 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
     """The run summary as aligned ``key  value`` lines (never truncated: paths stay whole)."""
 
     def deg(value: float | None) -> str:
-        return "n/a" if value is None or math.isnan(value) else f"{value:.2f} deg"
+        if value is None or math.isnan(value):
+            return "n/a"
+        return f"{value:.2f} deg" if abs(value) < 1e6 else f"{value:.3g} deg"
 
     def percent(share: float | None) -> str:
         return "n/a" if share is None or math.isnan(share) else f"{100 * share:.1f} % of ticks"

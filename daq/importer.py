@@ -30,11 +30,14 @@ from daq.files import check_folders_above, written_whole
 from daq.loop import OVERRUN_POLICY
 from daq.recording.writer import McapRecorder
 from daq.references import COMMAND_LIMITS, Step
+from daq.safety import SafetyLimits
 from daq.samples import Outcome, TickSample
 from daq.trial import TrialSpec
 
 LOG_COLUMNS = ("host_time_s", "yaw_deg", "pitch_deg")
 COMMAND_COLUMNS = ("time_s", "yaw_deg", "pitch_deg")
+LOG_LIMITS = dict.fromkeys(LOG_COLUMNS[1:], SafetyLimits().sensor_range_deg)
+"""A logged bend beyond the sensor's range is not a measurement: the row is refused."""
 
 SPEEDS_S = {"slow": 120.0, "fast": 60.0, "vfast": 30.0, "vvfast": 15.0}
 """The lab's names for the trajectory durations."""
@@ -144,7 +147,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
     check_folders_above(out)
     if out.exists() and not overwrite:
         raise ConfigError(f"{out} exists; choose another --out or pass --overwrite")
-    log = read_numeric_csv(request.log, LOG_COLUMNS)
+    log = read_numeric_csv(request.log, LOG_COLUMNS, limits=LOG_LIMITS)
     t = log[:, 0] - log[0, 0]
     reference_info: dict[str, Any]
     if request.commands is not None:

@@ -208,11 +208,17 @@ PAPER_COLUMNS: dict[str, Column] = {
 }
 
 
+LARGEST_FIXED = 1e6
+"""Numbers this large or larger are shown in scientific notation, never as 300 digits."""
+
+
 def _cell(key: str, value: object, column: Column) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
     if key == "saturation_share":
         value = 100 * float(value)  # type: ignore[arg-type]
+    if isinstance(value, float) and not abs(value) < LARGEST_FIXED:
+        return f"{value:{'+' if '+' in column.pattern else ''}.3g}"
     return column.pattern.format(value)
 
 

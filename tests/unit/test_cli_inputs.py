@@ -6,11 +6,17 @@ from __future__ import annotations
 
 import os
 import stat
+import struct
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import pandas as pd
 import pytest
+from mcap.reader import make_reader
 
+import daq
+from daq.cli import main
+from daq.console import summary_lines
 from tests.support import CliResult, assert_one_clear_line, synthetic_run
 
 Cli = Callable[..., CliResult]
@@ -191,3 +197,77 @@ def test_a_dry_run_shows_the_reference_values_that_will_be_used(cli: Cli, tmp_pa
 @pytest.mark.parametrize("option", ["--period", "--amplitude"])
 def test_a_reference_setting_is_named_as_its_option(cli: Cli, tmp_path: Path, option: str) -> None:
     assert_one_clear_line(cli("run", option, "0", "--out", tmp_path), f"error: {option} must")
+
+
+# -- values no limb gives, damaged recordings --------------------------------------------
+@pytest.mark.parametrize("yaw", ["1e308", "-181", "9999.5"])
+def test_import_refuses_a_bend_beyond_the_sensors_range(cli: Cli, tmp_path: Path, yaw: str) -> None:
+    log = lab_step_log(tmp_path, yaw_at_row_20=yaw)
+    result = cli("import", log, *STEP_OPTIONS, "--out", tmp_path / "runs")
+    assert_one_clear_line(result, f"{log}:20:", "yaw_deg", "beyond ±180")
+    assert not (tmp_path / "runs").exists()
+
+
+def test_the_report_shows_huge_numbers_in_a_few_characters() -> None:
+    from daq.report import PAPER_COLUMNS, render
+
+    row = {"recording": "x.mcap", "kp": 2.0, "yaw_error_deg": 1e308, "pitch_error_deg": -2e7}
+    table = render(pd.DataFrame([row]), "table")
+    assert "1e+308" in table and "-2e+07" in table
+    assert max(map(len, table.splitlines())) < 80
+    paper = render(pd.DataFrame([{"yaw_diff_deg": 1e300}]), "markdown", PAPER_COLUMNS)
+    assert "+1e+300" in paper
+    summary = {
+        "recording": "x.mcap",
+        "controller": "svd-hanus",
+        "reference": "figure8",
+        "kp": 2.0,
+        "ki": 1.5,
+        "samples": 3,
+        "duration_s": 1.0,
+        "metric": "trajectory",
+        "yaw_error_deg": 1e308,
+        "pitch_error_deg": 1.0,
+        "saturation_share": 0.0,
+        "overruns": 0,
+        "exit_status": "success",
+        "reason": "completed",
+    }
+    assert max(map(len, summary_lines(summary))) < 80
+
+
+@pytest.fixture(scope="module")
+def five_seconds(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("damaged") / "five.mcap"
+    assert daq_exit("run", "-d", "5", "-q", "--out", path) == 0
+    return path
+
+
+def daq_exit(*args: str | Path) -> int:
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    return 0
+
+
+@pytest.mark.parametrize(("chunk", "change"), [(1, 10**6), (1, 50), (3, 10**6), (3, 50)])
+def test_a_complete_file_with_a_damaged_chunk_length_is_damaged_not_cut_short(
+    cli: Cli, tmp_path: Path, five_seconds: Path, chunk: int, change: int
+) -> None:
+    with open(five_seconds, "rb") as stream:
+        summary = make_reader(stream).get_summary()
+    assert summary is not None
+    start = summary.chunk_indexes[chunk].chunk_start_offset
+    data = bytearray(five_seconds.read_bytes())
+    (length,) = struct.unpack_from("<Q", data, start + 1)
+    struct.pack_into("<Q", data, start + 1, length + change)  # runs past the file, or not
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    line = assert_one_clear_line(cli("report", damaged), "damaged.mcap: is damaged at byte")
+    assert f"{start}" in line and "not cut short" in line
+    # A file truly cut short mid-write still loads what it has, as incomplete.
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(five_seconds.read_bytes()[: start + 20])
+    frame = daq.load(cut)
+    assert frame.attrs["complete"] is False and 0 < len(frame) < 500

@@ -306,9 +306,10 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
         return "n/a" if share is None or math.isnan(share) else f"{100 * share:.1f} % of ticks"
 
     metric = "mean abs error" if row["metric"] == "trajectory" else "step error"
+    gains = "" if row["kp"] is None else f", kp {row['kp']:g}, ki {row['ki']:g}"  # not open loop
     pairs = [
         ("recording", row["recording"]),
-        ("trial", f"{row['controller']} on {row['reference']}, kp {row['kp']:g}, ki {row['ki']:g}"),
+        ("trial", f"{row['controller']} on {row['reference']}{gains}"),
         ("samples", f"{row['samples']} over {row['duration_s']:g} s"),
         (metric, f"yaw {deg(row['yaw_error_deg'])}, pitch {deg(row['pitch_error_deg'])}"),
         ("saturated", percent(row["saturation_share"])),
@@ -320,7 +321,7 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
     reason = row.get("reason")
     status = row["exit_status"]
     if reason and reason != "completed":
-        status = f"{status}: {reason}"
+        status = reason if reason.startswith(status) else f"{status}: {reason}"
     pairs.append(("exit status", status))
     if "replay" in row:
         pairs.append(("replay", row["replay"]["summary"]))

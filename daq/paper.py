@@ -43,6 +43,9 @@ PAPER_KI = 1.5
 """Every published run used K_I = 1.5."""
 
 
+PAPER_CONTROLLER = "svd-hanus"
+"""The paper's controller: SVD decoupling with Hanus anti-windup (the lab's logs ran it)."""
+
 PAPER_STEP_DEG = 30.0
 """Both published steps were 30° on both axes (the raw logs step to −30°)."""
 
@@ -50,11 +53,14 @@ PAPER_STEP_DEG = 30.0
 def paper_value(run: Mapping[str, Any]) -> PaperValue | None:
     """The published number for a run like this one (a report row), if the paper has one.
 
-    Like means: the paper's controller law (the standard PI form), its K_P and K_I, and for a
-    trajectory the paper's trajectory (ours, or an imported log of the lab's command files)
-    of the same duration, run to its end; for a step, a 30° step whose error was measured
-    and does not exceed the step (a larger one means the limb went the other way).
+    Like means: the paper's controller (svd-hanus) and law (the standard PI form), its K_P
+    and K_I, and for a trajectory the paper's trajectory (ours, or an imported log of the
+    lab's command files) of the same duration, run to its end; for a step, a 30° step whose
+    error was measured and does not exceed the step (a larger one means the limb went the
+    other way).
     """
+    if run.get("controller") != PAPER_CONTROLLER:
+        return None
     kp, ki = run.get("kp"), run.get("ki")
     if kp is None or ki is None or not math.isclose(ki, PAPER_KI):
         return None
@@ -95,6 +101,7 @@ def comparison(report: pd.DataFrame) -> pd.DataFrame:
             continue
         row = {
             "table": "Table 1" if record["metric"] == "trajectory" else "steps",
+            "controller": record["controller"],
             "kp": record["kp"],
             "duration_s": record["period_s"] if record["metric"] == "trajectory" else None,
             "recording": record["recording"],

@@ -75,6 +75,10 @@ def report_row(frame: pd.DataFrame) -> dict[str, Any]:
     outcome = frame.attrs.get("outcome") or {}
     row["reason"] = outcome.get("reason", "cut short: no outcome recorded")
     row["link"] = link_stats(frame.attrs.get("events", []))
+    if row["exit_status"] == "abort" and str(row["reason"]).startswith("interrupted"):
+        row["exit_status"] = "interrupted"  # the loop records Ctrl-C as an abort; not a safety stop
+    if row["controller"] == "open-loop":
+        row["kp"] = row["ki"] = None  # recorded, but an open loop has no gains
     return row
 
 
@@ -196,6 +200,7 @@ SUMMARY_COLUMNS: dict[str, Column] = {
 
 PAPER_COLUMNS: dict[str, Column] = {
     "table": Column("table"),
+    "controller": Column("controller"),
     "kp": Column("kp", "{:g}", True),
     "duration_s": Column("dur s", "{:g}", True),
     "yaw_ours_deg": Column("yaw ours", "{:.2f}", True),

@@ -82,6 +82,9 @@ COMMANDS: dict[str, Callable[..., Any]] = {
 GROUPS: dict[str, typer.Typer] = {"golden": golden.app, "model": model.app, "export": export.app}
 
 
+HELP_OPTIONS = ["-h", "--help"]
+
+
 def make_app(only: str | None = None) -> typer.Typer:
     """The ``daq`` command line; with ``only``, the same with just that command or group.
 
@@ -93,7 +96,7 @@ def make_app(only: str | None = None) -> typer.Typer:
         help="Run, record and compare controllers on SMA-driven soft robot limbs.",
         no_args_is_help=True,
         pretty_exceptions_enable=False,
-        context_settings={"help_option_names": ["-h", "--help"]},
+        context_settings={"help_option_names": HELP_OPTIONS},
     )
     app.callback()(_options)
     for name, command in COMMANDS.items():
@@ -116,12 +119,29 @@ def _command_named(args: Sequence[str]) -> str | None:
     return None
 
 
+_VALIDATION_PREFIX = "Value error, "
+"""What typer's validation (pydantic's) puts before a refused choice: not ours to show."""
+
+
+def _flags_take_no_value(command: Any) -> None:
+    """An on/off flag's ``--help`` row shows no value type: typer's rich help gives every
+    option one, flags ``<bool>`` too, as if ``--quiet`` took a value."""
+    context = command.context_class(command, help_option_names=HELP_OPTIONS)
+    for param in [*command.params, command.get_help_option(context)]:
+        if getattr(param, "is_flag", False) and not getattr(param, "count", False):
+            param.metavar = ""
+    for child in getattr(command, "commands", {}).values():
+        _flags_take_no_value(child)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     """Console entry point: every failure is one ``error: …`` line and an exit code."""
     args = list(argv) if argv is not None else sys.argv[1:]
     name = _command_named(args)
     try:
-        code = (make_app(name) if name else app)(args=args, prog_name="daq", standalone_mode=False)
+        click_command = typer.main.get_command(make_app(name) if name else app)
+        _flags_take_no_value(click_command)
+        code = click_command(args=args, prog_name="daq", standalone_mode=False)
     except DaqError as exc:
         print(f"error: {exc}", file=sys.stderr)
         raise SystemExit(exc.exit_code) from None
@@ -133,10 +153,16 @@ def main(argv: Sequence[str] | None = None) -> None:
         else:
             command = getattr(context, "command_path", None)
             hint = f" (see '{command} --help')" if command else ""
-            print(f"error: {error.format_message()}{hint}", file=sys.stderr)
+            message = error.format_message().replace(_VALIDATION_PREFIX, "")
+            print(f"error: {message}{hint}", file=sys.stderr)
         raise SystemExit(getattr(error, "exit_code", 2)) from None
     except typer.Abort:
         print("error: interrupted", file=sys.stderr)
         raise SystemExit(130) from None
+    except SystemExit as exc:
+        # click exits 1 when stdout is a closed pipe (daq report | head): not an error.
+        if isinstance(exc.__context__, BrokenPipeError):
+            raise SystemExit(0) from None
+        raise
     if isinstance(code, int) and code:
         raise SystemExit(code)

@@ -167,8 +167,10 @@ def verdict(analysis: Analysis) -> str:
 
 
 def _limit_text(found: GainLimit) -> str:
-    if found.finding == "limit":
-        text = f"{found.kp_limit:.4f}"
+    if found.finding == "limit" and found.kp_limit is not None:
+        # Rounded down, never to the nearest: the K_P shown passes, and a limit just below
+        # a K_P found not to pass (1.999998 under 2) does not show as that K_P.
+        text = f"{math.floor(found.kp_limit * 1e4) / 1e4:.4f}"
         if found.passes_again_at is not None:
             text += f" (passes again at K_P = {found.passes_again_at:.3g}: not an interval)"
         return text

@@ -4,7 +4,9 @@ and output files with the mode the umask gives."""
 
 from __future__ import annotations
 
+import io
 import os
+import signal
 import stat
 import struct
 from collections.abc import Callable, Iterator
@@ -16,7 +18,11 @@ from mcap.reader import make_reader
 
 import daq
 from daq.cli import main
+from daq.clock import VirtualClock
 from daq.console import summary_lines
+from daq.runner import execute
+from daq.testing import ScriptedDriver
+from daq.trial import TrialSpec
 from tests.support import CliResult, assert_one_clear_line, synthetic_run
 
 Cli = Callable[..., CliResult]
@@ -271,3 +277,87 @@ def test_a_complete_file_with_a_damaged_chunk_length_is_damaged_not_cut_short(
     cut.write_bytes(five_seconds.read_bytes()[: start + 20])
     frame = daq.load(cut)
     assert frame.attrs["complete"] is False and 0 < len(frame) < 500
+
+
+# -- words that misled ---------------------------------------------------------------------
+def test_a_refused_choice_does_not_say_value_error(cli: Cli, tmp_path: Path) -> None:
+    for args in (["run", "-c", "bogus"], ["report", "-f", "bogus", str(tmp_path)]):
+        result = cli(*args)
+        assert result.code == 2 and "'bogus' is not one of" in result.err
+        assert "Value error" not in result.err
+
+
+@pytest.mark.parametrize("command", [["run"], ["report"], ["stability"], ["golden", "check"]])
+def test_help_shows_no_value_for_a_flag(cli: Cli, command: list[str]) -> None:
+    result = cli(*command, "--help")
+    assert result.code == 0 and "--help" in result.out
+    assert "<bool>" not in result.out
+    if command == ["run"]:
+        assert "<float>" in result.out  # an option that takes a value still shows its type
+
+
+def test_a_limit_just_below_a_failing_kp_is_not_printed_as_that_kp() -> None:
+    from controllers.stability import GainLimit
+    from daq.cli.stability import _limit_text
+
+    below_two = GainLimit(1.999998, 0.01, 100.0, "limit", None, None)
+    assert _limit_text(below_two) == "1.9999"
+    assert _limit_text(GainLimit(2.0, 0.01, 100.0, "limit", None, None)) == "2.0000"
+
+
+@pytest.fixture
+def ctrl_c_deliverable() -> Iterator[None]:
+    """Ctrl-C as a terminal delivers it (a suite started in the background ignores it)."""
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@pytest.mark.usefixtures("ctrl_c_deliverable")
+def test_an_interrupted_trial_is_interrupted_not_aborted(cli: Cli, tmp_path: Path) -> None:
+    def ctrl_c_at(tick: int) -> None:
+        if tick == 40:
+            signal.raise_signal(signal.SIGINT)
+
+    spec = TrialSpec(duration_s=1.0, reference="step", step_on_s=0.0)
+    driver = ScriptedDriver(VirtualClock(yield_every=8), fail_at=lambda tick: ctrl_c_at(tick))
+    report = execute(spec, tmp_path / "t.mcap", driver=driver)
+    assert report.row["exit_status"] == "interrupted"
+    assert "exit status     interrupted (Ctrl-C)" in summary_lines(report.row)
+    later = cli("report", tmp_path / "t.mcap")
+    assert later.code == 0 and "interrupted" in later.out and "abort" not in later.out
+
+
+def test_open_loop_shows_no_gains(cli: Cli, tmp_path: Path) -> None:
+    run = cli("run", "-c", "open-loop", "-d", "1", "-q", "--out", tmp_path / "o.mcap")
+    assert run.code == 0, run.err
+    assert "open-loop on figure8\n" in run.out + "\n" and "kp" not in run.out
+    table = cli("report", tmp_path / "o.mcap").out.splitlines()
+    headings, row = table[0].split(), table[2].split()
+    assert row[headings.index("kp")] == "-" and row[headings.index("ki")] == "-"
+
+
+def test_report_into_a_closed_pipe_exits_quietly(
+    tmp_path: Path, five_seconds: Path, monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    class ClosedPipe(io.StringIO):
+        def write(self, text: str) -> int:
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr("sys.stdout", ClosedPipe())
+    with pytest.raises(SystemExit) as info:
+        main(["report", str(five_seconds)])
+    assert info.value.code == 0
+    assert capsys.readouterr().err == ""
+
+
+def test_report_paper_lists_only_the_papers_controller(cli: Cli, tmp_path: Path) -> None:
+    for controller in ("svd-hanus", "diag-pi", "svd-pi", "open-loop"):
+        out = tmp_path / f"{controller}.mcap"
+        args = ("-t", "paper", "--period", "15", "-d", "15", "-q", "--out", out)
+        assert cli("run", "-c", controller, *args).code == 0
+    lines = cli("report", tmp_path, "--paper").out.splitlines()
+    assert lines[0].split()[:2] == ["table", "controller"]
+    assert len(lines) == 3 and lines[2].split()[:3] == ["Table", "1", "svd-hanus"]

@@ -67,7 +67,8 @@ def test_report_paper_prints_ours_theirs_and_the_difference(cli, imported: Path)
     result = cli("report", imported, "--paper")
     assert result.code == 0, result.err
     lines = result.out.splitlines()
-    assert "yaw paper" in lines[0] and "yaw diff" in lines[0]
+    assert "yaw paper" in lines[0] and "yaw diff" in lines[0] and "controller" in lines[0]
+    assert all("svd-hanus" in line for line in lines[2:])
     assert sum(line.startswith("Table 1") for line in lines) == 6
     assert sum(line.startswith("steps") for line in lines) == 2
     assert any("5.19" in line and "5.18" in line and "+0.01" in line for line in lines)
@@ -76,6 +77,7 @@ def test_report_paper_prints_ours_theirs_and_the_difference(cli, imported: Path)
 def run(**changes: object) -> dict[str, object]:
     row: dict[str, object] = {
         "metric": "trajectory",
+        "controller": "svd-hanus",
         "kp": 2.0,
         "ki": 1.5,
         "pi_form": "standard",
@@ -96,6 +98,8 @@ def test_paper_values_are_looked_up_for_runs_like_the_papers() -> None:
     # Nothing like the paper's runs: no number to compare with.
     assert paper_value(run(period_s=45.0)) is None
     assert paper_value(run(ki=1.0)) is None
+    for other in ("diag-pi", "svd-pi", "open-loop"):  # gains alike, but not the paper's law
+        assert paper_value(run(controller=other)) is None
     assert paper_value(run(pi_form="parallel")) is None
     assert paper_value(run(reference="figure8", period_s=30.0)) is None
     assert paper_value(run(duration_s=5.0)) is None  # stopped before the trajectory's end

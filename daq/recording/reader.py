@@ -108,47 +108,48 @@ def read_raw(path: Path | str) -> RawRecording:
                 raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
             template[:] = [_sample_template(record.id)]
 
-    with open(path, "rb") as stream:
-        data = stream.read()
-    at = [len(MCAP_MAGIC)] * 2  # where the records being read start, for a damaged file
+    at = [len(MCAP_MAGIC)] * 2  # where the last records read start, for a damaged file
     try:
-        for record in _records(data, at):
-            if isinstance(record, Chunk):
-                block = _sample_chunk(path, record, template[0] if template else None, decompressor)
-                if block is not None:
-                    raw.sample_blocks.append(block)
-                    continue
-                for inner in breakup_chunk(record, validate_crc=True):
-                    if isinstance(inner, Message):
-                        message(inner)
-                    elif isinstance(inner, Channel):
-                        channel(inner)
-                    elif isinstance(inner, Schema):
-                        schemas[inner.id] = inner.name
-            elif isinstance(record, Message):
-                message(record)
-            elif isinstance(record, Channel):
-                channel(record)
-            elif isinstance(record, Schema):
-                schemas[record.id] = record.name
-            elif isinstance(record, Metadata):
-                if record.name == TRIAL_METADATA:
-                    raw.trial = _parse_trial(path, record.metadata)
-                elif record.name == OUTCOME_METADATA:
-                    raw.outcome = _parse_outcome(record.metadata)
-                elif record.name == CLOCK_METADATA:
-                    raw.epoch_ns = int(record.metadata["epoch_ns"])
-            elif isinstance(record, Footer):
-                raw.complete = True
+        with open(path, "rb") as stream:
+            for record in _records(stream.read(), at):
+                if isinstance(record, Chunk):
+                    block = _sample_chunk(
+                        path, record, template[0] if template else None, decompressor
+                    )
+                    if block is not None:
+                        raw.sample_blocks.append(block)
+                        continue
+                    for inner in breakup_chunk(record, validate_crc=True):
+                        if isinstance(inner, Message):
+                            message(inner)
+                        elif isinstance(inner, Channel):
+                            channel(inner)
+                        elif isinstance(inner, Schema):
+                            schemas[inner.id] = inner.name
+                elif isinstance(record, Message):
+                    message(record)
+                elif isinstance(record, Channel):
+                    channel(record)
+                elif isinstance(record, Schema):
+                    schemas[record.id] = record.name
+                elif isinstance(record, Metadata):
+                    if record.name == TRIAL_METADATA:
+                        raw.trial = _parse_trial(path, record.metadata)
+                    elif record.name == OUTCOME_METADATA:
+                        raw.outcome = _parse_outcome(record.metadata)
+                    elif record.name == CLOCK_METADATA:
+                        raw.epoch_ns = int(record.metadata["epoch_ns"])
+                elif isinstance(record, Footer):
+                    raw.complete = True
     except InvalidMagic:
         raise RecordingError(path, "is not an MCAP file") from None
     except (EndOfFile, struct.error):
-        if _has_footer(data):  # written to its end, so not cut short: damaged inside
+        if _has_footer(path):  # written to its end, so not cut short: damaged inside
             raise RecordingError(
                 path,
-                f"is damaged at byte {at[1]} of {len(data)}: the record there, or the one "
-                f"before it at byte {at[0]}, is corrupt (it has its footer, so it was not "
-                "cut short)",
+                f"is damaged at byte {at[1]} of {path.stat().st_size}: the record there, or "
+                f"the one before it at byte {at[0]}, is corrupt (it has its footer, so it was "
+                "not cut short)",
             ) from None
         # Cut short (a crash, a full disk): keep what was flushed.
         if not raw.trial:
@@ -227,14 +228,18 @@ _FOOTER_RECORD_LENGTH = 1 + 8 + 20
 """Opcode, length, then the footer's summary start, summary offset start and summary CRC."""
 
 
-def _has_footer(data: bytes) -> bool:
+def _has_footer(path: Path) -> bool:
     """The file ends as a complete MCAP file does: a footer record, then the magic."""
-    end = len(data) - len(MCAP_MAGIC) - _FOOTER_RECORD_LENGTH
+    tail_length = _FOOTER_RECORD_LENGTH + len(MCAP_MAGIC)
+    with open(path, "rb") as stream:
+        if stream.seek(0, io.SEEK_END) < len(MCAP_MAGIC) + tail_length:
+            return False
+        stream.seek(-tail_length, io.SEEK_END)
+        tail = stream.read()
     return (
-        end > len(MCAP_MAGIC)
-        and data.endswith(MCAP_MAGIC)
-        and data[end] == Opcode.FOOTER
-        and _LENGTH.unpack_from(data, end + 1)[0] == _FOOTER_RECORD_LENGTH - 9
+        tail.endswith(MCAP_MAGIC)
+        and tail[0] == Opcode.FOOTER
+        and _LENGTH.unpack_from(tail, 1)[0] == _FOOTER_RECORD_LENGTH - 9
     )
 
 

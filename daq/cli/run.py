@@ -326,7 +326,7 @@ def run(
     try:
         _check_tick_count(duration, rate)
         if plant is not None and driver == DriverName.SIM:
-            _check_plant(plant, plant_units)
+            _check_plant(plant, plant_units, plant_matrix)
         spec = _spec(
             controller=controller.value,
             kp=kp,
@@ -405,7 +405,7 @@ def _spec(*, safety: dict[str, float], **settings: Any) -> TrialSpec:
     return TrialSpec(safety=SafetyLimits(**safety), **settings)
 
 
-def _check_plant(plant: Path, units: PlantUnits) -> None:
+def _check_plant(plant: Path, units: PlantUnits, matrix_given: str | None) -> None:
     """A plant file whose limb barely bends is the file's fault, said as such (not as the
     controller's, which then cannot invert the gain matrix derived from it)."""
     import numpy as np
@@ -415,7 +415,7 @@ def _check_plant(plant: Path, units: PlantUnits) -> None:
 
     if units in (PlantUnits.DEFAULT, PlantUnits.CALIBRATED):
         matrix = calibrated_matrix(plant)  # cached: the spec resolves the same one
-    elif units == PlantUnits.IDENTIFIED:
+    elif units == PlantUnits.IDENTIFIED and matrix_given is None:
         matrix = identified_plant_matrix(plant)
     else:
         return
@@ -528,8 +528,11 @@ def run_and_print(
 
 def _as_run(spec: TrialSpec) -> dict[str, Any]:
     """The spec as it will run: the reference's settings left unset show the values it
-    takes for them (a figure eight's 45 deg and 20 s); None where one does not apply."""
+    takes for them (a figure eight's 45 deg and 20 s); None where one does not apply. A
+    replay's are the recording's, as recorded."""
     settings = spec.to_dict()
+    if spec.driver == "replay":
+        return settings
     reference = spec.make_reference()
     window = getattr(reference, "window", None)
     return settings | {

@@ -184,6 +184,8 @@ def test_a_plant_file_no_limb_could_have_is_named_as_the_plant(cli: Cli, tmp_pat
         line = assert_one_clear_line(result, f"--plant {plant}", "singular")
         assert "controller settings" not in line
     assert not list(tmp_path.glob("*.mcap"))
+    given = ("--plant-units", "identified", "--plant-matrix", "30,30;30,-30")  # G not from it
+    assert cli("run", "--plant", plant, *given, "-d", "0.5", "-q", "--out", tmp_path).code == 0
 
 
 def test_a_dry_run_shows_the_reference_values_that_will_be_used(cli: Cli, tmp_path: Path) -> None:

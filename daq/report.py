@@ -75,6 +75,10 @@ def report_row(frame: pd.DataFrame) -> dict[str, Any]:
     outcome = frame.attrs.get("outcome") or {}
     row["reason"] = outcome.get("reason", "cut short: no outcome recorded")
     row["link"] = link_stats(frame.attrs.get("events", []))
+    if row["exit_status"] == "abort" and str(row["reason"]).startswith("interrupted"):
+        row["exit_status"] = "interrupted"  # the loop records Ctrl-C as an abort; not a safety stop
+    if row["controller"] == "open-loop":
+        row["kp"] = row["ki"] = None  # recorded, but an open loop has no gains
     return row
 
 
@@ -196,6 +200,7 @@ SUMMARY_COLUMNS: dict[str, Column] = {
 
 PAPER_COLUMNS: dict[str, Column] = {
     "table": Column("table"),
+    "controller": Column("controller"),
     "kp": Column("kp", "{:g}", True),
     "duration_s": Column("dur s", "{:g}", True),
     "yaw_ours_deg": Column("yaw ours", "{:.2f}", True),
@@ -208,11 +213,17 @@ PAPER_COLUMNS: dict[str, Column] = {
 }
 
 
+LARGEST_FIXED = 1e6
+"""Numbers this large or larger are shown in scientific notation, never as 300 digits."""
+
+
 def _cell(key: str, value: object, column: Column) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "-"
     if key == "saturation_share":
         value = 100 * float(value)  # type: ignore[arg-type]
+    if isinstance(value, float) and not abs(value) < LARGEST_FIXED:
+        return f"{value:{'+' if '+' in column.pattern else ''}.3g}"
     return column.pattern.format(value)
 
 

@@ -108,9 +108,10 @@ def read_raw(path: Path | str) -> RawRecording:
                 raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
             template[:] = [_sample_template(record.id)]
 
+    at = [len(MCAP_MAGIC)] * 2  # where the last records read start, for a damaged file
     try:
         with open(path, "rb") as stream:
-            for record in _records(stream.read()):
+            for record in _records(stream.read(), at):
                 if isinstance(record, Chunk):
                     block = _sample_chunk(
                         path, record, template[0] if template else None, decompressor
@@ -143,6 +144,13 @@ def read_raw(path: Path | str) -> RawRecording:
     except InvalidMagic:
         raise RecordingError(path, "is not an MCAP file") from None
     except (EndOfFile, struct.error):
+        if _has_footer(path):  # written to its end, so not cut short: damaged inside
+            raise RecordingError(
+                path,
+                f"is damaged at byte {at[1]} of {path.stat().st_size}: the record there, or "
+                f"the one before it at byte {at[0]}, is corrupt (it has its footer, so it was "
+                "not cut short)",
+            ) from None
         # Cut short (a crash, a full disk): keep what was flushed.
         if not raw.trial:
             raise RecordingError(path, "is truncated before its trial description") from None
@@ -216,15 +224,34 @@ _READERS: dict[int, Any] = {
     Opcode.FOOTER: Footer.read,
 }
 _LENGTH = struct.Struct("<Q")
+_FOOTER_RECORD_LENGTH = 1 + 8 + 20
+"""Opcode, length, then the footer's summary start, summary offset start and summary CRC."""
 
 
-def _records(data: bytes) -> Iterator[McapRecord]:
+def _has_footer(path: Path) -> bool:
+    """The file ends as a complete MCAP file does: a footer record, then the magic."""
+    tail_length = _FOOTER_RECORD_LENGTH + len(MCAP_MAGIC)
+    with open(path, "rb") as stream:
+        if stream.seek(0, io.SEEK_END) < len(MCAP_MAGIC) + tail_length:
+            return False
+        stream.seek(-tail_length, io.SEEK_END)
+        tail = stream.read()
+    return (
+        tail.endswith(MCAP_MAGIC)
+        and tail[0] == Opcode.FOOTER
+        and _LENGTH.unpack_from(tail, 1)[0] == _FOOTER_RECORD_LENGTH - 9
+    )
+
+
+def _records(data: bytes, at: list[int]) -> Iterator[McapRecord]:
     """The file's top-level records that a recording is made of, parsed by mcap; the rest
-    (message indexes, statistics, summary) are skipped unread."""
+    (message indexes, statistics, summary) are skipped unread. ``at`` follows where the
+    last two records read start (the one before, the one being read)."""
     if data[: len(MCAP_MAGIC)] != MCAP_MAGIC:
         raise InvalidMagic(data[: len(MCAP_MAGIC)])
     position, size = len(MCAP_MAGIC), len(data)
     while position < size:
+        at[:] = at[1], position
         if position + 9 > size:
             raise EndOfFile()
         opcode = data[position]

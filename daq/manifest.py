@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from daq.errors import FolderInUseError, InputFileError, OutputError
+from daq.files import create_temporary
 
 MANIFEST_NAME = "manifest.jsonl"
 LOCK_NAME = ".daq.lock"
@@ -106,12 +107,9 @@ def write_manifest(folder: Path, rows: Sequence[ManifestRow]) -> None:
     old manifest is left as it was."""
     make_folder(folder)
     text = "".join(json.dumps(asdict(row), sort_keys=False) + "\n" for row in rows)
-    # Not tempfile.mkstemp: its files are private (0600); the manifest is made as any
-    # other file, readable as the umask allows.
-    temporary: Path | None = None
+    temporary: str | None = None
     try:
-        temporary = folder / f".manifest-{os.getpid()}-{os.urandom(4).hex()}.tmp"
-        handle = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        handle, temporary = create_temporary(folder, ".manifest-", ".tmp")  # mode as umask
         with os.fdopen(handle, "w", encoding="utf-8") as out:
             out.write(text)
             out.flush()
@@ -123,7 +121,7 @@ def write_manifest(folder: Path, rows: Sequence[ManifestRow]) -> None:
         ) from None
     finally:
         if temporary is not None:
-            temporary.unlink(missing_ok=True)  # gone already once renamed
+            Path(temporary).unlink(missing_ok=True)  # gone already once renamed
 
 
 def make_folder(folder: Path) -> None:

@@ -52,6 +52,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
 from daq.errors import ConfigError, DaqError, InputFileError, InterruptedByUserError
+from daq.files import written_whole
 from daq.manifest import LOCK_NAME, folder_lock
 from daq.plans import read_plan, shipped_plans
 
@@ -1038,14 +1039,8 @@ class SweepStore:
         number = 1 + max((int(p.stem.rsplit("-", 1)[1]) for p in existing), default=0)
         path = self.parts / f"{kind}-{number:06d}.parquet"
         frame = pd.DataFrame(list(rows))
-        fd, temporary = tempfile.mkstemp(dir=self.parts, prefix=f".{path.name}.", suffix=".part")
-        os.close(fd)
-        try:
+        with written_whole(path) as temporary:
             frame.to_parquet(temporary, engine="pyarrow", index=False)
-            os.replace(temporary, path)
-        except BaseException:
-            Path(temporary).unlink(missing_ok=True)
-            raise
         return path
 
 
@@ -1056,14 +1051,8 @@ def _read_columns(path: Path, columns: list[str]) -> pd.DataFrame:
 
 
 def _atomic_write(path: Path, data: bytes) -> None:
-    fd, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
-    try:
-        with os.fdopen(fd, "wb") as stream:
-            stream.write(data)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    with written_whole(path) as temporary:
+        temporary.write_bytes(data)
 
 
 def _now() -> str:

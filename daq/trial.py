@@ -170,7 +170,10 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             from daq.sim.model import calibrated_matrix
 
             plant = self.driver_options.get("plant") if self.driver == "sim" else None
-            msgspec.structs.force_setattr(self, "plant_matrix_deg", calibrated_matrix(plant))
+            matrix = calibrated_matrix(plant)
+            if plant is not None:
+                check_plant_bends(plant, matrix)
+            msgspec.structs.force_setattr(self, "plant_matrix_deg", matrix)
 
     def _check_ranges(self) -> None:
         """What types cannot say: finite numbers, gains and seeds in range, a usable label.
@@ -330,6 +333,20 @@ def parse_plant_matrix(text: str) -> Matrix:
     if [len(row) for row in values] != [2, 2]:
         raise ConfigError(problem)
     return ((values[0][0], values[0][1]), (values[1][0], values[1][1]))
+
+
+def check_plant_bends(plant: Path | str, matrix: Matrix, *, name: str = "plant") -> None:
+    """A plant file whose limb barely bends (its gain matrix singular) is the file's fault,
+    said as such: not as the controller's, which then cannot invert the matrix."""
+    a, b = matrix
+    scale = max(abs(v) for v in (*a, *b))
+    determinant = a[0] * b[1] - a[1] * b[0]
+    if not (math.isfinite(determinant) and abs(determinant) > 1e-12 * scale * scale > 0):
+        raise ConfigError(
+            f"{name} {plant}: the limb it describes barely bends (gain matrix {matrix} deg "
+            "per unit duty, singular), so no controller can be set up for it: check its "
+            "parameters for values no limb has"
+        )
 
 
 def identified_plant_matrix(plant: Path | str | None = None) -> Matrix:

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import re
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -324,7 +323,6 @@ def run(
     if not foxglove and "foxglove_port" in given_on_command_line(ctx):
         raise ConfigError("--foxglove-port goes with --foxglove")
     try:
-        _check_tick_count(duration, rate)
         if plant is not None and driver == DriverName.SIM:
             _check_plant(plant, plant_units, plant_matrix)
         spec = _spec(
@@ -385,19 +383,6 @@ def run(
         report.raise_for_outcome()
 
 
-def _check_tick_count(duration_s: float, rate_hz: float) -> None:
-    """A duration so long that its tick count overflows a float is refused in the tick
-    counter's terms, as a merely too long one is (a finite count is left to the spec)."""
-    from daq.trial import TICK_LIMIT
-
-    finite = math.isfinite(duration_s) and math.isfinite(rate_hz) and rate_hz > 0
-    if finite and not math.isfinite(duration_s * rate_hz):
-        raise ConfigError(
-            f"duration_s {duration_s:g} s at {rate_hz:g} Hz is more ticks than the tick "
-            f"counter holds: at most {TICK_LIMIT} ({TICK_LIMIT / rate_hz:.6g} s at this rate)"
-        )
-
-
 def _spec(*, safety: dict[str, float], **settings: Any) -> TrialSpec:
     from daq.safety import SafetyLimits
     from daq.trial import TrialSpec
@@ -408,10 +393,8 @@ def _spec(*, safety: dict[str, float], **settings: Any) -> TrialSpec:
 def _check_plant(plant: Path, units: PlantUnits, matrix_given: str | None) -> None:
     """A plant file whose limb barely bends is the file's fault, said as such (not as the
     controller's, which then cannot invert the gain matrix derived from it)."""
-    import numpy as np
-
     from daq.sim.model import calibrated_matrix
-    from daq.trial import identified_plant_matrix
+    from daq.trial import check_plant_bends, identified_plant_matrix
 
     if units in (PlantUnits.DEFAULT, PlantUnits.CALIBRATED):
         matrix = calibrated_matrix(plant)  # cached: the spec resolves the same one
@@ -419,14 +402,7 @@ def _check_plant(plant: Path, units: PlantUnits, matrix_given: str | None) -> No
         matrix = identified_plant_matrix(plant)
     else:
         return
-    with np.errstate(all="ignore"):
-        condition = np.linalg.cond(np.array(matrix, dtype=float))
-    if not np.isfinite(condition) or condition > 1e12:
-        raise ConfigError(
-            f"--plant {plant}: the limb it describes barely bends (gain matrix {matrix} deg "
-            "per unit duty, singular), so no controller can be set up for it: check its "
-            "parameters for values no limb has"
-        )
+    check_plant_bends(plant, matrix, name="--plant")
 
 
 def _plant_matrix(

@@ -146,18 +146,7 @@ WRITERS: dict[str, Callable[[Cli, Path], Path]] = {
 }
 
 
-@pytest.mark.parametrize(
-    "writer",
-    [
-        pytest.param(
-            name,
-            marks=[pytest.mark.xfail(strict=True, reason="write_manifest's own mkstemp")]
-            if name == "a schedule's manifest"
-            else [],
-        )
-        for name in WRITERS
-    ],
-)
+@pytest.mark.parametrize("writer", list(WRITERS))
 @pytest.mark.usefixtures("umask_027")
 def test_every_output_file_gets_the_mode_open_would_give_it(
     cli: Cli, tmp_path: Path, writer: str
@@ -186,6 +175,19 @@ def test_a_plant_file_no_limb_could_have_is_named_as_the_plant(cli: Cli, tmp_pat
     assert not list(tmp_path.glob("*.mcap"))
     given = ("--plant-units", "identified", "--plant-matrix", "30,30;30,-30")  # G not from it
     assert cli("run", "--plant", plant, *given, "-d", "0.5", "-q", "--out", tmp_path).code == 0
+
+
+def test_a_schedule_names_a_plant_file_no_limb_could_have_as_the_plant(
+    cli: Cli, tmp_path: Path
+) -> None:
+    plant = tmp_path / "plant.json"
+    plant.write_text('{"actuators": {"cooling_time_s": 1e308}}')
+    plan = tmp_path / "plan.toml"
+    plan.write_text(f'[[trial]]\nlabel = "a"\nplant = "{plant}"\n')
+    result = cli("schedule", plan, "--out", tmp_path / "camp")
+    line = assert_one_clear_line(result, f"plant {plant}", "barely bends")
+    assert "controller settings" not in line
+    assert not (tmp_path / "camp").exists()
 
 
 def test_a_dry_run_shows_the_reference_values_that_will_be_used(cli: Cli, tmp_path: Path) -> None:

@@ -141,6 +141,8 @@ class TimingLoop:
 
     async def _run(self, info: dict[str, Any], realtime: RealtimeState | None) -> Outcome:
         await self._connect()
+        # How long the limb may hold a command (its watchdog) bounds what a stall can cost.
+        self.safety.hold_commands_at_most(getattr(self.driver, "command_hold_s", None))
         started: list[Subscriber] = []
         try:
             # What the driver found (a firmware version, an address) is known only now.
@@ -161,8 +163,9 @@ class TimingLoop:
         )
         reference, safety = self.reference, self.safety
         period, n_ticks = settings.period_s, settings.ticks
-        ticks = overruns = 0
-        max_lateness = 0.0
+        ticks = overruns = stalls = 0
+        max_lateness = longest_stall = 0.0
+        last_start = 0.0
         time_s = 0.0
         status, reason = "success", "completed"
         pending: BaseException | None = None
@@ -196,6 +199,9 @@ class TimingLoop:
                     await asyncio.sleep(0)
                 lateness = now() - deadline
                 if lateness >= period:
+                    # A stall: the last command was held from its tick until now.
+                    stalls += 1
+                    longest_stall = max(longest_stall, now() - t0 - last_start)
                     max_lateness = max(max_lateness, lateness)
                     due = min(int((now() - t0) / period), n_ticks)
                     skipped = f"{1e3 * lateness:.1f} ms late: skipped {due - k} tick(s)"
@@ -206,6 +212,7 @@ class TimingLoop:
                         break
                     lateness = now() - (t0 + k * period)
                 time_s = k * period
+                last_start = time_s + lateness
                 measurement = await read()
                 if drain is not None:
                     self._driver_events(time_s)
@@ -213,7 +220,7 @@ class TimingLoop:
                 target = reference(time_s)
                 command = compute(target, measurement.vector())
                 proposed, unsaturated = command.proposed, command.unsaturated
-                applied, flags = limit(proposed, time_s)
+                applied, flags = limit(proposed, last_start)
                 await send(applied)
                 update(applied)
                 r_yaw, r_pitch = target.tolist()
@@ -270,6 +277,8 @@ class TimingLoop:
         finally:
             if frozen:
                 gc.unfreeze()
+            if ticks:
+                self._trial_summary(time_s, clock.now() - t0, stalls, longest_stall)
             try:
                 await self._shutdown(time_s)
             except BaseException as exc:
@@ -278,11 +287,38 @@ class TimingLoop:
                 reason += "; shutdown cut short by a second interrupt"
                 pending = exc
             finally:
-                self.outcome = Outcome(status, reason, ticks, overruns, max_lateness, time_s)
+                self.outcome = Outcome(
+                    status, reason, ticks, overruns, max_lateness, time_s, stalls, longest_stall
+                )
                 self._stop_subscribers(self.outcome)
         if pending is not None:
             raise pending
         return self.outcome
+
+    def _trial_summary(self, time_s: float, end_s: float, stalls: int, longest: float) -> None:
+        """The events that say what the host's stalls and the thermal budget came to."""
+        hold = getattr(self.driver, "command_hold_s", None)
+        if stalls:
+            held = (
+                f"the limb held a command at most {1e3 * hold:.0f} ms (its watchdog)"
+                if hold is not None
+                else "the limb held the last command all that time"
+            )
+            self._event(
+                time_s,
+                "stall",
+                f"the host stalled {stalls} time(s), longest {1e3 * longest:.0f} ms without "
+                f"a new command: {held}",
+            )
+        worst = self.safety.finish(end_s)
+        if worst is not None:
+            limits = self.safety.limits
+            self._event(
+                time_s,
+                "thermal",
+                f"worst {limits.thermal_window_s:g} s mean duty of any coil {worst:.3f} "
+                f"(budget {limits.thermal_max_mean_duty:g})",
+            )
 
     async def _connect(self) -> None:
         try:

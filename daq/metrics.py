@@ -135,6 +135,46 @@ def summary(frame: pd.DataFrame) -> dict[str, Any]:
     }
 
 
+def worst_window_duties(
+    frame: pd.DataFrame, window_s: float | None = None, hold_s: float | None = None
+) -> np.ndarray[Any, Any]:
+    """The largest mean duty of each coil (u1+, u1−, u2+, u2−) over any ``window_s`` of the
+    trial, from the commands it recorded: each held from its tick's start (its deadline plus
+    its lateness) until the next, but no longer than ``hold_s``, the longest the limb holds
+    a command (its watchdog). Both default to what the recording says: the safety limits'
+    window and the driver's ``command_hold_s`` (without one, each command is held until the
+    next). NaN per coil where there are no commands."""
+    trial: Mapping[str, Any] = frame.attrs.get("trial", {})
+    if window_s is None:
+        window_s = float(trial.get("safety", {}).get("thermal_window_s", 20.0))
+    if hold_s is None:
+        hold_s = trial.get("driver", {}).get("command_hold_s")
+    if frame.empty:
+        return np.full(4, math.nan)
+    time_s, lateness, u1, u2 = _columns(frame, "time_s", "lateness_s", "u1", "u2")
+    rate = float(trial.get("spec", {}).get("rate_hz") or trial.get("loop", {}).get("rate_hz"))
+    start = time_s + lateness
+    end = np.append(start[1:], start[-1] + 1.0 / rate)
+    if hold_s is not None:
+        end = np.minimum(end, start + float(hold_s))
+    duties = np.stack(
+        [np.maximum(u1, 0), np.maximum(-u1, 0), np.maximum(u2, 0), np.maximum(-u2, 0)]
+    )
+    # The energy so far is piecewise linear: rising through each hold, flat after it.
+    knots = np.stack([start, end], axis=1).ravel()
+    energy = np.cumsum(duties * (end - start), axis=1)
+    before = np.hstack([np.zeros((4, 1)), energy[:, :-1]])
+    at_knots = np.stack([before, energy], axis=2).reshape(4, -1)
+    # A window's energy is largest where one of its ends meets a knot.
+    ends = np.concatenate([knots, knots + window_s])
+    worst = np.empty(4)
+    for coil in range(4):
+        total = np.interp(ends, knots, at_knots[coil], left=0.0)
+        earlier = np.interp(ends - window_s, knots, at_knots[coil], left=0.0)
+        worst[coil] = float(np.max(total - earlier)) / window_s
+    return worst
+
+
 # --- step response ----------------------------------------------------------------------
 
 SETTLING_BAND = 0.05

@@ -54,41 +54,61 @@ class ThermalBudget:
 
     A command that would exceed it is scaled down as a whole (keeping its direction) so
     that the hottest coil just meets the budget. Every command is charged for as long as it
-    was really held — until the next one — so ticks the loop skipped still count in full;
-    the room for a new command assumes it is held for the nominal period. A stretch of
-    history leaves the window only once all of it is older than the window (errs warm).
-    Plain floats and running sums: this runs on every tick.
+    was really held — until the next one, but never longer than ``hold_s``, the longest the
+    limb holds a command (its command watchdog) — so ticks the loop skipped still count in
+    full. The room for a new command is what it may cost if held for ``reserve_s``: the
+    limb's watchdog horizon, so that a host that stalls right after sending cannot overheat
+    a coil before it can act again. A stretch of history leaves the window only once all of
+    it is older than the window (errs warm). Plain floats and running sums: this runs on
+    every tick.
     """
 
-    def __init__(self, window_s: float, max_mean_duty: float) -> None:
+    def __init__(self, window_s: float, max_mean_duty: float, hold_s: float | None = None) -> None:
         self.window_s = window_s
+        self.max_mean_duty = max_mean_duty
         self.capacity = window_s * max_mean_duty
+        self.hold_s = math.inf if hold_s is None else hold_s
         self._history: deque[tuple[float, float, float, float, float]] = deque()
         """(end time, duty-seconds per coil) of each command, oldest first."""
         self._t1 = self._t2 = self._t3 = self._t4 = 0.0
         """The running sums: duty-seconds per coil in the window."""
         self._held: tuple[float, float, float, float, float] | None = None
         """(since, duty per coil) of the command in force."""
+        self._worst = 0.0
+        """The largest running sum of any coil so far (duty-seconds)."""
 
     def _charge(self, t: float) -> None:
-        t1, t2, t3, t4 = self._t1, self._t2, self._t3, self._t4
-        history = self._history
         if self._held is not None:
             since, d1, d2, d3, d4 = self._held
-            held = max(t - since, 0.0)
-            e1, e2, e3, e4 = d1 * held, d2 * held, d3 * held, d4 * held
-            history.append((t, e1, e2, e3, e4))
-            t1, t2, t3, t4 = t1 + e1, t2 + e2, t3 + e3, t4 + e4
+            held = min(max(t - since, 0.0), self.hold_s)
+            ended = since + held
+            self._history.append((ended, d1 * held, d2 * held, d3 * held, d4 * held))
+            self._t1 += d1 * held
+            self._t2 += d2 * held
+            self._t3 += d3 * held
+            self._t4 += d4 * held
             self._held = None
-        horizon = t - self.window_s
+            # The window that ends with this hold is the hottest since the last one ended.
+            self._drop(ended - self.window_s)
+            worst = max(self._t1, self._t2, self._t3, self._t4)
+            if worst > self._worst:
+                self._worst = worst
+        self._drop(t - self.window_s)
+
+    def _drop(self, horizon: float) -> None:
+        history = self._history
+        if not history or history[0][0] > horizon:
+            return
+        t1, t2, t3, t4 = self._t1, self._t2, self._t3, self._t4
         while history and history[0][0] <= horizon:
             _, o1, o2, o3, o4 = history.popleft()
             t1, t2 = max(t1 - o1, 0.0), max(t2 - o2, 0.0)
             t3, t4 = max(t3 - o3, 0.0), max(t4 - o4, 0.0)
         self._t1, self._t2, self._t3, self._t4 = t1, t2, t3, t4
 
-    def limit(self, u: Vector, t: float, dt: float) -> tuple[Vector, bool]:
-        """The command allowed from ``t`` on (expected to hold ``dt`` s), and whether it was cut."""
+    def limit(self, u: Vector, t: float, reserve_s: float) -> tuple[Vector, bool]:
+        """The command allowed from ``t`` on (room kept for holding it ``reserve_s`` s), and
+        whether it was cut."""
         self._charge(t)
         u1, u2 = u.tolist()
         d1, d2, d3, d4 = max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0)
@@ -96,7 +116,7 @@ class ThermalBudget:
         capacity = self.capacity
         for duty, used in ((d1, self._t1), (d2, self._t2), (d3, self._t3), (d4, self._t4)):
             if duty > 0.0:
-                allowed = max(capacity - used, 0.0) / dt
+                allowed = max(capacity - used, 0.0) / reserve_s
                 if duty > allowed:
                     scale = min(scale, allowed / duty)
         if scale < 1.0:
@@ -105,9 +125,17 @@ class ThermalBudget:
         self._held = (t, d1, d2, d3, d4)
         return u, scale < 1.0
 
+    def finish(self, t: float) -> None:
+        """Charge the command in force up to ``t`` (the trial's end)."""
+        self._charge(t)
+
     def mean_duties(self) -> Vector:
         """Mean duty per coil over the window, as charged so far."""
         return np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
+
+    def worst_mean_duty(self) -> float:
+        """The largest mean duty any coil had over a window so far, as charged."""
+        return self._worst / self.window_s
 
 
 _INPUT_LIMIT, _THERMAL = int(LimitFlag.INPUT_LIMIT), int(LimitFlag.THERMAL)
@@ -124,11 +152,32 @@ class SafetyMonitor:
             if limits.thermal_max_mean_duty < 1.0
             else None
         )
+        self._reserve_s = period_s
+        """How long a new command may be held: the nominal period until a driver says more."""
         self._bound = min(limits.sensor_range_deg, limits.angle_limit_deg)
         self._last_sequence: int | None = None
         self._last_new_t = 0.0
         self._last_values: tuple[float, float] | None = None
         self._same_since: float | None = None
+
+    def hold_commands_at_most(self, hold_s: float | None) -> None:
+        """The driver's word on how long the limb holds a command with no newer one (its
+        command watchdog), None if nothing bounds it: the thermal budget charges no hold
+        longer and keeps room for that long. Unbounded, it keeps room for one period only,
+        and a host that stalls can overrun the budget until it charges the stall."""
+        if hold_s is not None and not (math.isfinite(hold_s) and hold_s > 0):
+            raise ConfigError(f"a command hold must be a positive number of seconds, got {hold_s}")
+        self._reserve_s = self.period_s if hold_s is None else max(hold_s, self.period_s)
+        if self._thermal is not None:
+            self._thermal.hold_s = math.inf if hold_s is None else self._reserve_s
+
+    def finish(self, t: float) -> float | None:
+        """The end of the trial at ``t``: the worst windowed mean duty of any coil, as the
+        budget charged it (None without a budget)."""
+        if self._thermal is None:
+            return None
+        self._thermal.finish(t)
+        return self._thermal.worst_mean_duty()
 
     def check(self, m: Measurement, t: float) -> None:
         """Raise :class:`SafetyError` if this measurement means the trial must stop."""
@@ -161,7 +210,8 @@ class SafetyMonitor:
             raise SafetyError(f"sensor silent: no new sample for {t - self._last_new_t:.2f} s")
 
     def limit(self, u: Vector, t: float) -> tuple[Vector, LimitFlag]:
-        """The command to send instead of ``u``, and why it differs."""
+        """The command to send instead of ``u`` from ``t`` on (trial time, as the clock says
+        the tick started), and why it differs."""
         u1, u2 = u.tolist()
         if not (math.isfinite(u1) and math.isfinite(u2)):
             # NaN passes every comparison below; it must never reach a coil driver.
@@ -172,7 +222,7 @@ class SafetyMonitor:
             u = u * (self.limits.input_limit / peak)
             flags = _INPUT_LIMIT
         if self._thermal is not None:
-            u, cut = self._thermal.limit(u, t, self.period_s)
+            u, cut = self._thermal.limit(u, t, self._reserve_s)
             if cut:
                 flags |= _THERMAL
         return u, (LimitFlag(flags) if flags else LimitFlag.NONE)

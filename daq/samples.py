@@ -78,6 +78,10 @@ class Outcome:
     max_lateness_s: float
     end_time_s: float
     """Trial time of the last executed tick."""
+    stalls: int = 0
+    """Times the loop fell a whole period or more behind (each a run of overruns)."""
+    longest_stall_s: float = 0.0
+    """The longest the host went without a new command."""
 
     @property
     def ok(self) -> bool:

@@ -3,6 +3,11 @@
 A driver never knows which controller runs; the loop never knows which transport carries
 the bytes. Every driver must leave the actuators commanded off when it is closed, even if
 the loop could not send its own final zero.
+
+A driver whose limb switches its coils off by itself when commands stop (a command watchdog)
+says for how long it may hold one at most: ``command_hold_s``, which the thermal budget keeps
+room for, so a host that stalls cannot overheat a coil. Without it, the budget keeps room
+for one period only.
 """
 
 from __future__ import annotations

@@ -204,6 +204,12 @@ class LinkDriver:
         self._heartbeats: dict[int, HeartbeatReply] = {}
         self._watchdog_flag = False
 
+    @property
+    def command_hold_s(self) -> float:
+        """The longest the limb drives its coils on one command with no newer one: its
+        command watchdog, which acts at its next millisecond poll."""
+        return (self.settings.watchdog_ms + 1) / 1000.0
+
     # -- the Driver interface -------------------------------------------------------------
     async def connect(self) -> None:
         await self.transport.open()
@@ -275,6 +281,7 @@ class LinkDriver:
             "transport": self.transport.describe(),
             "protocol_version": PROTOCOL_VERSION,
             "link": asdict(self.settings),
+            "command_hold_s": self.command_hold_s,
             "reconnect_policy": RECONNECT_POLICY,
         }
 

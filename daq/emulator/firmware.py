@@ -13,7 +13,14 @@ Its safety duties are the firmware's:
 * a session that hears nothing at all for ``SESSION_TIMEOUT_MS`` ends, PWM off;
 * PWM off on HELLO, on STOP and on a BLE disconnect;
 * PWM off on every exit of the program that plays it (:meth:`LimbFirmware.power_off`);
-* its own duty limit (``MAX_DUTY``).
+* its own duty limit (``MAX_DUTY``);
+* the per-coil thermal budget, by the C core's rules to the last integer
+  (:class:`ThermalBins`): it survives HELLO, and cuts a command at once and a held one at
+  each poll.
+
+The watchdog and the session timeout act at their own time even when the emulator is run
+less often than a board's millisecond loop (a host process that stalled with the emulator
+in it): the coils go off when a polling board would have switched them off, not later.
 
 Firmware-side control (REFERENCE) needs a control law, passed in as ``controller``; without
 one the firmware offers host-side control only (HELLO_REPLY says so). The paper's law is
@@ -142,6 +149,87 @@ class Faults:
             raise ValueError(f"protocol_version is a byte, got {self.protocol_version!r}")
 
 
+THERMAL_WINDOW_S = 20
+"""The thermal budget's window, in whole seconds: one bin a second (``FW_THERMAL_WINDOW_S``)."""
+THERMAL_MAX_MEAN_DUTY = 8000
+"""The largest mean duty per coil over the window, 1/10000 (``FW_THERMAL_MAX_MEAN_DUTY``)."""
+THERMAL_HOLD_MS = 10
+"""How long a new command is assumed to be held (``FW_THERMAL_HOLD_MS``): the board polls
+every millisecond, so the budget acts again long before."""
+THERMAL_BIN_MS = 1000
+THERMAL_CAPACITY = THERMAL_WINDOW_S * 1000 * THERMAL_MAX_MEAN_DUTY
+"""Duty-milliseconds per coil (duty in 1/10000)."""
+
+
+def _coil_duties(u: tuple[int, int]) -> tuple[int, int, int, int]:
+    u1, u2 = u
+    return max(u1, 0), max(-u1, 0), max(u2, 0), max(-u2, 0)
+
+
+class ThermalBins:
+    """The firmware's thermal budget (``firmware/src/core.c``), in its integers: duty-ms per
+    coil in one-second bins, the window plus the bin in progress (it errs warm)."""
+
+    def __init__(self, now_ms: int) -> None:
+        self.energy = [[0, 0, 0, 0] for _ in range(THERMAL_WINDOW_S + 1)]
+        self.bin_start_ms = now_ms
+        self.charged_ms = now_ms
+        self.current = 0
+
+    def charge(self, held: tuple[int, int], now_ms: int) -> None:
+        """Charge the duties held since the last charge, bin by bin."""
+        duty = _coil_duties(held)
+        bins = THERMAL_WINDOW_S + 1
+        if now_ms - self.charged_ms >= bins * THERMAL_BIN_MS:
+            # A long gap: the whole window was spent at these duties.
+            self.energy = [[d * THERMAL_BIN_MS for d in duty] for _ in range(bins)]
+            self.bin_start_ms = self.charged_ms = now_ms
+            return
+        while now_ms > self.charged_ms:
+            into = now_ms - self.bin_start_ms
+            upto = self.bin_start_ms + THERMAL_BIN_MS if into >= THERMAL_BIN_MS else now_ms
+            dt = upto - self.charged_ms
+            energy = self.energy[self.current]
+            for i in range(4):
+                energy[i] += duty[i] * dt
+            self.charged_ms = upto
+            if into >= THERMAL_BIN_MS:
+                self.current = (self.current + 1) % bins
+                self.energy[self.current] = [0, 0, 0, 0]
+                self.bin_start_ms = upto
+
+    def limit(self, u: tuple[int, int]) -> tuple[tuple[int, int], bool]:
+        """The command allowed from now on, scaled as a whole (keeping its direction) so the
+        hottest coil just fits if held ``THERMAL_HOLD_MS``; and whether it was cut."""
+        duty = _coil_duties(u)
+        best_allowed, best_duty, cut = 1, 1, False
+        for i in range(4):
+            if duty[i] == 0:
+                continue
+            used = sum(energy[i] for energy in self.energy)
+            allowed = max(THERMAL_CAPACITY - used, 0) // THERMAL_HOLD_MS
+            if duty[i] > allowed and (not cut or allowed * best_duty < best_allowed * duty[i]):
+                best_allowed, best_duty, cut = allowed, duty[i], True
+        if not cut:
+            return u, False
+        # C's integer division truncates towards zero.
+        return tuple(  # type: ignore[return-value]
+            int(math.copysign(abs(v) * best_allowed // best_duty, v)) for v in u
+        ), True
+
+
+def _millis(now: float) -> int:
+    """A board's millisecond clock at ``now`` seconds since boot."""
+    return math.floor(now * 1000 + 1e-6)
+
+
+def _counts(u: Vector) -> tuple[int, int]:
+    """Duties in 1/10000, half away from zero (the firmware's rule)."""
+    return tuple(  # type: ignore[return-value]
+        int(math.copysign(math.floor(abs(float(v)) * DUTY_FULL_SCALE + 0.5), float(v))) for v in u
+    )
+
+
 @dataclass
 class FirmwareStats:
     rx_bytes: int = 0
@@ -156,6 +244,10 @@ class FirmwareStats:
     stops: int = 0
     session_timeouts: int = 0
     commands: int = 0
+    duty_limited: int = 0
+    """Commands cut by MAX_DUTY."""
+    thermal_cuts: int = 0
+    """Commands (new or held) cut by the thermal budget."""
     last_rx_error: str = ""
     kinds: dict[str, int] = field(default_factory=dict)
 
@@ -164,7 +256,8 @@ class FirmwareStats:
             f"sessions {self.sessions}, frames received {self.rx_frames} "
             f"(bad {self.rx_bad_frames}), sent {self.tx_frames} (corrupted {self.corrupted}, "
             f"dropped {self.dropped}), watchdog trips {self.watchdog_trips}, "
-            f"stops {self.stops}, session timeouts {self.session_timeouts}"
+            f"stops {self.stops}, session timeouts {self.session_timeouts}, "
+            f"thermal cuts {self.thermal_cuts}"
         )
 
 
@@ -201,6 +294,9 @@ class LimbFirmware:
         self.mode = IDLE
         self.applied: Vector = np.zeros(2)
         """The duties on the coils now (u1, u2)."""
+        self._commanded = (0, 0)
+        """The last command in 1/10000, after MAX_DUTY, before the thermal budget."""
+        self.thermal = ThermalBins(0)
         self._flags = Status.NONE
         self._last_command_t = 0.0
         self._last_rx_t = 0.0
@@ -275,23 +371,48 @@ class LimbFirmware:
         return was_on
 
     def advance_time(self, now: float) -> None:
-        """Physics, the watchdog and the session timeout up to ``now``."""
+        """Physics, the thermal budget, the watchdog and the session timeout up to ``now``."""
         if now < self._now:
             return  # time never runs backwards, even if a transport's clock jitters
-        self._now = now
-        self.limb.advance(now)
+        before = self._now
         if self.mode != IDLE:
             watchdog_s = self._config[Param.WATCHDOG_MS] / 1000.0
             if now - self._last_command_t > watchdog_s:
-                self._off(now)
+                self._at(self._due(before, now, self._last_command_t, Param.WATCHDOG_MS))
+                self._off(self._now)
                 self._flags |= Status.WATCHDOG
                 self.stats.watchdog_trips += 1
         if self.session:
             timeout_s = self._config[Param.SESSION_TIMEOUT_MS] / 1000.0
             if now - self._last_rx_t > timeout_s:
-                self._off(now)
+                self._at(self._due(before, now, self._last_rx_t, Param.SESSION_TIMEOUT_MS))
+                self._off(self._now)
                 self.session = False
                 self.stats.session_timeouts += 1
+        self._at(now)
+
+    def _due(self, before: float, now: float, since: float, timeout: Param) -> float:
+        """When a board polling every millisecond would have seen ``timeout`` run out since
+        ``since``: the first millisecond past it, within (before, now]."""
+        due = (_millis(since) + self._config[timeout] + 1) / 1000.0
+        return min(max(due, before), now)
+
+    def _at(self, now: float) -> None:
+        """Physics and the thermal budget up to ``now``, the coils as they are."""
+        if now < self._now:
+            return
+        self._now = now
+        self.limb.advance(now)
+        now_ms = _millis(now)
+        applied = _counts(self.applied)
+        self.thermal.charge(applied, now_ms)
+        if applied != (0, 0):
+            allowed, cut = self.thermal.limit(self._commanded)
+            if cut and allowed != applied:
+                self.stats.thermal_cuts += 1
+                self._flags |= Status.DUTY_LIMITED
+                self.applied = np.array(allowed, dtype=float) / DUTY_FULL_SCALE
+                self.limb.send(now, self.applied)
 
     @property
     def true_angles_deg(self) -> Vector:
@@ -419,9 +540,19 @@ class LimbFirmware:
         self._flags &= ~Status.WATCHDOG
 
     def _apply(self, now: float, u: Vector) -> None:
+        """MAX_DUTY, then the thermal budget; DUTY_LIMITED if either cut."""
         limit = self._config[Param.MAX_DUTY] / DUTY_FULL_SCALE
         clipped = np.clip(u, -limit, limit)
-        if np.any(clipped != u):
+        limited = bool(np.any(clipped != u))
+        if limited:
+            self.stats.duty_limited += 1
+        self._commanded = _counts(clipped)
+        allowed, cut = self.thermal.limit(self._commanded)
+        if cut:
+            self.stats.thermal_cuts += 1
+            limited = True
+            clipped = np.array(allowed, dtype=float) / DUTY_FULL_SCALE
+        if limited:
             self._flags |= Status.DUTY_LIMITED
         else:
             self._flags &= ~Status.DUTY_LIMITED
@@ -431,6 +562,7 @@ class LimbFirmware:
     def _off(self, now: float) -> None:
         self.mode = IDLE
         self._controller = None
+        self._commanded = (0, 0)
         if np.any(self.applied != 0):
             self.applied = np.zeros(2)
             self.limb.send(now, self.applied)

@@ -182,6 +182,8 @@ OUTCOME_NUMBERS: dict[str, type[int] | type[float]] = {
     "overruns": int,
     "max_lateness_s": float,
     "end_time_s": float,
+    "stalls": int,
+    "longest_stall_s": float,
 }
 
 

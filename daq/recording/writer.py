@@ -162,6 +162,8 @@ class McapRecorder:
                     "overruns": str(outcome.overruns),
                     "max_lateness_s": repr(outcome.max_lateness_s),
                     "end_time_s": repr(outcome.end_time_s),
+                    "stalls": str(outcome.stalls),
+                    "longest_stall_s": repr(outcome.longest_stall_s),
                 },
             )
             writer.finish()

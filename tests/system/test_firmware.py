@@ -759,6 +759,28 @@ def test_where_the_c_core_is_stricter_than_the_emulator(core: ctypes.CDLL) -> No
     assert reply.rx_bad_frames == 0 and host.firmware.stats.rx_bad_frames == 1
 
 
+def test_both_cut_the_same_commands_for_the_thermal_budget(core: ctypes.CDLL) -> None:
+    """A saturated push-pull from a host that stalls 0.35 s every 0.75 s (past its 250 ms
+    watchdog), long enough for the limb's own budget to bite: the C core and the emulator
+    cut the same commands, new and held, to the same duties, and trip the same watchdogs."""
+    python, c = both(core, seed=4)
+    for host in (python, c):
+        host.send(L.Hello(1))
+        host.send(L.Config(L.Param.WATCHDOG_MS, 250))
+        while host.t < 26.0:
+            for _ in range(40):  # 0.4 s of commands at 100 Hz, then the stall
+                host.send(L.Pwm(10_000, -10_000))
+                host.run(0.01)
+            host.run(0.35)
+    assert_same_stream(python, c)
+    cuts = c.firmware.stats.thermal_cuts
+    assert cuts == python.firmware.stats.thermal_cuts > 100
+    assert c.firmware.stats.watchdog_trips == python.firmware.stats.watchdog_trips > 30
+    limited = [t for t in telemetry(c.received) if t.flags & L.Status.DUTY_LIMITED]
+    assert limited and min(t.u1 for t in limited) < 10_000
+    assert all(t.u1 == -t.u2 for t in limited)  # cut as a whole, keeping its direction
+
+
 # -- firmware-side control: the C core's controller against the host's ----------------------
 
 

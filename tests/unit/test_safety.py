@@ -113,3 +113,44 @@ def test_limits_are_validated() -> None:
         SafetyLimits(input_limit=1.5)
     with pytest.raises(ConfigError):
         SafetyLimits(thermal_window_s=0)
+
+
+def test_a_stall_after_any_command_never_overruns_a_budget_that_keeps_room_for_the_hold() -> None:
+    # Saturated commands every period, and after every 75th the host stops for 0.35 s while
+    # the limb holds the command until its 0.25 s watchdog switches the coils off.
+    hold = 0.25
+    budget = ThermalBudget(window_s=5.0, max_mean_duty=0.4, hold_s=hold)
+    times, applied = [], []
+    t = 0.0
+    for k in range(4000):
+        u, _ = budget.limit(np.array([1.0, 0.0]), t, hold)
+        times.append(t)
+        applied.append(float(u[0]))
+        t += 0.35 if k % 75 == 74 else PERIOD
+    times.append(t)
+    applied.append(0.0)
+    grid = np.arange(0.0, t, 0.001)
+    index = np.searchsorted(np.array(times), grid, side="right") - 1
+    held = np.array(applied)[index] * (grid - np.array(times)[index] < hold)
+    n = round(5.0 / 0.001)
+    means = np.convolve(held, np.ones(n) / n, mode="valid")
+    assert means.max() <= 0.4 + 1e-3  # the grid's own rounding
+    assert means.max() > 0.39
+    budget.finish(t)
+    assert budget.worst_mean_duty() == pytest.approx(means.max(), abs=0.01)
+
+
+def test_a_monitor_keeps_room_for_the_drivers_hold() -> None:
+    limits = SafetyLimits(thermal_window_s=1.0, thermal_max_mean_duty=0.4)
+    nominal, bounded = SafetyMonitor(limits, PERIOD), SafetyMonitor(limits, PERIOD)
+    bounded.hold_commands_at_most(0.25)
+    # A first command held 0.2 s leaves 0.2 duty-seconds: less than a 0.25 s hold at full duty.
+    for monitor in (nominal, bounded):
+        monitor.limit(np.array([1.0, 0.0]), 0.0)
+    u_nominal, _ = nominal.limit(np.array([1.0, 0.0]), 0.2)
+    u_bounded, flags = bounded.limit(np.array([1.0, 0.0]), 0.2)
+    assert u_nominal[0] == 1.0
+    assert u_bounded[0] == pytest.approx(0.2 / 0.25)
+    assert LimitFlag.THERMAL in flags
+    with pytest.raises(ConfigError, match="command hold"):
+        bounded.hold_commands_at_most(0.0)

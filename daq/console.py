@@ -312,6 +312,9 @@ def summary_lines(row: dict[str, Any]) -> list[str]:
         ("saturated", percent(row["saturation_share"])),
         ("overruns", str(row["overruns"])),
     ]
+    if row.get("stalls"):
+        longest = 1e3 * row.get("longest_stall_s", 0.0)
+        pairs.append(("stalls", f"{row['stalls']}, the longest {longest:.0f} ms"))
     link = row.get("link")
     if link:
         pairs.append(("link", ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in link.items())))

@@ -75,6 +75,8 @@ def report_row(frame: pd.DataFrame) -> dict[str, Any]:
     outcome = frame.attrs.get("outcome") or {}
     row["reason"] = outcome.get("reason", "cut short: no outcome recorded")
     row["link"] = link_stats(frame.attrs.get("events", []))
+    row["stalls"] = int(outcome.get("stalls", 0))
+    row["longest_stall_s"] = float(outcome.get("longest_stall_s", 0.0))
     return row
 
 
@@ -91,6 +93,11 @@ def row_warnings(row: dict[str, Any]) -> list[str]:
                     f"{error:.1f} deg exceeds the {abs(amplitude):g} deg step "
                     "(a wrong sign or axis convention?)"
                 )
+    if row.get("stalls"):
+        found.append(
+            f"{row['recording']}: the host stalled {row['stalls']} time(s), the longest "
+            f"{1e3 * row.get('longest_stall_s', 0.0):.0f} ms without a new command"
+        )
     link = row.get("link") or {}
     if link.get("bad_frames") or link.get("lost_frames"):
         found.append(

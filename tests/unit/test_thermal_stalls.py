@@ -97,3 +97,14 @@ def test_the_worst_window_as_the_budget_charged_it_is_recorded(
     charged = float(said.split("coil ")[1].split()[0])
     # The budget's own account errs warm; the recording's is exact.
     assert worst_window_duties(frame).max() - 1e-3 <= charged <= BUDGET + 1e-9
+
+
+def test_the_report_warns_of_the_stalls(stalled: tuple[Any, Any, Stalls]) -> None:
+    from daq.console import summary_lines
+    from daq.report import report_row, row_warnings
+
+    _, frame, stalls = stalled
+    row = report_row(frame)
+    (warning,) = [w for w in row_warnings(row) if "stalled" in w]
+    assert f"stalled {stalls.count} time(s), the longest 350 ms" in warning
+    assert any(line.startswith("stalls") and "350 ms" in line for line in summary_lines(row))

@@ -53,7 +53,7 @@ from daq.drivers.base import Driver
 from daq.errors import ConfigError, DaqError, DriverError, LinkLostError, SafetyError
 from daq.references import Reference
 from daq.safety import SafetyMonitor
-from daq.samples import Outcome, Subscriber, TickSample
+from daq.samples import LimitFlag, Outcome, Subscriber, TickSample
 
 OVERRUN_POLICY = "skip-to-latest: missed ticks are skipped and counted, never run in a burst"
 
@@ -146,7 +146,8 @@ class TimingLoop:
         started: list[Subscriber] = []
         try:
             # What the driver found (a firmware version, an address) is known only now.
-            info = info | {"driver": self.driver.describe()}
+            loop = info.get("loop", {}) | {"applied_duties": self._applied_source()}
+            info = info | {"driver": self.driver.describe(), "loop": loop}
             for subscriber in self.subscribers:
                 subscriber.start(info)
                 started.append(subscriber)
@@ -171,6 +172,7 @@ class TimingLoop:
         pending: BaseException | None = None
         frozen = False
         publishers = [subscriber.sample for subscriber in self.subscribers]
+        reports_applied = bool(getattr(driver, "reports_applied", False))
         try:
             self._event(0.0, "start", f"driver {driver.name} connected")
             self._driver_events(0.0)
@@ -227,10 +229,16 @@ class TimingLoop:
                 c1, c2 = unsaturated.tolist()
                 p1, p2 = proposed.tolist()
                 u1, u2 = applied.tolist()
+                if reports_applied:
+                    a1, a2 = measurement.u1_applied, measurement.u2_applied
+                    if measurement.duty_limited:
+                        flags |= LimitFlag.LIMB
+                else:
+                    a1, a2 = u1, u2
                 # Positional, in TickSample's field order: tick, time, lateness, reference,
                 # measurement, sensor time and sequence, unsaturated and applied command,
                 # saturated (as np.array_equal: NaN differs from everything, itself
-                # included) and the limit flags.
+                # included), the limit flags and the duties the limb applied.
                 sample = sample_(
                     k,
                     time_s,
@@ -247,6 +255,8 @@ class TimingLoop:
                     u2,
                     not (p1 == c1 and p2 == c2),
                     int(flags),
+                    a1,
+                    a2,
                 )
                 for publish in publishers:
                     publish(sample)
@@ -294,6 +304,11 @@ class TimingLoop:
         if pending is not None:
             raise pending
         return self.outcome
+
+    def _applied_source(self) -> str:
+        if getattr(self.driver, "reports_applied", False):
+            return "reported by the limb with each sample"
+        return "the commanded ones: this driver's limb does not report its duties"
 
     def _trial_summary(self, time_s: float, end_s: float, stalls: int, longest: float) -> None:
         """The events that say what the host's stalls and the thermal budget came to."""

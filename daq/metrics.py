@@ -84,6 +84,17 @@ def saturation_share(frame: pd.DataFrame) -> float:
     return float(saturated.mean())
 
 
+def applied_duties(frame: pd.DataFrame) -> dict[str, float]:
+    """The mean duty magnitude each pair's coils got (``u1_duty``, ``u2_duty``): as the limb
+    reported it where it does (``u1_applied``), else as commanded; NaN where unknown."""
+    found = {}
+    for name in ("u1", "u2"):
+        column = f"{name}_applied" if f"{name}_applied" in frame else name
+        (values,) = _columns(frame, column) if len(frame) else (np.zeros(0),)
+        found[f"{name}_duty"] = _mean(np.abs(values)) if len(values) else math.nan
+    return found
+
+
 def trial_errors(frame: pd.DataFrame) -> tuple[str, float, float]:
     """("step" or "trajectory", yaw, pitch): the metric the recording's reference calls for."""
     reference: Mapping[str, Any] = frame.attrs.get("trial", {}).get("reference", {})
@@ -130,6 +141,7 @@ def summary(frame: pd.DataFrame) -> dict[str, Any]:
         "pitch_error_deg": pitch,
         "samples": len(frame),
         "saturation_share": saturation_share(frame),
+        **applied_duties(frame),
         "overruns": overruns,
         "exit_status": status,
     }
@@ -205,7 +217,8 @@ def _normalised(y: Samples, initial: float, target: float) -> Samples:
     """0 at the value before the step, 1 at its target, whichever way it steps."""
     if target == initial:
         raise ValueError("a step needs a target other than its initial value")
-    return (np.asarray(y, dtype=float) - initial) / (target - initial)
+    normalised: Samples = (np.asarray(y, dtype=float) - initial) / (target - initial)
+    return normalised
 
 
 def rise_time(t: Samples, y: Samples, initial: float, target: float) -> float:

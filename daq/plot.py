@@ -61,6 +61,7 @@ U2_COLOUR = "#8e44ad"
 END_COLOUR = "#c0392b"
 SATURATION_COLOUR = "#f1c40f"
 THERMAL_COLOUR = "#e74c3c"
+LIMB_CUT_COLOUR = "#d35400"
 
 STYLE: dict[str, Any] = {
     "font.size": 8.5,
@@ -86,6 +87,8 @@ END_MARKER = "ended-early"
 
 THERMAL_FLAG = 2
 """``limit_flags`` bit set where the thermal budget cut a command (see the recording schema)."""
+LIMB_FLAG = 4
+"""``limit_flags`` bit set where the limb itself had cut the command in force."""
 
 
 @dataclass(frozen=True)
@@ -444,8 +447,41 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
             lw=0,
             label="thermal budget cut",
         )
-    ax.plot(t, frame["u1"], color=U1_COLOUR, lw=0.9, drawstyle="steps-post", label="u₁")
-    ax.plot(t, frame["u2"], color=U2_COLOUR, lw=0.9, drawstyle="steps-post", label="u₂")
+    limb_cut = (frame["limit_flags"].to_numpy() & LIMB_FLAG).astype(bool)
+    if limb_cut.any():
+        ax.broken_barh(
+            _flagged_spans(t, limb_cut),
+            (0.06, 0.06),
+            transform=transform,
+            color=LIMB_CUT_COLOUR,
+            alpha=0.7,
+            lw=0,
+            label="the limb cut",
+        )
+    # What the coils got: the duties the limb reported where it does, else the commands.
+    for name, colour, label in (("u1", U1_COLOUR, "u₁"), ("u2", U2_COLOUR, "u₂")):
+        commanded = frame[name].to_numpy()
+        applied = frame[f"{name}_applied"].to_numpy() if f"{name}_applied" in frame else commanded
+        differs = not np.array_equal(applied, commanded, equal_nan=True)
+        if differs:
+            ax.plot(
+                t,
+                commanded,
+                color=colour,
+                lw=0.6,
+                ls="--",
+                alpha=0.6,
+                drawstyle="steps-post",
+                label=f"{label} commanded",
+            )
+        ax.plot(
+            t,
+            applied,
+            color=colour,
+            lw=0.9,
+            drawstyle="steps-post",
+            label=f"{label} applied" if differs else label,
+        )
     for sign in (1, -1):
         ax.axhline(
             sign * limit,

@@ -131,7 +131,8 @@ class ThermalBudget:
 
     def mean_duties(self) -> Vector:
         """Mean duty per coil over the window, as charged so far."""
-        return np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
+        means: Vector = np.array([self._t1, self._t2, self._t3, self._t4]) / self.window_s
+        return means
 
     def worst_mean_duty(self) -> float:
         """The largest mean duty any coil had over a window so far, as charged."""

@@ -3,6 +3,7 @@ the interface of those who listen to it."""
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntFlag
 from typing import Any, Protocol
@@ -23,6 +24,11 @@ class Measurement:
     pitch_deg: float
     sequence: int
     """Counts sensor samples; unchanged means nothing new has arrived."""
+    u1_applied: float = math.nan
+    """The duties on the coils when the sample was taken, if the limb says (NaN if not)."""
+    u2_applied: float = math.nan
+    duty_limited: bool = False
+    """The limb had cut the command in force (its duty limit or thermal budget)."""
 
     def vector(self) -> Vector:
         return np.array([self.yaw_deg, self.pitch_deg])
@@ -36,6 +42,8 @@ class LimitFlag(IntFlag):
     """Clipped to the configured largest duty."""
     THERMAL = 2
     """Scaled down by a coil's thermal budget."""
+    LIMB = 4
+    """The limb had cut the command in force itself (its duty limit or thermal budget)."""
 
 
 @dataclass(slots=True)
@@ -61,6 +69,11 @@ class TickSample:
     saturated: bool
     """The controller's own saturation changed the command this tick."""
     limit_flags: int
+    u1_applied: float = math.nan
+    """The duties on the limb's coils as it reported them with this tick's sample (after
+    its own duty limit, thermal budget and watchdog); the commanded ones where the driver
+    reports none."""
+    u2_applied: float = math.nan
 
 
 @dataclass(frozen=True)

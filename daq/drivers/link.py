@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -36,6 +36,7 @@ from daq.clock import Clock, WallClock
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link.framing import DELIMITER, Frame, FrameDecoder, SequenceTracker, encode_frame
 from daq.link.messages import (
+    DUTY_FULL_SCALE,
     PROTOCOL_VERSION,
     Ack,
     Capability,
@@ -138,6 +139,9 @@ class LinkStats:
     watchdog_trips_seen: int = 0
     limb_rx_errors_seen: int = 0
     """Telemetry frames flagged RX_ERROR: the limb received bad frames from us."""
+    duty_limited_seen: int = 0
+    """Times the limb started cutting commands (DUTY_LIMITED: its duty limit or thermal
+    budget)."""
     device_rx_bad_frames: int | None = None
     device_watchdog_trips: int | None = None
     round_trip_ms: float | None = None
@@ -154,7 +158,8 @@ class LinkStats:
             f"bad_frames={self.bad_frames} ({breakdown}) lost_frames={self.lost_frames} "
             f"repeated_frames={self.stale_frames} stale_telemetry={self.stale_telemetry} "
             f"watchdog_trips_seen={self.watchdog_trips_seen} "
-            f"limb_rx_errors_seen={self.limb_rx_errors_seen} {device}"
+            f"limb_rx_errors_seen={self.limb_rx_errors_seen} "
+            f"duty_limited_seen={self.duty_limited_seen} {device}"
             + "".join(f" {key}={value}" for key, value in (transport or {}).items())
         )
 
@@ -167,6 +172,8 @@ class LinkDriver:
     """
 
     name = "link"
+    reports_applied = True
+    """Each sample carries the duties on the coils, as the limb's TELEMETRY reports them."""
 
     def __init__(
         self,
@@ -203,6 +210,7 @@ class LinkDriver:
         self._acks: dict[int, Ack] = {}
         self._heartbeats: dict[int, HeartbeatReply] = {}
         self._watchdog_flag = False
+        self._limited_flag = False
 
     @property
     def command_hold_s(self) -> float:
@@ -377,6 +385,16 @@ class LinkDriver:
                 f"{self.settings.watchdog_ms} ms",
             )
         self._watchdog_flag = tripped
+        limited = bool(status & Status.DUTY_LIMITED)
+        if limited and not self._limited_flag:
+            self.stats.duty_limited_seen += 1
+            if self.stats.duty_limited_seen <= self.settings.max_frame_events:
+                self._event(
+                    "duty-limited",
+                    f"the limb cut the command to ({t.u1 / DUTY_FULL_SCALE:.4f}, "
+                    f"{t.u2 / DUTY_FULL_SCALE:.4f}) (its duty limit or thermal budget)",
+                )
+        self._limited_flag = limited
         if status & Status.RX_ERROR:
             self.stats.limb_rx_errors_seen += 1
             self._event("limb-rx-error", "the limb received a bad frame from the host")
@@ -387,15 +405,22 @@ class LinkDriver:
             step = (t.device_time_us - self._last_raw_us + (1 << 31)) % (1 << 32) - (1 << 31)
             self._time_base_us += step
         self._last_raw_us = t.device_time_us
+        u1, u2 = t.u1 / DUTY_FULL_SCALE, t.u2 / DUTY_FULL_SCALE
         if status & Status.STALE:
             self.stats.stale_telemetry += 1
             if self._latest is not None:
-                return  # nothing new from the sensor: keep the sample and its sequence
+                # Nothing new from the sensor: keep the sample and its sequence, not the duties.
+                self._latest = replace(
+                    self._latest, u1_applied=u1, u2_applied=u2, duty_limited=limited
+                )
+                return
         if status & Status.SENSOR_FAULT:
             yaw = pitch = float("nan")
         else:
             yaw, pitch = angle_from_wire(t.yaw), angle_from_wire(t.pitch)
-        self._latest = Measurement(self._time_base_us * 1e-6, yaw, pitch, self._rx_seq.unwrapped)
+        self._latest = Measurement(
+            self._time_base_us * 1e-6, yaw, pitch, self._rx_seq.unwrapped, u1, u2, limited
+        )
 
     async def _wait_for(self, done: Callable[[], bool], timeout_s: float) -> bool:
         deadline = self._monotonic() + timeout_s

@@ -32,18 +32,20 @@ from mcap.stream_reader import breakup_chunk
 
 from daq.errors import RecordingError
 from daq.recording.schema import (
+    APPLIED_FIELDS,
     CDR_LE_HEADER,
     EVENT_SCHEMA_NAME,
     EVENT_TOPIC,
     LEGACY_EVENT_SCHEMA_NAME,
     MESSAGE_OPCODE,
     SAMPLE_DTYPE,
-    SAMPLE_RECORD_DTYPE,
-    SAMPLE_RECORD_LENGTH,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
+    V1_SAMPLE_DTYPE,
+    V1_SAMPLE_MSGDEF,
     decode_event,
     decode_legacy_event,
+    record_dtype,
 )
 from daq.recording.writer import CLOCK_METADATA, OUTCOME_METADATA, TRIAL_METADATA
 
@@ -66,6 +68,8 @@ class RawRecording:
     complete: bool = False
     epoch_ns: int = 0
     """Unix time of trial time zero (``daq.clock`` metadata; 0 if the file has none)."""
+    sample_dtype: np.dtype[Any] = SAMPLE_DTYPE
+    """The samples' layout, as the sample channel's schema defines it (format 1 or 2)."""
 
 
 def read_raw(path: Path | str) -> RawRecording:
@@ -80,6 +84,7 @@ def read_raw(path: Path | str) -> RawRecording:
     raw = RawRecording(path)
     channels: dict[int, str] = {}
     schemas: dict[int, str] = {}
+    schema_data: dict[int, bytes] = {}
     template: list[np.ndarray[Any, Any]] = []
     event_schemas: dict[int, str] = {}  # event channel id -> its schema's name
     event_messages: list[tuple[str, bytes]] = []  # decoded once the epoch is known
@@ -106,14 +111,20 @@ def read_raw(path: Path | str) -> RawRecording:
         if record.topic == SAMPLE_TOPIC:
             if schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME:
                 raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
-            template[:] = [_sample_template(record.id)]
+            if schema_data.get(record.schema_id) == V1_SAMPLE_MSGDEF.encode():
+                raw.sample_dtype = V1_SAMPLE_DTYPE
+            template[:] = [_sample_template(record.id, raw.sample_dtype)]
 
     try:
         with open(path, "rb") as stream:
             for record in _records(stream.read()):
                 if isinstance(record, Chunk):
                     block = _sample_chunk(
-                        path, record, template[0] if template else None, decompressor
+                        path,
+                        record,
+                        template[0] if template else None,
+                        decompressor,
+                        raw.sample_dtype,
                     )
                     if block is not None:
                         raw.sample_blocks.append(block)
@@ -125,12 +136,14 @@ def read_raw(path: Path | str) -> RawRecording:
                             channel(inner)
                         elif isinstance(inner, Schema):
                             schemas[inner.id] = inner.name
+                            schema_data[inner.id] = inner.data
                 elif isinstance(record, Message):
                     message(record)
                 elif isinstance(record, Channel):
                     channel(record)
                 elif isinstance(record, Schema):
                     schemas[record.id] = record.name
+                    schema_data[record.id] = record.data
                 elif isinstance(record, Metadata):
                     if record.name == TRIAL_METADATA:
                         raw.trial = _parse_trial(path, record.metadata)
@@ -248,20 +261,25 @@ def _records(data: bytes) -> Iterator[McapRecord]:
     raise EndOfFile()
 
 
-_CDR_AT = SAMPLE_RECORD_DTYPE.fields["_cdr_header"][1]  # type: ignore[index]
-_HEAD = np.r_[0 : SAMPLE_RECORD_DTYPE.fields["_sequence"][1], _CDR_AT : _CDR_AT + 4]  # type: ignore[index]
-"""The bytes every sample record shares: opcode, length, channel id, CDR header."""
+def _head(records: np.dtype[Any]) -> np.ndarray[Any, Any]:
+    """The bytes every sample record shares: opcode, length, channel id, CDR header."""
+    fields: Any = records.fields
+    cdr_at = fields["_cdr_header"][1]
+    head: np.ndarray[Any, Any] = np.r_[0 : fields["_sequence"][1], cdr_at : cdr_at + 4]
+    return head
 
 
-def _sample_template(channel_id: int) -> np.ndarray[Any, Any]:
-    record = np.zeros(1, dtype=SAMPLE_RECORD_DTYPE)
+def _sample_template(channel_id: int, sample_dtype: np.dtype[Any]) -> np.ndarray[Any, Any]:
+    records = record_dtype(sample_dtype)
+    record = np.zeros(1, dtype=records)
     record["_opcode"], record["_length"], record["_channel"] = (
         MESSAGE_OPCODE,
-        SAMPLE_RECORD_LENGTH,
+        records.itemsize - 9,
         channel_id,
     )
     record["_cdr_header"] = np.void(CDR_LE_HEADER)
-    return record.view(np.uint8)[_HEAD]
+    template: np.ndarray[Any, Any] = record.view(np.uint8)[_head(records)]
+    return template
 
 
 def _sample_chunk(
@@ -269,9 +287,11 @@ def _sample_chunk(
     chunk: Chunk,
     template: np.ndarray[Any, Any] | None,
     decompressor: zstandard.ZstdDecompressor,
+    sample_dtype: np.dtype[Any] = SAMPLE_DTYPE,
 ) -> bytes | None:
     """The chunk's records, checked, if it holds nothing but samples; else None."""
-    size = SAMPLE_RECORD_DTYPE.itemsize
+    records = record_dtype(sample_dtype)
+    size = records.itemsize
     if (
         template is None
         or chunk.compression not in ("zstd", "")
@@ -288,45 +308,53 @@ def _sample_chunk(
         raise RecordingError(path, "is corrupt: a chunk's size does not match its header")
     if chunk.uncompressed_crc != 0 and zlib.crc32(data) != chunk.uncompressed_crc:
         raise RecordingError(path, "is corrupt: a chunk's CRC does not match its data")
-    heads = np.frombuffer(data, dtype=np.uint8).reshape(-1, size)[:, _HEAD]
+    heads = np.frombuffer(data, dtype=np.uint8).reshape(-1, size)[:, _head(records)]
     if not (heads == template).all():
         return None
     return data
 
 
 def decode_samples(
-    path: Path, blocks: list[bytes | list[bytes]]
+    path: Path, blocks: list[bytes | list[bytes]], sample_dtype: np.dtype[Any] = SAMPLE_DTYPE
 ) -> dict[str, np.ndarray[Any, Any]]:
     """One array per sample field, in file order. Runs of whole chunks are joined and
     decoded at once; single messages (other writers' files) are checked one by one."""
-    size = SAMPLE_DTYPE.itemsize
+    size = sample_dtype.itemsize
+    records = record_dtype(sample_dtype)
     runs: list[np.ndarray[Any, Any]] = []
     chunks: list[bytes] = []
     index = 0
 
     def close_chunks() -> None:
         if chunks:
-            runs.append(np.frombuffer(b"".join(chunks), dtype=SAMPLE_RECORD_DTYPE))
+            runs.append(np.frombuffer(b"".join(chunks), dtype=records))
             chunks.clear()
 
     for block in blocks:
         if isinstance(block, bytes):
             chunks.append(block)
-            index += len(block) // SAMPLE_RECORD_DTYPE.itemsize
+            index += len(block) // records.itemsize
             continue
         close_chunks()
         for message in block:
             if len(message) != size or message[:4] != CDR_LE_HEADER:
                 raise RecordingError(path, f"sample {index} is not a {SAMPLE_SCHEMA_NAME} message")
             index += 1
-        runs.append(np.frombuffer(b"".join(block), dtype=SAMPLE_DTYPE))
+        runs.append(np.frombuffer(b"".join(block), dtype=sample_dtype))
     close_chunks()
-    names = [name for name in SAMPLE_DTYPE.names or () if not name.startswith("_")]
+    names = [name for name in sample_dtype.names or () if not name.startswith("_")]
     if not runs:
-        return {name: np.zeros(0, dtype=SAMPLE_DTYPE[name]) for name in names}
+        return {name: np.zeros(0, dtype=sample_dtype[name]) for name in names}
     if len(runs) == 1:
         return {name: runs[0][name] for name in names}
     return {name: np.concatenate([run[name] for run in runs]) for name in names}
+
+
+def _with_applied(columns: dict[str, np.ndarray[Any, Any]]) -> dict[str, np.ndarray[Any, Any]]:
+    """Format 1's columns in format 2's order, the applied duties copied from the commanded."""
+    given = columns | {"u1_applied": columns["u1"], "u2_applied": columns["u2"]}
+    names = [name for name in SAMPLE_DTYPE.names or () if not name.startswith("_")]
+    return {name: given[name] for name in names}
 
 
 def load(path: Path | str) -> pd.DataFrame:
@@ -339,7 +367,11 @@ def load(path: Path | str) -> pd.DataFrame:
     import pandas as pd
 
     raw = read_raw(path)
-    frame = pd.DataFrame(decode_samples(raw.path, raw.sample_blocks), copy=False)
+    columns = decode_samples(raw.path, raw.sample_blocks, raw.sample_dtype)
+    if APPLIED_FIELDS[0] not in columns:
+        # Format 1 recorded no applied duties: those it commanded, as the limb was told.
+        columns = _with_applied(columns)
+    frame = pd.DataFrame(columns, copy=False)
     frame.attrs.update(
         path=str(raw.path),
         trial=raw.trial,

@@ -13,10 +13,15 @@ Events are Foxglove's own ``foxglove.Log`` in JSON (the schema embedded as JSON 
 Foxglove's Log panel lists them with their level; the event's kind is the log's ``name``.
 JSON costs nothing that matters here: events are rare. Recordings made before hold
 ``daq.Event`` messages (``{"time_s", "kind", "message"}``); the reader takes both.
+
+Format 2 added the duties the limb applied (``u1_applied``, ``u2_applied``) beside the
+commanded ones. A recording's sample layout is told by its schema's message definition, so
+format 1 (:data:`V1_SAMPLE_MSGDEF`) still loads, its applied duties taken as commanded.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import struct
 from typing import Any
@@ -32,10 +37,11 @@ EVENT_SCHEMA_NAME = "foxglove.Log"
 """Events are Foxglove's well-known log message, so its Log panel shows them as they are."""
 LEGACY_EVENT_SCHEMA_NAME = "daq.Event"
 """What events were before: ``{"time_s", "kind", "message"}``; still read."""
-FORMAT_VERSION = "1"
+FORMAT_VERSION = "2"
 
-# (name, ros2msg type, struct code, numpy dtype, comment) in wire order.
-SAMPLE_FIELDS: tuple[tuple[str, str, str, str, str], ...] = (
+# (name, ros2msg type, struct code, numpy dtype, comment) in wire order: format 1's, as its
+# recordings carry it (a changed comment would change its message definition).
+V1_SAMPLE_FIELDS: tuple[tuple[str, str, str, str, str], ...] = (
     ("time_s", "float64", "d", "<f8", "trial time of the tick's deadline"),
     ("lateness_s", "float64", "d", "<f8", "how late the tick started"),
     ("reference_yaw_deg", "float64", "d", "<f8", "reference in force"),
@@ -52,6 +58,14 @@ SAMPLE_FIELDS: tuple[tuple[str, str, str, str, str], ...] = (
     ("saturated", "bool", "?", "?", "the controller's saturation changed the command"),
     ("limit_flags", "uint8", "B", "u1", "1: input limit, 2: thermal budget"),
 )
+SAMPLE_FIELDS: tuple[tuple[str, str, str, str, str], ...] = (
+    *V1_SAMPLE_FIELDS[:11],
+    ("u1_applied", "float64", "d", "<f8", "duty on the coils as the limb reported it"),
+    ("u2_applied", "float64", "d", "<f8", "(the commanded one where the limb reports none)"),
+    *V1_SAMPLE_FIELDS[11:14],
+    ("limit_flags", "uint8", "B", "u1", "1: input limit, 2: thermal budget, 4: the limb cut"),
+)
+APPLIED_FIELDS = ("u1_applied", "u2_applied")
 
 CDR_LE_HEADER = b"\x00\x01\x00\x00"
 
@@ -67,8 +81,12 @@ SAMPLE_RECORD = struct.Struct("<BQHIQQ" + SAMPLE_STRUCT.format.removeprefix("<")
 sequence (the tick), log time, publish time, then the CDR message itself."""
 SAMPLE_RECORD_LENGTH = SAMPLE_RECORD.size - 9
 """The record's length field: everything after the opcode and the length itself."""
-SAMPLE_RECORD_DTYPE = np.dtype(
-    [
+
+
+@functools.cache
+def record_dtype(sample: np.dtype[Any]) -> np.dtype[Any]:
+    """The MCAP Message record of one sample laid out as ``sample``, as a numpy dtype."""
+    header = [
         ("_opcode", "u1"),
         ("_length", "<u8"),
         ("_channel", "<u2"),
@@ -76,15 +94,26 @@ SAMPLE_RECORD_DTYPE = np.dtype(
         ("_log_time", "<u8"),
         ("_publish_time", "<u8"),
     ]
-    + [("_cdr_header", "V4")]
-    + [(name, dtype) for name, _, _, dtype, _ in SAMPLE_FIELDS],
-    align=False,
-)
+    fields = [(name, sample.fields[name][0]) for name in sample.names or ()]  # type: ignore[index]
+    return np.dtype(header + fields, align=False)
+
+
+SAMPLE_RECORD_DTYPE = record_dtype(SAMPLE_DTYPE)
 assert SAMPLE_RECORD_DTYPE.itemsize == SAMPLE_RECORD.size
 
-SAMPLE_MSGDEF = "# One tick of a daq trial.\n" + "".join(
-    f"{ros_type} {name}{'  # ' + comment if comment else ''}\n"
-    for name, ros_type, _, _, comment in SAMPLE_FIELDS
+
+def _msgdef(fields: tuple[tuple[str, str, str, str, str], ...]) -> str:
+    return "# One tick of a daq trial.\n" + "".join(
+        f"{ros_type} {name}{'  # ' + comment if comment else ''}\n"
+        for name, ros_type, _, _, comment in fields
+    )
+
+
+SAMPLE_MSGDEF = _msgdef(SAMPLE_FIELDS)
+V1_SAMPLE_MSGDEF = _msgdef(V1_SAMPLE_FIELDS)
+"""Format 1's message definition, which its recordings carry."""
+V1_SAMPLE_DTYPE = np.dtype(
+    [("_cdr_header", "V4")] + [(name, dtype) for name, _, _, dtype, _ in V1_SAMPLE_FIELDS]
 )
 
 LEGACY_EVENT_JSONSCHEMA = json.dumps(
@@ -136,6 +165,9 @@ EVENT_JSONSCHEMA = json.dumps(
 _KIND_LEVELS = {
     "safety": "ERROR",  # a safety check stopped the trial
     "link": "WARNING",
+    "stall": "WARNING",
+    "duty-limited": "WARNING",
+    "watchdog": "WARNING",
     "frame": "WARNING",
     "limb-rx-error": "WARNING",
     "overrun": "WARNING",
@@ -167,6 +199,8 @@ def encode_sample(s: TickSample) -> bytes:
         s.u2_unsaturated,
         s.u1,
         s.u2,
+        s.u1_applied,
+        s.u2_applied,
         s.tick,
         s.sensor_sequence,
         s.saturated,
@@ -195,6 +229,8 @@ def sample_record(s: TickSample, channel_id: int, log_time: int) -> bytes:
         s.u2_unsaturated,
         s.u1,
         s.u2,
+        s.u1_applied,
+        s.u2_applied,
         s.tick,
         s.sensor_sequence,
         s.saturated,

@@ -327,7 +327,8 @@ class CFirmware:
     def applied(self) -> np.ndarray[Any, Any]:
         duties = (ctypes.c_int16 * 2)()
         self.lib.fw_get_applied(self.core, duties)
-        return np.array(list(duties)) / 10_000.0
+        applied: np.ndarray[Any, Any] = np.array(list(duties)) / 10_000.0
+        return applied
 
     @property
     def session(self) -> bool:

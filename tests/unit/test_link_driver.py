@@ -26,7 +26,7 @@ from daq.link.messages import Config, MsgType
 from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
 from daq.safety import SafetyLimits, SafetyMonitor
-from daq.trial import TrialSpec, trial_info
+from daq.trial import TrialSpec, run_trial, trial_info
 
 
 def memory_limb(
@@ -334,3 +334,48 @@ def test_firmware_side_control_through_the_driver() -> None:
     assert firmware.stats.kinds["REFERENCE"] == 20
     assert not firmware.applied.any() and firmware.stats.stops == 1
     assert firmware.stats.kinds[MsgType.STOP.name] == 1
+
+
+def test_the_recording_shows_what_the_limb_applied(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A limb whose own thermal budget is small (2 duty-seconds a coil) cuts a saturated
+    step the host's budget (off here) lets through: the recording shows the duties the limb
+    applied beside those commanded, flags the ticks and says so in an event."""
+    import daq.emulator.firmware as firmware_module
+    from daq.report import report_row
+
+    monkeypatch.setattr(firmware_module, "THERMAL_CAPACITY", 2 * 1000 * 10_000)
+    driver, firmware, _, clock = memory_limb()
+    out = tmp_path / "cut.mcap"
+    run_loop(
+        driver,
+        clock,
+        out,
+        duration=5.0,
+        amplitude_deg=90.0,
+        step_off_s=10.0,
+        safety=SafetyLimits(thermal_max_mean_duty=1.0),
+    )
+    frame = daq.load(out)
+    assert firmware.stats.thermal_cuts > 50
+    limb_cut = (frame["limit_flags"] & 4).astype(bool)
+    assert limb_cut.sum() > 100 and not (frame["limit_flags"] & 2).any()
+    applied, commanded = frame["u1_applied"].abs(), frame["u1"].abs()
+    assert (applied[limb_cut] < commanded[limb_cut] - 0.05).mean() > 0.9
+    assert applied.mean() < commanded.mean() - 0.1
+    assert frame.attrs["trial"]["loop"]["applied_duties"].startswith("reported by the limb")
+    said = [message for kind, message in events(out) if kind == "duty-limited"]
+    assert said and "the limb cut the command" in said[0]
+    assert link_stat(out, "duty_limited_seen") == len(said)
+    row = report_row(frame)
+    assert row["u1_duty"] == pytest.approx(applied.mean())
+
+
+def test_a_simulated_limb_applies_what_it_was_commanded(tmp_path: Path) -> None:
+    out = tmp_path / "sim.mcap"
+    assert run_trial(TrialSpec(duration_s=1.0), out).ok
+    frame = daq.load(out)
+    np.testing.assert_array_equal(frame["u1_applied"], frame["u1"])
+    np.testing.assert_array_equal(frame["u2_applied"], frame["u2"])
+    assert frame.attrs["trial"]["loop"]["applied_duties"].startswith("the commanded ones")

@@ -8,6 +8,7 @@ checked), the same frame as the per-message path gives, older recordings written
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -212,3 +213,25 @@ def test_trailing_garbage_after_the_footer_is_corrupt(tmp_path: Path, ours: Path
     bad.write_bytes(data[:-4] + b"oops")
     with pytest.raises(RecordingError, match="corrupt"):
         daq.load(bad)
+
+
+FORMAT_1 = Path(__file__).resolve().parents[1] / "data" / "format-1" / "svd-hanus_step.mcap"
+
+
+def test_a_format_1_recording_loads_its_applied_duties_as_commanded() -> None:
+    frame = daq.load(FORMAT_1)
+    assert frame.attrs["trial"]["format_version"] == "1" and frame.attrs["complete"]
+    assert list(frame.columns) == [name for name, *_ in SAMPLE_FIELDS]
+    assert len(frame) == 1000 and frame["u1"].abs().max() > 0.1
+    np.testing.assert_array_equal(frame["u1_applied"], frame["u1"])
+    np.testing.assert_array_equal(frame["u2_applied"], frame["u2"])
+
+
+def test_the_applied_duties_round_trip(tmp_path: Path) -> None:
+    ticks = [replace(s, u1_applied=0.5 * s.u1, u2_applied=-0.25) for s in samples(300)]
+    path = tmp_path / "applied.mcap"
+    record(path, ticks)
+    frame = daq.load(path)
+    assert frame.attrs["trial"]["format_version"] == "2"
+    np.testing.assert_array_equal(frame["u1_applied"], [0.5 * s.u1 for s in ticks])
+    np.testing.assert_array_equal(frame["u2_applied"], -0.25)

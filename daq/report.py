@@ -197,6 +197,8 @@ SUMMARY_COLUMNS: dict[str, Column] = {
     "pitch_error_deg": Column("pitch deg", "{:.2f}", True),
     "samples": Column("samples", "{}", True),
     "saturation_share": Column("sat %", "{:.1f}", True),
+    "u1_duty": Column("u1 duty", "{:.2f}", True),
+    "u2_duty": Column("u2 duty", "{:.2f}", True),
     "overruns": Column("overruns", "{}", True),
     "exit_status": Column("status"),
 }

@@ -14,6 +14,7 @@ from daq.emulator.firmware import Faults, LimbFirmware
 from daq.link.framing import FrameDecoder, encode_frame
 from daq.link.messages import (
     ANGLE_INVALID,
+    PROTOCOL_VERSION,
     Ack,
     Config,
     Heartbeat,
@@ -368,3 +369,22 @@ def test_emulate_refuses_every_bad_option(
 
 
 # -- the pty, and `daq emulate` as a process ------------------------------------------------
+
+
+def test_the_watchdog_acts_at_its_own_time_however_seldom_the_emulator_runs() -> None:
+    """Run once after a long gap (a host process that stalled with the emulator in it), the
+    emulator switches the coils off when a board polling every millisecond would have."""
+
+    def pushed(polls: list[float]) -> LimbFirmware:
+        firmware = LimbFirmware(seed=1)
+        firmware.receive(encode_frame(Hello(PROTOCOL_VERSION), 0), 0.1)
+        firmware.receive(encode_frame(Pwm(10_000, -10_000), 1), 0.1)
+        for t in polls:
+            firmware.advance(t)
+        return firmware
+
+    seldom = pushed([1.5])
+    often = pushed([0.1 + k / 1000 for k in range(1, 1401)])
+    assert seldom.stats.watchdog_trips == often.stats.watchdog_trips == 1
+    assert not seldom.applied.any()
+    np.testing.assert_allclose(seldom.true_angles_deg, often.true_angles_deg, atol=1e-3)

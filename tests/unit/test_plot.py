@@ -437,3 +437,19 @@ def test_a_one_tick_gap_between_saturated_runs_stays_unshaded() -> None:
         (0.07, 0.01),  # the last tick, held one period
     ]
     assert _flagged_spans(t, np.zeros(8, dtype=bool)) == []
+
+
+def test_the_command_panel_draws_what_the_limb_applied(recordings: dict[str, Path]) -> None:
+    frame = daq.load(recordings["step"])
+    command = panels(recording_figure(frame))[3]
+    labels = [line.get_label() for line in command.get_lines()]
+    assert "u₁" in labels and "u₁ applied" not in labels  # the simulated limb: as commanded
+    # A limb that halved u1 from tick 300 on, and said so.
+    frame["u1_applied"] = np.where(frame.index >= 300, 0.5 * frame["u1"], frame["u1"])
+    frame["limit_flags"] = np.where(frame.index >= 300, frame["limit_flags"] | 4, 0)
+    command = panels(recording_figure(frame))[3]
+    lines = {line.get_label(): line for line in command.get_lines()}
+    np.testing.assert_array_equal(lines["u₁ applied"].get_ydata(), frame["u1_applied"])
+    np.testing.assert_array_equal(lines["u₁ commanded"].get_ydata(), frame["u1"])
+    assert "u₂" in lines  # unchanged, drawn once
+    assert "the limb cut" in {c.get_label() for c in command.collections}

@@ -2,8 +2,9 @@
 
 The limb's answer at each tick is what the recording measured at that trial time, so a
 controller can be run again on exactly the data another one saw. On a virtual clock the
-replay also reproduces the recording's skipped ticks, so a controller with the recorded
-settings produces the recorded commands bit for bit.
+replay also reproduces the recording's skipped ticks and each tick's lateness, and holds
+commands as long as the recorded limb did (for the thermal budget), so a controller with the
+recorded settings produces the recorded commands bit for bit.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ class ReplayDriver:
         self._frame: pd.DataFrame | None = None
         self._t0 = 0.0
         self._row = 0
+        self._reads = 0
 
     def _load(self) -> pd.DataFrame:
         if self._frame is None:
@@ -51,6 +53,7 @@ class ReplayDriver:
             self._frame = frame
             self._times = frame["time_s"].to_numpy()
             self._ticks = frame["tick"].to_numpy().astype(int)
+            self._lateness = np.nan_to_num(frame["lateness_s"].to_numpy())
             # Plain arrays: a pandas row lookup per tick would cost more than the controller.
             self._yaw = frame["yaw_deg"].to_numpy()
             self._pitch = frame["pitch_deg"].to_numpy()
@@ -60,15 +63,28 @@ class ReplayDriver:
             self._period = 1.0 / float(rate) if rate else None
         return self._frame
 
+    @property
+    def command_hold_s(self) -> float | None:
+        """The recorded limb's, so that the thermal budget cuts as it did."""
+        hold = self._load().attrs["trial"].get("driver", {}).get("command_hold_s")
+        return None if hold is None else float(hold)
+
     async def connect(self) -> None:
         self._load()
         self._t0 = self.clock.now()
         self._row = 0
+        self._reads = 0
 
     async def read(self) -> Measurement:
         self._load()
         t = self.clock.now() - self._t0
-        row = max(int(np.searchsorted(self._times, t + 1e-9, side="right")) - 1, 0)
+        if isinstance(self.clock, VirtualClock):
+            # The ticks run as recorded, one read each (two may start within a rounding
+            # error of each other, so time cannot tell them apart).
+            row = min(self._reads, len(self._times) - 1)
+            self._reads += 1
+        else:
+            row = max(int(np.searchsorted(self._times, t + 1e-9, side="right")) - 1, 0)
         self._row = row
         return Measurement(
             float(self._sensor_t[row]),
@@ -78,17 +94,16 @@ class ReplayDriver:
         )
 
     async def send(self, command: Vector) -> None:
-        # Where the recording skipped ticks (overruns), skip them too.
+        # The next tick starts when the recorded one did: as late, and after the ticks the
+        # recording skipped (overruns).
         row = self._row
         if (
             isinstance(self.clock, VirtualClock)
             and self._period is not None
             and row + 1 < len(self._ticks)
-            and self._ticks[row + 1] > self._ticks[row] + 1
         ):
-            self.clock.advance(
-                max(self._t0 + self._ticks[row + 1] * self._period - self.clock.now(), 0.0)
-            )
+            start = self._ticks[row + 1] * self._period + self._lateness[row + 1]
+            self.clock.advance(max(self._t0 + start - self.clock.now(), 0.0))
 
     async def close(self) -> None:
         """Nothing to switch off: no actuators behind a recording."""

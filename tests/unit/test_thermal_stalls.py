@@ -108,3 +108,19 @@ def test_the_report_warns_of_the_stalls(stalled: tuple[Any, Any, Stalls]) -> Non
     (warning,) = [w for w in row_warnings(row) if "stalled" in w]
     assert f"stalled {stalls.count} time(s), the longest 350 ms" in warning
     assert any(line.startswith("stalls") and "350 ms" in line for line in summary_lines(row))
+
+
+def test_the_stalled_trial_replays_bit_for_bit(
+    stalled: tuple[Any, Any, Stalls], tmp_path: Path
+) -> None:
+    """Its thermal cuts included: the replay starts each tick as late as the recorded one
+    and keeps room for the recorded limb's hold."""
+    from daq.replay import compare_commands, replay_spec
+
+    result, frame, _ = stalled
+    replayed = tmp_path / "replayed.mcap"
+    run_trial(replay_spec(result.path, {}), replayed)
+    again = daq.load(replayed)
+    assert (again["limit_flags"] & 2).any()
+    assert compare_commands(frame, again).identical
+    np.testing.assert_allclose(again["lateness_s"], frame["lateness_s"], atol=1e-9)

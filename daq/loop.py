@@ -287,7 +287,11 @@ class TimingLoop:
         finally:
             if frozen:
                 gc.unfreeze()
-            stopped_s = clock.now() - t0 if ticks else 0.0
+            if ticks:
+                try:
+                    self._trial_summary(time_s, clock.now() - t0, stalls, longest_stall)
+                except BaseException as exc:  # never in the way of the shutdown
+                    pending = pending or exc
             try:
                 await self._shutdown(time_s)
             except BaseException as exc:
@@ -296,11 +300,6 @@ class TimingLoop:
                 reason += "; shutdown cut short by a second interrupt"
                 pending = exc
             finally:
-                if ticks:
-                    try:
-                        self._trial_summary(time_s, stopped_s, stalls, longest_stall)
-                    except Exception as exc:  # a subscriber's; the recording still closes
-                        pending = pending or exc
                 self.outcome = Outcome(
                     status, reason, ticks, overruns, max_lateness, time_s, stalls, longest_stall
                 )

@@ -158,7 +158,7 @@ def test_a_trials_own_events_are_logs_too(tmp_path: Path) -> None:
     (schema, _, _), *_ = messages = event_messages(path)
     assert schema.name == "foxglove.Log"
     names = [json.loads(m.data)["name"] for _, _, m in messages]
-    assert names == ["start", "actuators", "thermal", "stop"]
+    assert names == ["start", "thermal", "actuators", "stop"]
     assert [e["kind"] for e in daq.load(path).attrs["events"]] == names
 
 

@@ -53,7 +53,7 @@ from daq.drivers.base import Driver
 from daq.errors import ConfigError, DaqError, DriverError, LinkLostError, SafetyError
 from daq.references import Reference
 from daq.safety import SafetyMonitor
-from daq.samples import Outcome, Subscriber, TickSample
+from daq.samples import LimitFlag, Outcome, Subscriber, TickSample
 
 OVERRUN_POLICY = "skip-to-latest: missed ticks are skipped and counted, never run in a burst"
 
@@ -141,10 +141,13 @@ class TimingLoop:
 
     async def _run(self, info: dict[str, Any], realtime: RealtimeState | None) -> Outcome:
         await self._connect()
+        # How long the limb may hold a command (its watchdog) bounds what a stall can cost.
+        self.safety.hold_commands_at_most(getattr(self.driver, "command_hold_s", None))
         started: list[Subscriber] = []
         try:
             # What the driver found (a firmware version, an address) is known only now.
-            info = info | {"driver": self.driver.describe()}
+            loop = info.get("loop", {}) | {"applied_duties": self._applied_source()}
+            info = info | {"driver": self.driver.describe(), "loop": loop}
             for subscriber in self.subscribers:
                 subscriber.start(info)
                 started.append(subscriber)
@@ -161,13 +164,15 @@ class TimingLoop:
         )
         reference, safety = self.reference, self.safety
         period, n_ticks = settings.period_s, settings.ticks
-        ticks = overruns = 0
-        max_lateness = 0.0
+        ticks = overruns = stalls = 0
+        max_lateness = longest_stall = 0.0
+        last_start = 0.0
         time_s = 0.0
         status, reason = "success", "completed"
         pending: BaseException | None = None
         frozen = False
         publishers = [subscriber.sample for subscriber in self.subscribers]
+        reports_applied = bool(getattr(driver, "reports_applied", False))
         try:
             self._event(0.0, "start", f"driver {driver.name} connected")
             self._driver_events(0.0)
@@ -196,6 +201,9 @@ class TimingLoop:
                     await asyncio.sleep(0)
                 lateness = now() - deadline
                 if lateness >= period:
+                    # A stall: the last command was held from its tick until now.
+                    stalls += 1
+                    longest_stall = max(longest_stall, now() - t0 - last_start)
                     max_lateness = max(max_lateness, lateness)
                     due = min(int((now() - t0) / period), n_ticks)
                     skipped = f"{1e3 * lateness:.1f} ms late: skipped {due - k} tick(s)"
@@ -206,6 +214,7 @@ class TimingLoop:
                         break
                     lateness = now() - (t0 + k * period)
                 time_s = k * period
+                last_start = time_s + lateness
                 measurement = await read()
                 if drain is not None:
                     self._driver_events(time_s)
@@ -213,17 +222,23 @@ class TimingLoop:
                 target = reference(time_s)
                 command = compute(target, measurement.vector())
                 proposed, unsaturated = command.proposed, command.unsaturated
-                applied, flags = limit(proposed, time_s)
+                applied, flags = limit(proposed, last_start)
                 await send(applied)
                 update(applied)
                 r_yaw, r_pitch = target.tolist()
                 c1, c2 = unsaturated.tolist()
                 p1, p2 = proposed.tolist()
                 u1, u2 = applied.tolist()
+                if reports_applied:
+                    a1, a2 = measurement.u1_applied, measurement.u2_applied
+                    if measurement.duty_limited:
+                        flags |= LimitFlag.LIMB
+                else:
+                    a1, a2 = u1, u2
                 # Positional, in TickSample's field order: tick, time, lateness, reference,
                 # measurement, sensor time and sequence, unsaturated and applied command,
                 # saturated (as np.array_equal: NaN differs from everything, itself
-                # included) and the limit flags.
+                # included), the limit flags and the duties the limb applied.
                 sample = sample_(
                     k,
                     time_s,
@@ -240,6 +255,8 @@ class TimingLoop:
                     u2,
                     not (p1 == c1 and p2 == c2),
                     int(flags),
+                    a1,
+                    a2,
                 )
                 for publish in publishers:
                     publish(sample)
@@ -270,6 +287,11 @@ class TimingLoop:
         finally:
             if frozen:
                 gc.unfreeze()
+            if ticks:
+                try:
+                    self._trial_summary(time_s, clock.now() - t0, stalls, longest_stall)
+                except BaseException as exc:  # never in the way of the shutdown
+                    pending = pending or exc
             try:
                 await self._shutdown(time_s)
             except BaseException as exc:
@@ -278,11 +300,43 @@ class TimingLoop:
                 reason += "; shutdown cut short by a second interrupt"
                 pending = exc
             finally:
-                self.outcome = Outcome(status, reason, ticks, overruns, max_lateness, time_s)
+                self.outcome = Outcome(
+                    status, reason, ticks, overruns, max_lateness, time_s, stalls, longest_stall
+                )
                 self._stop_subscribers(self.outcome)
         if pending is not None:
             raise pending
         return self.outcome
+
+    def _applied_source(self) -> str:
+        if getattr(self.driver, "reports_applied", False):
+            return "reported by the limb with each sample"
+        return "the commanded ones: this driver's limb does not report its duties"
+
+    def _trial_summary(self, time_s: float, end_s: float, stalls: int, longest: float) -> None:
+        """The events that say what the host's stalls and the thermal budget came to."""
+        hold = getattr(self.driver, "command_hold_s", None)
+        if stalls:
+            held = (
+                f"the limb held a command at most {1e3 * hold:.0f} ms (its watchdog)"
+                if hold is not None
+                else "the limb held the last command all that time"
+            )
+            self._event(
+                time_s,
+                "stall",
+                f"the host stalled {stalls} time(s), longest {1e3 * longest:.0f} ms without "
+                f"a new command: {held}",
+            )
+        worst = self.safety.finish(end_s)
+        if worst is not None:
+            limits = self.safety.limits
+            self._event(
+                time_s,
+                "thermal",
+                f"worst {limits.thermal_window_s:g} s mean duty of any coil {worst:.3f} "
+                f"(budget {limits.thermal_max_mean_duty:g})",
+            )
 
     async def _connect(self) -> None:
         try:

@@ -79,6 +79,8 @@ def report_row(frame: pd.DataFrame) -> dict[str, Any]:
         row["exit_status"] = "interrupted"  # the loop records Ctrl-C as an abort; not a safety stop
     if row["controller"] == "open-loop":
         row["kp"] = row["ki"] = None  # recorded, but an open loop has no gains
+    row["stalls"] = int(outcome.get("stalls", 0))
+    row["longest_stall_s"] = float(outcome.get("longest_stall_s", 0.0))
     return row
 
 
@@ -95,6 +97,11 @@ def row_warnings(row: dict[str, Any]) -> list[str]:
                     f"{error:.1f} deg exceeds the {abs(amplitude):g} deg step "
                     "(a wrong sign or axis convention?)"
                 )
+    if row.get("stalls"):
+        found.append(
+            f"{row['recording']}: the host stalled {row['stalls']} time(s), the longest "
+            f"{1e3 * row.get('longest_stall_s', 0.0):.0f} ms without a new command"
+        )
     link = row.get("link") or {}
     if link.get("bad_frames") or link.get("lost_frames"):
         found.append(
@@ -194,6 +201,8 @@ SUMMARY_COLUMNS: dict[str, Column] = {
     "pitch_error_deg": Column("pitch deg", "{:.2f}", True),
     "samples": Column("samples", "{}", True),
     "saturation_share": Column("sat %", "{:.1f}", True),
+    "u1_duty": Column("u1 duty", "{:.2f}", True),
+    "u2_duty": Column("u2 duty", "{:.2f}", True),
     "overruns": Column("overruns", "{}", True),
     "exit_status": Column("status"),
 }

@@ -28,7 +28,6 @@ import contextlib
 import itertools
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +46,7 @@ from matplotlib.patches import Patch
 
 from daq.compare import RANKED_BY, Comparison, reference_label
 from daq.errors import ConfigError
+from daq.files import create_temporary
 from daq.metrics import summary
 
 FORMATS: dict[str, str] = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
@@ -360,8 +360,7 @@ def save_figure(figure: Figure, path: Path) -> Path:
                 raise ConfigError(f"--out {path}: {above} is a file, not a folder")
             break
     try:
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, temporary = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".part")
+        fd, temporary = create_temporary(folder, f".{path.name}.", ".part")  # mode as umask
     except OSError as exc:
         raise ConfigError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
     try:
@@ -371,7 +370,6 @@ def save_figure(figure: Figure, path: Path) -> Path:
             )
             with _style():
                 figure.savefig(stream, format=fmt, dpi=PNG_DPI, metadata=metadata)
-        os.chmod(temporary, 0o666 & ~_umask())  # mkstemp makes it private; a plot is not
         os.replace(temporary, path)
     except OSError as exc:
         Path(temporary).unlink(missing_ok=True)
@@ -639,12 +637,6 @@ def _footer(figure: Figure, text: str) -> None:
     if isinstance(engine, ConstrainedLayoutEngine):
         engine.set(rect=(0.0, height, 1.0, 1.0 - height))
     figure.text(0.01, 0.25 * height, text, fontsize=6.5, color="0.35", ha="left", va="bottom")
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _legend(ax: Axes) -> None:

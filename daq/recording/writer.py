@@ -71,6 +71,15 @@ class McapRecorder:
         existed = self.path.exists()
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:  # FileExistsError too: a file stands where a folder must
+            above = next((p for p in self.path.parents if p.exists()), None)
+            why = (
+                f"{above} is a file, not a folder"
+                if above is not None and not above.is_dir()
+                else f"its folder cannot be made: {exc.strerror or exc}"
+            )
+            raise RecordingError(self.path, why) from None
+        try:
             # "x": two trials picking the same name at once must not overwrite each other.
             self._stream = open(self.path, "wb" if self.overwrite else "xb")  # noqa: SIM115
         except FileExistsError:

@@ -105,3 +105,18 @@ def test_a_full_disk_is_one_clear_error(cli, tmp_path: Path) -> None:
     result = cli("run", "-d", "2", "--out", full, "--overwrite", "-q")
     assert result.code == 1 and "Traceback" not in result.err
     assert result.err.strip() == f"error: {full}: cannot be written: No space left on device"
+
+
+def test_a_recording_under_a_file_names_the_file_not_an_existing_recording(
+    tmp_path: Path,
+) -> None:
+    """The folder cannot be made because a file stands in its place: that is what is wrong,
+    not that the recording "exists"."""
+    from daq.recording.writer import McapRecorder
+
+    blocker = tmp_path / "notes.txt"
+    blocker.write_text("mine")
+    for path in (blocker / "x.mcap", blocker / "deeper" / "x.mcap"):
+        with pytest.raises(RecordingError, match=rf"{blocker} is a file, not a folder"):
+            McapRecorder(path).start({})
+    assert blocker.read_text() == "mine"

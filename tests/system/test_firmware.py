@@ -953,6 +953,7 @@ def wait_for_samples(out: Path, proc: subprocess.Popen[str], at_least: int = 1) 
         time.sleep(0.2)
 
 
+@pytest.mark.slow
 def test_a_ten_second_trial_against_the_compiled_firmware(
     limb_process: StartLimb, tmp_path: Path
 ) -> None:

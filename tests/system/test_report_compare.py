@@ -14,6 +14,8 @@ import pytest
 
 from tests.support import PYTHON, REPO, png_size
 
+pytestmark = pytest.mark.slow  # The module's campaign takes half a minute: its tests are slow.
+
 
 def daq(cwd: Path, *args: str | Path) -> subprocess.CompletedProcess[str]:
     return subprocess.run(

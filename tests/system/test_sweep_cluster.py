@@ -26,6 +26,8 @@ from tests.support import (
     sweep_results,
 )
 
+pytestmark = pytest.mark.slow  # Dask clusters start in seconds each: the whole module is slow.
+
 DASK = str(Path(sys.executable).with_name("dask"))
 DAQ = str(Path(sys.executable).with_name("daq"))
 

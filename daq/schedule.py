@@ -78,6 +78,7 @@ from daq.manifest import (
 from daq.plans import read_plan, shipped_plans
 from daq.safety import SafetyLimits
 from daq.samples import Subscriber
+from daq.signals import STOPPING, handlers_for
 from daq.trial import TrialResult, TrialSpec, output_target
 
 if TYPE_CHECKING:
@@ -94,11 +95,7 @@ REAL_LIMB_DRIVERS = frozenset({"serial", "ble"})
 """Drivers with coils that warm up: only their trials rest (a simulated limb, even on the
 wall clock, starts every trial cold and at rest; a replay has no coils)."""
 
-STOP_SIGNALS: dict[int, str] = {
-    signal.SIGINT: "Ctrl-C",
-    signal.SIGTERM: "SIGTERM",
-    signal.SIGHUP: "SIGHUP",
-}
+STOP_SIGNALS: dict[int, str] = {signal.SIGINT: "Ctrl-C", **STOPPING}
 """The signals that stop a schedule: each ends the trial running as Ctrl-C does."""
 
 SIGNAL_POLL_S = 0.2
@@ -1028,16 +1025,14 @@ def _stop_signals_raised() -> Iterator[None]:
     def terminated(signum: int, frame: object) -> None:
         raise _Terminated(STOP_SIGNALS[signum])
 
-    with _signal_handlers(dict.fromkeys((signal.SIGTERM, signal.SIGHUP), terminated)):
+    with handlers_for(dict.fromkeys((signal.SIGTERM, signal.SIGHUP), terminated)):
         yield
 
 
 @contextlib.contextmanager
 def _stop_signals_flagged(signalled: list[int]) -> Iterator[None]:
     """Every stop signal appended to ``signalled`` in the block, and nothing raised."""
-    with _signal_handlers(
-        dict.fromkeys(STOP_SIGNALS, lambda signum, frame: signalled.append(signum))
-    ):
+    with handlers_for(dict.fromkeys(STOP_SIGNALS, lambda signum, frame: signalled.append(signum))):
         yield
 
 
@@ -1050,21 +1045,6 @@ def _signals_held() -> Iterator[None]:
         yield
     if arrived:
         signal.raise_signal(arrived[0])
-
-
-@contextlib.contextmanager
-def _signal_handlers(handlers: Mapping[int, Any]) -> Iterator[None]:
-    """``handlers`` installed for the block, the previous ones put back after; nothing in
-    a thread other than the main one (only it receives signals)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
 
 
 Finished = tuple[TrialResult, tuple[str, ...]]

@@ -41,6 +41,7 @@ from daq.recording.writer import McapRecorder
 from daq.references import PaperTrajectory, Reference, Step, make_reference
 from daq.safety import SafetyLimits, SafetyMonitor
 from daq.samples import Outcome, Subscriber
+from daq.signals import STOPPING
 from daq.views import with_views
 
 PLANT_UNITS: tuple[str, ...] = ("default", *UNITS, "calibrated")
@@ -544,10 +545,6 @@ def run_trial(
     return TrialResult(path, outcome, interrupted)
 
 
-TRIAL_SIGNALS: dict[int, str] = {signal.SIGTERM: "SIGTERM", signal.SIGHUP: "SIGHUP"}
-"""Signals that end a trial as Ctrl-C does: ``kill`` and a dropped terminal or SSH link."""
-
-
 async def _run_with_signals(
     loop: TimingLoop, info: dict[str, Any], stopped_by: list[str]
 ) -> Outcome:
@@ -568,10 +565,10 @@ async def _run_with_signals(
     mask: set[int] | None = None
     try:
         if task is not None and threading.current_thread() is threading.main_thread():
-            for signum, name in TRIAL_SIGNALS.items():
+            for signum, name in STOPPING.items():
                 installed[signum] = signal.getsignal(signum)
                 event_loop.add_signal_handler(signum, stop, name)
-            mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, *TRIAL_SIGNALS})
+            mask = signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, *STOPPING})
         return await loop.run(info)
     finally:
         if mask is not None:

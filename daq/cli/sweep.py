@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
+from daq.signals import STOPPING, handlers_for
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -280,7 +281,7 @@ def _signals_as_interrupt() -> Iterator[None]:
     def interrupt(signum: int, frame: object) -> None:
         raise KeyboardInterrupt(signal.Signals(signum).name)
 
-    with _handled({signal.SIGTERM: interrupt, signal.SIGHUP: interrupt}):
+    with handlers_for(dict.fromkeys(STOPPING, interrupt)):
         yield
 
 
@@ -288,25 +289,8 @@ def _signals_as_interrupt() -> Iterator[None]:
 def _interrupts_ignored() -> Iterator[None]:
     import signal
 
-    with _handled({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN}):
+    with handlers_for({signal.SIGINT: signal.SIG_IGN, signal.SIGHUP: signal.SIG_IGN}):
         yield
-
-
-@contextlib.contextmanager
-def _handled(handlers: dict[Any, Any]) -> Iterator[None]:
-    """These signal handlers meanwhile (signals are the main thread's: elsewhere, none)."""
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {signum: signal.signal(signum, handler) for signum, handler in handlers.items()}
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
 
 
 class _Display:

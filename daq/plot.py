@@ -435,27 +435,22 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
         lw=0,
         label=f"saturated ({_percent(share)} of ticks)" if len(saturated) else "saturated",
     )
-    if thermal.any():
-        ax.broken_barh(
-            _flagged_spans(t, thermal),
-            (0, 0.06),
-            transform=transform,
-            color=THERMAL_COLOUR,
-            alpha=0.7,
-            lw=0,
-            label="thermal budget cut",
-        )
     limb_cut = (frame["limit_flags"].to_numpy() & LIMB_FLAG).astype(bool)
-    if limb_cut.any():
-        ax.broken_barh(
-            _flagged_spans(t, limb_cut),
-            (0.06, 0.06),
-            transform=transform,
-            color=LIMB_CUT_COLOUR,
-            alpha=0.7,
-            lw=0,
-            label="the limb cut",
-        )
+    # Thin bands at the foot: the host's thermal budget cut, and the limb's own cut above it.
+    for flagged, foot, colour, label in (
+        (thermal, 0.0, THERMAL_COLOUR, "thermal budget cut"),
+        (limb_cut, 0.06, LIMB_CUT_COLOUR, "the limb cut"),
+    ):
+        if flagged.any():
+            ax.broken_barh(
+                _flagged_spans(t, flagged),
+                (foot, 0.06),
+                transform=transform,
+                color=colour,
+                alpha=0.7,
+                lw=0,
+                label=label,
+            )
     # What the coils got: the duties the limb reported where it does, else the commands.
     for name, colour, label in (("u1", U1_COLOUR, "u₁"), ("u2", U2_COLOUR, "u₂")):
         commanded = frame[name].to_numpy()

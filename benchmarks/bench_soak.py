@@ -16,8 +16,9 @@ Afterwards the benchmark checks, from the recording and the two sides' counters:
   host saw missing against those the limb dropped or corrupted;
 * resident memory at the first tick and at the end;
 * the worst lateness and the skipped ticks;
-* each coil's worst mean duty over the thermal window, from the commands as recorded, held
-  from when they were sent until the next one, against the budget.
+* each coil's worst mean duty over the thermal window, from the commands as recorded, each
+  held until the next but never past the limb's watchdog
+  (:func:`daq.metrics.worst_window_duties`), against the budget.
 
 The figures are printed and written as JSON to ``benchmarks/results/soak-<time>.json``
 (``DAQ_BENCH_RESULTS`` names another folder).
@@ -52,29 +53,6 @@ SEED = 7
 RESULTS = Path(__file__).parent / "results"
 
 
-def worst_window_mean_duty(
-    sent_s: np.ndarray, u1: np.ndarray, u2: np.ndarray, window_s: float
-) -> np.ndarray:
-    """Each coil's largest mean duty over any window of ``window_s`` that ends at a command.
-
-    Command k is held from ``sent_s[k]`` until ``sent_s[k + 1]`` (the last one for no time:
-    the loop commands the coils off after it). The coils are (u1+, u1−, u2+, u2−).
-    """
-    duties = np.stack(
-        [np.maximum(u1, 0), np.maximum(-u1, 0), np.maximum(u2, 0), -np.minimum(u2, 0)]
-    )
-    held = np.diff(sent_s, append=sent_s[-1])
-    energy = np.concatenate([np.zeros((4, 1)), np.cumsum(duties * held, axis=1)], axis=1)
-    edges = np.append(sent_s, sent_s[-1])
-    ends = edges[1:]
-    starts = np.maximum(ends - window_s, edges[0])
-    worst = np.empty(4)
-    for coil in range(4):
-        at_start = np.interp(starts, edges, energy[coil])
-        worst[coil] = np.max(energy[coil, 1:] - at_start) / window_s
-    return worst
-
-
 def _rt_allowed() -> bool:
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
@@ -100,6 +78,7 @@ def _emulator(duration_s: float) -> subprocess.Popen[str]:
 
 def run() -> list[Result]:
     from daq import load
+    from daq.metrics import worst_window_duties
     from daq.trial import TrialSpec, run_trial
 
     duration = float(os.environ.get("DAQ_BENCH_SOAK_S", "3600"))
@@ -130,8 +109,7 @@ def run() -> list[Result]:
     outcome = result.outcome
     stats = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "link-stats")
     window = spec.safety.thermal_window_s
-    sent = (frame["time_s"] + frame["lateness_s"]).to_numpy()
-    worst = worst_window_mean_duty(sent, frame["u1"].to_numpy(), frame["u2"].to_numpy(), window)
+    worst = worst_window_duties(frame)
     budget = spec.safety.thermal_max_mean_duty
     figures: dict[str, Any] = {
         "duration_s": duration,

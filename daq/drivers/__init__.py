@@ -82,7 +82,7 @@ DRIVERS: dict[str, DriverKind] = {
     "ble": DriverKind(
         _ble,
         realtime=True,
-        options=("address", "name", "backend"),
+        options=("address", "name", "backend", "emulated_link"),
         summary="a limb over BLE, Nordic UART Service (docs/protocol.md)",
     ),
 }

@@ -50,25 +50,26 @@ def _platform() -> Backends:
     return None, None
 
 
-def _emulator() -> Backends:
-    from daq.emulator.ble import default_air
+def _emulator(link: str | None = None) -> Backends:
+    from daq.emulator.ble import LinkTiming, default_air
 
-    return default_air().backends()
+    return default_air(LinkTiming.parse(link)).backends()
 
 
 BACKENDS: dict[str, Callable[[], Backends]] = {"platform": _platform, "emulator": _emulator}
 """The bleak backends by name, for the ``backend`` driver option."""
 
 
-def backends(name: str) -> Backends:
-    """The (client, scanner) backend classes called ``name`` (None, None: the platform's)."""
-    try:
-        make = BACKENDS[name]
-    except KeyError:
-        raise ConfigError(
-            f"unknown BLE backend {name!r}; choose one of: {', '.join(BACKENDS)}"
-        ) from None
-    return make()
+def backends(name: str, emulated_link: str | None = None) -> Backends:
+    """The (client, scanner) backend classes called ``name`` (None, None: the platform's);
+    ``emulated_link`` sets the emulator's link timing (``interval_ms=15,loss_rate=0.02``)."""
+    if name not in BACKENDS:
+        raise ConfigError(f"unknown BLE backend {name!r}; choose one of: {', '.join(BACKENDS)}")
+    if name == "emulator":
+        return _emulator(emulated_link)
+    if emulated_link is not None:
+        raise ConfigError("the emulated BLE link's settings need the emulator backend")
+    return BACKENDS[name]()
 
 
 def _bluetooth_error(action: str, exc: BaseException) -> DriverError:
@@ -114,6 +115,10 @@ class BleTransport:
         self.notifications = 0
         self.dropped_notifications = 0
         self.writes = 0
+        self.att_mtu: int | None = None
+        """The ATT MTU negotiated at connection (bleak reports it on every platform)."""
+        self.connection_interval_ms: float | None = None
+        """The connection interval, where the backend exposes it (bleak's own do not)."""
 
     async def _find(self) -> BLEDevice:
         scanner: dict[str, Any] = {}
@@ -156,6 +161,9 @@ class BleTransport:
         except (TimeoutError, BleakError, OSError) as exc:
             raise _bluetooth_error(f"cannot connect to {self.where}", exc) from exc
         self._client = client
+        self.att_mtu = client.mtu_size
+        # BleakClient has no interval; a backend that knows it (the emulator) says so.
+        self.connection_interval_ms = getattr(client._backend, "connection_interval_ms", None)
         try:
             await self._subscribe(client)
         except BaseException:
@@ -249,6 +257,20 @@ class BleTransport:
         except (BleakError, OSError) as exc:
             raise _bluetooth_error(f"disconnecting from {self.where}", exc) from exc
 
+    def negotiated(self) -> str:
+        """The link's negotiated settings, as a line for the recording."""
+        interval = self.connection_interval_ms
+        mtu = self.att_mtu
+        return (
+            f"BLE link: ATT MTU {mtu} ({mtu - 3}-byte payloads)"
+            if mtu is not None
+            else "BLE link: ATT MTU unknown"
+        ) + (
+            f", connection interval {interval:g} ms"
+            if interval is not None
+            else ", connection interval not exposed by this platform"
+        )
+
     def counters(self) -> dict[str, int]:
         return {
             "notifications": self.notifications,
@@ -262,6 +284,8 @@ class BleTransport:
             "address": self.address,
             "name": self.name,
             "service": NUS_SERVICE,
+            "att_mtu": self.att_mtu,
+            "connection_interval_ms": self.connection_interval_ms,
             "backend": (
                 self._client_backend.__name__ if self._client_backend is not None else "platform"
             ),
@@ -296,11 +320,15 @@ class BleDriver(LinkDriver):
 
 
 def build(clock: Clock, options: Mapping[str, Any], seed: int) -> BleDriver:
-    """The registry's factory: ``address`` or ``name``, and ``backend`` (:data:`BACKENDS`)."""
+    """The registry's factory: ``address`` or ``name``, ``backend`` (:data:`BACKENDS`) and,
+    for the emulator, ``emulated_link`` (its :class:`~daq.emulator.ble.LinkTiming`)."""
     backend = options.get("backend", "platform")
     if not isinstance(backend, str):
         raise ConfigError(f"the BLE backend must be a name, got {backend!r}")
-    client_backend, scanner_backend = backends(backend)
+    link = options.get("emulated_link")
+    if link is not None and not isinstance(link, str):
+        raise ConfigError(f"the emulated BLE link's settings must be text, got {link!r}")
+    client_backend, scanner_backend = backends(backend, link)
     return BleDriver(
         address=options.get("address"),
         name=options.get("name"),

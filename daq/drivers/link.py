@@ -26,6 +26,7 @@ limb's command watchdog has switched the coils off by then. The next trial conne
 from __future__ import annotations
 
 import math
+from array import array
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
@@ -90,7 +91,8 @@ class Transport(Protocol):
 
     def describe(self) -> dict[str, Any]: ...
 
-    # Optional: ``counters() -> dict[str, int]``, added to the closing link statistics.
+    # Optional: ``counters() -> dict[str, int]``, added to the closing link statistics;
+    # ``negotiated() -> str``, the link's negotiated settings, recorded at connect.
 
 
 @dataclass(frozen=True)
@@ -164,6 +166,51 @@ class LinkStats:
         )
 
 
+class TickTiming:
+    """What the trial's ticks saw of the link: new samples at each read, and how old the
+    sample behind each command was when it went out.
+
+    The limb's clock and the host's have an unknown offset; it is taken from the sample
+    that arrived quickest (the least host-minus-limb time), so an age here leaves out the
+    link's shortest one-way delay: a lower bound, exact to that delay.
+    """
+
+    def __init__(self) -> None:
+        self.ticks = 0
+        self.stale_ticks = 0
+        """Ticks whose read brought no new sample."""
+        self.samples = 0
+        self.most_per_tick = 0
+        self._offset_s = math.inf
+        self._ages = array("d")
+
+    def arrived(self, host_s: float, sensed_s: float) -> None:
+        self._offset_s = min(self._offset_s, host_s - sensed_s)
+
+    def read(self, new_samples: int) -> None:
+        self.ticks += 1
+        self.samples += new_samples
+        self.most_per_tick = max(self.most_per_tick, new_samples)
+        if not new_samples:
+            self.stale_ticks += 1
+
+    def sent(self, host_s: float, sensed_s: float) -> None:
+        self._ages.append(host_s - sensed_s)
+
+    def latencies_ms(self) -> np.ndarray:
+        """Sense-to-command latency of every command sent, ms."""
+        return (np.frombuffer(self._ages, dtype=float) - self._offset_s) * 1e3
+
+    def line(self) -> str:
+        latency = self.latencies_ms()
+        p50, p99, most = np.percentile(latency, [50, 99, 100]) if latency.size else (math.nan,) * 3
+        return (
+            f"ticks={self.ticks} samples_per_tick={self.samples / max(self.ticks, 1):.2f} "
+            f"most_samples_per_tick={self.most_per_tick} stale_ticks={self.stale_ticks} "
+            f"latency_p50_ms={p50:.2f} latency_p99_ms={p99:.2f} latency_max_ms={most:.2f}"
+        )
+
+
 class LinkDriver:
     """A limb behind the link protocol over ``transport``, timed by ``clock``.
 
@@ -211,6 +258,8 @@ class LinkDriver:
         self._heartbeats: dict[int, HeartbeatReply] = {}
         self._watchdog_flag = False
         self._limited_flag = False
+        self.timing = TickTiming()
+        self._new_samples = 0
 
     @property
     def command_hold_s(self) -> float:
@@ -243,6 +292,8 @@ class LinkDriver:
             raise LinkLostError(self._lost)
         if self._latest is None:  # connect() waits for a first sample, so only if misused
             raise DriverError(f"{self.transport.where}: no sample yet; connect() first")
+        self.timing.read(self._new_samples)
+        self._new_samples = 0
         return self._latest
 
     async def send(self, command: Vector) -> None:
@@ -258,6 +309,8 @@ class LinkDriver:
             await self._send(Pwm(0, 0))
             return
         await self._send(Pwm.from_duty(float(u[0]), float(u[1])))
+        if self._latest is not None:
+            self.timing.sent(self._monotonic(), self._latest.time_s)
 
     async def close(self) -> None:
         if self._closed:
@@ -276,6 +329,8 @@ class LinkDriver:
                 )
         finally:
             self._report_frame_errors()
+            if self.timing.ticks:
+                self._event("link-timing", self.timing.line())
             counters = getattr(self.transport, "counters", None)
             self._event(
                 "link-stats",
@@ -421,6 +476,8 @@ class LinkDriver:
         self._latest = Measurement(
             self._time_base_us * 1e-6, yaw, pitch, self._rx_seq.unwrapped, u1, u2, limited
         )
+        self._new_samples += 1
+        self.timing.arrived(self._monotonic(), self._latest.time_s)
 
     async def _wait_for(self, done: Callable[[], bool], timeout_s: float) -> bool:
         deadline = self._monotonic() + timeout_s
@@ -508,6 +565,10 @@ class LinkDriver:
                 f"{s.first_sample_timeout_s:g} s"
             )
         rtt = self.stats.round_trip_ms
+        self.timing, self._new_samples = TickTiming(), 0  # the trial's ticks start now
+        negotiated = getattr(self.transport, "negotiated", None)
+        if negotiated is not None:
+            self._event("link", negotiated())
         self._event(
             "device",
             f"limb firmware {reply.firmware_major}.{reply.firmware_minor}, protocol "
@@ -569,4 +630,12 @@ def _result_name(code: int) -> str:
         return f"result {code}"
 
 
-__all__ = ["RECONNECT_POLICY", "LinkDriver", "LinkSettings", "LinkStats", "MsgType", "Transport"]
+__all__ = [
+    "RECONNECT_POLICY",
+    "LinkDriver",
+    "LinkSettings",
+    "LinkStats",
+    "MsgType",
+    "TickTiming",
+    "Transport",
+]

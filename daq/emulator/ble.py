@@ -1,4 +1,4 @@
-"""The emulated limb as a BLE peripheral, behind bleak's own API.
+"""The emulated limb as a BLE peripheral, behind bleak's own API, with a BLE link's timing.
 
 :class:`EmulatedAir` is a little radio world of :class:`EmulatedPeripheral` s. Its
 :meth:`~EmulatedAir.backends` are a ``BaseBleakClient`` and a ``BaseBleakScanner``
@@ -13,14 +13,33 @@ notification wrapping, the disconnect callback — is bleak's real code. The per
 :class:`LimbFirmware` behind a GATT server with the Nordic UART Service: writes to the
 write characteristic go to the firmware; the firmware's frames come back as notifications,
 one frame per notification when it fits the ATT payload (MTU − 3), split otherwise.
+
+Between the two sits a :class:`Connection`, the link layer as BLE paces it
+(:class:`LinkTiming`): data moves only at connection events, every ``interval_ms``; each
+event carries at most ``packets_per_event`` link-layer packets each way (an ATT payload
+longer than the data length takes several); a packet lost on the air (``loss_rate``) is
+sent again at the next event, and everything behind it waits; a peripheral with
+``peripheral_latency`` sleeps through that many events while it has nothing to send, so
+the host's writes wait for it; and a link with no packet heard for
+``supervision_timeout_ms`` drops. The ATT MTU is negotiated at connection as the smaller
+of the central's and the peripheral's; a write without response longer than its payload is
+refused, as a real stack refuses it.
+
+The air runs on a :class:`~daq.clock.Clock`: the wall clock by default, or the trial's
+:class:`~daq.clock.VirtualClock`, where the link runs its events up to the clock's time
+whenever the event loop gives it a turn (a clock with ``yield_every=1`` gives it one every
+tick), so trials over the emulated link are deterministic and run flat out.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import time
+import math
+import random
+from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass, fields
 from typing import Any, ClassVar
 
 from bleak.args import SizedBuffer
@@ -32,16 +51,207 @@ from bleak.backends.scanner import AdvertisementData, AdvertisementDataCallback,
 from bleak.backends.service import BleakGATTService, BleakGATTServiceCollection
 from bleak.exc import BleakDeviceNotFoundError, BleakError
 
+from daq.clock import Clock, VirtualClock, WallClock
 from daq.emulator.firmware import LimbFirmware
+from daq.errors import ConfigError
 from daq.link import nus
 
 NUS_SERVICE, NUS_WRITE, NUS_NOTIFY = nus.SERVICE, nus.WRITE, nus.NOTIFY
 CCCD = "00002902-0000-1000-8000-00805f9b34fb"
 DEFAULT_ADDRESS = "EE:00:00:00:DA:01"
 DEFAULT_NAME = "daq-limb-emu"
-STEP_S = 0.002
-"""How often the peripheral's firmware runs while connected."""
+STEP_S = 0.001
+"""The peripheral firmware's main-loop period."""
 ADVERTISING_INTERVAL_S = 0.1
+DEFAULT_ATT_MTU = 23
+"""Every BLE link starts at this ATT MTU; 20-byte payloads."""
+ATT_HEADER = 3
+L2CAP_HEADER = 4
+LIMB_QUEUE_PACKETS = 32
+"""Notifications the peripheral's stack holds for sending (a SoftDevice's
+``hvn_tx_queue_size``); a frame that finds it full is dropped, as ``ble_nus_data_send``
+refuses it."""
+HOST_QUEUE_PACKETS = 32
+"""Writes the central's controller holds; a write that finds it full waits for room."""
+
+
+@dataclass(frozen=True)
+class LinkTiming:
+    """A connection's parameters, as the central and the peripheral agree them."""
+
+    interval_ms: float = 15.0
+    """Connection interval: 7.5 ms to 4 s, in steps of 1.25 ms."""
+    peripheral_latency: int = 0
+    """Events the peripheral may sleep through while it has nothing to send (0–499)."""
+    supervision_timeout_ms: float = 4000.0
+    """No packet heard for this long and the link drops (100 ms – 32 s)."""
+    central_mtu: int = 247
+    """The largest ATT MTU the central offers; the link's is the smaller of both sides'."""
+    data_length: int = 251
+    """Link-layer payload octets (27 without data length extension, up to 251)."""
+    packets_per_event: int = 6
+    """Link-layer packets each way in one connection event (the stacks' event length)."""
+    loss_rate: float = 0.0
+    """Share of link-layer packets lost on the air, each sent again at the next event."""
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        steps = self.interval_ms / 1.25
+        if not (7.5 <= self.interval_ms <= 4000.0 and abs(steps - round(steps)) < 1e-9):
+            raise ConfigError(
+                f"the connection interval must be 7.5 to 4000 ms in steps of 1.25 ms, "
+                f"got {self.interval_ms:g}"
+            )
+        if not 0 <= self.peripheral_latency <= 499:
+            raise ConfigError(
+                f"the peripheral latency must be 0 to 499 events, got {self.peripheral_latency}"
+            )
+        if not 100.0 <= self.supervision_timeout_ms <= 32000.0:
+            raise ConfigError(
+                "the supervision timeout must be 100 to 32000 ms, "
+                f"got {self.supervision_timeout_ms:g}"
+            )
+        least = 2 * (1 + self.peripheral_latency) * self.interval_ms
+        if self.supervision_timeout_ms <= least:
+            raise ConfigError(
+                f"the supervision timeout ({self.supervision_timeout_ms:g} ms) must exceed "
+                f"2 × (1 + peripheral latency) × interval = {least:g} ms"
+            )
+        if not 23 <= self.central_mtu <= 517:
+            raise ConfigError(f"the ATT MTU must be 23 to 517, got {self.central_mtu}")
+        if not 27 <= self.data_length <= 251:
+            raise ConfigError(f"the data length must be 27 to 251 octets, got {self.data_length}")
+        if not 1 <= self.packets_per_event <= 100:
+            raise ConfigError(f"packets per event must be 1 to 100, got {self.packets_per_event}")
+        if not 0.0 <= self.loss_rate < 1.0:
+            raise ConfigError(f"the loss rate is a share from 0 to below 1, got {self.loss_rate:g}")
+
+    @property
+    def interval_s(self) -> float:
+        return self.interval_ms / 1000.0
+
+    @classmethod
+    def parse(cls, text: str | None) -> LinkTiming:
+        """``interval_ms=15,loss_rate=0.02`` (any of the fields; empty: the defaults)."""
+        known = {f.name: f for f in fields(cls)}
+        values: dict[str, Any] = {}
+        for item in (text or "").split(","):
+            if not item.strip():
+                continue
+            key, sep, value = (part.strip() for part in item.partition("="))
+            if not sep or key not in known:
+                raise ConfigError(
+                    f"the emulated BLE link takes name=value settings among "
+                    f"{', '.join(known)}; got {item.strip()!r}"
+                )
+            kind = int if known[key].type in ("int", int) else float
+            try:
+                values[key] = kind(value)
+            except ValueError:
+                raise ConfigError(
+                    f"the emulated BLE link's {key} must be a number, got {value!r}"
+                ) from None
+        return cls(**values)
+
+    def text(self) -> str:
+        """The settings as :meth:`parse` reads them."""
+        return ",".join(f"{f.name}={getattr(self, f.name):g}" for f in fields(self))
+
+
+def att_packets(payload: int, data_length: int) -> int:
+    """Link-layer packets one ATT write or notification of ``payload`` bytes takes."""
+    return math.ceil((payload + ATT_HEADER + L2CAP_HEADER) / data_length)
+
+
+class Connection:
+    """The link layer between the central and the peripheral, event by event.
+
+    Pure and timed by the caller: :meth:`write` and :meth:`notify` queue what each side
+    sends, :meth:`run_event` runs the next connection event and returns what crossed.
+    """
+
+    def __init__(self, timing: LinkTiming, att_mtu: int, start_s: float) -> None:
+        self.timing = timing
+        self.att_mtu = att_mtu
+        self.payload_size = att_mtu - ATT_HEADER
+        self.next_event_s = start_s + timing.interval_s
+        self._event = 0
+        self._last_awake = 0
+        self._last_heard_s = start_s
+        self._rng = random.Random(timing.seed)
+        self._to_limb: deque[bytes] = deque()
+        self._to_host: deque[bytes] = deque()
+        self.dropped = False
+        self.events = 0
+        self.lost_packets = 0
+        self.refused_notifications = 0
+
+    @property
+    def host_queue_full(self) -> bool:
+        return len(self._to_limb) >= HOST_QUEUE_PACKETS
+
+    def write(self, data: bytes) -> None:
+        """The central writes without response: at most one ATT payload."""
+        if len(data) > self.payload_size:
+            raise BleakError(
+                f"a write without response of {len(data)} bytes exceeds the "
+                f"{self.payload_size}-byte ATT payload (MTU {self.att_mtu})"
+            )
+        self._to_limb.append(bytes(data))
+
+    def notify(self, data: bytes) -> bool:
+        """The peripheral notifies at most one payload; False if its queue is full."""
+        if len(data) > self.payload_size:
+            raise ValueError(f"a notification of {len(data)} bytes exceeds the payload")
+        if len(self._to_host) >= LIMB_QUEUE_PACKETS:
+            self.refused_notifications += 1
+            return False
+        self._to_host.append(bytes(data))
+        return True
+
+    def _lost(self) -> bool:
+        if self.timing.loss_rate and self._rng.random() < self.timing.loss_rate:
+            self.lost_packets += 1
+            return True
+        return False
+
+    def _send(self, queue: deque[bytes]) -> list[bytes]:
+        """One direction of an event: in order, until the budget or a lost packet."""
+        sent: list[bytes] = []
+        budget = self.timing.packets_per_event
+        while queue:
+            cost = att_packets(len(queue[0]), self.timing.data_length)
+            if cost > budget and sent:
+                break
+            budget -= cost
+            if any(self._lost() for _ in range(cost)):
+                break  # not acknowledged: sent again at the next event, in order
+            sent.append(queue.popleft())
+        return sent
+
+    def run_event(self) -> tuple[float, list[bytes], list[bytes]]:
+        """The next event: (its time, what reached the peripheral, what reached the central).
+
+        Sets :attr:`dropped` once the supervision timeout has passed without a packet heard.
+        """
+        at = self.next_event_s
+        self._event += 1
+        self.events += 1
+        self.next_event_s = at + self.timing.interval_s
+        to_limb: list[bytes] = []
+        to_host: list[bytes] = []
+        awake = bool(self._to_host) or (
+            self._event - self._last_awake > self.timing.peripheral_latency
+        )
+        if awake:
+            self._last_awake = self._event
+            if not self._lost():  # the central's first packet of the event was heard
+                self._last_heard_s = at
+                to_limb = self._send(self._to_limb)
+                to_host = self._send(self._to_host)
+        if at - self._last_heard_s > self.timing.supervision_timeout_ms / 1000.0:
+            self.dropped = True
+        return at, to_limb, to_host
 
 
 class EmulatedPeripheral:
@@ -54,7 +264,7 @@ class EmulatedPeripheral:
         address: str = DEFAULT_ADDRESS,
         name: str = DEFAULT_NAME,
         rssi: int = -55,
-        mtu: int = 23,
+        mtu: int = 247,
         advertise_nus: bool = True,
         has_nus: bool = True,
     ) -> None:
@@ -63,6 +273,7 @@ class EmulatedPeripheral:
         self.name = name
         self.rssi = rssi
         self.mtu = mtu
+        """The largest ATT MTU this peripheral accepts (a BL652 with its SoftDevice: 247)."""
         self.advertise_nus = advertise_nus
         self.has_nus = has_nus
         self.write_delay_s = 0.0
@@ -70,19 +281,26 @@ class EmulatedPeripheral:
         self.fail_writes_with: BleakError | None = None
         """Raise this from the next writes (a stack error)."""
         self.writes: list[tuple[int, bool]] = []
-        """(length, with response) of every write received."""
+        """(length, with response) of every write that reached the firmware."""
         self.notifications: list[int] = []
-        """Length of every notification sent."""
+        """Length of every notification the firmware queued."""
         self.connections = 0
+        self.connection: Connection | None = None
+        """The link to the connected central (the last one's, after a disconnect)."""
+        self.clock: Clock = WallClock()
+        self._boot = self.clock.now()
         self._client: EmulatedBleakClient | None = None
-        self._boot = time.monotonic()
 
     def now(self) -> float:
-        return time.monotonic() - self._boot
+        return self.clock.now() - self._boot
+
+    def _use_clock(self, clock: Clock) -> None:
+        self.clock = clock
+        self._boot = clock.now()
 
     @property
     def payload_size(self) -> int:
-        return self.mtu - 3
+        return (self.connection.att_mtu if self.connection else DEFAULT_ATT_MTU) - ATT_HEADER
 
     @property
     def connected(self) -> bool:
@@ -94,11 +312,15 @@ class EmulatedPeripheral:
         if client is not None:
             client._lose_link()
 
-    def _attach(self, client: EmulatedBleakClient) -> None:
+    def _attach(self, client: EmulatedBleakClient, timing: LinkTiming) -> Connection:
         if self._client is not None:
             raise BleakError(f"{self.address} is already connected to another central")
         self._client = client
         self.connections += 1
+        # A mtu below 23 stands for a stack that reports less than a real link's minimum.
+        mtu = min(timing.central_mtu, self.mtu)
+        self.connection = Connection(timing, mtu, self.now())
+        return self.connection
 
     def _detach(self, client: EmulatedBleakClient) -> None:
         if self._client is client:
@@ -125,14 +347,22 @@ class EmulatedPeripheral:
 
 
 class EmulatedAir:
-    """The peripherals within reach, and the bleak backends that see them."""
+    """The peripherals within reach, the link timing a central gets with them, the clock."""
 
-    def __init__(self, *peripherals: EmulatedPeripheral) -> None:
+    def __init__(
+        self,
+        *peripherals: EmulatedPeripheral,
+        timing: LinkTiming | None = None,
+        clock: Clock | None = None,
+    ) -> None:
+        self.timing = timing or LinkTiming()
+        self.clock: Clock = clock if clock is not None else WallClock()
         self.peripherals: dict[str, EmulatedPeripheral] = {}
         for peripheral in peripherals:
             self.add(peripheral)
 
     def add(self, peripheral: EmulatedPeripheral) -> EmulatedPeripheral:
+        peripheral._use_clock(self.clock)
         self.peripherals[peripheral.address.upper()] = peripheral
         return peripheral
 
@@ -146,15 +376,16 @@ class EmulatedAir:
         return client, scanner
 
 
-_DEFAULT_AIR: EmulatedAir | None = None
+_DEFAULT_AIRS: dict[LinkTiming, EmulatedAir] = {}
 
 
-def default_air() -> EmulatedAir:
-    """The air ``DAQ_BLE_BACKEND=emulator`` uses: one limb, named ``daq-limb-emu``."""
-    global _DEFAULT_AIR
-    if _DEFAULT_AIR is None:
-        _DEFAULT_AIR = EmulatedAir(EmulatedPeripheral())
-    return _DEFAULT_AIR
+def default_air(timing: LinkTiming | None = None) -> EmulatedAir:
+    """The air ``DAQ_BLE_BACKEND=emulator`` uses: one limb, named ``daq-limb-emu``, on the
+    wall clock; one air for each link timing asked for."""
+    timing = timing or LinkTiming()
+    if timing not in _DEFAULT_AIRS:
+        _DEFAULT_AIRS[timing] = EmulatedAir(EmulatedPeripheral(), timing=timing)
+    return _DEFAULT_AIRS[timing]
 
 
 class EmulatedBleakScanner(BaseBleakScanner):
@@ -215,8 +446,10 @@ class EmulatedBleakClient(BaseBleakClient):
             timeout=kwargs.pop("timeout", 10.0),
         )
         self._peripheral: EmulatedPeripheral | None = None
+        self._connection: Connection | None = None
         self._notify: dict[int, NotifyCallback] = {}
         self._task: asyncio.Task[None] | None = None
+        self._firmware_s = 0.0
 
     @property
     def name(self) -> str:
@@ -225,7 +458,12 @@ class EmulatedBleakClient(BaseBleakClient):
 
     @property
     def mtu_size(self) -> int:
-        return self._peripheral.mtu if self._peripheral is not None else 23
+        return self._connection.att_mtu if self._connection is not None else DEFAULT_ATT_MTU
+
+    @property
+    def connection_interval_ms(self) -> float | None:
+        """The negotiated interval (bleak's platform backends do not expose it)."""
+        return self._connection.timing.interval_ms if self._connection is not None else None
 
     @property
     def is_connected(self) -> bool:
@@ -237,10 +475,11 @@ class EmulatedBleakClient(BaseBleakClient):
             raise BleakDeviceNotFoundError(
                 self.address, f"Device with address {self.address} was not found."
             )
-        peripheral._attach(self)
+        self._connection = peripheral._attach(self, self.air.timing)
         self._peripheral = peripheral
+        self._firmware_s = peripheral.now()
         self.services = peripheral._services()
-        self._task = asyncio.create_task(self._serve(peripheral))
+        self._task = asyncio.create_task(self._serve(peripheral, self._connection))
 
     async def disconnect(self) -> None:
         self._end()
@@ -248,7 +487,7 @@ class EmulatedBleakClient(BaseBleakClient):
     def _end(self) -> bool:
         peripheral, self._peripheral = self._peripheral, None
         task, self._task = self._task, None
-        if task is not None:
+        if task is not None and task is not asyncio.current_task():
             task.cancel()
         self._notify.clear()
         if peripheral is None:
@@ -289,22 +528,26 @@ class EmulatedBleakClient(BaseBleakClient):
         self, characteristic: BleakGATTCharacteristic, data: SizedBuffer, response: bool
     ) -> None:
         peripheral = self._connected_peripheral()
+        connection = self._connection
+        assert connection is not None
         if characteristic.uuid != NUS_WRITE:
             raise BleakError(f"characteristic {characteristic.uuid} does not take writes")
         payload = bytes(data)
-        if not response and len(payload) > peripheral.payload_size:
-            raise BleakError(
-                f"a write without response of {len(payload)} bytes exceeds "
-                f"{peripheral.payload_size} bytes"
-            )
         if peripheral.fail_writes_with is not None:
             raise peripheral.fail_writes_with
         if peripheral.write_delay_s:
             await asyncio.sleep(peripheral.write_delay_s)
-            if self._peripheral is not peripheral:
-                raise BleakError("Not connected")
-        peripheral.writes.append((len(payload), response))
-        peripheral.firmware.receive(payload, peripheral.now())
+        while self._peripheral is peripheral and connection.host_queue_full:
+            await self.air.clock.sleep_until(self.air.clock.now() + STEP_S)
+        if self._peripheral is not peripheral:
+            raise BleakError("Not connected")
+        if response:
+            # A write with response may be long (ATT's prepared writes); it is acknowledged
+            # here at once, which is all the host ever asks of one.
+            for start in range(0, len(payload), connection.payload_size):
+                connection.write(payload[start : start + connection.payload_size])
+            return
+        connection.write(payload)
 
     async def write_gatt_descriptor(
         self, descriptor: BleakGATTDescriptor, data: SizedBuffer
@@ -323,14 +566,48 @@ class EmulatedBleakClient(BaseBleakClient):
     async def stop_notify(self, characteristic: BleakGATTCharacteristic) -> None:
         self._notify.pop(characteristic.handle, None)
 
-    async def _serve(self, peripheral: EmulatedPeripheral) -> None:
-        """The peripheral's main loop while connected: run the firmware, notify its frames."""
-        size = peripheral.payload_size
-        while True:
-            for frame in peripheral.firmware.advance(peripheral.now()):
-                for callback in list(self._notify.values()):
-                    for start in range(0, len(frame), size):
-                        chunk = frame[start : start + size]
+    def _run_firmware(
+        self, peripheral: EmulatedPeripheral, connection: Connection, to: float
+    ) -> None:
+        """The firmware's main loop up to ``to``: its frames go to the link's queue."""
+        size = connection.payload_size
+        t = self._firmware_s
+        while t < to:
+            t = min(t + STEP_S, to)
+            for frame in peripheral.firmware.advance(t):
+                for start in range(0, len(frame), size):
+                    chunk = frame[start : start + size]
+                    if connection.notify(chunk):
                         peripheral.notifications.append(len(chunk))
-                        callback(bytearray(chunk))
-            await asyncio.sleep(STEP_S)
+        self._firmware_s = max(t, self._firmware_s)
+
+    def run_until(self, now: float) -> None:
+        """Every connection event up to ``now`` (the peripheral's time), then the firmware."""
+        peripheral, connection = self._peripheral, self._connection
+        while peripheral is not None and connection is not None:
+            if connection.next_event_s > now:
+                self._run_firmware(peripheral, connection, now)
+                return
+            self._run_firmware(peripheral, connection, connection.next_event_s)
+            at, to_limb, to_host = connection.run_event()
+            for data in to_limb:
+                peripheral.writes.append((len(data), False))
+                peripheral.firmware.receive(data, at)
+            for data in to_host:
+                for callback in list(self._notify.values()):
+                    callback(bytearray(data))
+            if connection.dropped:
+                self._lose_link()
+                return
+
+    async def _serve(self, peripheral: EmulatedPeripheral, connection: Connection) -> None:
+        """The link while connected: on a virtual clock, at every turn of the event loop
+        (the clock's time moves only when the host sleeps on it); else at each event."""
+        virtual = isinstance(self.air.clock, VirtualClock)
+        while self._peripheral is peripheral:
+            self.run_until(peripheral.now())
+            if virtual:
+                await asyncio.sleep(0)
+            else:
+                # The firmware catches up in steps at the event, so sleep until it.
+                await asyncio.sleep(max(connection.next_event_s - peripheral.now(), 0.0))

@@ -68,13 +68,33 @@ def link_stats(events: Iterable[dict[str, Any]]) -> dict[str, int] | None:
     return {key: counts[key] for key in LINK_COUNTERS if key in counts}
 
 
+LINK_TIMING = ("latency_p50_ms", "latency_p99_ms", "samples_per_tick", "stale_ticks")
+"""A row's keys from the link driver's ``link-timing`` event, named as there."""
+
+
+def link_timing(events: Iterable[dict[str, Any]]) -> dict[str, float]:
+    """What the ticks saw of the link (its last ``link-timing`` event): sense-to-command
+    latency, new samples per tick, ticks with none; empty for drivers with no link."""
+    message = None
+    for event in events:
+        if event.get("kind") == "link-timing":
+            message = str(event.get("message", ""))
+    if message is None:
+        return {}
+    figures = dict(re.findall(r"(\w+)=([-+.\w]+)", message))
+    return {key: float(figures[key]) for key in LINK_TIMING if key in figures}
+
+
 def report_row(frame: pd.DataFrame) -> dict[str, Any]:
     """A recording's row: :func:`daq.metrics.summary`, plus why it ended (``reason``) and,
-    for a link driver, its frame counters (``link``)."""
+    for a link driver, its frame counters (``link``) and what its ticks saw of it
+    (:data:`LINK_TIMING`)."""
     row = summary(frame)
     outcome = frame.attrs.get("outcome") or {}
     row["reason"] = outcome.get("reason", "cut short: no outcome recorded")
-    row["link"] = link_stats(frame.attrs.get("events", []))
+    events = frame.attrs.get("events", [])
+    row["link"] = link_stats(events)
+    row.update(link_timing(events))
     if row["exit_status"] == "abort" and str(row["reason"]).startswith("interrupted"):
         row["exit_status"] = "interrupted"  # the loop records Ctrl-C as an abort; not a safety stop
     if row["controller"] == "open-loop":
@@ -204,6 +224,10 @@ SUMMARY_COLUMNS: dict[str, Column] = {
     "u1_duty": Column("u1 duty", "{:.2f}", True),
     "u2_duty": Column("u2 duty", "{:.2f}", True),
     "overruns": Column("overruns", "{}", True),
+    # A link driver's only: columns that no row has are left out.
+    "latency_p50_ms": Column("lat p50 ms", "{:.1f}", True),
+    "latency_p99_ms": Column("lat p99 ms", "{:.1f}", True),
+    "stale_ticks": Column("stale", "{:.0f}", True),
     "exit_status": Column("status"),
 }
 

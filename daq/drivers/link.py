@@ -197,9 +197,10 @@ class TickTiming:
     def sent(self, host_s: float, sensed_s: float) -> None:
         self._ages.append(host_s - sensed_s)
 
-    def latencies_ms(self) -> np.ndarray:
+    def latencies_ms(self) -> Vector:
         """Sense-to-command latency of every command sent, ms."""
-        return (np.frombuffer(self._ages, dtype=float) - self._offset_s) * 1e3
+        ages: Vector = np.frombuffer(self._ages, dtype=np.float64)
+        return (ages - self._offset_s) * 1e3
 
     def line(self) -> str:
         latency = self.latencies_ms()

@@ -37,6 +37,7 @@ import asyncio
 import contextlib
 import math
 import random
+from array import array
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, fields
@@ -179,34 +180,36 @@ class Connection:
         self._last_awake = 0
         self._last_heard_s = start_s
         self._rng = random.Random(timing.seed)
-        self._to_limb: deque[bytes] = deque()
-        self._to_host: deque[bytes] = deque()
+        self._to_limb: deque[tuple[float, bytes]] = deque()
+        self._to_host: deque[tuple[float, bytes]] = deque()
         self.dropped = False
         self.events = 0
         self.lost_packets = 0
         self.refused_notifications = 0
+        self.write_waits_s = array("d")
+        """How long each write waited for the event that carried it to the peripheral."""
 
     @property
     def host_queue_full(self) -> bool:
         return len(self._to_limb) >= HOST_QUEUE_PACKETS
 
-    def write(self, data: bytes) -> None:
+    def write(self, data: bytes, now: float) -> None:
         """The central writes without response: at most one ATT payload."""
         if len(data) > self.payload_size:
             raise BleakError(
                 f"a write without response of {len(data)} bytes exceeds the "
                 f"{self.payload_size}-byte ATT payload (MTU {self.att_mtu})"
             )
-        self._to_limb.append(bytes(data))
+        self._to_limb.append((now, bytes(data)))
 
-    def notify(self, data: bytes) -> bool:
+    def notify(self, data: bytes, now: float) -> bool:
         """The peripheral notifies at most one payload; False if its queue is full."""
         if len(data) > self.payload_size:
             raise ValueError(f"a notification of {len(data)} bytes exceeds the payload")
         if len(self._to_host) >= LIMB_QUEUE_PACKETS:
             self.refused_notifications += 1
             return False
-        self._to_host.append(bytes(data))
+        self._to_host.append((now, bytes(data)))
         return True
 
     def _lost(self) -> bool:
@@ -215,12 +218,12 @@ class Connection:
             return True
         return False
 
-    def _send(self, queue: deque[bytes]) -> list[bytes]:
+    def _send(self, queue: deque[tuple[float, bytes]]) -> list[tuple[float, bytes]]:
         """One direction of an event: in order, until the budget or a lost packet."""
-        sent: list[bytes] = []
+        sent: list[tuple[float, bytes]] = []
         budget = self.timing.packets_per_event
         while queue:
-            cost = att_packets(len(queue[0]), self.timing.data_length)
+            cost = att_packets(len(queue[0][1]), self.timing.data_length)
             if cost > budget and sent:
                 break
             budget -= cost
@@ -238,8 +241,8 @@ class Connection:
         self._event += 1
         self.events += 1
         self.next_event_s = at + self.timing.interval_s
-        to_limb: list[bytes] = []
-        to_host: list[bytes] = []
+        to_limb: list[tuple[float, bytes]] = []
+        to_host: list[tuple[float, bytes]] = []
         awake = bool(self._to_host) or (
             self._event - self._last_awake > self.timing.peripheral_latency
         )
@@ -251,7 +254,8 @@ class Connection:
                 to_host = self._send(self._to_host)
         if at - self._last_heard_s > self.timing.supervision_timeout_ms / 1000.0:
             self.dropped = True
-        return at, to_limb, to_host
+        self.write_waits_s.extend(at - queued for queued, _ in to_limb)
+        return at, [data for _, data in to_limb], [data for _, data in to_host]
 
 
 class EmulatedPeripheral:
@@ -541,13 +545,14 @@ class EmulatedBleakClient(BaseBleakClient):
             await self.air.clock.sleep_until(self.air.clock.now() + STEP_S)
         if self._peripheral is not peripheral:
             raise BleakError("Not connected")
+        now = peripheral.now()
         if response:
             # A write with response may be long (ATT's prepared writes); it is acknowledged
             # here at once, which is all the host ever asks of one.
             for start in range(0, len(payload), connection.payload_size):
-                connection.write(payload[start : start + connection.payload_size])
+                connection.write(payload[start : start + connection.payload_size], now)
             return
-        connection.write(payload)
+        connection.write(payload, now)
 
     async def write_gatt_descriptor(
         self, descriptor: BleakGATTDescriptor, data: SizedBuffer
@@ -577,7 +582,7 @@ class EmulatedBleakClient(BaseBleakClient):
             for frame in peripheral.firmware.advance(t):
                 for start in range(0, len(frame), size):
                     chunk = frame[start : start + size]
-                    if connection.notify(chunk):
+                    if connection.notify(chunk, t):
                         peripheral.notifications.append(len(chunk))
         self._firmware_s = max(t, self._firmware_s)
 

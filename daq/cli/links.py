@@ -1,7 +1,9 @@
-"""``daq scan`` (limbs in BLE range) and ``daq emulate`` (an emulated limb on a pty).
+"""``daq scan`` (limbs in BLE range) and ``daq emulate`` (an emulated limb on a pty, or
+the settings of the emulated BLE link).
 
-``DAQ_BLE_BACKEND`` is read here, at the CLI's edge, and nowhere below it:
-:func:`ble_backend_from_environment` turns it into the BLE driver's ``backend`` option.
+``DAQ_BLE_BACKEND`` and ``DAQ_BLE_EMULATED_LINK`` are read here, at the CLI's edge, and
+nowhere below it: :func:`ble_driver_options` turns them into the BLE driver's ``backend``
+and ``emulated_link`` options.
 """
 
 from __future__ import annotations
@@ -12,14 +14,19 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated
 
 import typer
 
 from daq.errors import ConfigError
 
+if TYPE_CHECKING:
+    from daq.emulator.ble import LinkTiming
+
 FAULTS = "Faults to inject"
+BLE_LINK = "The emulated BLE link (with --ble)"
 BLE_BACKEND_ENV = "DAQ_BLE_BACKEND"
+BLE_LINK_ENV = "DAQ_BLE_EMULATED_LINK"
 MAX_LATENCY_MS = 60_000.0
 
 
@@ -37,16 +44,43 @@ def ble_backend_from_environment() -> str | None:
     return choice
 
 
+def emulated_link_from_environment(backend: str | None) -> str | None:
+    """``DAQ_BLE_EMULATED_LINK`` (checked) for the emulator ``backend``; None when unset."""
+    from daq.emulator.ble import LinkTiming
+
+    link = os.environ.get(BLE_LINK_ENV, "").strip()
+    if not link:
+        return None
+    if backend != "emulator":
+        raise ConfigError(
+            f"{BLE_LINK_ENV} sets the emulated link: it needs {BLE_BACKEND_ENV}=emulator"
+        )
+    LinkTiming.parse(link)
+    return link
+
+
 def ble_driver_options(driver: str | None) -> dict[str, str]:
     """The driver options the environment adds for ``driver`` (only ever for ``ble``)."""
-    backend = ble_backend_from_environment() if driver == "ble" else None
-    return {"backend": backend} if backend is not None else {}
+    if driver != "ble":
+        return {}
+    backend = ble_backend_from_environment()
+    link = emulated_link_from_environment(backend)
+    options = {"backend": backend} if backend is not None else {}
+    return options | ({"emulated_link": link} if link is not None else {})
 
 
 def scan(
     timeout: Annotated[float, typer.Option(help="Seconds to listen for advertisements.")] = 5.0,
     every_device: Annotated[
         bool, typer.Option("--all", help="List every BLE device, not only limbs.")
+    ] = False,
+    connect: Annotated[
+        bool,
+        typer.Option(
+            "--connect",
+            help="Connect to each limb found for its negotiated ATT MTU and connection "
+            "interval (where the platform exposes it).",
+        ),
     ] = False,
 ) -> None:
     """List nearby limbs: BLE devices advertising the Nordic UART Service.
@@ -60,9 +94,16 @@ def scan(
 
     if not (math.isfinite(timeout) and timeout > 0):
         raise ConfigError(f"--timeout must be a positive number of seconds, got {timeout:g}")
-    _, scanner_backend = backends(ble_backend_from_environment() or "platform")
+    backend = ble_backend_from_environment() or "platform"
+    client_backend, scanner_backend = backends(backend, emulated_link_from_environment(backend))
     found = asyncio.run(
-        ble_scan(timeout, every_device=every_device, scanner_backend=scanner_backend)
+        ble_scan(
+            timeout,
+            every_device=every_device,
+            scanner_backend=scanner_backend,
+            client_backend=client_backend if connect else None,
+            connect=connect,
+        )
     )
     if not found:
         what = (
@@ -70,10 +111,17 @@ def scan(
         )
         print(f"no {what} found in {timeout:g} s", file=sys.stderr)
         return
-    print(f"{'address':<20} {'rssi':>5}  {'limb':<4}  name")
+    link = f"  {'mtu':>4}  {'interval':>11}" if connect else ""
+    print(f"{'address':<20} {'rssi':>5}  {'limb':<4}{link}  name")
     for device in found:
         limb = "yes" if device.limb else "no"
-        print(f"{device.address:<20} {device.rssi:>5}  {limb:<4}  {device.name or '-'}")
+        if connect:
+            interval = (
+                f"{device.interval_ms:g} ms" if device.interval_ms is not None else "not exposed"
+            )
+            mtu = str(device.att_mtu) if device.att_mtu is not None else "-"
+            link = f"  {mtu:>4}  {interval:>11}"
+        print(f"{device.address:<20} {device.rssi:>5}  {limb:<4}{link}  {device.name or '-'}")
 
 
 def emulate(
@@ -134,6 +182,55 @@ def emulate(
             rich_help_panel=FAULTS,
         ),
     ] = False,
+    ble: Annotated[
+        bool,
+        typer.Option(
+            "--ble",
+            help="Set up the emulated BLE limb instead: print the environment that gives "
+            "daq run --driver ble this link.",
+            rich_help_panel=BLE_LINK,
+        ),
+    ] = False,
+    interval_ms: Annotated[
+        float,
+        typer.Option(help="Connection interval, ms (7.5 to 4000).", rich_help_panel=BLE_LINK),
+    ] = 15.0,
+    peripheral_latency: Annotated[
+        int,
+        typer.Option(
+            help="Events the limb may sleep through with nothing to send.",
+            rich_help_panel=BLE_LINK,
+        ),
+    ] = 0,
+    supervision_timeout_ms: Annotated[
+        float,
+        typer.Option(help="No packet for this long drops the link, ms.", rich_help_panel=BLE_LINK),
+    ] = 4000.0,
+    mtu: Annotated[
+        int,
+        typer.Option(
+            help="The ATT MTU the host offers (the limb's is 247; the smaller one holds).",
+            rich_help_panel=BLE_LINK,
+        ),
+    ] = 247,
+    data_length: Annotated[
+        int,
+        typer.Option(
+            help="Link-layer payload octets (27 without data length extension).",
+            rich_help_panel=BLE_LINK,
+        ),
+    ] = 251,
+    packets_per_event: Annotated[
+        int,
+        typer.Option(help="Link-layer packets each way per event.", rich_help_panel=BLE_LINK),
+    ] = 6,
+    loss_rate: Annotated[
+        float,
+        typer.Option(
+            help="Share of packets lost on the air (resent at the next event).",
+            rich_help_panel=BLE_LINK,
+        ),
+    ] = 0.0,
 ) -> None:
     """Run an emulated limb on a pseudo-terminal and print its path.
 
@@ -142,7 +239,39 @@ def emulate(
 
     Example: daq emulate (prints e.g. /dev/pts/4), then in another shell
     daq run --driver serial --port /dev/pts/4. Ctrl-C stops it.
+
+    With --ble: the emulated BLE limb lives in the host's own process (bleak's backend, no
+    radio), so this prints the environment for it: eval "$(daq emulate --ble
+    --interval-ms 30)", then daq run --driver ble --name daq-limb-emu.
     """
+    if ble:
+        from daq.emulator.ble import LinkTiming
+
+        pty_settings = (protocol_version, corrupt_rate, drop_rate, latency_ms, legacy_ascii)
+        pty_times = (garbage_every, freeze_after, sensor_fault_after, sensor_stop_after, mute_after)
+        if (
+            plant is not None
+            or link is not None
+            or pty_settings != (1, 0.0, 0.0, 0.0, False)
+            or any(after is not None for after in pty_times)
+        ):
+            raise ConfigError(
+                "--ble takes the link's settings and --seed only: --plant, --link and the "
+                "faults are the pty emulator's"
+            )
+        _print_ble_environment(
+            LinkTiming(
+                interval_ms=interval_ms,
+                peripheral_latency=peripheral_latency,
+                supervision_timeout_ms=supervision_timeout_ms,
+                central_mtu=mtu,
+                data_length=data_length,
+                packets_per_event=packets_per_event,
+                loss_rate=loss_rate,
+                seed=seed,
+            )
+        )
+        return
     from daq.emulator.control import paper_controller
     from daq.emulator.firmware import Faults, LimbFirmware
     from daq.emulator.pty import PtyEmulator
@@ -228,3 +357,19 @@ def emulate(
             file=sys.stderr,
             flush=True,
         )
+
+
+def _print_ble_environment(timing: LinkTiming) -> None:
+    """The environment that gives ``daq run --driver ble`` the emulated limb over ``timing``."""
+    import shlex
+
+    from daq.emulator.ble import DEFAULT_NAME, LIMB_MTU
+
+    print(f"export {BLE_BACKEND_ENV}=emulator {BLE_LINK_ENV}={shlex.quote(timing.text())}")
+    print(
+        f"emulated BLE limb {DEFAULT_NAME!r}: ATT MTU {min(timing.central_mtu, LIMB_MTU)}, "
+        f"connection interval {timing.interval_ms:g} ms, {timing.packets_per_event} packets "
+        f"per event, loss {timing.loss_rate:g}; it runs inside the host's process: eval the "
+        f"line above, then run: daq run --driver ble --name {DEFAULT_NAME}",
+        file=sys.stderr,
+    )

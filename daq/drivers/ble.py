@@ -258,7 +258,7 @@ class BleTransport:
             raise _bluetooth_error(f"disconnecting from {self.where}", exc) from exc
 
     def negotiated(self) -> str:
-        """The link's negotiated settings, as a line for the recording."""
+        """The link's negotiated settings, for the recording's device event."""
         interval = self.connection_interval_ms
         mtu = self.att_mtu
         return (
@@ -345,6 +345,28 @@ class FoundDevice:
     rssi: int
     limb: bool
     """It advertises the Nordic UART Service."""
+    att_mtu: int | None = None
+    """Negotiated on a connection (``scan(connect=True)``); None if not connected."""
+    interval_ms: float | None = None
+    """Likewise, where the platform exposes it."""
+
+
+async def _negotiated(
+    device: BLEDevice, client_backend: type[BaseBleakClient] | None
+) -> tuple[int | None, float | None]:
+    """Connect to ``device`` for its ATT MTU and connection interval, then disconnect."""
+    client = BleakClient(device, backend=client_backend)
+    try:
+        await client.connect()
+    except (TimeoutError, BleakError, OSError) as exc:
+        raise _bluetooth_error(f"cannot connect to BLE device {device.address}", exc) from exc
+    try:
+        return client.mtu_size, getattr(client._backend, "connection_interval_ms", None)
+    finally:
+        try:
+            await client.disconnect()
+        except (BleakError, OSError) as exc:
+            raise _bluetooth_error(f"disconnecting from {device.address}", exc) from exc
 
 
 async def scan(
@@ -352,8 +374,11 @@ async def scan(
     *,
     every_device: bool = False,
     scanner_backend: type[BaseBleakScanner] | None = None,
+    client_backend: type[BaseBleakClient] | None = None,
+    connect: bool = False,
 ) -> list[FoundDevice]:
-    """Devices advertising the Nordic UART Service (or every device), strongest first."""
+    """Devices advertising the Nordic UART Service (or every device), strongest first;
+    with ``connect``, each limb's negotiated ATT MTU and interval too."""
     options: dict[str, Any] = {}
     if scanner_backend is not None:
         options["backend"] = scanner_backend
@@ -363,13 +388,15 @@ async def scan(
         seen = await BleakScanner.discover(timeout_s, return_adv=True, **options)
     except (BleakError, OSError) as exc:
         raise _bluetooth_error("cannot scan", exc) from exc
-    found = [
-        FoundDevice(
-            device.address,
-            adv.local_name or device.name,
-            adv.rssi,
-            NUS_SERVICE in [u.lower() for u in adv.service_uuids],
+    found = []
+    for device, adv in seen.values():
+        limb = NUS_SERVICE in [u.lower() for u in adv.service_uuids]
+        mtu, interval = (
+            await _negotiated(device, client_backend) if connect and limb else (None, None)
         )
-        for device, adv in seen.values()
-    ]
+        found.append(
+            FoundDevice(
+                device.address, adv.local_name or device.name, adv.rssi, limb, mtu, interval
+            )
+        )
     return sorted(found, key=lambda d: -d.rssi)

@@ -92,7 +92,7 @@ class Transport(Protocol):
     def describe(self) -> dict[str, Any]: ...
 
     # Optional: ``counters() -> dict[str, int]``, added to the closing link statistics;
-    # ``negotiated() -> str``, the link's negotiated settings, recorded at connect.
+    # ``negotiated() -> str``, the link's negotiated settings, added to the device event.
 
 
 @dataclass(frozen=True)
@@ -568,14 +568,13 @@ class LinkDriver:
         rtt = self.stats.round_trip_ms
         self.timing, self._new_samples = TickTiming(), 0  # the trial's ticks start now
         negotiated = getattr(self.transport, "negotiated", None)
-        if negotiated is not None:
-            self._event("link", negotiated())
         self._event(
             "device",
             f"limb firmware {reply.firmware_major}.{reply.firmware_minor}, protocol "
             f"{reply.protocol_version}, telemetry {reply.telemetry_hz} Hz, watchdog "
             f"{s.watchdog_ms} ms, round trip "
-            + (f"{rtt:.1f} ms" if rtt is not None else "unmeasured"),
+            + (f"{rtt:.1f} ms" if rtt is not None else "unmeasured")
+            + (f"; {negotiated()}" if negotiated is not None else ""),
         )
 
     def _take_hello_reply(self) -> HelloReply | None:

@@ -66,6 +66,8 @@ STEP_S = 0.001
 ADVERTISING_INTERVAL_S = 0.1
 DEFAULT_ATT_MTU = 23
 """Every BLE link starts at this ATT MTU; 20-byte payloads."""
+LIMB_MTU = 247
+"""The largest ATT MTU the limb accepts (a BL652 with its SoftDevice)."""
 ATT_HEADER = 3
 L2CAP_HEADER = 4
 LIMB_QUEUE_PACKETS = 32
@@ -268,7 +270,7 @@ class EmulatedPeripheral:
         address: str = DEFAULT_ADDRESS,
         name: str = DEFAULT_NAME,
         rssi: int = -55,
-        mtu: int = 247,
+        mtu: int = LIMB_MTU,
         advertise_nus: bool = True,
         has_nus: bool = True,
     ) -> None:
@@ -277,7 +279,7 @@ class EmulatedPeripheral:
         self.name = name
         self.rssi = rssi
         self.mtu = mtu
-        """The largest ATT MTU this peripheral accepts (a BL652 with its SoftDevice: 247)."""
+        """The largest ATT MTU this peripheral accepts."""
         self.advertise_nus = advertise_nus
         self.has_nus = has_nus
         self.write_delay_s = 0.0

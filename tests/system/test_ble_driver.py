@@ -43,7 +43,7 @@ def limb(air: EmulatedAir) -> EmulatedPeripheral:
 def default_air(monkeypatch: pytest.MonkeyPatch) -> EmulatedAir:
     """``DAQ_BLE_BACKEND=emulator`` (read by the CLI only) with a fresh default air."""
     monkeypatch.setenv(BLE_BACKEND_ENV, "emulator")
-    monkeypatch.setattr(emulated_ble, "_DEFAULT_AIR", None)
+    monkeypatch.setattr(emulated_ble, "_DEFAULT_AIRS", {})
     return emulated_ble.default_air()
 
 

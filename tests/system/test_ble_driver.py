@@ -6,6 +6,7 @@ are tested in ``tests/unit/test_ble_driver.py``, the protocol's logic on the vir
 from __future__ import annotations
 
 import asyncio
+import shlex
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from bleak.exc import BleakError
 
 import daq
 import daq.emulator.ble as emulated_ble
-from daq.cli.links import BLE_BACKEND_ENV
+from daq.cli.links import BLE_BACKEND_ENV, BLE_LINK_ENV
 from daq.clock import WallClock
 from daq.drivers.ble import NUS_SERVICE, BleDriver, scan
 from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
@@ -271,3 +272,38 @@ def test_cli_wrong_version_is_one_clear_line(
     lines = [line for line in result.err.splitlines() if line.strip()]
     assert len(lines) == 1 and "speaks link protocol version 2" in lines[0]
     assert "Traceback" not in result.err
+
+
+def test_daq_scan_connects_for_the_negotiated_link(
+    cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(emulated_ble, "_DEFAULT_AIRS", {})
+    monkeypatch.setenv(BLE_BACKEND_ENV, "emulator")
+    monkeypatch.setenv(BLE_LINK_ENV, "interval_ms=30,central_mtu=185")
+    result = cli("scan", "--timeout", "0.3", "--connect")
+    assert result.code == 0, result.err
+    header, row = result.out.splitlines()
+    assert header.split() == ["address", "rssi", "limb", "mtu", "interval", "name"]
+    assert row.split() == ["EE:00:00:00:DA:01", "-55", "yes", "185", "30", "ms", "daq-limb-emu"]
+
+
+def test_daq_run_over_the_link_that_daq_emulate_ble_sets(
+    cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    monkeypatch.setattr(emulated_ble, "_DEFAULT_AIRS", {})
+    printed = cli("emulate", "--ble", "--interval-ms", "30", "--mtu", "185")
+    assert printed.code == 0, printed.err
+    for assignment in shlex.split(printed.out.removeprefix("export ")):
+        name, _, value = assignment.partition("=")
+        monkeypatch.setenv(name, value)
+    out = tmp_path / "a.mcap"
+    result = cli("run", "--driver", "ble", "--name", "daq-limb-emu", "-d", "1", "-q", "--out", out)
+    assert result.code == 0, result.err
+    frame = daq.load(out)
+    assert frame.attrs["trial"]["spec"]["driver_options"]["emulated_link"].startswith(
+        "interval_ms=30,"
+    )
+    transport = frame.attrs["trial"]["driver"]["transport"]
+    assert (transport["att_mtu"], transport["connection_interval_ms"]) == (185, 30.0)
+    device = next(e["message"] for e in frame.attrs["events"] if e["kind"] == "device")
+    assert device.endswith("ATT MTU 185 (182-byte payloads), connection interval 30 ms")

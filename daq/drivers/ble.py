@@ -22,6 +22,7 @@ tried, and tested, without a radio. Nothing here reads the environment: the CLI 
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -37,6 +38,8 @@ from daq.clock import Clock, WallClock
 from daq.drivers.link import LinkDriver, LinkSettings
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link import nus
+
+log = logging.getLogger(__name__)
 
 NUS_SERVICE = nus.SERVICE
 WRITE_TIMEOUT_S = 0.5
@@ -169,6 +172,7 @@ class BleTransport:
         except BaseException:
             await self.close()
             raise
+        log.info("connected to %s: %s", self.where, self._settings())
 
     async def _subscribe(self, client: BleakClient) -> None:
         service = client.services.get_service(NUS_SERVICE)
@@ -259,12 +263,12 @@ class BleTransport:
 
     def negotiated(self) -> str:
         """The link's negotiated settings, for the recording's device event."""
-        interval = self.connection_interval_ms
-        mtu = self.att_mtu
+        return f"BLE link: {self._settings()}"
+
+    def _settings(self) -> str:
+        mtu, interval = self.att_mtu, self.connection_interval_ms
         return (
-            f"BLE link: ATT MTU {mtu} ({mtu - 3}-byte payloads)"
-            if mtu is not None
-            else "BLE link: ATT MTU unknown"
+            f"ATT MTU {mtu} ({mtu - 3}-byte payloads)" if mtu is not None else "ATT MTU unknown"
         ) + (
             f", connection interval {interval:g} ms"
             if interval is not None

@@ -297,8 +297,12 @@ def test_daq_run_over_the_link_that_daq_emulate_ble_sets(
         name, _, value = assignment.partition("=")
         monkeypatch.setenv(name, value)
     out = tmp_path / "a.mcap"
-    result = cli("run", "--driver", "ble", "--name", "daq-limb-emu", "-d", "1", "-q", "--out", out)
+    result = cli("run", "--driver", "ble", "--name", "daq-limb-emu", "-d", "1", "--out", out)
     assert result.code == 0, result.err
+    assert (
+        "connected to BLE device EE:00:00:00:DA:01 (daq-limb-emu): ATT MTU 185 (182-byte "
+        "payloads), connection interval 30 ms" in " ".join(result.err.split())
+    )
     frame = daq.load(out)
     assert frame.attrs["trial"]["spec"]["driver_options"]["emulated_link"].startswith(
         "interval_ms=30,"

@@ -25,6 +25,10 @@ the host's writes wait for it; and a link with no packet heard for
 of the central's and the peripheral's; a write without response longer than its payload is
 refused, as a real stack refuses it.
 
+The model is ours rather than Bumble's: Bumble's in-process link hands each packet over at
+the event loop's next turn, with no connection events, on asyncio's own time; what matters
+here is the pacing, on the trial's clock.
+
 The air runs on a :class:`~daq.clock.Clock`: the wall clock by default, or the trial's
 :class:`~daq.clock.VirtualClock`, where the link runs its events up to the clock's time
 whenever the event loop gives it a turn (a clock with ``yield_every=1`` gives it one every

@@ -26,7 +26,7 @@ limb's command watchdog has switched the coils off by then. The next trial conne
 from __future__ import annotations
 
 import math
-from array import array
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
@@ -166,26 +166,56 @@ class LinkStats:
         )
 
 
+LATENCY_BINS_PER_MS = 20
+LATENCY_BINS = 40_000
+"""Latencies are counted to the nearest 0.05 ms up to 2 s (longer ones in the last bin, and
+the longest kept): constant memory, however long the trial."""
+OFFSET_WINDOW_S = 10.0
+"""The limb's clock offset is the least host-minus-limb time of this many recent seconds,
+so a limb crystal that drifts from the host's (20 ppm is 72 ms an hour) is followed."""
+
+
 class TickTiming:
     """What the trial's ticks saw of the link: new samples at each read, and how old the
     sample behind each command was when it went out.
 
     The limb's clock and the host's have an unknown offset; it is taken from the sample
-    that arrived quickest (the least host-minus-limb time), so an age here leaves out the
+    that arrived quickest in the last :data:`OFFSET_WINDOW_S`, so an age here leaves out the
     link's shortest one-way delay: a lower bound, exact to that delay.
     """
 
     def __init__(self) -> None:
+        self.restart()
+
+    def restart(self) -> None:
+        """Count from here: the trial's first tick (the handshake's samples come as the limb
+        starts its stream, at times unlike the trial's)."""
+        self._offsets: deque[tuple[int, float]] = deque()
+        """(second of host time, the least host-minus-limb time in it)."""
+        self._offset_s = math.inf
         self.ticks = 0
         self.stale_ticks = 0
         """Ticks whose read brought no new sample."""
         self.samples = 0
         self.most_per_tick = 0
-        self._offset_s = math.inf
-        self._ages = array("d")
+        self.commands = 0
+        self.longest_ms = math.nan
+        self._bins = [0] * (LATENCY_BINS + 1)
 
     def arrived(self, host_s: float, sensed_s: float) -> None:
-        self._offset_s = min(self._offset_s, host_s - sensed_s)
+        offset, second = host_s - sensed_s, math.floor(host_s)
+        if self._offsets and self._offsets[-1][0] == second:
+            if offset < self._offsets[-1][1]:
+                self._offsets[-1] = (second, offset)
+                self._offset_s = min(self._offset_s, offset)
+            return
+        self._offsets.append((second, offset))
+        if self._offsets[0][0] <= second - OFFSET_WINDOW_S:
+            while self._offsets[0][0] <= second - OFFSET_WINDOW_S:
+                self._offsets.popleft()
+            self._offset_s = min(least for _, least in self._offsets)
+        else:
+            self._offset_s = min(self._offset_s, offset)
 
     def read(self, new_samples: int) -> None:
         self.ticks += 1
@@ -195,20 +225,31 @@ class TickTiming:
             self.stale_ticks += 1
 
     def sent(self, host_s: float, sensed_s: float) -> None:
-        self._ages.append(host_s - sensed_s)
+        if not self._offsets:
+            return  # no sample has arrived yet to give the offset
+        age_ms = max((host_s - sensed_s - self._offset_s) * 1e3, 0.0)
+        self._bins[min(round(age_ms * LATENCY_BINS_PER_MS), LATENCY_BINS)] += 1
+        self.commands += 1
+        if not age_ms <= self.longest_ms:
+            self.longest_ms = age_ms
 
-    def latencies_ms(self) -> Vector:
-        """Sense-to-command latency of every command sent, ms."""
-        ages: Vector = np.frombuffer(self._ages, dtype=np.float64)
-        return (ages - self._offset_s) * 1e3
+    def latency_ms(self, percent: float) -> float:
+        """That percentile of the sense-to-command latency, to the nearest 0.05 ms (NaN: no
+        command)."""
+        if not self.commands:
+            return math.nan
+        counts = np.cumsum(self._bins)
+        index = int(np.searchsorted(counts, percent / 100.0 * self.commands))
+        if index >= LATENCY_BINS:
+            return self.longest_ms  # beyond the bins: the longest is all that is known
+        return min(index / LATENCY_BINS_PER_MS, self.longest_ms)
 
     def line(self) -> str:
-        latency = self.latencies_ms()
-        p50, p99, most = np.percentile(latency, [50, 99, 100]) if latency.size else (math.nan,) * 3
         return (
             f"ticks={self.ticks} samples_per_tick={self.samples / max(self.ticks, 1):.2f} "
             f"most_samples_per_tick={self.most_per_tick} stale_ticks={self.stale_ticks} "
-            f"latency_p50_ms={p50:.2f} latency_p99_ms={p99:.2f} latency_max_ms={most:.2f}"
+            f"latency_p50_ms={self.latency_ms(50):.2f} latency_p99_ms={self.latency_ms(99):.2f} "
+            f"latency_max_ms={self.longest_ms:.2f}"
         )
 
 
@@ -566,7 +607,8 @@ class LinkDriver:
                 f"{s.first_sample_timeout_s:g} s"
             )
         rtt = self.stats.round_trip_ms
-        self.timing, self._new_samples = TickTiming(), 0  # the trial's ticks start now
+        self.timing.restart()  # the trial's ticks start now
+        self._new_samples = 0
         negotiated = getattr(self.transport, "negotiated", None)
         self._event(
             "device",

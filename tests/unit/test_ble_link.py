@@ -5,6 +5,7 @@ timeout; then what the host records of it."""
 from __future__ import annotations
 
 import asyncio
+import math
 from collections.abc import Callable
 from pathlib import Path
 
@@ -16,7 +17,7 @@ from bleak.exc import BleakError
 import daq
 from daq.clock import VirtualClock
 from daq.drivers.ble import BleDriver
-from daq.drivers.link import LinkDriver, TickTiming
+from daq.drivers.link import LATENCY_BINS, LinkDriver, TickTiming
 from daq.emulator.ble import (
     NUS_NOTIFY,
     NUS_WRITE,
@@ -250,9 +251,31 @@ def test_tick_timing_counts_and_ages() -> None:
     timing.sent(host_s=10.020, sensed_s=10.010)
     timing.read(0)
     timing.sent(host_s=10.030, sensed_s=10.010)
-    assert timing.latencies_ms() == pytest.approx([8.0, 18.0])
+    assert timing.latency_ms(50) == pytest.approx(8.0)
+    assert timing.latency_ms(99) == pytest.approx(18.0)
     assert (timing.ticks, timing.stale_ticks, timing.most_per_tick) == (2, 1, 2)
     assert "samples_per_tick=1.00 most_samples_per_tick=2 stale_ticks=1" in timing.line()
+    assert "latency_p50_ms=8.00 latency_p99_ms=18.00 latency_max_ms=18.00" in timing.line()
+    timing.restart()  # everything counts from here: no command before a sample arrives
+    timing.sent(host_s=10.040, sensed_s=10.030)
+    assert timing.commands == 0 and math.isnan(timing.latency_ms(50))
+
+
+def test_tick_timing_follows_a_drifting_limb_clock() -> None:
+    timing = TickTiming()
+    timing.arrived(host_s=0.5, sensed_s=0.0)
+    timing.arrived(host_s=20.5, sensed_s=19.998)  # the limb's clock is 2 ms slower by now
+    timing.sent(host_s=20.6, sensed_s=20.0)
+    assert timing.latency_ms(50) == pytest.approx(98.0)  # not 100: the old offset is gone
+
+
+def test_tick_timing_memory_does_not_grow_with_the_trial() -> None:
+    timing = TickTiming()
+    timing.arrived(host_s=0.0, sensed_s=0.0)
+    for k in range(100_000):
+        timing.sent(host_s=k * 1e-3 + 2.5, sensed_s=k * 1e-3)  # 2.5 s: beyond the bins
+    assert len(timing._bins) == LATENCY_BINS + 1
+    assert timing.latency_ms(99) == timing.longest_ms == pytest.approx(2500.0)
 
 
 def test_over_a_link_with_no_delay_a_fast_loop_finds_half_its_ticks_stale(tmp_path: Path) -> None:

@@ -172,7 +172,8 @@ class BleTransport:
         except BaseException:
             await self.close()
             raise
-        log.info("connected to %s: %s", self.where, self._settings())
+        # Status, but never a line of its own before a failing handshake's one error line.
+        log.debug("connected to %s: %s", self.where, self._settings())
 
     async def _subscribe(self, client: BleakClient) -> None:
         service = client.services.get_service(NUS_SERVICE)

@@ -297,7 +297,7 @@ def test_daq_run_over_the_link_that_daq_emulate_ble_sets(
         name, _, value = assignment.partition("=")
         monkeypatch.setenv(name, value)
     out = tmp_path / "a.mcap"
-    result = cli("run", "--driver", "ble", "--name", "daq-limb-emu", "-d", "1", "--out", out)
+    result = cli("-v", "run", "--driver", "ble", "--name", "daq-limb-emu", "-d", "1", "--out", out)
     assert result.code == 0, result.err
     assert (
         "connected to BLE device EE:00:00:00:DA:01 (daq-limb-emu): ATT MTU 185 (182-byte "

@@ -272,6 +272,17 @@ def emulate(
             )
         )
         return
+    link_settings = (
+        interval_ms,
+        peripheral_latency,
+        supervision_timeout_ms,
+        mtu,
+        data_length,
+        packets_per_event,
+        loss_rate,
+    )
+    if link_settings != (15.0, 0, 4000.0, 247, 251, 6, 0.0):
+        raise ConfigError("the BLE link's settings (--interval-ms, …) need --ble")
     from daq.emulator.control import paper_controller
     from daq.emulator.firmware import Faults, LimbFirmware
     from daq.emulator.pty import PtyEmulator

@@ -4,7 +4,9 @@ The host (GATT central) writes frames *without response* to the NUS characterist
 takes writes and subscribes to notifications on the one that notifies — found by their
 properties, not their names, since Nordic's documents name RX and TX from either side.
 Notifications land in a queue; ``read()`` drains it without waiting. Frames longer than
-the link's write size are split (every version-1 frame fits the default 20 bytes).
+the link's write size are split (every version-1 frame fits the default 20 bytes). The
+negotiated ATT MTU, and the connection interval where the backend exposes it (bleak's own
+do not; the emulator does), are described and added to the recording's device event.
 
 The disconnect callback marks the link lost: the next ``read()`` or ``send()`` raises
 :class:`LinkLostError`, so the trial ends within a tick with ``link-lost``; the firmware

@@ -119,3 +119,10 @@ def test_the_emulated_links_environment_is_checked_at_the_edge(
         "ble", WallClock(), {"name": "x", "backend": "emulator", "emulated_link": "interval_ms=30"}
     )
     assert driver.describe()["transport"]["backend"] == "EmulatedBleakClient"
+
+
+def test_emulate_on_a_pty_refuses_the_ble_links_settings(cli: Callable[..., CliResult]) -> None:
+    result = cli("emulate", "--interval-ms", "30")
+    lines = [line for line in result.err.splitlines() if line.strip()]
+    assert result.code == 1
+    assert lines == ["error: the BLE link's settings (--interval-ms, …) need --ble"]

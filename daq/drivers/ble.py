@@ -4,7 +4,9 @@ The host (GATT central) writes frames *without response* to the NUS characterist
 takes writes and subscribes to notifications on the one that notifies — found by their
 properties, not their names, since Nordic's documents name RX and TX from either side.
 Notifications land in a queue; ``read()`` drains it without waiting. Frames longer than
-the link's write size are split (every version-1 frame fits the default 20 bytes).
+the link's write size are split (every version-1 frame fits the default 20 bytes). The
+negotiated ATT MTU, and the connection interval where the backend exposes it (bleak's own
+do not; the emulator does), are described and added to the recording's device event.
 
 The disconnect callback marks the link lost: the next ``read()`` or ``send()`` raises
 :class:`LinkLostError`, so the trial ends within a tick with ``link-lost``; the firmware
@@ -22,6 +24,7 @@ tried, and tested, without a radio. Nothing here reads the environment: the CLI 
 from __future__ import annotations
 
 import asyncio
+import logging
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +41,8 @@ from daq.drivers.link import LinkDriver, LinkSettings
 from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link import nus
 
+log = logging.getLogger(__name__)
+
 NUS_SERVICE = nus.SERVICE
 WRITE_TIMEOUT_S = 0.5
 QUEUE_LIMIT = 4096
@@ -50,25 +55,26 @@ def _platform() -> Backends:
     return None, None
 
 
-def _emulator() -> Backends:
-    from daq.emulator.ble import default_air
+def _emulator(link: str | None = None) -> Backends:
+    from daq.emulator.ble import LinkTiming, default_air
 
-    return default_air().backends()
+    return default_air(LinkTiming.parse(link)).backends()
 
 
 BACKENDS: dict[str, Callable[[], Backends]] = {"platform": _platform, "emulator": _emulator}
 """The bleak backends by name, for the ``backend`` driver option."""
 
 
-def backends(name: str) -> Backends:
-    """The (client, scanner) backend classes called ``name`` (None, None: the platform's)."""
-    try:
-        make = BACKENDS[name]
-    except KeyError:
-        raise ConfigError(
-            f"unknown BLE backend {name!r}; choose one of: {', '.join(BACKENDS)}"
-        ) from None
-    return make()
+def backends(name: str, emulated_link: str | None = None) -> Backends:
+    """The (client, scanner) backend classes called ``name`` (None, None: the platform's);
+    ``emulated_link`` sets the emulator's link timing (``interval_ms=15,loss_rate=0.02``)."""
+    if name not in BACKENDS:
+        raise ConfigError(f"unknown BLE backend {name!r}; choose one of: {', '.join(BACKENDS)}")
+    if name == "emulator":
+        return _emulator(emulated_link)
+    if emulated_link is not None:
+        raise ConfigError("the emulated BLE link's settings need the emulator backend")
+    return BACKENDS[name]()
 
 
 def _bluetooth_error(action: str, exc: BaseException) -> DriverError:
@@ -114,6 +120,10 @@ class BleTransport:
         self.notifications = 0
         self.dropped_notifications = 0
         self.writes = 0
+        self.att_mtu: int | None = None
+        """The ATT MTU negotiated at connection (bleak reports it on every platform)."""
+        self.connection_interval_ms: float | None = None
+        """The connection interval, where the backend exposes it (bleak's own do not)."""
 
     async def _find(self) -> BLEDevice:
         scanner: dict[str, Any] = {}
@@ -156,11 +166,16 @@ class BleTransport:
         except (TimeoutError, BleakError, OSError) as exc:
             raise _bluetooth_error(f"cannot connect to {self.where}", exc) from exc
         self._client = client
+        self.att_mtu = client.mtu_size
+        # BleakClient has no interval; a backend that knows it (the emulator) says so.
+        self.connection_interval_ms = getattr(client._backend, "connection_interval_ms", None)
         try:
             await self._subscribe(client)
         except BaseException:
             await self.close()
             raise
+        # Status, but never a line of its own before a failing handshake's one error line.
+        log.debug("connected to %s: %s", self.where, self._settings())
 
     async def _subscribe(self, client: BleakClient) -> None:
         service = client.services.get_service(NUS_SERVICE)
@@ -249,6 +264,20 @@ class BleTransport:
         except (BleakError, OSError) as exc:
             raise _bluetooth_error(f"disconnecting from {self.where}", exc) from exc
 
+    def negotiated(self) -> str:
+        """The link's negotiated settings, for the recording's device event."""
+        return f"BLE link: {self._settings()}"
+
+    def _settings(self) -> str:
+        mtu, interval = self.att_mtu, self.connection_interval_ms
+        return (
+            f"ATT MTU {mtu} ({mtu - 3}-byte payloads)" if mtu is not None else "ATT MTU unknown"
+        ) + (
+            f", connection interval {interval:g} ms"
+            if interval is not None
+            else ", connection interval not exposed by this platform"
+        )
+
     def counters(self) -> dict[str, int]:
         return {
             "notifications": self.notifications,
@@ -262,6 +291,8 @@ class BleTransport:
             "address": self.address,
             "name": self.name,
             "service": NUS_SERVICE,
+            "att_mtu": self.att_mtu,
+            "connection_interval_ms": self.connection_interval_ms,
             "backend": (
                 self._client_backend.__name__ if self._client_backend is not None else "platform"
             ),
@@ -296,11 +327,15 @@ class BleDriver(LinkDriver):
 
 
 def build(clock: Clock, options: Mapping[str, Any], seed: int) -> BleDriver:
-    """The registry's factory: ``address`` or ``name``, and ``backend`` (:data:`BACKENDS`)."""
+    """The registry's factory: ``address`` or ``name``, ``backend`` (:data:`BACKENDS`) and,
+    for the emulator, ``emulated_link`` (its :class:`~daq.emulator.ble.LinkTiming`)."""
     backend = options.get("backend", "platform")
     if not isinstance(backend, str):
         raise ConfigError(f"the BLE backend must be a name, got {backend!r}")
-    client_backend, scanner_backend = backends(backend)
+    link = options.get("emulated_link")
+    if link is not None and not isinstance(link, str):
+        raise ConfigError(f"the emulated BLE link's settings must be text, got {link!r}")
+    client_backend, scanner_backend = backends(backend, link)
     return BleDriver(
         address=options.get("address"),
         name=options.get("name"),
@@ -317,6 +352,28 @@ class FoundDevice:
     rssi: int
     limb: bool
     """It advertises the Nordic UART Service."""
+    att_mtu: int | None = None
+    """Negotiated on a connection (``scan(connect=True)``); None if not connected."""
+    interval_ms: float | None = None
+    """Likewise, where the platform exposes it."""
+
+
+async def _negotiated(
+    device: BLEDevice, client_backend: type[BaseBleakClient] | None
+) -> tuple[int | None, float | None]:
+    """Connect to ``device`` for its ATT MTU and connection interval, then disconnect."""
+    client = BleakClient(device, backend=client_backend)
+    try:
+        await client.connect()
+    except (TimeoutError, BleakError, OSError) as exc:
+        raise _bluetooth_error(f"cannot connect to BLE device {device.address}", exc) from exc
+    try:
+        return client.mtu_size, getattr(client._backend, "connection_interval_ms", None)
+    finally:
+        try:
+            await client.disconnect()
+        except (BleakError, OSError) as exc:
+            raise _bluetooth_error(f"disconnecting from {device.address}", exc) from exc
 
 
 async def scan(
@@ -324,8 +381,11 @@ async def scan(
     *,
     every_device: bool = False,
     scanner_backend: type[BaseBleakScanner] | None = None,
+    client_backend: type[BaseBleakClient] | None = None,
+    connect: bool = False,
 ) -> list[FoundDevice]:
-    """Devices advertising the Nordic UART Service (or every device), strongest first."""
+    """Devices advertising the Nordic UART Service (or every device), strongest first;
+    with ``connect``, each limb's negotiated ATT MTU and interval too."""
     options: dict[str, Any] = {}
     if scanner_backend is not None:
         options["backend"] = scanner_backend
@@ -335,13 +395,15 @@ async def scan(
         seen = await BleakScanner.discover(timeout_s, return_adv=True, **options)
     except (BleakError, OSError) as exc:
         raise _bluetooth_error("cannot scan", exc) from exc
-    found = [
-        FoundDevice(
-            device.address,
-            adv.local_name or device.name,
-            adv.rssi,
-            NUS_SERVICE in [u.lower() for u in adv.service_uuids],
+    found = []
+    for device, adv in seen.values():
+        limb = NUS_SERVICE in [u.lower() for u in adv.service_uuids]
+        mtu, interval = (
+            await _negotiated(device, client_backend) if connect and limb else (None, None)
         )
-        for device, adv in seen.values()
-    ]
+        found.append(
+            FoundDevice(
+                device.address, adv.local_name or device.name, adv.rssi, limb, mtu, interval
+            )
+        )
     return sorted(found, key=lambda d: -d.rssi)

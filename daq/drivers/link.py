@@ -26,6 +26,7 @@ limb's command watchdog has switched the coils off by then. The next trial conne
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Protocol
@@ -90,7 +91,8 @@ class Transport(Protocol):
 
     def describe(self) -> dict[str, Any]: ...
 
-    # Optional: ``counters() -> dict[str, int]``, added to the closing link statistics.
+    # Optional: ``counters() -> dict[str, int]``, added to the closing link statistics;
+    # ``negotiated() -> str``, the link's negotiated settings, added to the device event.
 
 
 @dataclass(frozen=True)
@@ -164,6 +166,93 @@ class LinkStats:
         )
 
 
+LATENCY_BINS_PER_MS = 20
+LATENCY_BINS = 40_000
+"""Latencies are counted to the nearest 0.05 ms up to 2 s (longer ones in the last bin, and
+the longest kept): constant memory, however long the trial."""
+OFFSET_WINDOW_S = 10.0
+"""The limb's clock offset is the least host-minus-limb time of this many recent seconds,
+so a limb crystal that drifts from the host's (20 ppm is 72 ms an hour) is followed."""
+
+
+class TickTiming:
+    """What the trial's ticks saw of the link: new samples at each read, and how old the
+    sample behind each command was when it went out.
+
+    The limb's clock and the host's have an unknown offset; it is taken from the sample
+    that arrived quickest in the last :data:`OFFSET_WINDOW_S`, so an age here leaves out the
+    link's shortest one-way delay: a lower bound, exact to that delay.
+    """
+
+    def __init__(self) -> None:
+        self.restart()
+
+    def restart(self) -> None:
+        """Count from here: the trial's first tick (the handshake's samples come as the limb
+        starts its stream, at times unlike the trial's)."""
+        self._offsets: deque[tuple[int, float]] = deque()
+        """(second of host time, the least host-minus-limb time in it)."""
+        self._offset_s = math.inf
+        self.ticks = 0
+        self.stale_ticks = 0
+        """Ticks whose read brought no new sample."""
+        self.samples = 0
+        self.most_per_tick = 0
+        self.commands = 0
+        self.longest_ms = math.nan
+        self._bins = [0] * (LATENCY_BINS + 1)
+
+    def arrived(self, host_s: float, sensed_s: float) -> None:
+        offset, second = host_s - sensed_s, math.floor(host_s)
+        if self._offsets and self._offsets[-1][0] == second:
+            if offset < self._offsets[-1][1]:
+                self._offsets[-1] = (second, offset)
+                self._offset_s = min(self._offset_s, offset)
+            return
+        self._offsets.append((second, offset))
+        if self._offsets[0][0] <= second - OFFSET_WINDOW_S:
+            while self._offsets[0][0] <= second - OFFSET_WINDOW_S:
+                self._offsets.popleft()
+            self._offset_s = min(least for _, least in self._offsets)
+        else:
+            self._offset_s = min(self._offset_s, offset)
+
+    def read(self, new_samples: int) -> None:
+        self.ticks += 1
+        self.samples += new_samples
+        self.most_per_tick = max(self.most_per_tick, new_samples)
+        if not new_samples:
+            self.stale_ticks += 1
+
+    def sent(self, host_s: float, sensed_s: float) -> None:
+        if not self._offsets:
+            return  # no sample has arrived yet to give the offset
+        age_ms = max((host_s - sensed_s - self._offset_s) * 1e3, 0.0)
+        self._bins[min(round(age_ms * LATENCY_BINS_PER_MS), LATENCY_BINS)] += 1
+        self.commands += 1
+        if not age_ms <= self.longest_ms:
+            self.longest_ms = age_ms
+
+    def latency_ms(self, percent: float) -> float:
+        """That percentile of the sense-to-command latency, to the nearest 0.05 ms (NaN: no
+        command)."""
+        if not self.commands:
+            return math.nan
+        counts = np.cumsum(self._bins)
+        index = int(np.searchsorted(counts, percent / 100.0 * self.commands))
+        if index >= LATENCY_BINS:
+            return self.longest_ms  # beyond the bins: the longest is all that is known
+        return min(index / LATENCY_BINS_PER_MS, self.longest_ms)
+
+    def line(self) -> str:
+        return (
+            f"ticks={self.ticks} samples_per_tick={self.samples / max(self.ticks, 1):.2f} "
+            f"most_samples_per_tick={self.most_per_tick} stale_ticks={self.stale_ticks} "
+            f"latency_p50_ms={self.latency_ms(50):.2f} latency_p99_ms={self.latency_ms(99):.2f} "
+            f"latency_max_ms={self.longest_ms:.2f}"
+        )
+
+
 class LinkDriver:
     """A limb behind the link protocol over ``transport``, timed by ``clock``.
 
@@ -211,6 +300,8 @@ class LinkDriver:
         self._heartbeats: dict[int, HeartbeatReply] = {}
         self._watchdog_flag = False
         self._limited_flag = False
+        self.timing = TickTiming()
+        self._new_samples = 0
 
     @property
     def command_hold_s(self) -> float:
@@ -243,6 +334,8 @@ class LinkDriver:
             raise LinkLostError(self._lost)
         if self._latest is None:  # connect() waits for a first sample, so only if misused
             raise DriverError(f"{self.transport.where}: no sample yet; connect() first")
+        self.timing.read(self._new_samples)
+        self._new_samples = 0
         return self._latest
 
     async def send(self, command: Vector) -> None:
@@ -258,6 +351,8 @@ class LinkDriver:
             await self._send(Pwm(0, 0))
             return
         await self._send(Pwm.from_duty(float(u[0]), float(u[1])))
+        if self._latest is not None:
+            self.timing.sent(self._monotonic(), self._latest.time_s)
 
     async def close(self) -> None:
         if self._closed:
@@ -276,6 +371,8 @@ class LinkDriver:
                 )
         finally:
             self._report_frame_errors()
+            if self.timing.ticks:
+                self._event("link-timing", self.timing.line())
             counters = getattr(self.transport, "counters", None)
             self._event(
                 "link-stats",
@@ -421,6 +518,8 @@ class LinkDriver:
         self._latest = Measurement(
             self._time_base_us * 1e-6, yaw, pitch, self._rx_seq.unwrapped, u1, u2, limited
         )
+        self._new_samples += 1
+        self.timing.arrived(self._monotonic(), self._latest.time_s)
 
     async def _wait_for(self, done: Callable[[], bool], timeout_s: float) -> bool:
         deadline = self._monotonic() + timeout_s
@@ -508,12 +607,16 @@ class LinkDriver:
                 f"{s.first_sample_timeout_s:g} s"
             )
         rtt = self.stats.round_trip_ms
+        self.timing.restart()  # the trial's ticks start now
+        self._new_samples = 0
+        negotiated = getattr(self.transport, "negotiated", None)
         self._event(
             "device",
             f"limb firmware {reply.firmware_major}.{reply.firmware_minor}, protocol "
             f"{reply.protocol_version}, telemetry {reply.telemetry_hz} Hz, watchdog "
             f"{s.watchdog_ms} ms, round trip "
-            + (f"{rtt:.1f} ms" if rtt is not None else "unmeasured"),
+            + (f"{rtt:.1f} ms" if rtt is not None else "unmeasured")
+            + (f"; {negotiated()}" if negotiated is not None else ""),
         )
 
     def _take_hello_reply(self) -> HelloReply | None:
@@ -569,4 +672,12 @@ def _result_name(code: int) -> str:
         return f"result {code}"
 
 
-__all__ = ["RECONNECT_POLICY", "LinkDriver", "LinkSettings", "LinkStats", "MsgType", "Transport"]
+__all__ = [
+    "RECONNECT_POLICY",
+    "LinkDriver",
+    "LinkSettings",
+    "LinkStats",
+    "MsgType",
+    "TickTiming",
+    "Transport",
+]

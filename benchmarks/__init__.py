@@ -9,9 +9,16 @@ run, not absolute times across runs.
 from __future__ import annotations
 
 import datetime as dt
+import json
 import os
 import platform
+import subprocess
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+RESULTS = Path(__file__).parent / "results"
+"""Where a benchmark's figures are written as JSON (``DAQ_BENCH_RESULTS`` names another)."""
 
 
 @dataclass(frozen=True)
@@ -46,3 +53,38 @@ def load_average() -> str:
 
 def header() -> str:
     return f"# {dt.datetime.now():%Y-%m-%d %H:%M} on {machine()}, {load_average()}"
+
+
+def commit() -> str:
+    """The checkout's commit, short; ``unknown`` outside git."""
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_result(benchmark: str, body: dict[str, Any], *, ran_at: str | None = None) -> Path:
+    """``body`` as ``RESULTS/<benchmark>-<time>.json``, with the date, the machine, the
+    load and the commit whose code ran (``ran_at``, taken when the run began: a long run's
+    checkout may move on meanwhile)."""
+    folder = Path(os.environ.get("DAQ_BENCH_RESULTS", RESULTS))
+    folder.mkdir(parents=True, exist_ok=True)
+    now = dt.datetime.now()
+    record = {
+        "benchmark": benchmark,
+        "date": now.isoformat(timespec="seconds"),
+        "machine": machine(),
+        "load_after": load_average(),
+        "commit": ran_at or commit(),
+        **body,
+    }
+    path = folder / f"{benchmark}-{now:%Y%m%d-%H%M}.json"
+    path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
+    print(f"(written to {path})")
+    return path

@@ -25,10 +25,7 @@ The table is printed and written as JSON to ``benchmarks/results/ble-<date>.json
 
 from __future__ import annotations
 
-import datetime as dt
-import json
 import os
-import subprocess
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -40,7 +37,6 @@ RATES_HZ = (50.0, 100.0, 200.0)
 INTERVALS_MS = (7.5, 15.0, 30.0, 50.0)
 LOSSES = (0.0, 0.02)
 SEED = 3
-RESULTS = Path(__file__).parent / "results"
 
 
 def _duration_s() -> float:
@@ -155,42 +151,12 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def run() -> list[Result]:
+    ran_at = benchmarks.commit()
     rows = measure()
     print(table(rows))
-    _write(rows)
+    benchmarks.write_result("ble", {"trial_s": _duration_s(), "rows": rows}, ran_at=ran_at)
     results = []
     for r in rows:
         where = f"{r['rate_hz']:g} Hz, {r['interval_ms']:g} ms, loss {r['loss']:.0%}"
         results.append(Result(f"latency p99, {where}", r["latency_p99_ms"], "ms"))
     return results
-
-
-def _write(rows: list[dict[str, Any]]) -> None:
-    folder = Path(os.environ.get("DAQ_BENCH_RESULTS", RESULTS))
-    folder.mkdir(parents=True, exist_ok=True)
-    now = dt.datetime.now()
-    record = {
-        "benchmark": "ble",
-        "date": now.isoformat(timespec="seconds"),
-        "machine": benchmarks.machine(),
-        "load_after": benchmarks.load_average(),
-        "commit": _commit(),
-        "trial_s": _duration_s(),
-        "rows": rows,
-    }
-    path = folder / f"ble-{now:%Y%m%d-%H%M}.json"
-    path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    print(f"(written to {path})")
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).parent,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"

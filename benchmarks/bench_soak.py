@@ -26,7 +26,6 @@ The figures are printed and written as JSON to ``benchmarks/results/soak-<time>.
 
 from __future__ import annotations
 
-import datetime as dt
 import json
 import os
 import re
@@ -50,7 +49,6 @@ SPIKE_EVERY_S = 60.0
 SPIKE_S = 0.2
 """Shorter than the host's link timeout (0.5 s): the trial must ride through it."""
 SEED = 7
-RESULTS = Path(__file__).parent / "results"
 
 
 def _rt_allowed() -> bool:
@@ -82,6 +80,7 @@ def run() -> list[Result]:
     from daq.trial import TrialSpec, run_trial
 
     duration = float(os.environ.get("DAQ_BENCH_SOAK_S", "3600"))
+    ran_at = benchmarks.commit()  # now: the checkout may move on during an hour's run
     curve = MemoryCurve(60.0)
     emulator = _emulator(duration)
     assert emulator.stdout is not None
@@ -139,7 +138,7 @@ def run() -> list[Result]:
         "worst_window_mean_duty": [round(float(d), 5) for d in worst],
         "link_stats": stats,
     }
-    _write(figures)
+    benchmarks.write_result("soak", {"figures": figures}, ran_at=ran_at)
     return [
         Result("trial", outcome.ticks, "ticks", f"{outcome.exit_status}: {outcome.reason}"),
         Result("samples lost (ticks not recorded)", figures["samples_lost"], "samples"),
@@ -168,36 +167,6 @@ def run() -> list[Result]:
             f"budget {budget:g}",
         ),
     ]
-
-
-def _write(figures: dict[str, Any]) -> None:
-    folder = Path(os.environ.get("DAQ_BENCH_RESULTS", RESULTS))
-    folder.mkdir(parents=True, exist_ok=True)
-    now = dt.datetime.now()
-    record = {
-        "benchmark": "soak",
-        "date": now.isoformat(timespec="seconds"),
-        "machine": benchmarks.machine(),
-        "load_after": benchmarks.load_average(),
-        "commit": _commit(),
-        "figures": figures,
-    }
-    path = folder / f"soak-{now:%Y%m%d-%H%M}.json"
-    path.write_text(json.dumps(record, indent=2) + "\n", encoding="utf-8")
-    print(f"(written to {path})")
-
-
-def _commit() -> str:
-    try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            capture_output=True,
-            text=True,
-            check=True,
-            cwd=Path(__file__).parent,
-        ).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
 
 
 def _emulate() -> None:

@@ -20,6 +20,7 @@ import daq.emulator.ble as emulated_ble
 from daq.cli.links import BLE_BACKEND_ENV, BLE_LINK_ENV
 from daq.clock import WallClock
 from daq.drivers.ble import NUS_SERVICE, BleDriver, scan
+from daq.drivers.link import LinkSettings
 from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
 from daq.emulator.firmware import Faults, LimbFirmware
 from daq.errors import DeviceNotFoundError, LinkLostError, ProtocolError
@@ -48,9 +49,16 @@ def default_air(monkeypatch: pytest.MonkeyPatch) -> EmulatedAir:
     return emulated_ble.default_air()
 
 
+MARGINS = LinkSettings(link_timeout_s=5.0, hello_timeout_s=2.0, first_sample_timeout_s=5.0)
+"""Real time on a shared machine: the limb and the host share this process, and one that is
+descheduled for half a second would trip the product's 0.5 s link timeout, which is not
+what these tests are about (the timeouts themselves are tested on the virtual clock)."""
+
+
 def driver_for(air: EmulatedAir, **options: object) -> BleDriver:
     client, scanner = air.backends()
     options.setdefault("name", "daq-limb-emu")
+    options.setdefault("settings", MARGINS)
     return BleDriver(client_backend=client, scanner_backend=scanner, **options)  # type: ignore[arg-type]
 
 

@@ -4,6 +4,7 @@ apart: every test under ``system/`` is marked ``system``, and a unit test may no
 from __future__ import annotations
 
 import os
+import signal
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 
@@ -75,6 +76,31 @@ def no_process_outlives_its_test(request: pytest.FixtureRequest) -> Iterator[Non
                 pass
         psutil.wait_procs(alive, timeout=5)
         pytest.fail(f"the test left processes running: {'; '.join(names)}", pytrace=False)
+
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+
+@pytest.fixture(autouse=True)
+def signal_handlers_are_given_back() -> Iterator[None]:
+    """A test (or the code it runs in this process) may take over Ctrl-C, SIGTERM or SIGHUP
+    but must give them back: a handler left behind changes how every later test's trials
+    and schedules stop. It is put back, and the test fails."""
+    before = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, set())
+    yield
+    after = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
+    changed = [signal.Signals(s).name for s in STOP_SIGNALS if after[s] != before[s]]
+    left_blocked = signal.pthread_sigmask(signal.SIG_SETMASK, mask) - mask
+    for signum, handler in before.items():
+        signal.signal(signum, handler)
+    if changed or left_blocked:
+        blocked = [signal.Signals(s).name for s in left_blocked]
+        pytest.fail(
+            f"the test left signal handlers changed ({', '.join(changed) or 'none'}) "
+            f"or signals blocked ({', '.join(blocked) or 'none'})",
+            pytrace=False,
+        )
 
 
 @pytest.fixture

@@ -123,9 +123,11 @@ def test_daq_run_over_daq_emulate_then_the_emulator_dies(
             emulator.kill()
         emulator.communicate(timeout=10)  # reaps it and closes its pipes
     assert trial.returncode == 1, err
+    # A warning may come first: a host descheduled on a loaded machine stalls, and says so.
     lines = [line for line in err.splitlines() if line.strip()]
-    assert len(lines) == 1 and "Traceback" not in err
-    assert lines[0].startswith("error: trial ended early (link-lost)") and str(lost) in lines[0]
+    assert all(line.startswith("warning: ") for line in lines[:-1]), err
+    assert "Traceback" not in err
+    assert lines[-1].startswith("error: trial ended early (link-lost)") and str(lost) in lines[-1]
     frame = daq.load(lost)
     assert frame.attrs["complete"] is True
     assert frame.attrs["outcome"]["exit_status"] == "link-lost"

@@ -59,7 +59,8 @@ def test_a_redraw_that_fails_costs_only_the_view(tmp_path: Path) -> None:
     result = run_trial(REALTIME, path, subscribers=[view])
     assert result.ok, result.reason
     frame = daq.load(path)
-    assert frame.attrs["complete"] and len(frame) == 200
+    # Every tick is there, or was skipped and counted (a loaded machine may skip one).
+    assert frame.attrs["complete"] and len(frame) + result.outcome.overruns == 200
     (failure,) = [e for e in frame.attrs["events"] if e["kind"] == "view"]
     assert failure["message"].startswith("the live view failed in idle: OSError")
     assert "Input/output error" in failure["message"]

@@ -522,8 +522,14 @@ def test_a_stop_signal_while_the_manifest_is_written_waits_for_it(
 
     monkeypatch.setattr("daq.schedule.write_manifest", signalled_midway)
     folder = tmp_path / "campaign"
-    with pytest.raises(InterruptedByUserError, match="--resume") as caught:
-        run_schedule(load_schedule(str(plan)), folder)
+    # Ctrl-C raises here whatever this process inherited: a shell's background job starts
+    # with SIGINT ignored, and Python then leaves it ignored.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(InterruptedByUserError, match="--resume") as caught:
+            run_schedule(load_schedule(str(plan)), folder)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert caught.value.exit_code == code
     rows = read_manifest(folder)
     assert [row.outcome for row in rows] == outcomes

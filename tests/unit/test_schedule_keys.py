@@ -63,10 +63,11 @@ def test_keys_lists_every_field_with_type_default_and_meaning(cli: Cli) -> None:
 
 
 def test_driver_keys_cover_the_options_users_set() -> None:
-    # "backend" comes from DAQ_BLE_BACKEND and "recording" is a replay's --from: the CLI
-    # sets those; every other option a driver takes must be a key of its own.
+    # "backend" and "emulated_link" come from DAQ_BLE_BACKEND and DAQ_BLE_EMULATED_LINK
+    # and "recording" is a replay's --from: the CLI sets those; every other option a driver
+    # takes must be a key of its own.
     options = {option for kind in DRIVERS.values() for option in kind.options}
-    assert options - {"backend", "recording"} == {
+    assert options - {"backend", "emulated_link", "recording"} == {
         info.name for info in msgspec.structs.fields(DriverKeys)
     }
 

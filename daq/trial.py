@@ -35,6 +35,7 @@ from daq.clock import Clock, VirtualClock, WallClock
 from daq.drivers import Driver, driver_kind, make_driver
 from daq.environment import git_revision, versions
 from daq.errors import ConfigError
+from daq.files import check_folders_above
 from daq.loop import EXIT_STATUSES, OVERRUN_POLICY, LoopSettings, TimingLoop
 from daq.plugins import build_controller, controller_entry, controller_package
 from daq.recording.writer import McapRecorder
@@ -428,6 +429,7 @@ def output_target(out: Path | None, *, option: str = "--out") -> tuple[Path, boo
     target = out if out is not None else Path("runs")
     if target.is_dir():
         return target, False
+    check_folders_above(target, option=option)  # under a file: nothing can be made there
     if target.exists():
         if target.suffix == ".mcap":
             return target, True

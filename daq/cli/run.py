@@ -464,10 +464,7 @@ def run_and_print(
     there. The caller decides what an unfinished trial means."""
     from daq import runner
     from daq.console import stdout
-    from daq.files import check_folders_above
 
-    if out is not None:
-        check_folders_above(out)
     try:
         path = runner.prepare(spec, out, overwrite=overwrite)
     except ConfigError as exc:  # the reference's settings, checked as it is built

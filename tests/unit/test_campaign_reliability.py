@@ -265,15 +265,16 @@ def test_a_duration_past_any_tick_count_is_one_clear_line(cli: Cli, tmp_path: Pa
     )
 
 
-@pytest.mark.parametrize("where", ["/proc/camp", "a-file/camp"])
+@pytest.mark.parametrize(
+    ("where", "words"),
+    [("/proc/camp", "cannot make the folder"), ("a-file/camp", "a-file is a file, not a folder")],
+)
 def test_an_output_folder_that_cannot_be_made_is_one_clear_line(
-    cli: Cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str
+    cli: Cli, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, where: str, words: str
 ) -> None:
     monkeypatch.chdir(tmp_path)
     (tmp_path / "a-file").write_text("not a folder")
-    assert_one_clear_line(
-        cli("schedule", plan_at(tmp_path), "--out", where), where, "cannot make the folder"
-    )
+    assert_one_clear_line(cli("schedule", plan_at(tmp_path), "--out", where), where, words)
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only folder")

@@ -49,14 +49,14 @@ def trial(folder: Path, rate_hz: float, interval_ms: float | None, loss: float) 
     import numpy as np
 
     import daq
-    from daq.clock import VirtualClock
+    from daq.analysis.report import report_row
+    from daq.core.clock import VirtualClock
     from daq.drivers.ble import BleDriver
     from daq.drivers.link import LinkDriver
     from daq.emulator.ble import EmulatedAir, EmulatedPeripheral, LinkTiming
     from daq.emulator.firmware import LimbFirmware
     from daq.emulator.memory import MemoryTransport
-    from daq.report import report_row
-    from daq.trial import TrialSpec, run_trial
+    from daq.trial.spec import TrialSpec, run_trial
 
     clock = VirtualClock(yield_every=1)  # the link runs at every tick's turn of the loop
     firmware = LimbFirmware(seed=SEED)

@@ -29,14 +29,14 @@ from typing import Any
 import numpy as np
 
 from benchmarks import Result
-from daq.clock import VirtualClock
+from daq.campaign.schedule import load_schedule
+from daq.core.clock import VirtualClock
+from daq.core.safety import SafetyMonitor
+from daq.core.samples import Measurement, Outcome, TickSample
 from daq.drivers import make_driver
 from daq.recording.writer import McapRecorder
-from daq.safety import SafetyMonitor
-from daq.samples import Measurement, Outcome, TickSample
-from daq.schedule import load_schedule
 from daq.sim.limb import SimulatedLimb
-from daq.trial import TrialSpec, run_trial
+from daq.trial.spec import TrialSpec, run_trial
 
 REPEATS = 3
 """Each measure is the median of this many runs, the trials and the reference in turn."""
@@ -226,7 +226,7 @@ def writer_modes(spec: TrialSpec, repeats: int = REPEATS) -> tuple[float, float]
     time) and by the background thread (as in real time), alternated, best of ``repeats``."""
     import asyncio
 
-    from daq.loop import TimingLoop
+    from daq.core.loop import TimingLoop
 
     def once(background: bool, folder: str) -> float:
         clock = VirtualClock()

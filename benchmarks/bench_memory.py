@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import Result
-from daq.samples import Outcome, TickSample
-from daq.trial import TrialSpec, run_trial
+from daq.core.samples import Outcome, TickSample
+from daq.trial.spec import TrialSpec, run_trial
 
 PAGE = os.sysconf("SC_PAGE_SIZE")
 

@@ -17,14 +17,14 @@ import time
 from pathlib import Path
 
 from benchmarks import Result
-from daq.clock import VirtualClock
-from daq.closedloop import law_of, noiseless, tick_reference
+from daq.core.clock import VirtualClock
+from daq.core.loop import TimingLoop
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.drivers.sim import SimDriver
-from daq.loop import TimingLoop
-from daq.safety import SafetyLimits, SafetyMonitor
+from daq.model.closedloop import law_of, noiseless, tick_reference
 from daq.sim.batch import run_closed_loop
 from daq.sim.params import LimbParams
-from daq.trial import TrialSpec
+from daq.trial.spec import TrialSpec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -69,8 +69,8 @@ def speed() -> list[Result]:
 
 
 def fidelity() -> list[Result]:
-    from daq.closedloop import calibrate_all, load_data, validate_all
-    from daq.sim.validate import pooled_folds
+    from daq.model.closedloop import calibrate_all, load_data, validate_all
+    from daq.model.validate import pooled_folds
 
     data = paper_data()
     results: list[Result] = []

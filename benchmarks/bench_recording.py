@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks import Result
+from daq.core.samples import Outcome, TickSample
 from daq.recording.reader import load
 from daq.recording.schema import (
     SAMPLE_DTYPE,
@@ -27,7 +28,6 @@ from daq.recording.schema import (
     encode_sample,
 )
 from daq.recording.writer import TRIAL_METADATA, McapRecorder
-from daq.samples import Outcome, TickSample
 
 N_SAMPLES = 300_000
 RATE = 500.0

@@ -18,9 +18,9 @@ import time
 from pathlib import Path
 
 from benchmarks import Result
+from daq.analysis.report import report_frame
 from daq.recording.schema import SAMPLE_TOPIC
-from daq.report import report_frame
-from daq.trial import TrialSpec, run_trial
+from daq.trial.spec import TrialSpec, run_trial
 
 RECORDINGS = 100
 

@@ -18,7 +18,7 @@ Afterwards the benchmark checks, from the recording and the two sides' counters:
 * the worst lateness and the skipped ticks;
 * each coil's worst mean duty over the thermal window, from the commands as recorded, each
   held until the next but never past the limb's watchdog
-  (:func:`daq.metrics.worst_window_duties`), against the budget.
+  (:func:`daq.analysis.metrics.worst_window_duties`), against the budget.
 
 The figures are printed and written as JSON to ``benchmarks/results/soak-<time>.json``
 (``DAQ_BENCH_RESULTS`` names another folder).
@@ -76,8 +76,8 @@ def _emulator(duration_s: float) -> subprocess.Popen[str]:
 
 def run() -> list[Result]:
     from daq import load
-    from daq.metrics import worst_window_duties
-    from daq.trial import TrialSpec, run_trial
+    from daq.analysis.metrics import worst_window_duties
+    from daq.trial.spec import TrialSpec, run_trial
 
     duration = float(os.environ.get("DAQ_BENCH_SOAK_S", "3600"))
     ran_at = benchmarks.commit()  # now: the checkout may move on during an hour's run

@@ -33,7 +33,14 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import Result
-from daq.sweep import DASK_CONFIG, DaskExecutor, SweepSummary, load_sweep, parse_plan, run_sweep
+from daq.campaign.sweep import (
+    DASK_CONFIG,
+    DaskExecutor,
+    SweepSummary,
+    load_sweep,
+    parse_plan,
+    run_sweep,
+)
 
 PLAN = """
 [trial]

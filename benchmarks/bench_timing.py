@@ -44,15 +44,15 @@ from typing import Any
 import numpy as np
 
 from benchmarks import Result
-from daq.clock import WallClock
+from daq.core.clock import WallClock
+from daq.core.errors import DaqError
+from daq.core.loop import TimingLoop
+from daq.core.safety import SafetyMonitor
+from daq.core.samples import Measurement, Vector
 from daq.drivers import make_driver
-from daq.errors import DaqError
-from daq.loop import TimingLoop
 from daq.recording.reader import load
 from daq.recording.writer import McapRecorder
-from daq.safety import SafetyMonitor
-from daq.samples import Measurement, Vector
-from daq.trial import TrialSpec, run_trial, trial_info
+from daq.trial.spec import TrialSpec, run_trial, trial_info
 
 RATES = (100.0, 500.0)
 REFERENCE_MARGIN_S = 2e-3

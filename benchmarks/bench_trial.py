@@ -14,11 +14,11 @@ import numpy as np
 
 from benchmarks import Result
 from controllers import make_controller
+from daq.core.samples import Outcome, TickSample
 from daq.recording.reader import load
 from daq.recording.schema import encode_sample
 from daq.recording.writer import McapRecorder
-from daq.samples import Outcome, TickSample
-from daq.trial import TrialSpec, run_trial
+from daq.trial.spec import TrialSpec, run_trial
 
 N_SAMPLES = 60_000
 

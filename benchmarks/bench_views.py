@@ -34,11 +34,11 @@ from pathlib import Path
 from rich.console import Console
 
 from benchmarks import Result
-from daq.console import ProgressDisplay
+from daq.cli.console import ProgressDisplay
+from daq.core.samples import Outcome, Subscriber, TickSample
+from daq.core.views import View, ViewGroup
 from daq.recording.reader import load
-from daq.samples import Outcome, Subscriber, TickSample
-from daq.trial import TrialSpec, run_trial
-from daq.views import View, ViewGroup
+from daq.trial.spec import TrialSpec, run_trial
 
 REPEATS = 5
 REALTIME_PAIRS = int(os.environ.get("DAQ_BENCH_PAIRS", "2"))
@@ -135,7 +135,7 @@ def _configurations() -> dict[str, Callable[[], Sequence[Subscriber]]]:
         ],
     }
     try:
-        from daq.foxglove_live import FoxgloveLive
+        from daq.cli.foxglove_live import FoxgloveLive
     except ImportError:  # pragma: no cover - the SDK is an optional dependency
         return made
     made["Foxglove server, no client"] = lambda: [FoxgloveLive(0)]
@@ -143,7 +143,7 @@ def _configurations() -> dict[str, Callable[[], Sequence[Subscriber]]]:
 
 
 def _with_client_s(folder: Path, repeat: int) -> float:
-    from daq.foxglove_live import FoxgloveLive
+    from daq.cli.foxglove_live import FoxgloveLive
 
     server = FoxgloveLive(0)  # a trial's end stops its server
     with _subscribed_client(server.port):
@@ -188,7 +188,7 @@ def run() -> list[Result]:
         results.append(Result("panel redraw", (time.perf_counter() - start) / 50 * 1e3, "ms"))
         group.stop(Outcome("success", "completed", 0, 0, 0.0, 0.0))
         if with_client:
-            from daq.foxglove_live import FoxgloveLive
+            from daq.cli.foxglove_live import FoxgloveLive
 
             server = FoxgloveLive(0)
             server.start(INFO)

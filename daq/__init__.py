@@ -4,7 +4,7 @@ The Python API in one breath::
 
     import daq
     frame = daq.load("runs/trial.mcap")      # one row per tick, metadata in frame.attrs
-    daq.metrics.tracking_error(frame)        # mean absolute error per axis
+    daq.analysis.metrics.tracking_error(frame)        # mean absolute error per axis
     table = daq.load_sweep("runs/sweep")     # one row per point of a daq sweep
 """
 
@@ -12,11 +12,11 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from daq.errors import DaqError
+from daq.core.errors import DaqError
 
 if TYPE_CHECKING:
+    from daq.campaign.sweep import load_sweep
     from daq.recording.reader import load
-    from daq.sweep import load_sweep
 
 __all__ = ["DaqError", "load", "load_sweep"]
 
@@ -28,7 +28,7 @@ def __getattr__(name: str) -> Any:
 
         return load
     if name == "load_sweep":
-        from daq.sweep import load_sweep
+        from daq.campaign.sweep import load_sweep
 
         return load_sweep
     raise AttributeError(f"module 'daq' has no attribute {name!r}")

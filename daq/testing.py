@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from daq.clock import VirtualClock
-from daq.errors import DaqError
-from daq.samples import Measurement, Outcome, TickSample, Vector
+from daq.core.clock import VirtualClock
+from daq.core.errors import DaqError
+from daq.core.samples import Measurement, Outcome, TickSample, Vector
 
 
 @dataclass

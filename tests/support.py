@@ -21,7 +21,7 @@ from daq.sim.params import LimbParams
 if TYPE_CHECKING:
     import pandas as pd
 
-    from daq.trial import TrialSpec
+    from daq.trial.spec import TrialSpec
 
 REPO = Path(__file__).resolve().parents[1]
 """The checkout: the folder that holds ``tests/``, ``daq/`` and ``data/``."""
@@ -104,7 +104,7 @@ def synthetic_run(
     params = params or LimbParams()
     y = model.simulate(params, times, commands, out_t, babble=True)
     # An unknown rest offset, relaxing as the plant says from the last sample before the
-    # first command (where daq.sim.fit.place starts it).
+    # first command (where daq.model.fit.place starts it).
     start = out_t[out_t < times[0]].max(initial=out_t[0])
     left = np.exp(-params.bend.offset_relax_per_s * np.maximum(out_t - start, 0.0))
     y += rng.normal(0, 0.3, y.shape) + np.outer(left, [-9.0, 18.0])
@@ -131,8 +131,8 @@ def write_recording(
     """A recording of ``spec``'s trial with made-up measurements: its reference as ``spec``
     describes it, ``measured(t, reference)`` the (yaw, pitch) at each tick, and the first
     ``saturated_share`` of the ticks flagged saturated (the commands are a constant 0.5)."""
+    from daq.core.samples import Outcome, TickSample
     from daq.recording.writer import McapRecorder
-    from daq.samples import Outcome, TickSample
 
     reference = spec.make_reference()
     ticks = round(spec.duration_s * spec.rate_hz)
@@ -233,7 +233,7 @@ SWEEP_TIMING = ("trial_wall_s", "task_wall_s", "worker")
 
 def run_tiny_sweep(out: Path) -> Path:
     """:data:`TINY_SWEEP` run in this process into ``out``."""
-    from daq.sweep import InlineExecutor, parse_plan, run_sweep
+    from daq.campaign.sweep import InlineExecutor, parse_plan, run_sweep
 
     run_sweep(parse_plan(TINY_SWEEP, "tiny", "tiny.toml"), out, InlineExecutor())
     return out

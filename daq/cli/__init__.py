@@ -1,6 +1,6 @@
 """The ``daq`` command line: ``daq run``, ``daq report`` and friends.
 
-Every command raises :class:`~daq.errors.DaqError` for anything the user can fix; ``main``
+Every command raises :class:`~daq.core.errors.DaqError` for anything the user can fix; ``main``
 prints it as one ``error: …`` line and exits with its ``exit_code`` (1; 130 for Ctrl-C and
 143 for SIGTERM). Usage errors (unknown options, a choice not offered) are one such line
 too, and exit 2. Status and
@@ -30,7 +30,7 @@ from daq.cli import (
 )
 from daq.cli.plot import plot as plot_command
 from daq.cli.sweep import sweep as sweep_command
-from daq.errors import DaqError
+from daq.core.errors import DaqError
 
 _CliError: type[Exception]
 try:  # recent typer carries its own copy of click; older typer uses click's
@@ -62,7 +62,7 @@ def _options(
     ] = False,
 ) -> None:
     """Run, record and compare controllers on SMA-driven soft robot limbs."""
-    from daq.console import setup_logging
+    from daq.cli.console import setup_logging
 
     setup_logging(verbose)
 

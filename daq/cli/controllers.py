@@ -23,7 +23,7 @@ def controllers(
     fails to build, or takes a built-in's name) is named on stderr, with its package and
     the reason, and the command then exits 1.
     """
-    from daq.plugins import inventory
+    from daq.trial.plugins import inventory
 
     found = inventory()
     if as_json:
@@ -44,7 +44,7 @@ def controllers(
 def _settings(entry: ControllerEntry) -> list[dict[str, Any]]:
     """The settings ``entry`` reads as a trial spec names them, with the option and default."""
     from daq.cli.run import OPTION_NAMES
-    from daq.trial import CONTROLLER_SETTING_KEYS, TrialSpec
+    from daq.trial.spec import CONTROLLER_SETTING_KEYS, TrialSpec
 
     return [
         {

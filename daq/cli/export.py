@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 
 app = typer.Typer(
     help="Export what the limb's firmware runs (see firmware/README.md).",
@@ -76,9 +76,9 @@ def controller(
     then build the firmware with -DFW_CONTROLLER=controller.h.
     """
     from controllers import ControllerSettings, PlantModel
-    from daq import export
-    from daq.environment import versions
-    from daq.trial import PAIRINGS
+    from daq.core.environment import versions
+    from daq.emulator import export
+    from daq.trial.spec import PAIRINGS
 
     if out is not None:
         _check_out(out)
@@ -138,7 +138,7 @@ def controller(
 
 def _check_out(path: Path) -> None:
     """A header's name, in a folder that exists: checked before anything is computed."""
-    from daq.files import check_output_file
+    from daq.core.files import check_output_file
 
     check_output_file(path)
     if path.suffix != ".h":
@@ -147,7 +147,7 @@ def _check_out(path: Path) -> None:
 
 def _write_whole(path: Path, text: str) -> None:
     """All or nothing: a temporary file beside ``path``, renamed over it when complete."""
-    from daq.files import write_text_whole
+    from daq.core.files import write_text_whole
 
     try:
         write_text_whole(path, text)

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from daq.errors import GoldenMismatchError
+from daq.core.errors import GoldenMismatchError
 
 app = typer.Typer(
     help="Check the controllers and the simulator against the golden recordings.",
@@ -28,7 +28,7 @@ def check(
     ] = 1.0,
 ) -> None:
     """Replay every golden recording and re-run its trial; fail on any change."""
-    from daq.golden import check as run_check
+    from daq.trial.golden import check as run_check
 
     findings = run_check(folder, kp_scale=perturb_kp)
     for finding in findings:
@@ -49,7 +49,7 @@ def update(
     ] = FOLDER,
 ) -> None:
     """Regenerate the golden recordings and their expected report values."""
-    from daq.golden import update as run_update
+    from daq.trial.golden import update as run_update
 
     expected = run_update(folder)
     print(f"wrote {len(expected)} golden recordings and {folder / 'expected.json'}")

@@ -7,7 +7,7 @@ from typing import Annotated
 
 import typer
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 
 REFERENCE = "Reference"
 
@@ -54,9 +54,9 @@ def import_log(
     overwrite: Annotated[bool, typer.Option(help="Replace an existing recording.")] = False,
 ) -> None:
     """Import one of the lab's logs, with its reference, as a recording."""
-    from daq.importer import ImportRequest
-    from daq.importer import import_log as run_import
-    from daq.references import Step
+    from daq.core.references import Step
+    from daq.trial.importer import ImportRequest
+    from daq.trial.importer import import_log as run_import
 
     step_options = (step_on, step_off, target)
     step = None
@@ -84,8 +84,8 @@ def import_paper(
     overwrite: Annotated[bool, typer.Option(help="Replace existing recordings.")] = False,
 ) -> None:
     """Import all of the paper's logs (six trajectories, two steps) with their references."""
-    from daq.importer import import_log as run_import
-    from daq.importer import paper_requests
+    from daq.trial.importer import import_log as run_import
+    from daq.trial.importer import paper_requests
 
     if paper_data is None:
         raise ConfigError(
@@ -102,7 +102,7 @@ def import_paper(
 def _output(out: Path | None, log: Path) -> Path:
     """``out`` if it names a ``.mcap`` file, else the log's own name in the folder ``out``:
     importing the same log twice is refused rather than numbered."""
-    from daq.trial import output_target
+    from daq.trial.spec import output_target
 
     target, is_file = output_target(out)
     return target if is_file else target / f"{log.stem}.mcap"

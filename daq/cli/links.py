@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 
 if TYPE_CHECKING:
     from daq.emulator.ble import LinkTiming
@@ -283,10 +283,10 @@ def emulate(
     )
     if link_settings != (15.0, 0, 4000.0, 247, 251, 6, 0.0):
         raise ConfigError("the BLE link's settings (--interval-ms, …) need --ble")
+    from daq.core.errors import LinkPathInUseError
     from daq.emulator.control import paper_controller
     from daq.emulator.firmware import Faults, LimbFirmware
     from daq.emulator.pty import PtyEmulator
-    from daq.errors import LinkPathInUseError
     from daq.sim.params import LimbParams
 
     if seed < 0:

@@ -9,13 +9,13 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from daq.closedloop import FullCalibration, LogScore
-    from daq.sim.fit import Score
+    from daq.model.closedloop import FullCalibration, LogScore
+    from daq.model.fit import Score
     from daq.sim.params import LimbParams
 
 app = typer.Typer(
@@ -34,7 +34,7 @@ WeightingOption = Annotated[
         "same; the shipped fit's) or log (each log the same, whatever its length).",
     ),
 ]
-"""``fit`` and ``validate`` alike (checked by ``daq.closedloop.closed_loop_divisors``)."""
+"""``fit`` and ``validate`` alike (checked by ``daq.model.closedloop.closed_loop_divisors``)."""
 
 
 def _format(fmt: str) -> str:
@@ -93,8 +93,8 @@ def fit(
     import sys
     import tempfile
 
-    from daq.closedloop import calibrate_all, closed_loop_divisors, load_data
-    from daq.files import check_folders_above
+    from daq.core.files import check_folders_above
+    from daq.model.closedloop import calibrate_all, closed_loop_divisors, load_data
 
     fmt = _format(fmt)
     if max_evaluations < 1:
@@ -146,7 +146,7 @@ def _strict(calibration: FullCalibration, name: str) -> Score:
 def _fit_json(
     calibration: FullCalibration, rescored: list[tuple[Any, Score]], out: Path
 ) -> dict[str, Any]:
-    from daq.sim.fit import offset_rule, pooled
+    from daq.model.fit import offset_rule, pooled
 
     stage = calibration.open_loop
     used = [(r, s) for r, s in rescored if r.used]
@@ -183,7 +183,7 @@ def _pair(score: Score | None) -> str:
 
 
 def _fit_table(calibration: FullCalibration, rescored: list[tuple[Any, Score]]) -> list[str]:
-    from daq.sim.fit import pooled
+    from daq.model.fit import pooled
 
     loo = any(r.loo_model is not None for r, _ in rescored)
     head = f"{'run':<22} {'samples':>7} {'scale':>5} {'fit':>3}  {'model':^11}  {'1st-order':^11}"
@@ -273,8 +273,8 @@ def check(
 
     Example: daq model check --inputs pwm_babble1.csv --outputs pwm-babble-output-1.csv
     """
-    from daq.files import check_output_file
-    from daq.sim.fit import OFFSET_RULES, load_csv_pair, offset_rule, place, score, simulate_run
+    from daq.core.files import check_output_file
+    from daq.model.fit import OFFSET_RULES, load_csv_pair, offset_rule, place, score, simulate_run
 
     fmt = _format(fmt)
     if offset not in OFFSET_RULES:
@@ -291,7 +291,7 @@ def check(
     placed = place(simulate_run(params, run), run, offset, relax)
     result = score(placed.residual(run), len(run.output_times), placed.dropped)
     if out is not None:
-        from daq.sim.fit import write_angles
+        from daq.model.fit import write_angles
 
         try:
             write_angles(out, run.output_times, placed.predicted)
@@ -366,8 +366,8 @@ def validate(
     import tempfile
     import time
 
-    from daq.closedloop import closed_loop_divisors, load_data, validate_all
-    from daq.sim.validate import OFFSET_RULE, pooled_folds
+    from daq.model.closedloop import closed_loop_divisors, load_data, validate_all
+    from daq.model.validate import OFFSET_RULE, pooled_folds
 
     fmt = _format(fmt)
     if max_evaluations < 1:
@@ -460,7 +460,7 @@ def show(
 ) -> None:
     """Every parameter with its unit and reason, the limb's identified gain matrix, and the
     loop gain each controller model gives on it."""
-    from daq.closedloop import loop_gains
+    from daq.model.closedloop import loop_gains
 
     fmt = _format(fmt)
     params = _params(plant)

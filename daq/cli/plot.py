@@ -8,7 +8,7 @@ from typing import Annotated
 
 import typer
 
-from daq.errors import ConfigError, RecordingError
+from daq.core.errors import ConfigError, RecordingError
 
 log = logging.getLogger(__name__)
 
@@ -52,17 +52,17 @@ def plot(
     Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
     """
     from daq import load
-    from daq.files import check_output_file
 
     # Here, not at module level: matplotlib loads only when a plot is asked for.
-    from daq.plot import (
+    from daq.analysis.plot import (
         campaign_figure,
         missing_panels,
         output_format,
         recording_figure,
         save_figure,
     )
-    from daq.report import find_recordings
+    from daq.analysis.report import find_recordings
+    from daq.core.files import check_output_file
 
     output_format(out)  # a wrong suffix or a missing folder fails before anything is read
     check_output_file(out)
@@ -71,7 +71,7 @@ def plot(
             raise ConfigError("--axes is for a sweep folder, not for --compare")
         _plot_ranking(paths, out, title)
         return
-    from daq.sweep import is_sweep
+    from daq.campaign.sweep import is_sweep
 
     if len(paths) == 1 and is_sweep(paths[0]):
         _plot_sweep(paths[0], out, title, axes)
@@ -97,8 +97,8 @@ def plot(
 
 
 def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) -> None:
-    from daq.plot import save_figure, sweep_axes, sweep_figure
-    from daq.sweep import load_sweep
+    from daq.analysis.plot import save_figure, sweep_axes, sweep_figure
+    from daq.campaign.sweep import load_sweep
 
     frame = load_sweep(folder)
     chosen = sweep_axes(frame, [a.strip() for a in axes.split(",")] if axes else None)
@@ -108,9 +108,9 @@ def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) ->
 
 
 def _plot_ranking(paths: list[Path], out: Path, title: str | None) -> None:
-    from daq.compare import no_completed_trials, rank
-    from daq.plot import ranking_figure, save_figure
-    from daq.report import comparison_row, read_reports
+    from daq.analysis.compare import no_completed_trials, rank
+    from daq.analysis.plot import ranking_figure, save_figure
+    from daq.analysis.report import comparison_row, read_reports
 
     frame, unreadable = read_reports(paths, comparison_row)
     if unreadable:

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated
 import typer
 
 from daq.cli.choices import ReportFormat
-from daq.errors import ConfigError, ReportError
+from daq.core.errors import ConfigError, ReportError
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -51,8 +51,8 @@ def report(
     Recordings that cannot be read are listed after the table with their reasons, and the
     command then exits 1.
     """
-    from daq.paper import comparison
-    from daq.report import (
+    from daq.analysis.paper import comparison
+    from daq.analysis.report import (
         PAPER_COLUMNS,
         SUMMARY_COLUMNS,
         comparison_row,
@@ -100,8 +100,8 @@ def _print_comparison(frame: pd.DataFrame, fmt: ReportFormat) -> None:
     """The ranking of ``frame``'s recordings, or an error if there is nothing to rank."""
     from rich.console import Console
 
-    from daq.compare import no_completed_trials, rank
-    from daq.report import comparison_notes, comparison_tables, render_comparison
+    from daq.analysis.compare import no_completed_trials, rank
+    from daq.analysis.report import comparison_notes, comparison_tables, render_comparison
 
     if frame.empty:
         return  # nothing was readable: the unreadable ones are the error

@@ -20,12 +20,12 @@ from daq.cli.choices import (
     PlantUnits,
 )
 from daq.cli.links import ble_driver_options
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from daq.runner import RunReport
-    from daq.samples import Subscriber
-    from daq.trial import Matrix, TrialSpec
+    from daq.core.samples import Subscriber
+    from daq.trial.runner import RunReport
+    from daq.trial.spec import Matrix, TrialSpec
 
 log = logging.getLogger(__name__)
 
@@ -314,7 +314,7 @@ def run(
         typer.Option(
             help="--foxglove: the WebSocket port (0: any free one).", rich_help_panel=OUTPUT
         ),
-    ] = 8765,  # daq.foxglove_live.DEFAULT_PORT, not imported here: the CLI starts fast
+    ] = 8765,  # daq.cli.foxglove_live.DEFAULT_PORT, not imported here: the CLI starts fast
 ) -> None:
     """Run one trial and record every tick to MCAP.
 
@@ -384,8 +384,8 @@ def run(
 
 
 def _spec(*, safety: dict[str, float], **settings: Any) -> TrialSpec:
-    from daq.safety import SafetyLimits
-    from daq.trial import TrialSpec
+    from daq.core.safety import SafetyLimits
+    from daq.trial.spec import TrialSpec
 
     return TrialSpec(safety=SafetyLimits(**safety), **settings)
 
@@ -394,7 +394,7 @@ def _check_plant(plant: Path, units: PlantUnits, matrix_given: str | None) -> No
     """A plant file whose limb barely bends is the file's fault, said as such (not as the
     controller's, which then cannot invert the gain matrix derived from it)."""
     from daq.sim.model import calibrated_matrix
-    from daq.trial import check_plant_bends, identified_plant_matrix
+    from daq.trial.spec import check_plant_bends, identified_plant_matrix
 
     if units in (PlantUnits.DEFAULT, PlantUnits.CALIBRATED):
         matrix = calibrated_matrix(plant)  # cached: the spec resolves the same one
@@ -409,7 +409,7 @@ def _plant_matrix(
     units: PlantUnits, text: str | None, driver: DriverName, plant: Path | None
 ) -> Matrix | None:
     """The identified gain matrix: given as text, or identified from the simulated limb."""
-    from daq.trial import identified_plant_matrix, parse_plant_matrix
+    from daq.trial.spec import identified_plant_matrix, parse_plant_matrix
 
     if units != PlantUnits.IDENTIFIED:
         if text is not None:
@@ -427,7 +427,7 @@ def _plant_matrix(
 
 def _replay_of(spec: TrialSpec, recording: Path | None, ctx: typer.Context) -> TrialSpec:
     """The recording's own spec, with only the options given on the command line changed."""
-    from daq.replay import replay_spec
+    from daq.trial.replay import replay_spec
 
     if recording is None:
         raise ConfigError("--driver replay needs the recording to replay: --from REC.mcap")
@@ -462,8 +462,8 @@ def run_and_print(
     """Run a spec as ``daq run`` does and print its summary (the spec itself for a dry
     run, which returns None). ``foxglove_port``: also serve the trial live to Foxglove
     there. The caller decides what an unfinished trial means."""
-    from daq import runner
-    from daq.console import stdout
+    from daq.cli.console import stdout
+    from daq.trial import runner
 
     try:
         path = runner.prepare(spec, out, overwrite=overwrite)
@@ -475,13 +475,13 @@ def run_and_print(
         stdout.print_json(json.dumps(_as_run(spec)))
         return None
     # Only a trial that runs needs these (the report reads its recording back).
-    from daq.console import ProgressDisplay, summary_lines
-    from daq.report import jsonable
+    from daq.analysis.report import jsonable
+    from daq.cli.console import ProgressDisplay, summary_lines
 
     subscribers: list[Subscriber] = [] if quiet or as_json else [ProgressDisplay()]
     server = None
     if foxglove_port is not None:
-        from daq.foxglove_live import FoxgloveLive
+        from daq.cli.foxglove_live import FoxgloveLive
 
         server = FoxgloveLive(foxglove_port)  # before the trial: a taken port is an error now
         log.info("Foxglove: open a Foxglove WebSocket connection to %s", server.url)

@@ -15,7 +15,7 @@ from daq.cli.choices import DriverName
 from daq.cli.links import ble_driver_options
 
 if TYPE_CHECKING:
-    from daq.schedule import Schedule
+    from daq.campaign.schedule import Schedule
 
 log = logging.getLogger(__name__)
 
@@ -77,22 +77,22 @@ def schedule(
         float | None,
         typer.Option(
             help="Seconds between trials for the coils to cool.",
-            # daq.schedule.HARDWARE_REST_S, not imported here: the CLI starts fast.
+            # daq.campaign.schedule.HARDWARE_REST_S, not imported here: the CLI starts fast.
             show_default="30 on a real limb, 0 on the simulated one",
         ),
     ] = None,
 ) -> None:
     """Run every trial of a schedule in order (each checked before the first starts)."""
-    from daq.console import ProgressDisplay, summary_lines
-    from daq.errors import ConfigError
-    from daq.report import render, report_frame
-    from daq.schedule import (
+    from daq.analysis.report import render, report_frame
+    from daq.campaign.schedule import (
         builtin_schedules,
         load_schedule,
         newest_campaign,
         run_schedule,
         schedule_keys,
     )
+    from daq.cli.console import ProgressDisplay, summary_lines
+    from daq.core.errors import ConfigError
 
     if list_keys:
         keys = schedule_keys()
@@ -156,7 +156,7 @@ def schedule(
 
 def _print_plan(plan: Schedule, rest_s: float | None, *, as_json: bool) -> None:
     """Every run with the effective value of every setting (defaults resolved)."""
-    from daq.schedule import effective_settings
+    from daq.campaign.schedule import effective_settings
 
     settings = [effective_settings(run, rest_s) for run in plan.runs]
     if as_json:

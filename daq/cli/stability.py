@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from daq.cli.choices import Discretisation, PIForm, PlantAxes, PlantUnits, StabilityFormat
-from daq.errors import AnalysisError, ConfigError
+from daq.core.errors import AnalysisError, ConfigError
 
 if TYPE_CHECKING:
     from controllers import ControllerSettings

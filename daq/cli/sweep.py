@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from daq.errors import ConfigError, InterruptedByUserError, SchedulerError
-from daq.signals import STOPPING, handlers_for
+from daq.core.errors import ConfigError, InterruptedByUserError, SchedulerError
+from daq.core.signals import STOPPING, handlers_for
 
 if TYPE_CHECKING:
     from rich.console import Console
     from rich.progress import Progress as RichProgress
 
-    from daq.sweep import Progress
+    from daq.campaign.sweep import Progress
 
 
 def sweep(
@@ -79,7 +79,7 @@ def sweep(
 
     Example: daq sweep robust-vs-measured --out runs/rvm --workers 2; daq plot runs/rvm -o map.png
     """
-    from daq.sweep import MAX_TRIALS, builtin_sweeps, interrupted_by, read_security
+    from daq.campaign.sweep import MAX_TRIALS, builtin_sweeps, interrupted_by, read_security
 
     if list_builtin or plan_name is None:
         for name, about in builtin_sweeps().items():
@@ -142,7 +142,7 @@ def _sweep(
 ) -> None:
     from dataclasses import replace
 
-    from daq.sweep import check_size, checked_points, load_plan, run_sweep
+    from daq.campaign.sweep import check_size, checked_points, load_plan, run_sweep
 
     plan = load_plan(plan_name, check=False)  # counted from its axes, before any is expanded
     if dry_run:
@@ -186,7 +186,7 @@ class _Cluster:
     The local cluster speaks TLS with credentials made for it and held in memory
     (``Security.temporary()``): its scheduler and workers listen on 127.0.0.1, where any
     local user could otherwise connect and run code as this one. A running scheduler is
-    reached with the TLS files of ``security`` (:func:`daq.sweep.read_security`), or with
+    reached with the TLS files of ``security`` (:func:`daq.campaign.sweep.read_security`), or with
     Dask's own configuration (``distributed.comm.tls.*``) when none is given."""
 
     def __init__(
@@ -209,7 +209,7 @@ class _Cluster:
         import dask
         from distributed import Client, LocalCluster, Security
 
-        from daq.sweep import DASK_CONFIG, DaskExecutor
+        from daq.campaign.sweep import DASK_CONFIG, DaskExecutor
 
         if self.scheduler is not None:
             security = self._credentials(Security)
@@ -307,7 +307,7 @@ class _Display:
         every_s: float = 5.0,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        from daq.console import stderr
+        from daq.cli.console import stderr
 
         self.console = console or stderr
         self.quiet = quiet

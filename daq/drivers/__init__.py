@@ -10,9 +10,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from daq.clock import Clock
-from daq.drivers.base import Driver
-from daq.errors import ConfigError
+from daq.core.clock import Clock
+from daq.core.driver import Driver
+from daq.core.errors import ConfigError
 
 
 @dataclass(frozen=True)

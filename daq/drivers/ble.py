@@ -11,7 +11,7 @@ do not; the emulator does), are described and added to the recording's device ev
 The disconnect callback marks the link lost: the next ``read()`` or ``send()`` raises
 :class:`LinkLostError`, so the trial ends within a tick with ``link-lost``; the firmware
 switches PWM off the moment the BLE link drops. Every ``BleakError`` (and the ``OSError``
-of a machine without Bluetooth) becomes one of :mod:`daq.errors`.
+of a machine without Bluetooth) becomes one of :mod:`daq.core.errors`.
 
 The bleak backends are injected: :class:`BleDriver` takes ``client_backend`` and
 ``scanner_backend`` (bleak's own ``backend=``), and the registry's factory takes a
@@ -36,9 +36,15 @@ from bleak.backends.device import BLEDevice
 from bleak.backends.scanner import BaseBleakScanner
 from bleak.exc import BleakDeviceNotFoundError, BleakError
 
-from daq.clock import Clock, WallClock
+from daq.core.clock import Clock, WallClock
+from daq.core.errors import (
+    ConfigError,
+    DeviceNotFoundError,
+    DriverError,
+    LinkLostError,
+    ProtocolError,
+)
 from daq.drivers.link import LinkDriver, LinkSettings
-from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link import nus
 
 log = logging.getLogger(__name__)

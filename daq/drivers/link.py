@@ -33,8 +33,15 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from daq.clock import Clock, WallClock
-from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
+from daq.core.clock import Clock, WallClock
+from daq.core.errors import (
+    ConfigError,
+    DeviceNotFoundError,
+    DriverError,
+    LinkLostError,
+    ProtocolError,
+)
+from daq.core.samples import Measurement, Vector
 from daq.link.framing import DELIMITER, Frame, FrameDecoder, SequenceTracker, encode_frame
 from daq.link.messages import (
     DUTY_FULL_SCALE,
@@ -57,7 +64,6 @@ from daq.link.messages import (
     Telemetry,
     angle_from_wire,
 )
-from daq.samples import Measurement, Vector
 
 POLL_S = 0.002
 """How often a waiting handshake looks for an answer."""

@@ -15,10 +15,10 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from daq.clock import Clock, VirtualClock
+from daq.core.clock import Clock, VirtualClock
+from daq.core.references import HeldCommands
+from daq.core.samples import Measurement, Vector
 from daq.recording.reader import load
-from daq.references import HeldCommands
-from daq.samples import Measurement, Vector
 
 
 class RecordedReference(HeldCommands):

@@ -9,7 +9,7 @@ descheduled, and with a zero timeout it spins on a full buffer). A frame the OS 
 yet is finished first on the next write, and a newer command replaces any older one still
 waiting: commands are state, the latest wins. A port that takes nothing for
 ``STALLED_LIMIT_S`` (on the trial's clock) means the limb stopped reading. Every
-``SerialException`` (and ``OSError``) becomes one of :mod:`daq.errors`.
+``SerialException`` (and ``OSError``) becomes one of :mod:`daq.core.errors`.
 
 Reconnect policy: see :mod:`daq.drivers.link` — HELLO is retried at connect, a link lost during
 a trial ends it with ``link-lost``. A port that does not exist or is busy is not retried: it
@@ -26,9 +26,9 @@ from typing import Any, Protocol, cast
 
 import serial
 
-from daq.clock import Clock, WallClock
+from daq.core.clock import Clock, WallClock
+from daq.core.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError
 from daq.drivers.link import LinkDriver, LinkSettings
-from daq.errors import ConfigError, DeviceNotFoundError, DriverError, LinkLostError
 
 DEFAULT_BAUDRATE = 115_200
 WRITE_TIMEOUT_S = 1.0

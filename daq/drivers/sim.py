@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from daq.clock import Clock
-from daq.samples import Measurement, Vector
+from daq.core.clock import Clock
+from daq.core.samples import Measurement, Vector
 from daq.sim.faults import Faults
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams

@@ -29,8 +29,8 @@ The model is ours rather than Bumble's: Bumble's in-process link hands each pack
 the event loop's next turn, with no connection events, on asyncio's own time; what matters
 here is the pacing, on the trial's clock.
 
-The air runs on a :class:`~daq.clock.Clock`: the wall clock by default, or the trial's
-:class:`~daq.clock.VirtualClock`, where the link runs its events up to the clock's time
+The air runs on a :class:`~daq.core.clock.Clock`: the wall clock by default, or the trial's
+:class:`~daq.core.clock.VirtualClock`, where the link runs its events up to the clock's time
 whenever the event loop gives it a turn (a clock with ``yield_every=1`` gives it one every
 tick), so trials over the emulated link are deterministic and run flat out.
 """
@@ -56,9 +56,9 @@ from bleak.backends.scanner import AdvertisementData, AdvertisementDataCallback,
 from bleak.backends.service import BleakGATTService, BleakGATTServiceCollection
 from bleak.exc import BleakDeviceNotFoundError, BleakError
 
-from daq.clock import Clock, VirtualClock, WallClock
+from daq.core.clock import Clock, VirtualClock, WallClock
+from daq.core.errors import ConfigError
 from daq.emulator.firmware import LimbFirmware
-from daq.errors import ConfigError
 from daq.link import nus
 
 NUS_SERVICE, NUS_WRITE, NUS_NOTIFY = nus.SERVICE, nus.WRITE, nus.NOTIFY

@@ -41,6 +41,7 @@ from typing import Protocol
 
 import numpy as np
 
+from daq.core.samples import Measurement, Vector
 from daq.link.framing import FrameDecoder, SequenceTracker, encode_frame
 from daq.link.messages import (
     ANGLE_INVALID,
@@ -64,7 +65,6 @@ from daq.link.messages import (
     Telemetry,
     angle_to_wire,
 )
-from daq.samples import Measurement, Vector
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
 

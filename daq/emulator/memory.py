@@ -5,7 +5,7 @@ firmware's two methods, :meth:`~daq.emulator.firmware.LimbFirmware.receive` and
 :meth:`~daq.emulator.firmware.LimbFirmware.advance` — and hands it the host's bytes directly,
 at the injected clock's time. A :class:`~daq.drivers.link.LinkDriver` over it runs the whole
 protocol (handshake, watchdog, telemetry, faults, STOP) deterministically, and on a
-:class:`~daq.clock.VirtualClock` as fast as the CPU allows, whatever the machine's load::
+:class:`~daq.core.clock.VirtualClock` as fast as the CPU allows, whatever the machine's load::
 
     clock = VirtualClock()
     limb = LimbFirmware(faults=Faults(mute_after_s=2.0))
@@ -21,8 +21,8 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
-from daq.clock import Clock
-from daq.errors import DeviceNotFoundError, LinkLostError
+from daq.core.clock import Clock
+from daq.core.errors import DeviceNotFoundError, LinkLostError
 
 STEP_S = 0.001
 """The device's main-loop period: the longest step between two looks at it."""

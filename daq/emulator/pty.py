@@ -28,8 +28,8 @@ import tty
 from pathlib import Path
 from types import TracebackType
 
+from daq.core.errors import LinkPathInUseError
 from daq.emulator.firmware import LimbFirmware
-from daq.errors import LinkPathInUseError
 
 STEP_S = 0.001
 """Longest wait between two looks at the port and the limb."""

@@ -30,7 +30,7 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, Footer, McapRecord, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
 
-from daq.errors import RecordingError
+from daq.core.errors import RecordingError
 from daq.recording.schema import (
     APPLIED_FIELDS,
     CDR_LE_HEADER,

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from daq.samples import TickSample
+from daq.core.samples import TickSample
 
 SAMPLE_TOPIC = "/daq/sample"
 EVENT_TOPIC = "/daq/event"

@@ -18,7 +18,8 @@ import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
-from daq.errors import RecordingError
+from daq.core.errors import RecordingError
+from daq.core.samples import Outcome, TickSample
 from daq.recording.schema import (
     EVENT_JSONSCHEMA,
     EVENT_SCHEMA_NAME,
@@ -30,7 +31,6 @@ from daq.recording.schema import (
     encode_event,
     sample_record,
 )
-from daq.samples import Outcome, TickSample
 
 if TYPE_CHECKING:
     from daq.recording.chunked import ChunkedWriter

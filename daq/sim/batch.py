@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 from daq.sim.limb import MAX_STEP_S, LimbPhysics, _LowPass
 from daq.sim.params import LimbParams
 

@@ -17,7 +17,7 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 from daq.sim.params import COILS
 
 STALL_VALUE_DEG = (30.0, 35.0)

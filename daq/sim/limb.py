@@ -16,7 +16,7 @@ from typing import Literal
 
 import numpy as np
 
-from daq.samples import Measurement, Vector
+from daq.core.samples import Measurement, Vector
 from daq.sim.faults import STALL_RAMP_S, STALL_VALUE_DEG, Faults
 from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, lag_factors, pair_duties, ramp
 from daq.sim.params import LimbParams

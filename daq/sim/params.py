@@ -20,7 +20,7 @@ from typing import Any
 
 import msgspec
 
-from daq.errors import ConfigError, InputFileError
+from daq.core.errors import ConfigError, InputFileError
 
 DEFAULT_PLANT_FILE = Path(__file__).with_name("default_plant.json")
 COILS = ("u1+", "u1-", "u2+", "u2-")

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from daq.errors import ConfigError
+from daq.core.errors import ConfigError
 from daq.sim.params import LimbParams, Uncertainty, with_overrides
 
 Array = NDArray[np.float64]
@@ -76,7 +76,7 @@ def covariance(u: Uncertainty) -> Array:
 
 def bounds() -> dict[str, tuple[float, float]]:
     """Every free parameter's physical bounds, by dotted name."""
-    from daq.sim import fit
+    from daq.model import fit
 
     out = {f.dotted: (f.low, f.high) for f in fit.JOINT}
     low, high = fit.SCALE_BOUNDS

@@ -37,7 +37,7 @@ def main() -> int:
     try:
         import numpy as np
 
-        from daq.errors import DaqError
+        from daq.core.errors import DaqError
         from daq.sim.limb import SimulatedLimb
         from daq.sim.params import LimbParams
     except ImportError as exc:  # told to daq-limb, which says it in one line

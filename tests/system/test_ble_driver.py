@@ -18,16 +18,16 @@ from bleak.exc import BleakError
 import daq
 import daq.emulator.ble as emulated_ble
 from daq.cli.links import BLE_BACKEND_ENV, BLE_LINK_ENV
-from daq.clock import WallClock
+from daq.core.clock import WallClock
+from daq.core.errors import DeviceNotFoundError, LinkLostError, ProtocolError
+from daq.core.loop import TimingLoop
+from daq.core.safety import SafetyMonitor
 from daq.drivers.ble import NUS_SERVICE, BleDriver, scan
 from daq.drivers.link import LinkSettings
 from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
 from daq.emulator.firmware import Faults, LimbFirmware
-from daq.errors import DeviceNotFoundError, LinkLostError, ProtocolError
-from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
-from daq.safety import SafetyMonitor
-from daq.trial import TrialSpec, run_trial, trial_info
+from daq.trial.spec import TrialSpec, run_trial, trial_info
 from tests.support import CliResult
 
 

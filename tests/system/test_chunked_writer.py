@@ -46,7 +46,7 @@ def test_chunks_given_by_a_thread_that_then_ends_are_still_written() -> None:
 SCRIPT = """
 import sys
 from daq.recording.writer import McapRecorder
-from daq.samples import TickSample
+from daq.core.samples import TickSample
 recorder = McapRecorder(sys.argv[1])
 recorder.start({"spec": {}})
 for k in range(250):

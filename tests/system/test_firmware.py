@@ -35,10 +35,10 @@ import pytest
 
 import daq
 from controllers import ControllerSettings, PlantModel, make_controller
+from daq.core.samples import Measurement
 from daq.emulator.control import paper_controller
 from daq.link.framing import encode_frame
 from daq.link.messages import angle_to_wire
-from daq.samples import Measurement
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
 
@@ -1056,7 +1056,7 @@ def test_firmware_side_control_over_the_pty_through_the_serial_driver(
     controller bends the limb towards it; closing sends STOP."""
     import asyncio
 
-    from daq.clock import WallClock
+    from daq.core.clock import WallClock
     from daq.drivers import make_driver
 
     limb, port = limb_process("--seed", "4")

@@ -1,5 +1,5 @@
-"""The import-linter layers contract is exhaustive: it catches a new module that has no
-layer and an import that goes up the layers."""
+"""The import-linter layers contracts are exhaustive: they catch a new package or core
+module that has no layer, and an import that goes up the layers."""
 
 from __future__ import annotations
 
@@ -42,26 +42,33 @@ pytestmark = pytest.mark.skipif(not LINT_IMPORTS.exists(), reason="import-linter
 def test_the_packages_as_they_are_keep_every_contract(tmp_path: Path) -> None:
     result = lint_copy(tmp_path, {})
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "Every daq module is in a layer KEPT" in result.stdout
+    assert "The packages of daq are its layers KEPT" in result.stdout
 
 
 def test_a_new_module_without_a_layer_is_caught(tmp_path: Path) -> None:
     result = lint_copy(tmp_path, {"daq/stray.py": '"""A module nobody gave a layer."""\n'})
     assert result.returncode != 0
-    assert "Every daq module is in a layer" in result.stdout
+    assert "The packages of daq are its layers" in result.stdout
+    assert "stray" in result.stdout
+
+
+def test_a_new_core_module_without_a_layer_is_caught(tmp_path: Path) -> None:
+    result = lint_copy(tmp_path, {"daq/core/stray.py": '"""A core module with no layer."""\n'})
+    assert result.returncode != 0
+    assert "The core's modules are layered BROKEN" in result.stdout
     assert "stray" in result.stdout
 
 
 @pytest.mark.parametrize(
     ("module", "line"),
     [
-        ("daq/safety.py", "\nfrom daq.trial import TrialSpec  # noqa\n"),
+        ("daq/core/safety.py", "\nfrom daq.trial.spec import TrialSpec  # noqa\n"),
         ("daq/link/framing.py", "\ndef _late() -> None:\n    import daq.drivers  # noqa\n"),
-        ("daq/recording/reader.py", "\nimport daq.report  # noqa\n"),
+        ("daq/recording/reader.py", "\nimport daq.analysis.report  # noqa\n"),
     ],
     ids=["safety imports the trial", "the link imports a driver lazily", "recording to report"],
 )
 def test_an_import_up_the_layers_is_caught(tmp_path: Path, module: str, line: str) -> None:
     result = lint_copy(tmp_path, {module: line})
     assert result.returncode != 0, result.stdout
-    assert "Every daq module is in a layer BROKEN" in result.stdout
+    assert "The packages of daq are its layers BROKEN" in result.stdout

@@ -12,8 +12,8 @@ import pytest
 from rich.console import Console
 
 import daq
-from daq.console import ProgressDisplay
-from daq.trial import TrialSpec, run_trial
+from daq.cli.console import ProgressDisplay
+from daq.trial.spec import TrialSpec, run_trial
 
 REALTIME = TrialSpec(duration_s=2.0, realtime=True)
 
@@ -33,7 +33,7 @@ def test_off_a_terminal_a_line_every_few_seconds(
     tmp_path: Path, caplog: pytest.LogCaptureFixture
 ) -> None:
     view = ProgressDisplay(Console(file=StringIO(), force_terminal=False), line_every_s=0.5)
-    with caplog.at_level(logging.INFO, logger="daq.console"):
+    with caplog.at_level(logging.INFO, logger="daq.cli.console"):
         start = time.monotonic()
         assert run_trial(REALTIME, tmp_path / "t.mcap", subscribers=[view]).ok
         wall_s = time.monotonic() - start

@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 
 import daq
+from daq.campaign.manifest import read_manifest, sha256_of, write_manifest
+from daq.campaign.schedule import load_schedule, run_schedule
+from daq.core.errors import InterruptedByUserError
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.pty import PtyEmulator
-from daq.errors import InterruptedByUserError
-from daq.manifest import read_manifest, sha256_of, write_manifest
-from daq.schedule import load_schedule, run_schedule
 from tests.support import PYTHON, CliResult, default_sigint
 
 PLAN = """\
@@ -479,7 +479,8 @@ def test_a_second_process_on_a_campaign_folder_is_refused_and_a_dead_ones_lock_t
         [
             PYTHON,
             "-c",
-            "import os, sys; from pathlib import Path; from daq.manifest import folder_lock\n"
+            "import os, sys; from pathlib import Path\n"
+            "from daq.campaign.manifest import folder_lock\n"
             "with folder_lock(Path(sys.argv[1])): print(os.getpid())",
             str(folder),
         ],
@@ -520,7 +521,7 @@ def test_a_stop_signal_while_the_manifest_is_written_waits_for_it(
             signal.raise_signal(signum)
         write_manifest(folder, rows)  # type: ignore[arg-type]
 
-    monkeypatch.setattr("daq.schedule.write_manifest", signalled_midway)
+    monkeypatch.setattr("daq.campaign.schedule.write_manifest", signalled_midway)
     folder = tmp_path / "campaign"
     # Ctrl-C raises here whatever this process inherited: a shell's background job starts
     # with SIGINT ignored, and Python then leaves it ignored.

@@ -17,20 +17,20 @@ import pytest
 import serial
 
 import daq
-from daq.clock import VirtualClock, WallClock
+from daq.core.clock import VirtualClock, WallClock
+from daq.core.errors import (
+    LinkLostError,
+    ProtocolError,
+)
+from daq.core.loop import TimingLoop
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.drivers import make_driver
 from daq.drivers.link import LinkSettings
 from daq.drivers.serial import STALLED_LIMIT_S, SerialDriver, SerialTransport
 from daq.emulator.firmware import Faults, LimbFirmware
 from daq.emulator.pty import PtyEmulator
-from daq.errors import (
-    LinkLostError,
-    ProtocolError,
-)
-from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
-from daq.safety import SafetyLimits, SafetyMonitor
-from daq.trial import TrialSpec, run_trial, trial_info
+from daq.trial.spec import TrialSpec, run_trial, trial_info
 from tests.support import CliResult, assert_one_clear_line, run_cli
 
 EmulatorFactory = Callable[..., PtyEmulator]

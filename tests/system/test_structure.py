@@ -21,7 +21,7 @@ def test_a_dry_run_reads_no_recording() -> None:
     import subprocess
     import sys
 
-    unused = ["daq.report", "daq.recording.reader", "mcap", "pandas", "scipy"]
+    unused = ["daq.analysis.report", "daq.recording.reader", "mcap", "pandas", "scipy"]
     code = (
         "import contextlib, io, sys\n"
         "from daq.cli import main\n"

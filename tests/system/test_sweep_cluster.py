@@ -16,7 +16,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from daq.sweep import SweepStore, load_sweep
+from daq.campaign.sweep import SweepStore, load_sweep
 from tests.support import (
     TINY_SWEEP,
     CliResult,
@@ -133,7 +133,7 @@ def scheduler(tmp_path_factory: pytest.TempPathFactory, credentials: Path) -> It
         )
         from distributed import Client, Security
 
-        from daq.sweep import read_security
+        from daq.campaign.sweep import read_security
 
         security = Security(require_encryption=True, **read_security(credentials))
         with Client(address, security=security, timeout="60s") as client:
@@ -414,13 +414,20 @@ def test_a_dropped_terminal_stops_the_sweep_as_sighup_does(tmp_path: Path) -> No
     assert kept.attrs["sweep"]["runs"][0]["status"] == "interrupted"
 
 
-TRIAL_STACK = ("daq.trial", "daq.loop", "daq.sim.limb", "daq.recording.writer", "mcap", "pandas")
+TRIAL_STACK = (
+    "daq.trial.spec",
+    "daq.core.loop",
+    "daq.sim.limb",
+    "daq.recording.writer",
+    "mcap",
+    "pandas",
+)
 
 
 def test_every_worker_is_preloaded_before_its_first_task_even_one_that_joins_later() -> None:
     from distributed import Client, LocalCluster
 
-    from daq.sweep import PRELOAD_PLUGIN, DaskExecutor, Task, parse_plan
+    from daq.campaign.sweep import PRELOAD_PLUGIN, DaskExecutor, Task, parse_plan
 
     def loaded() -> dict[str, bool]:
         return {name: name in sys.modules for name in TRIAL_STACK}

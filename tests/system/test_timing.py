@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import asyncio
 
-from daq.clock import SleepMargin, WallClock
+from daq.core.clock import SleepMargin, WallClock
 
 
 def test_the_real_wall_clock_serves_callbacks_while_it_spins() -> None:

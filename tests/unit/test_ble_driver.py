@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from daq.cli.links import BLE_BACKEND_ENV, BLE_LINK_ENV
-from daq.clock import WallClock
+from daq.core.clock import WallClock
+from daq.core.errors import ConfigError
 from daq.drivers import make_driver
 from daq.drivers.link import LinkSettings
-from daq.errors import ConfigError
 from tests.support import CliResult
 
 

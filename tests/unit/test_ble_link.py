@@ -15,7 +15,9 @@ from bleak import BleakClient
 from bleak.exc import BleakError
 
 import daq
-from daq.clock import VirtualClock
+from daq.analysis.report import report_row
+from daq.core.clock import VirtualClock
+from daq.core.errors import ConfigError, LinkLostError
 from daq.drivers.ble import BleDriver
 from daq.drivers.link import LATENCY_BINS, LinkDriver, TickTiming
 from daq.emulator.ble import (
@@ -29,11 +31,9 @@ from daq.emulator.ble import (
 )
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.memory import MemoryTransport
-from daq.errors import ConfigError, LinkLostError
 from daq.link.framing import FrameDecoder, encode_frame
 from daq.link.messages import Hello, HelloReply
-from daq.report import report_row
-from daq.trial import TrialSpec, run_trial
+from daq.trial.spec import TrialSpec, run_trial
 from tests.support import CliResult
 
 

@@ -14,16 +14,16 @@ from typing import Any
 
 import pytest
 
-import daq.errors
-import daq.runner
-from daq.errors import (
+import daq.core.errors
+import daq.trial.runner
+from daq.campaign.manifest import LOCK_NAME, folder_lock, read_manifest, write_manifest
+from daq.campaign.schedule import load_schedule, run_schedule
+from daq.core.errors import (
     DaqError,
     FolderInUseError,
     InterruptedByUserError,
     OutputError,
 )
-from daq.manifest import LOCK_NAME, folder_lock, read_manifest, write_manifest
-from daq.schedule import load_schedule, run_schedule
 from tests.support import CliResult, assert_one_clear_line
 
 Cli = Callable[..., CliResult]
@@ -79,7 +79,7 @@ def an_instance(error: type[DaqError]) -> DaqError:
 def test_the_walk_finds_every_error_class_of_the_module() -> None:
     defined = {
         value
-        for value in vars(daq.errors).values()
+        for value in vars(daq.core.errors).values()
         if inspect.isclass(value) and issubclass(value, DaqError)
     }
     assert set(every_error()) == defined
@@ -96,7 +96,9 @@ def test_every_error_survives_a_process_boundary(error: type[DaqError]) -> None:
 
 
 def test_a_recording_error_keeps_its_path_and_problem_across() -> None:
-    copied = pickle.loads(pickle.dumps(daq.errors.RecordingError("x.mcap", "is not ours", line=3)))
+    copied = pickle.loads(
+        pickle.dumps(daq.core.errors.RecordingError("x.mcap", "is not ours", line=3))
+    )
     assert (copied.path, copied.problem, copied.line) == (Path("x.mcap"), "is not ours", 3)
     assert str(copied) == "x.mcap:3: is not ours"
 
@@ -154,7 +156,7 @@ def test_a_run_whose_row_cannot_be_written_is_not_left_in_the_manifest(
             raise OutputError("disk full")
         real(where, rows)
 
-    monkeypatch.setattr("daq.schedule.write_manifest", second_start_fails)
+    monkeypatch.setattr("daq.campaign.schedule.write_manifest", second_start_fails)
     with pytest.raises(OutputError, match="disk full"):
         run_schedule(load_schedule(str(plan_at(tmp_path))), folder)
     assert [(row.label, row.outcome) for row in read_manifest(folder)] == [("a", "success")]
@@ -200,13 +202,13 @@ def test_a_schedule_refused_leaves_no_folder_behind(cli: Cli, tmp_path: Path) ->
 def test_a_ctrl_c_between_a_trial_and_its_row_leaves_no_running_row(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    real = daq.runner.summarise
+    real = daq.trial.runner.summarise
 
     def pressed_as_it_ends(*args: Any, **kwargs: Any) -> Any:
-        monkeypatch.setattr(daq.runner, "summarise", real)
+        monkeypatch.setattr(daq.trial.runner, "summarise", real)
         raise KeyboardInterrupt  # the trial has ended; its row is not written yet
 
-    monkeypatch.setattr(daq.runner, "summarise", pressed_as_it_ends)
+    monkeypatch.setattr(daq.trial.runner, "summarise", pressed_as_it_ends)
     folder = tmp_path / "campaign"
     plan = load_schedule(str(plan_at(tmp_path)))
     with pytest.raises(InterruptedByUserError, match="--resume") as caught:

@@ -14,9 +14,9 @@ from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
 from mcap.writer import MCAP0_MAGIC
 
+from daq.core.samples import TickSample
 from daq.recording.chunked import ChunkedWriter, message_index
 from daq.recording.schema import SAMPLE_RECORD_LENGTH, sample_record
-from daq.samples import TickSample
 
 
 def tick(k: int) -> TickSample:

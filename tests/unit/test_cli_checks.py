@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 import daq
-from daq.importer import ImportRequest, import_log
-from daq.references import Step
+from daq.core.references import Step
+from daq.trial.importer import ImportRequest, import_log
 from tests.support import CliResult
 
 Cli = Callable[..., CliResult]
@@ -146,7 +146,7 @@ def test_a_step_the_wrong_way_warns_and_is_left_out_of_the_paper_table(
         ImportRequest(_step_log(tmp_path, +25.0, "step_05_1-5.csv"), step=step),
         runs / "wrong.mcap",
     )
-    from daq.report import report_row, row_warnings
+    from daq.analysis.report import report_row, row_warnings
 
     row = report_row(daq.load(wrong))
     assert row["yaw_error_deg"] == pytest.approx(55.0)

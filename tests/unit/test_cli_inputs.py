@@ -18,11 +18,11 @@ from mcap.reader import make_reader
 
 import daq
 from daq.cli import main
-from daq.clock import VirtualClock
-from daq.console import summary_lines
-from daq.runner import execute
+from daq.cli.console import summary_lines
+from daq.core.clock import VirtualClock
 from daq.testing import ScriptedDriver
-from daq.trial import TrialSpec
+from daq.trial.runner import execute
+from daq.trial.spec import TrialSpec
 from tests.support import CliResult, assert_one_clear_line, synthetic_run
 
 Cli = Callable[..., CliResult]
@@ -219,7 +219,7 @@ def test_import_refuses_a_bend_beyond_the_sensors_range(cli: Cli, tmp_path: Path
 
 
 def test_the_report_shows_huge_numbers_in_a_few_characters() -> None:
-    from daq.report import PAPER_COLUMNS, render
+    from daq.analysis.report import PAPER_COLUMNS, render
 
     row = {"recording": "x.mcap", "kp": 2.0, "yaw_error_deg": 1e308, "pitch_error_deg": -2e7}
     table = render(pd.DataFrame([row]), "table")

@@ -9,10 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.csvfile import read_numeric_csv
-from daq.errors import InputFileError
-from daq.importer import ImportRequest, import_log
-from daq.references import HeldCommands, make_reference
+from daq.core.csvfile import read_numeric_csv
+from daq.core.errors import InputFileError
+from daq.core.references import HeldCommands, make_reference
+from daq.trial.importer import ImportRequest, import_log
 from tests.support import CliResult
 
 ROWS = ["0.0,0,0", "0.2,10,-5", "0.4,20,-10"]

@@ -13,11 +13,11 @@ from mcap.reader import make_reader
 from mcap.writer import Writer
 
 import daq
-from daq.errors import RecordingError
+from daq.core.errors import RecordingError
+from daq.core.samples import Outcome
 from daq.recording.schema import EVENT_TOPIC, LEGACY_EVENT_SCHEMA_NAME
 from daq.recording.writer import TRIAL_METADATA, McapRecorder
-from daq.samples import Outcome
-from daq.trial import TrialSpec, run_trial
+from daq.trial.spec import TrialSpec, run_trial
 from tests.support import REPO
 
 EPOCH_NS = 1_700_000_000_123_456_789

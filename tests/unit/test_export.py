@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from controllers import ControllerSettings, DiscretePI, PlantModel, make_controller
-from daq.export import build, header, parse_header
+from daq.emulator.export import build, header, parse_header
 from tests.support import CliResult
 
 ROOT = Path(__file__).resolve().parents[2]

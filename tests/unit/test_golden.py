@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from daq.golden import EXPECTED_FILE, golden_specs
+from daq.trial.golden import EXPECTED_FILE, golden_specs
 from tests.support import REPO
 
 GOLDEN = REPO / "data" / "golden"

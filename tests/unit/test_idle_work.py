@@ -18,11 +18,11 @@ import pytest
 from rich.console import Console
 
 import daq
-from daq.clock import IdleWork, SleepMargin, VirtualClock, WallClock
-from daq.console import ProgressDisplay
-from daq.samples import TickSample
-from daq.trial import TrialSpec, run_trial
-from daq.views import VIEW_EVENT, View
+from daq.cli.console import ProgressDisplay
+from daq.core.clock import IdleWork, SleepMargin, VirtualClock, WallClock
+from daq.core.samples import TickSample
+from daq.core.views import VIEW_EVENT, View
+from daq.trial.spec import TrialSpec, run_trial
 
 MARGIN_S = 1e-3
 
@@ -230,7 +230,7 @@ def test_off_a_terminal_progress_lines_come_every_few_seconds_of_wall_time(
     clock = virtual_clock()
     wall = clock.idle.monotonic
     assert isinstance(wall, ScriptedWall)
-    with caplog.at_level(logging.INFO, logger="daq.console"):
+    with caplog.at_level(logging.INFO, logger="daq.cli.console"):
         assert run_trial(
             TrialSpec(duration_s=5.0), tmp_path / "t.mcap", clock=clock, subscribers=[view]
         ).ok
@@ -258,7 +258,7 @@ def test_a_view_whose_work_never_fits_is_named_at_the_end_and_the_ticks_are_not_
     host = Host()
     view = SlowView(host)
     path = tmp_path / "t.mcap"
-    with caplog.at_level(logging.WARNING, logger="daq.views"):
+    with caplog.at_level(logging.WARNING, logger="daq.core.views"):
         result = run_trial(TrialSpec(duration_s=3.0), path, clock=host.clock(), subscribers=[view])
     assert result.ok
     assert view.calls == 1  # only the run that measured it

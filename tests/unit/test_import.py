@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 import daq
-from daq.errors import ConfigError, InputFileError
-from daq.importer import ImportRequest, held_reference, import_log, parse_lab_name
-from daq.metrics import summary
-from daq.references import Step
-from daq.trial import TrialSpec, run_trial
+from daq.analysis.metrics import summary
+from daq.core.errors import ConfigError, InputFileError
+from daq.core.references import Step
+from daq.trial.importer import ImportRequest, held_reference, import_log, parse_lab_name
+from daq.trial.spec import TrialSpec, run_trial
 
 
 @pytest.mark.parametrize(

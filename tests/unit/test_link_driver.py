@@ -12,7 +12,10 @@ import numpy as np
 import pytest
 
 import daq
-from daq.clock import VirtualClock
+from daq.core.clock import VirtualClock
+from daq.core.errors import DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
+from daq.core.loop import TimingLoop
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.drivers import make_driver
 from daq.drivers.ble import BleDriver
 from daq.drivers.link import LinkDriver, LinkSettings
@@ -20,13 +23,10 @@ from daq.drivers.serial import SerialDriver
 from daq.emulator.control import paper_controller
 from daq.emulator.firmware import Faults, LimbFirmware
 from daq.emulator.memory import MemoryTransport
-from daq.errors import DeviceNotFoundError, DriverError, LinkLostError, ProtocolError
 from daq.link.framing import FrameDecoder
 from daq.link.messages import Config, MsgType
-from daq.loop import TimingLoop
 from daq.recording.writer import McapRecorder
-from daq.safety import SafetyLimits, SafetyMonitor
-from daq.trial import TrialSpec, run_trial, trial_info
+from daq.trial.spec import TrialSpec, run_trial, trial_info
 
 
 def memory_limb(
@@ -343,7 +343,7 @@ def test_the_recording_shows_what_the_limb_applied(
     step the host's budget (off here) lets through: the recording shows the duties the limb
     applied beside those commanded, flags the ticks and says so in an event."""
     import daq.emulator.firmware as firmware_module
-    from daq.report import report_row
+    from daq.analysis.report import report_row
 
     monkeypatch.setattr(firmware_module, "THERMAL_CAPACITY", 2 * 1000 * 10_000)
     driver, firmware, _, clock = memory_limb()

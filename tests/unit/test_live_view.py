@@ -13,9 +13,9 @@ import pytest
 from rich.console import Console
 
 import daq
-from daq.console import ProgressDisplay
-from daq.samples import LimitFlag, Outcome, TickSample
-from daq.trial import TrialSpec, run_trial
+from daq.cli.console import ProgressDisplay
+from daq.core.samples import LimitFlag, Outcome, TickSample
+from daq.trial.spec import TrialSpec, run_trial
 
 DURATION_S = 60.0
 
@@ -127,12 +127,12 @@ def test_off_a_terminal_it_writes_a_start_line_progress_lines_and_an_end_line(
 ) -> None:
     drawn = StringIO()
     view = ProgressDisplay(Console(file=drawn, force_terminal=False), auto_refresh=False)
-    with caplog.at_level(logging.INFO, logger="daq.console"):
+    with caplog.at_level(logging.INFO, logger="daq.cli.console"):
         view.start(info())
         feed(view, 1000)
         view.refresh()  # what the idle work does every five seconds
         view.stop(Outcome("abort", "angle limit", 1000, 0, 6e-4, 9.99))
-    lines = [r.getMessage() for r in caplog.records if r.name == "daq.console"]
+    lines = [r.getMessage() for r in caplog.records if r.name == "daq.cli.console"]
     assert len(lines) == 3, lines
     assert lines[0] == "running svd-hanus · figure8 · serial for 60 s"
     assert lines[1].startswith("10.0/60 s: error yaw -2.0° pitch -1.5°, PWM +1.00 -0.31")

@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from controllers import make_controller
-from daq.clock import VirtualClock
-from daq.errors import LinkLostError
-from daq.loop import LoopSettings, TimingLoop
-from daq.references import Step
-from daq.safety import SafetyLimits, SafetyMonitor
+from daq.core.clock import VirtualClock
+from daq.core.errors import LinkLostError
+from daq.core.loop import LoopSettings, TimingLoop
+from daq.core.references import Step
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.testing import CollectingSubscriber, ScriptedDriver
 
 RATE = 100.0
@@ -160,14 +160,14 @@ def test_cancellation_stops_safely_and_propagates() -> None:
     ],
 )
 def test_loop_settings_refuse_nonsense(rate: float, duration: float, message: str) -> None:
-    from daq.errors import ConfigError
+    from daq.core.errors import ConfigError
 
     with pytest.raises(ConfigError, match=message):
         LoopSettings(rate_hz=rate, duration_s=duration)
 
 
 def test_a_failed_connect_raises_before_any_subscriber_starts() -> None:
-    from daq.errors import DeviceNotFoundError
+    from daq.core.errors import DeviceNotFoundError
 
     clock = VirtualClock()
     driver = ScriptedDriver(clock, noisy, connect_error=DeviceNotFoundError("no limb on /dev/x"))

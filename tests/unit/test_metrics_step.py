@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 from scipy.optimize import brentq
 
-from daq.metrics import (
+from daq.analysis.metrics import (
     STEADY_WINDOW_S,
     overshoot,
     rise_time,

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 import daq
-from daq.closedloop import (
+from daq.core.errors import ConfigError
+from daq.model.closedloop import (
     LoopUnknowns,
     best_start_scale,
     closed_loop_divisors,
@@ -23,7 +24,6 @@ from daq.closedloop import (
     rerun,
     rerun_batch,
 )
-from daq.errors import ConfigError
 from daq.sim.model import (
     SHIPPED_CALIBRATED_MATRIX,
     calibrated_matrix,
@@ -32,7 +32,7 @@ from daq.sim.model import (
 )
 from daq.sim.params import DEFAULT_PLANT_FILE, LimbParams, Uncertainty, with_overrides
 from daq.sim.uncertainty import sample
-from daq.trial import TrialSpec
+from daq.trial.spec import TrialSpec
 from tests.support import assert_one_clear_line, synthetic_run
 
 
@@ -93,7 +93,7 @@ def test_the_joint_fit_recovers_the_controller_model_scale(
     cli: Callable[..., Any], tmp_path: Path
 ) -> None:
     quiet = tmp_path / "quiet.json"
-    from daq.closedloop import noiseless
+    from daq.model.closedloop import noiseless
 
     noiseless(LimbParams()).save(quiet)
     logs = []
@@ -121,8 +121,8 @@ def test_the_joint_fit_frees_and_recovers_how_much_quicker_the_closed_loop_limb_
 ) -> None:
     """Logs of a limb heating and cooling twice as quickly as the fit's start: the joint
     fit, from the a priori 1, finds the thermal time scale (0.5) and the controller model."""
-    from daq.closedloop import noiseless
-    from daq.sim import fit
+    from daq.model import fit
+    from daq.model.closedloop import noiseless
 
     limb = noiseless(with_overrides(LimbParams(), actuators={"thermal_time_scale": 1.0}))
     quick = tmp_path / "quick.json"

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from daq.cli import main
-from daq.sim import fit, model
+from daq.model import fit
+from daq.sim import model
 from daq.sim.params import LimbParams, with_overrides
 from tests.support import assert_one_clear_line, paper_data_dir, synthetic_run
 

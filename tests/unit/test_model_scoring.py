@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from daq.sim import fit
+from daq.model import fit
 from daq.sim.params import LimbParams, with_overrides
 from tests.support import assert_one_clear_line, synthetic_run
 

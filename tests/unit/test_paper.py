@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from daq.importer import import_log, paper_requests
-from daq.paper import PAPER_STEPS, PAPER_TABLE1, comparison, paper_value
-from daq.report import report_frame
+from daq.analysis.paper import PAPER_STEPS, PAPER_TABLE1, comparison, paper_value
+from daq.analysis.report import report_frame
+from daq.trial.importer import import_log, paper_requests
 
 # FACTS.md: the values recomputed from the lab's logs with the paper's rules.
 FACTS_TABLE1 = {

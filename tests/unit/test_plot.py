@@ -20,8 +20,8 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 import daq
-from daq.metrics import summary
-from daq.plot import (
+from daq.analysis.metrics import summary
+from daq.analysis.plot import (
     END_MARKER,
     PNG_DPI,
     YAW_COLOUR,
@@ -352,8 +352,8 @@ def test_out_is_required(cli, recordings) -> None:
 
 
 def test_a_recording_without_samples_still_plots(cli, recordings, tmp_path: Path) -> None:
+    from daq.core.samples import Outcome
     from daq.recording.writer import McapRecorder
-    from daq.samples import Outcome
 
     trial = dict(daq.load(recordings["figure8"]).attrs["trial"])
     trial.pop("format_version")
@@ -374,11 +374,11 @@ def test_skipped_ticks_are_marked_on_the_lateness_panel(recordings, tmp_path: Pa
     import asyncio
 
     from controllers import make_controller
-    from daq.clock import VirtualClock
-    from daq.loop import LoopSettings, TimingLoop
+    from daq.core.clock import VirtualClock
+    from daq.core.loop import LoopSettings, TimingLoop
+    from daq.core.references import Figure8
+    from daq.core.safety import SafetyLimits, SafetyMonitor
     from daq.recording.writer import McapRecorder
-    from daq.references import Figure8
-    from daq.safety import SafetyLimits, SafetyMonitor
     from daq.testing import ScriptedDriver
 
     clock = VirtualClock()
@@ -428,7 +428,7 @@ def test_thermal_budget_cuts_are_shown(cli, tmp_path: Path) -> None:
 
 
 def test_a_one_tick_gap_between_saturated_runs_stays_unshaded() -> None:
-    from daq.plot import _flagged_spans
+    from daq.analysis.plot import _flagged_spans
 
     t = np.arange(8) * 0.01
     mask = np.array([0, 1, 1, 0, 1, 0, 0, 1], dtype=bool)

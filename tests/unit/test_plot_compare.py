@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from matplotlib.container import BarContainer
 
-from daq.compare import rank
-from daq.plot import PNG_DPI, ranking_figure
-from daq.report import comparison_row, read_reports
-from daq.trial import TrialSpec
+from daq.analysis.compare import rank
+from daq.analysis.plot import PNG_DPI, ranking_figure
+from daq.analysis.report import comparison_row, read_reports
+from daq.trial.spec import TrialSpec
 from tests.support import CliResult, assert_one_clear_line, png_size, write_recording
 
 Cli = Callable[..., CliResult]

@@ -19,16 +19,16 @@ import daq
 import daq.cli.run
 from controllers import Command, ControllerSettings, controller_names, find_controller
 from controllers.base import SETTING_NAMES, Vector
+from daq.campaign.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
 from daq.cli import choices
-from daq.clock import VirtualClock
-from daq.errors import ConfigError, PluginError
-from daq.loop import LoopSettings, TimingLoop
-from daq.plugins import build_controller
-from daq.references import make_reference
-from daq.safety import SafetyLimits, SafetyMonitor
-from daq.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
+from daq.core.clock import VirtualClock
+from daq.core.errors import ConfigError, PluginError
+from daq.core.loop import LoopSettings, TimingLoop
+from daq.core.references import make_reference
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.testing import CollectingSubscriber, ScriptedDriver
-from daq.trial import CONTROLLER_SETTING_KEYS, TrialSpec
+from daq.trial.plugins import build_controller
+from daq.trial.spec import CONTROLLER_SETTING_KEYS, TrialSpec
 from tests.support import (
     EXAMPLE_CONTROLLER,
     EXAMPLE_PLUGIN,

@@ -10,9 +10,9 @@ from mcap.stream_reader import StreamReader
 from mcap_ros2.decoder import DecoderFactory
 
 import daq
-from daq.errors import RecordingError
+from daq.core.errors import RecordingError
 from daq.recording.schema import SAMPLE_FIELDS
-from daq.trial import TrialSpec, run_trial
+from daq.trial.spec import TrialSpec, run_trial
 
 
 @pytest.fixture(scope="module")

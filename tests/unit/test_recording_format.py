@@ -19,7 +19,8 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 import daq
-from daq.errors import RecordingError
+from daq.core.errors import RecordingError
+from daq.core.samples import Outcome, TickSample
 from daq.recording.reader import MCAP_MAGIC
 from daq.recording.schema import (
     EVENT_TOPIC,
@@ -33,7 +34,6 @@ from daq.recording.schema import (
     encode_sample,
 )
 from daq.recording.writer import TRIAL_METADATA, McapRecorder
-from daq.samples import Outcome, TickSample
 
 N = 2_500
 

@@ -5,9 +5,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.csvfile import read_numeric_csv
-from daq.errors import ConfigError, InputFileError
-from daq.references import Circle, Figure8, HeldCommands, PaperTrajectory, Step, make_reference
+from daq.core.csvfile import read_numeric_csv
+from daq.core.errors import ConfigError, InputFileError
+from daq.core.references import Circle, Figure8, HeldCommands, PaperTrajectory, Step, make_reference
 
 PAPER_COMMAND_FILES = {
     "patrick_traj_4.csv": 120.0,

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 import daq
-from daq.clock import VirtualClock
-from daq.replay import compare_commands, replay_spec
-from daq.samples import Outcome, TickSample
-from daq.trial import TrialSpec, run_trial
+from daq.core.clock import VirtualClock
+from daq.core.samples import Outcome, TickSample
+from daq.trial.replay import compare_commands, replay_spec
+from daq.trial.spec import TrialSpec, run_trial
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +117,7 @@ def test_replay_refuses_options_it_cannot_honour(cli, original: Path, tmp_path: 
 
 
 def test_a_trial_that_ended_early_replays_to_the_same_end(tmp_path: Path) -> None:
-    from daq.safety import SafetyLimits
+    from daq.core.safety import SafetyLimits
 
     original = tmp_path / "aborted.mcap"
     limits = SafetyLimits(angle_limit_deg=20.0)

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from daq.schedule import builtin_schedules, load_schedule
-from daq.trial import TrialSpec
+from daq.campaign.schedule import builtin_schedules, load_schedule
+from daq.trial.spec import TrialSpec
 from tests.support import CliResult, assert_one_clear_line, write_recording
 
 Cli = Callable[..., CliResult]

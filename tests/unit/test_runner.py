@@ -1,4 +1,4 @@
-"""run_trial takes built parts and returns how the trial went; daq.runner gathers the
+"""run_trial takes built parts and returns how the trial went; daq.trial.runner gathers the
 summary the CLI prints."""
 
 from __future__ import annotations
@@ -11,12 +11,12 @@ from pathlib import Path
 import pytest
 
 import daq
-from daq.clock import VirtualClock
-from daq.console import summary_lines
-from daq.errors import InterruptedByUserError, LinkLostError, TrialEndedError
-from daq.runner import execute
+from daq.cli.console import summary_lines
+from daq.core.clock import VirtualClock
+from daq.core.errors import InterruptedByUserError, LinkLostError, TrialEndedError
 from daq.testing import CollectingSubscriber, ScriptedDriver
-from daq.trial import TrialResult, TrialSpec, run_trial
+from daq.trial.runner import execute
+from daq.trial.spec import TrialResult, TrialSpec, run_trial
 
 SPEC = TrialSpec(duration_s=1.0, reference="step", step_on_s=0.0)
 
@@ -134,7 +134,7 @@ def test_link_counters_are_json_in_a_csv_report(tmp_path: Path) -> None:
     import io
     import json
 
-    from daq.report import read_reports, render
+    from daq.analysis.report import read_reports, render
 
     execute(SPEC, tmp_path / "t.mcap", driver=LinkyDriver(VirtualClock()))
     frame, unreadable = read_reports([tmp_path])

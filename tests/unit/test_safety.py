@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from daq.errors import ConfigError, SafetyError
-from daq.safety import SafetyLimits, SafetyMonitor, ThermalBudget
-from daq.samples import LimitFlag, Measurement
+from daq.core.errors import ConfigError, SafetyError
+from daq.core.safety import SafetyLimits, SafetyMonitor, ThermalBudget
+from daq.core.samples import LimitFlag, Measurement
 
 PERIOD = 0.01
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import pytest
 
 import daq
-from daq.errors import ConfigError, InputFileError
-from daq.schedule import builtin_schedules, load_schedule
+from daq.campaign.schedule import builtin_schedules, load_schedule
+from daq.core.errors import ConfigError, InputFileError
 
 SCHEDULE = """
 [defaults]

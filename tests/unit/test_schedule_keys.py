@@ -12,11 +12,11 @@ from pathlib import Path
 import msgspec
 import pytest
 
+from daq.campaign.schedule import DriverKeys, RunKeys, keys_markdown, load_schedule
+from daq.core.errors import ConfigError
+from daq.core.safety import SafetyLimits
 from daq.drivers import DRIVERS
-from daq.errors import ConfigError
-from daq.safety import SafetyLimits
-from daq.schedule import DriverKeys, RunKeys, keys_markdown, load_schedule
-from daq.trial import TrialSpec
+from daq.trial.spec import TrialSpec
 from tests.support import REPO, CliResult, assert_one_clear_line
 
 Cli = Callable[..., CliResult]

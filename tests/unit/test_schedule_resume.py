@@ -13,14 +13,20 @@ import pandas as pd
 import pytest
 
 import daq
-from daq.clock import VirtualClock
+from daq.campaign.manifest import ManifestRow, read_manifest, sha256_of
+from daq.campaign.schedule import (
+    Schedule,
+    ScheduleRun,
+    load_schedule,
+    run_schedule,
+    wait_for_rest_pose,
+)
+from daq.core.clock import VirtualClock
+from daq.core.errors import ConfigError, InterruptedByUserError, ScheduleStoppedError
+from daq.core.samples import Measurement, Outcome, Subscriber, TickSample, Vector
 from daq.drivers.link import LinkDriver
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.memory import MemoryTransport
-from daq.errors import ConfigError, InterruptedByUserError, ScheduleStoppedError
-from daq.manifest import ManifestRow, read_manifest, sha256_of
-from daq.samples import Measurement, Outcome, Subscriber, TickSample, Vector
-from daq.schedule import Schedule, ScheduleRun, load_schedule, run_schedule, wait_for_rest_pose
 from tests.support import CliResult, assert_one_clear_line
 
 Cli = Callable[..., CliResult]
@@ -382,7 +388,7 @@ def test_the_simulated_limb_rests_at_no_cost(tmp_path: Path) -> None:
 
 def test_a_real_limb_waits_for_its_rest_pose(tmp_path: Path) -> None:
     # The schedule's own rest-pose path, with the limb reached through the in-memory link.
-    from daq.schedule import _wait_for_rest_pose
+    from daq.campaign.schedule import _wait_for_rest_pose
 
     opened: list[Watched] = []
     link, _, clock = bent_limb()
@@ -438,7 +444,7 @@ def test_jobs_is_refused_for_trials_on_the_wall_clock(cli: Cli, tmp_path: Path) 
 def test_jobs_left_to_choose_are_one_per_cpu_for_simulated_trials_only(tmp_path: Path) -> None:
     import os
 
-    from daq.schedule import auto_jobs
+    from daq.campaign.schedule import auto_jobs
 
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     path = tmp_path / "plan.toml"

@@ -10,13 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from daq.clock import WallClock
-from daq.drivers import make_driver
-from daq.errors import (
+from daq.core.clock import WallClock
+from daq.core.errors import (
     ConfigError,
     SafetyError,
 )
-from daq.safety import SafetyLimits, SafetyMonitor
+from daq.core.safety import SafetyLimits, SafetyMonitor
+from daq.drivers import make_driver
 from tests.support import CliResult, assert_one_clear_line, run_cli
 
 

@@ -7,7 +7,7 @@ from typing import Literal
 import numpy as np
 import pytest
 
-from daq.errors import ConfigError, InputFileError
+from daq.core.errors import ConfigError, InputFileError
 from daq.sim import model
 from daq.sim.faults import STALL_VALUE_DEG, Faults
 from daq.sim.limb import LimbPhysics, SimulatedLimb

@@ -8,16 +8,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from daq.clock import VirtualClock
-from daq.closedloop import law_of, tick_reference
+from daq.core.clock import VirtualClock
+from daq.core.errors import ConfigError
+from daq.core.loop import TimingLoop
+from daq.core.safety import SafetyLimits, SafetyMonitor
+from daq.core.samples import Outcome, TickSample
 from daq.drivers.sim import SimDriver
-from daq.errors import ConfigError
-from daq.loop import TimingLoop
-from daq.safety import SafetyLimits, SafetyMonitor
-from daq.samples import Outcome, TickSample
+from daq.model.closedloop import law_of, tick_reference
 from daq.sim.batch import run_closed_loop
 from daq.sim.params import LimbParams, with_overrides
-from daq.trial import TrialSpec
+from daq.trial.spec import TrialSpec
 
 
 class Rows:

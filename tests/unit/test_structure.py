@@ -12,29 +12,29 @@ from typing import Any
 import pytest
 
 import daq.cli
-import daq.errors
+import daq.core.errors
 from controllers import DISCRETISATIONS, PI_FORMS, controller_names
 from controllers.plant import AXES
+from daq.analysis.report import FORMATS
 from daq.cli import choices
+from daq.core.errors import ConfigError, DaqError, InterruptedByUserError
 from daq.drivers import DRIVERS
-from daq.errors import ConfigError, DaqError, InterruptedByUserError
-from daq.report import FORMATS
-from daq.trial import PAIRINGS, PLANT_UNITS, TrialSpec
+from daq.trial.spec import PAIRINGS, PLANT_UNITS, TrialSpec
 
 
 def daq_errors() -> list[type[DaqError]]:
     return [
         value
-        for value in vars(daq.errors).values()
+        for value in vars(daq.core.errors).values()
         if inspect.isclass(value) and issubclass(value, DaqError)
     ]
 
 
 def test_the_error_tree_is_drawn_in_the_module_docstring_with_exit_codes() -> None:
-    doc = daq.errors.__doc__ or ""
+    doc = daq.core.errors.__doc__ or ""
     for error in daq_errors():
         match = re.search(rf"{error.__name__} \((\d+)\)", doc)
-        assert match, f"{error.__name__} is not drawn in daq.errors' docstring"
+        assert match, f"{error.__name__} is not drawn in daq.core.errors' docstring"
         assert int(match.group(1)) == error.exit_code, error
         assert error.__doc__, f"{error.__name__} has no docstring"
 
@@ -48,11 +48,17 @@ def test_no_error_classes_live_outside_the_error_module() -> None:
     product = [daq.cli.__name__] + [
         f"daq.cli.{info.name}" for info in pkgutil.iter_modules(daq.cli.__path__)
     ]
-    for name in [*product, "daq.runner", "daq.schedule", "daq.trial", "daq.report"]:
+    for name in [
+        *product,
+        "daq.trial.runner",
+        "daq.campaign.schedule",
+        "daq.trial.spec",
+        "daq.analysis.report",
+    ]:
         module = importlib.import_module(name)
         for value in vars(module).values():
             if inspect.isclass(value) and issubclass(value, DaqError):
-                assert value.__module__ == "daq.errors", f"{value.__name__} defined in {name}"
+                assert value.__module__ == "daq.core.errors", f"{value.__name__} defined in {name}"
 
 
 @pytest.mark.parametrize(

@@ -16,10 +16,9 @@ import pandas as pd
 import pytest
 
 import daq
-from daq import sweep as sweep_module
-from daq.errors import ConfigError, FolderInUseError, InputFileError, InterruptedByUserError
-from daq.manifest import folder_lock
-from daq.sweep import (
+from daq.campaign import sweep as sweep_module
+from daq.campaign.manifest import folder_lock
+from daq.campaign.sweep import (
     ERROR,
     InlineExecutor,
     Progress,
@@ -31,7 +30,8 @@ from daq.sweep import (
     parse_plan,
     run_sweep,
 )
-from daq.trial import TrialSpec, run_trial
+from daq.core.errors import ConfigError, FolderInUseError, InputFileError, InterruptedByUserError
+from daq.trial.spec import TrialSpec, run_trial
 from tests.support import CliResult, assert_one_clear_line
 
 BASE = """
@@ -294,7 +294,7 @@ def test_the_table_matches_daq_report_for_the_same_trial(
     row = load_sweep(tmp_path / "s").iloc[0]
     recording = Path(row["recording"])
     assert recording.parent == tmp_path / "s" / "recordings" and recording.exists()
-    report = daq.metrics.summary(daq.load(recording))
+    report = daq.analysis.metrics.summary(daq.load(recording))
     # The worker scores from memory; daq report reads the recording: the same numbers.
     for key in ("yaw_error_deg", "pitch_error_deg", "saturation_share", "samples", "metric"):
         assert row[key] == report[key], key
@@ -769,7 +769,7 @@ beta = "off"
         spec = TrialSpec.from_mapping(dict(point.settings))
         path = tmp_path / f"direct-{point.index}.mcap"
         assert run_trial(spec, path).outcome.exit_status == "success"
-        direct = daq.metrics.summary(daq.load(path))
+        direct = daq.analysis.metrics.summary(daq.load(path))
         row = rows.iloc[point.index]
         assert row["point_id"] == point.point_id
         for key in ("yaw_error_deg", "pitch_error_deg", "saturation_share", "samples"):

@@ -13,9 +13,9 @@ from matplotlib.collections import PolyCollection
 from matplotlib.image import AxesImage
 from matplotlib.lines import Line2D
 
-from daq.errors import ConfigError
-from daq.plot import beta_crossing, sweep_axes, sweep_figure
-from daq.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
+from daq.analysis.plot import beta_crossing, sweep_axes, sweep_figure
+from daq.campaign.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
+from daq.core.errors import ConfigError
 from tests.support import TINY_SWEEP, CliResult, run_tiny_sweep
 
 PLAN = TINY_SWEEP

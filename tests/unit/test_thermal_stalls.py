@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 import daq
-from daq.clock import VirtualClock
-from daq.metrics import worst_window_duties
-from daq.samples import Outcome, TickSample
-from daq.trial import TrialSpec, run_trial
+from daq.analysis.metrics import worst_window_duties
+from daq.core.clock import VirtualClock
+from daq.core.samples import Outcome, TickSample
+from daq.trial.spec import TrialSpec, run_trial
 
 BUDGET = 0.8
 
@@ -100,8 +100,8 @@ def test_the_worst_window_as_the_budget_charged_it_is_recorded(
 
 
 def test_the_report_warns_of_the_stalls(stalled: tuple[Any, Any, Stalls]) -> None:
-    from daq.console import summary_lines
-    from daq.report import report_row, row_warnings
+    from daq.analysis.report import report_row, row_warnings
+    from daq.cli.console import summary_lines
 
     _, frame, stalls = stalled
     row = report_row(frame)
@@ -115,7 +115,7 @@ def test_the_stalled_trial_replays_bit_for_bit(
 ) -> None:
     """Its thermal cuts included: the replay starts each tick as late as the recorded one
     and keeps room for the recorded limb's hold."""
-    from daq.replay import compare_commands, replay_spec
+    from daq.trial.replay import compare_commands, replay_spec
 
     result, frame, _ = stalled
     replayed = tmp_path / "replayed.mcap"

@@ -16,11 +16,11 @@ from typing import Any
 import pytest
 
 from controllers import make_controller
-from daq.clock import SleepMargin, VirtualClock, WallClock
-from daq.errors import ConfigError
-from daq.loop import LoopSettings, TimingLoop
-from daq.references import Step
-from daq.safety import SafetyLimits, SafetyMonitor
+from daq.core.clock import SleepMargin, VirtualClock, WallClock
+from daq.core.errors import ConfigError
+from daq.core.loop import LoopSettings, TimingLoop
+from daq.core.references import Step
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.testing import CollectingSubscriber, ScriptedDriver
 
 SPIN_STEP_S = 5e-6

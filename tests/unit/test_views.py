@@ -9,13 +9,13 @@ from typing import Any, ClassVar
 import pytest
 
 import daq
-from daq.clock import VirtualClock
-from daq.errors import RecordingError
+from daq.core.clock import VirtualClock
+from daq.core.errors import RecordingError
+from daq.core.samples import Outcome, TickSample
+from daq.core.views import VIEW_EVENT, View, ViewGroup, with_views
 from daq.recording.writer import McapRecorder
-from daq.samples import Outcome, TickSample
 from daq.testing import CollectingSubscriber, ScriptedDriver
-from daq.trial import TrialSpec, run_trial
-from daq.views import VIEW_EVENT, View, ViewGroup, with_views
+from daq.trial.spec import TrialSpec, run_trial
 
 SPEC = TrialSpec(duration_s=1.0, reference="step", step_on_s=0.0)
 TICKS = 100

@@ -43,14 +43,14 @@ def controllers(
 
 def _settings(entry: ControllerEntry) -> list[dict[str, Any]]:
     """The settings ``entry`` reads as a trial spec names them, with the option and default."""
-    from daq.cli.run import OPTION_NAMES
+    from daq.core.settings import option_of
     from daq.trial.spec import CONTROLLER_SETTING_KEYS, TrialSpec
 
     return [
         {
             "setting": setting,
             "key": key,
-            "option": OPTION_NAMES[key.removeprefix("safety.")],
+            "option": option_of(key),
             "default": TrialSpec.default_of(key),
         }
         for setting in entry.settings_used

@@ -8,6 +8,7 @@ its own. The tree, with exit codes::
 
     DaqError (1)
     ├── ConfigError (1)              a setting is unknown, out of range or inconsistent
+    │   ├── SettingError (1)         one setting is out of range, named as its user typed it
     │   ├── LinkPathInUseError (1)   an emulator's --link path is served by another emulator
     │   └── FolderInUseError (1)     another daq process is running a campaign in the folder
     ├── InputFileError (1)           a file given as input is missing or malformed
@@ -37,6 +38,7 @@ arguments, so a class with its own ``__init__`` needs nothing more.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +63,21 @@ def _rebuilt(cls: type[DaqError], args: tuple[Any, ...], state: dict[str, Any]) 
 
 class ConfigError(DaqError):
     """A setting is unknown, out of range or inconsistent."""
+
+
+class SettingError(ConfigError):
+    """One setting is out of range. It carries the setting's key (``safety.input_limit``)
+    and the problem (``must be a duty in (0, 1], got 2``); :meth:`worded` names the setting
+    as a front end's user typed it (``daq run`` says ``--max-duty``), and ``str()`` by its
+    key, as a schedule or sweep names it."""
+
+    def __init__(self, key: str, problem: str) -> None:
+        self.key = key
+        self.problem = problem
+        super().__init__(f"{key} {problem}")
+
+    def worded(self, name_of: Callable[[str], str]) -> str:
+        return f"{name_of(self.key)} {self.problem}"
 
 
 class InputFileError(DaqError):

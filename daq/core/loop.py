@@ -38,7 +38,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
-import math
 import signal
 import threading
 from collections.abc import Callable, Iterator, Sequence
@@ -50,10 +49,17 @@ import numpy as np
 from controllers import Controller
 from daq.core.clock import Clock, RealtimeState, VirtualClock, enter_realtime, leave_realtime
 from daq.core.driver import Driver
-from daq.core.errors import ConfigError, DaqError, DriverError, LinkLostError, SafetyError
+from daq.core.errors import (
+    DaqError,
+    DriverError,
+    LinkLostError,
+    SafetyError,
+    SettingError,
+)
 from daq.core.references import Reference
 from daq.core.safety import SafetyMonitor
 from daq.core.samples import LimitFlag, Outcome, Subscriber, TickSample
+from daq.core.settings import check
 
 OVERRUN_POLICY = "skip-to-latest: missed ticks are skipped and counted, never run in a burst"
 
@@ -69,16 +75,10 @@ class LoopSettings:
     the OS does not allow it); simulated time has no use for it and ignores it."""
 
     def __post_init__(self) -> None:
-        if not math.isfinite(self.rate_hz) or self.rate_hz <= 0:
-            raise ConfigError(f"rate must be a positive number of Hz, got {self.rate_hz:g}")
-        if not math.isfinite(self.duration_s) or self.duration_s <= 0:
-            raise ConfigError(
-                f"duration must be a positive number of seconds, got {self.duration_s:g}"
-            )
-        if self.rate_hz > 10_000:
-            raise ConfigError(f"rate must be at most 10000 Hz, got {self.rate_hz:g}")
+        check("rate_hz", self.rate_hz)
+        check("duration_s", self.duration_s)
         if self.ticks < 1:
-            raise ConfigError("duration is shorter than one tick at this rate")
+            raise SettingError("duration_s", "is shorter than one tick at this rate")
 
     @property
     def period_s(self) -> float:

@@ -16,7 +16,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from daq.core.csvfile import read_numeric_csv
-from daq.core.errors import ConfigError
+from daq.core.errors import ConfigError, SettingError
+from daq.core.settings import check
 
 Vector = NDArray[np.float64]
 
@@ -67,9 +68,9 @@ class Step:
             or self.amplitude_deg == 0
             or abs(self.amplitude_deg) > 180
         ):
-            raise ConfigError(
-                "a step's amplitude must be a non-zero angle within ±180 deg, "
-                f"got {self.amplitude_deg}"
+            raise SettingError(
+                "amplitude_deg",
+                f"must be a non-zero angle within ±180 deg for a step, got {self.amplitude_deg}",
             )
         if not (0 <= self.on_s < self.off_s < math.inf):
             raise ConfigError(
@@ -77,7 +78,7 @@ class Step:
             )
         start = self.window[0]
         if not (self.on_s <= start < self.off_s):
-            raise ConfigError(f"step window must start within [on, off), got {start}")
+            raise SettingError("step_window_start_s", f"must start within [on, off), got {start}")
 
     @property
     def window(self) -> tuple[float, float]:
@@ -231,12 +232,16 @@ def make_reference(
     A step may go either way (the lab's stepped to −30°); the other shapes take a positive
     amplitude.
     """
-    checks = [("period", period_s)] + ([] if name == "step" else [("amplitude", amplitude_deg)])
-    for label, value in checks:
-        if value is not None and (not math.isfinite(value) or value <= 0):
-            raise ConfigError(f"{label} must be a positive number, got {value}")
-    if amplitude_deg is not None and name != "step" and amplitude_deg > 180:
-        raise ConfigError(f"amplitude must be at most 180 degrees, got {amplitude_deg}")
+    for key, value in (
+        ("period_s", period_s),
+        ("step_on_s", step_on_s),
+        ("step_off_s", step_off_s),
+    ):
+        check(key, value)
+    if amplitude_deg is not None and name != "step" and not 0 < amplitude_deg <= 180:
+        raise SettingError(
+            "amplitude_deg", f"must be a positive angle, at most 180 degrees, got {amplitude_deg}"
+        )
     common: dict[str, Any] = {}
     if amplitude_deg is not None:
         common["amplitude_deg"] = amplitude_deg

@@ -17,6 +17,7 @@ import numpy as np
 
 from daq.core.errors import ConfigError, SafetyError
 from daq.core.samples import LimitFlag, Measurement, Vector
+from daq.core.settings import check
 
 
 @dataclass(frozen=True)
@@ -38,12 +39,7 @@ class SafetyLimits:
 
     def __post_init__(self) -> None:
         for name, value in asdict(self).items():
-            if not math.isfinite(value) or value <= 0:
-                raise ConfigError(f"safety limit {name} must be positive, got {value}")
-        if self.input_limit > 1:
-            raise ConfigError(f"input_limit is a duty and cannot exceed 1, got {self.input_limit}")
-        if self.thermal_max_mean_duty > 1:
-            raise ConfigError("thermal_max_mean_duty is a duty and cannot exceed 1")
+            check(f"safety.{name}", value)
 
     def describe(self) -> dict[str, Any]:
         return asdict(self)

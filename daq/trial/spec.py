@@ -33,12 +33,13 @@ from controllers import (
 from controllers.plant import AXES, UNITS
 from daq.core.clock import Clock, VirtualClock, WallClock
 from daq.core.environment import git_revision, versions
-from daq.core.errors import ConfigError
+from daq.core.errors import ConfigError, SettingError
 from daq.core.files import check_folders_above
 from daq.core.loop import EXIT_STATUSES, OVERRUN_POLICY, LoopSettings, TimingLoop
 from daq.core.references import PaperTrajectory, Reference, Step, make_reference
 from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.core.samples import Outcome, Subscriber
+from daq.core.settings import check_all
 from daq.core.signals import STOPPING
 from daq.core.views import with_views
 from daq.drivers import Driver, driver_kind, make_driver
@@ -57,9 +58,6 @@ PAIRINGS = {"u1,u2": (0, 1), "u2,u1": (1, 0)}
 
 TICK_LIMIT = 2**32 - 1
 """Ticks are counted in a uint32 (the recording's ``tick`` field): a trial has at most this many."""
-
-GAIN_LIMIT = 1000.0
-"""K_P and K_I beyond this are typing mistakes, not gains (the limb's loop fails far below)."""
 
 LABEL_LIMIT = 100
 """A label becomes part of a file name: keep it well inside a file system's 255 bytes."""
@@ -151,10 +149,11 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             raise ConfigError("svd-hanus needs kp > 0: Hanus conditioning inverts K_P")
         ticks = self.duration_s * self.rate_hz  # not rounded yet: 1e308 s would overflow
         if ticks > TICK_LIMIT:
-            raise ConfigError(
-                f"duration {self.duration_s:g} s at {self.rate_hz:g} Hz is more than the "
+            raise SettingError(
+                "duration_s",
+                f"{self.duration_s:g} s at {self.rate_hz:g} Hz is more than the "
                 f"{TICK_LIMIT} ticks the tick counter holds "
-                f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)"
+                f"({TICK_LIMIT / self.rate_hz:.6g} s at this rate)",
             )
         LoopSettings(self.rate_hz, self.duration_s)  # its own checks
         driver_kind(self.driver)
@@ -183,23 +182,17 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         for info in msgspec.structs.fields(self):
             value = getattr(self, info.name)
             if isinstance(value, float) and not math.isfinite(value):
-                raise ConfigError(f"{info.name} must be finite, got {value!r}")
-        for name in ("kp", "ki"):
-            value = getattr(self, name)
-            if not 0 <= value <= GAIN_LIMIT:
-                raise ConfigError(
-                    f"{name} must be a number from 0 to {GAIN_LIMIT:g}, got {value:g}"
-                )
-        if not 0 <= self.seed < 2**63:
-            raise ConfigError(f"seed must be a whole number >= 0, got {self.seed!r}")
+                raise SettingError(info.name, f"must be finite, got {value!r}")
+            check_all({info.name: value})
         if not LABEL.fullmatch(self.label) or len(self.label) > LABEL_LIMIT:
-            raise ConfigError(
-                f"label {self.label!r} may hold only letters, digits, '.', '_' and '-', at most "
-                f"{LABEL_LIMIT} of them (it becomes part of a file name)"
+            raise SettingError(
+                "label",
+                f"{self.label!r} may hold only letters, digits, '.', '_' and '-', at most "
+                f"{LABEL_LIMIT} of them (it becomes part of a file name)",
             )
         matrix = self.plant_matrix_deg
         if matrix is not None and not all(math.isfinite(v) for row in matrix for v in row):
-            raise ConfigError(f"plant_matrix_deg must be 2x2 finite numbers, got {matrix!r}")
+            raise SettingError("plant_matrix_deg", f"must be 2x2 finite numbers, got {matrix!r}")
 
     # -- building the pieces --------------------------------------------------------------
     def loop_settings(self) -> LoopSettings:

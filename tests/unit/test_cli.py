@@ -85,7 +85,7 @@ def test_dry_run_touches_nothing(cli, tmp_path: Path) -> None:
         (["--rate", "0"], ["rate", "positive"]),
         (["--rate", "-100"], ["rate"]),
         (["--kp", "-1"], ["kp"]),
-        (["--max-duty", "2"], ["--max-duty", "cannot exceed 1"]),
+        (["--max-duty", "2"], ["--max-duty", "a duty in (0, 1]", "got 2"]),
         (["-t", "missing.csv"], ["missing.csv", "no such file"]),
     ],
 )

@@ -52,11 +52,12 @@ def example() -> str:
 
 def install(monkeypatch: pytest.MonkeyPatch, *fakes: FakeEntryPoint) -> None:
     """Add entry points beside the really installed ones: to the registry, and to the
-    choices of ``daq run -c`` (read once, when the CLI is imported)."""
+    choices of ``daq run -c`` (made once, when the CLI is imported: made again here)."""
     real = controllers.plugin_entry_points()
     monkeypatch.setattr(controllers, "plugin_entry_points", lambda: (*real, *fakes))
     plugins = controller_names()[len(controllers.CONTROLLERS) :]
-    monkeypatch.setattr(daq.cli.run, "ControllerName", choices.controller_choices(list(plugins)))
+    offered = daq.cli.run.CHOICES | {"controllers": choices.controller_choices(list(plugins))}
+    monkeypatch.setattr(daq.cli.run.run, "__signature__", daq.cli.run.options_signature(offered))
 
 
 # -- plug-ins the fake entry points name ----------------------------------------------------

@@ -1,21 +1,16 @@
 """Schedule keys: what a schedule entry may hold, where each key sits in its text, and how
 ``daq schedule --keys`` lists them.
 
-Keys are the :class:`~daq.trial.spec.TrialSpec` fields, ``safety`` (a table of safety limits),
-the driver options of :class:`DriverKeys` and how to run the entry, :class:`RunKeys`.
+Keys are the settings table's (:mod:`daq.core.settings`): the
+:class:`~daq.trial.spec.TrialSpec` fields, ``safety`` (a table of safety limits), the driver
+options (:data:`DriverKeys`) and how to run the entry (:class:`RunKeys`).
 """
 
 from __future__ import annotations
 
-import ast
-import dataclasses
 import difflib
-import inspect
-import itertools
 import json
 import re
-import textwrap
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -23,68 +18,31 @@ from typing import Any
 import msgspec
 
 from daq.core.errors import ConfigError
-from daq.core.safety import SafetyLimits
-from daq.trial.spec import TrialSpec
+from daq.core.settings import Setting, schedule_settings, setting, settings_in
 
 
 class RunKeys(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """How a schedule runs an entry, as opposed to what the trial is."""
+    """How a schedule runs an entry, as opposed to what the trial is: the settings table's
+    ``run`` rows as a typed record (a test keeps the two the same)."""
 
-    repeat: int = 1
-    """Run the trial N times, each its own recording and manifest row, labelled -r1..-rN;
-    repetition k runs with seed + k - 1."""
-    rest_until_within_deg: float | None = None
-    """Real limb: before the trial, wait with the coils off until both axes read within
-    this many degrees of 0 (the pose every reference starts from)."""
-    rest_timeout_s: float = 120.0
-    """Real limb: the longest that wait lasts; then the trial starts anyway, with a warning."""
+    repeat: int = setting("repeat").default
+    rest_until_within_deg: float | None = setting("rest_until_within_deg").default
+    rest_timeout_s: float = setting("rest_timeout_s").default
 
-
-class DriverKeys(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
-    """Driver options a schedule sets as keys of their own (they go into ``driver_options``,
-    as ``daq run`` puts its options there)."""
-
-    faults: list[str] | str | None = None
-    """sim: seeded faults, as daq run --fault: stall@T, drop=P, delay-spike=R, dead-coil=C@T."""
-    plant: str | None = None
-    """sim: a plant parameter file (JSON); the calibrated limb if unset."""
-    plant_sample: int | None = None
-    """sim: plausible limb N drawn from the plant's fitted uncertainty (0 = the fit)."""
-    port: str | None = None
-    """serial: the port, e.g. /dev/ttyACM0."""
-    baudrate: int | None = None
-    """serial: baud rate (115200)."""
-    address: str | None = None
-    """ble: the limb's address."""
-    name: str | None = None
-    """ble: the limb's advertised name."""
+    def check(self) -> None:
+        """A :class:`~daq.core.errors.SettingError` for a value out of its range."""
+        for row in settings_in("run"):
+            row.check(getattr(self, row.name))
 
 
-SPEC_MEANINGS = {
-    "controller": "The control law: svd-hanus, svd-pi, diag-pi or open-loop.",
-    "kp": "Proportional gain K_P.",
-    "ki": "Integral gain K_I.",
-    "pi_form": "standard: K_P(1 + K_I/s), the paper's; parallel: K_P + K_I/s, the lab's.",
-    "discretisation": "python-control's c2d method for the controller.",
-    "plant_axes": "lab: yaw follows u1+u2 (as the limb does); paper: eq. 2's rows.",
-    "pairing": "diag-pi: the inputs driving yaw,pitch.",
-    "reference": "step, figure8, circle, paper, or a CSV file time_s,yaw_deg,pitch_deg.",
-    "amplitude_deg": "Step target (30), figure8/circle size (45), paper peak (90), degrees.",
-    "period_s": "One loop of figure8/circle (20); the paper trajectory's length (60), s.",
-    "step_on_s": "Step on time, s (6.2).",
-    "step_off_s": "Step off time, s (16.8).",
-    "step_window_start_s": "Start of the step error's hold window, s (on + 0.2).",
-    "duration_s": "Trial length, s.",
-    "rate_hz": "Loop rate, Hz.",
-    "driver": "The limb: sim, replay, serial or ble.",
-    "driver_options": "The driver's options as one table (or set them as keys of their own).",
-    "seed": "Seed for the simulated limb's noise and faults.",
-    "realtime": "Run the simulated limb on the wall clock instead of flat out.",
-    "safety": "A table of safety limits (the safety.* keys).",
-    "label": "A tag for the file name, the recording and the manifest.",
-}
-"""Meanings of the TrialSpec fields that carry no docstring of their own (a field's own
-docstring, where it has one, is used instead)."""
+DriverKeys = msgspec.defstruct(
+    "DriverKeys",
+    [(row.name, row.kind, None) for row in settings_in("driver")],
+    frozen=True,
+    forbid_unknown_fields=True,
+)
+"""Driver options a schedule sets as keys of their own (they go into ``driver_options``, as
+``daq run`` puts its options there): the table's driver rows, to check their types."""
 
 
 @dataclass(frozen=True)
@@ -98,53 +56,11 @@ class Key:
 
 
 def schedule_keys() -> list[Key]:
-    """Every key a schedule entry may hold, from the structs that check them."""
-    keys = []
-    for struct, prefix in (
-        (TrialSpec, ""),
-        (SafetyLimits, "safety."),
-        (DriverKeys, ""),
-        (RunKeys, ""),
-    ):
-        docs = _field_docs(struct)
-        fallback = SPEC_MEANINGS if struct is TrialSpec else {}
-        for name, kind, default in _fields(struct):
-            meaning = docs.get(name) or fallback.get(name, "")
-            keys.append(Key(prefix + name, _type_name(kind), _shown_default(default), meaning))
-    return keys
-
-
-def _fields(cls: type) -> list[tuple[str, Any, Any]]:
-    """(name, type, default) of a msgspec struct's or a dataclass's fields."""
-    if dataclasses.is_dataclass(cls):
-        hints = typing.get_type_hints(cls)
-        return [(f.name, hints[f.name], f.default) for f in dataclasses.fields(cls)]
-    found = []
-    for info in msgspec.structs.fields(cls):
-        default = (
-            info.default_factory()
-            if info.default_factory is not msgspec.NODEFAULT
-            else info.default
-        )
-        found.append((info.name, info.type, default))
-    return found
-
-
-def _field_docs(cls: type) -> dict[str, str]:
-    """A class's attribute docstrings (the string after each annotated field), one line each."""
-    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
-    body = tree.body[0].body if tree.body and isinstance(tree.body[0], ast.ClassDef) else []
-    docs = {}
-    for node, after in itertools.pairwise(body):
-        if (
-            isinstance(node, ast.AnnAssign)
-            and isinstance(node.target, ast.Name)
-            and isinstance(after, ast.Expr)
-            and isinstance(after.value, ast.Constant)
-            and isinstance(after.value.value, str)
-        ):
-            docs[node.target.id] = " ".join(after.value.value.replace("``", "").split())
-    return docs
+    """Every key a schedule entry may hold, from the settings table."""
+    return [
+        Key(row.key, _type_name(row.kind), _shown_default(row), row.help)
+        for row in schedule_settings()
+    ]
 
 
 _TYPE_NAMES = {float: "number", int: "integer", str: "text", bool: "boolean"}
@@ -176,8 +92,9 @@ def keys_markdown() -> str:
     return "\n".join(lines)
 
 
-def _shown_default(value: Any) -> str:
-    if isinstance(value, SafetyLimits):
+def _shown_default(row: Setting) -> str:
+    value = row.default
+    if row.key == "safety":
         return "(below)"
     if value is None:
         return "-"
@@ -189,11 +106,7 @@ def _shown_default(value: Any) -> str:
 
 
 def _known_keys() -> set[str]:
-    return {
-        info.name
-        for struct in (TrialSpec, DriverKeys, RunKeys)
-        for info in msgspec.structs.fields(struct)
-    }
+    return {row.key for row in schedule_settings() if row.place != "safety"}
 
 
 def _check_known_keys(
@@ -205,7 +118,7 @@ def _check_known_keys(
     checks: list[tuple[str, set[str], str]] = [("setting", _known_keys(), "")]
     safety = table.get("safety")
     if isinstance(safety, dict):
-        limits = {limit.name for limit in dataclasses.fields(SafetyLimits)}
+        limits = {row.name for row in settings_in("safety")}
         checks.append(("safety limit", limits, "safety"))
     for kind, known, inside in checks:
         keys = table.get(inside, {}) if inside else table

@@ -73,6 +73,7 @@ from daq.core.errors import (
     InterruptedByUserError,
     OutputError,
     ScheduleStoppedError,
+    SettingError,
     TrialEndedError,
 )
 from daq.core.samples import Subscriber
@@ -98,9 +99,6 @@ STOP_SIGNALS: dict[int, str] = {signal.SIGINT: "Ctrl-C", **STOPPING}
 
 SIGNAL_POLL_S = 0.2
 """How often a parallel schedule looks for a stop signal while its workers run trials."""
-
-REPEAT_LIMIT = 1000
-"""More repetitions of one trial than this are a typing mistake."""
 
 SET_ASIDE = "set-aside"
 """The campaign's subfolder for recordings of trials that were run again."""
@@ -265,17 +263,10 @@ def _check_entry(defaults: dict[str, Any], entry: Any, where: str, number: int) 
 
 
 def _check_run_keys(keys: RunKeys, where: str) -> None:
-    if not 1 <= keys.repeat <= REPEAT_LIMIT:
-        raise ConfigError(
-            f"{where}: repeat must be a whole number from 1 to {REPEAT_LIMIT}, got {keys.repeat}"
-        )
-    within = keys.rest_until_within_deg
-    if within is not None and not (math.isfinite(within) and within > 0):
-        raise ConfigError(f"{where}: rest_until_within_deg must be degrees > 0, got {within!r}")
-    if not (math.isfinite(keys.rest_timeout_s) and keys.rest_timeout_s > 0):
-        raise ConfigError(
-            f"{where}: rest_timeout_s must be seconds > 0, got {keys.rest_timeout_s!r}"
-        )
+    try:
+        keys.check()
+    except SettingError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def _plain(error: msgspec.ValidationError) -> str:

@@ -13,6 +13,7 @@ from typing import Any
 from daq.core.clock import Clock
 from daq.core.driver import Driver
 from daq.core.errors import ConfigError
+from daq.core.settings import driver_options
 
 
 @dataclass(frozen=True)
@@ -22,7 +23,7 @@ class DriverKind:
     realtime: bool
     """Talks to something outside this process, so it must run on the wall clock."""
     options: tuple[str, ...]
-    """The options it accepts."""
+    """The options it accepts (the settings table's driver rows for it)."""
     summary: str
 
 
@@ -68,21 +69,26 @@ def _ble(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
 
 DRIVERS: dict[str, DriverKind] = {
     "sim": DriverKind(
-        _sim, realtime=False, options=("plant", "plant_sample", "faults"), summary="simulated limb"
+        _sim, realtime=False, options=driver_options("sim"), summary="simulated limb"
     ),
     "replay": DriverKind(
-        _replay, realtime=False, options=("recording",), summary="a recording's measurements"
+        _replay,
+        realtime=False,
+        options=driver_options("replay"),
+        summary="a recording's measurements",
     ),
     "serial": DriverKind(
         _serial,
         realtime=True,
-        options=("port", "baudrate"),
+        options=driver_options("serial"),
         summary="a limb on a serial port (the nRF52 DK bridge; docs/protocol.md)",
     ),
     "ble": DriverKind(
         _ble,
         realtime=True,
-        options=("address", "name", "backend", "emulated_link"),
+        # The backend and the emulated link's timing come from the environment, at the
+        # command line's edge (DAQ_BLE_BACKEND, DAQ_BLE_EMULATED_LINK), not from users' keys.
+        options=(*driver_options("ble"), "backend", "emulated_link"),
         summary="a limb over BLE, Nordic UART Service (docs/protocol.md)",
     ),
 }

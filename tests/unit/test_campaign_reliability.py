@@ -263,7 +263,7 @@ def test_a_replay_without_a_recording_is_one_clear_line(cli: Cli, tmp_path: Path
 def test_a_duration_past_any_tick_count_is_one_clear_line(cli: Cli, tmp_path: Path) -> None:
     plan = plan_at(tmp_path, '[[trial]]\nlabel = "a"\nduration_s = 1e308\n')
     assert_one_clear_line(
-        cli("schedule", plan, "--dry-run"), "trial 1 (a)", "duration 1e+308 s at 100 Hz"
+        cli("schedule", plan, "--dry-run"), "trial 1 (a)", "duration_s 1e+308 s at 100 Hz"
     )
 
 

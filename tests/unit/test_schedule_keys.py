@@ -15,6 +15,7 @@ import pytest
 from daq.campaign.schedule import DriverKeys, RunKeys, keys_markdown, load_schedule
 from daq.core.errors import ConfigError
 from daq.core.safety import SafetyLimits
+from daq.core.settings import driver_options
 from daq.drivers import DRIVERS
 from daq.trial.spec import TrialSpec
 from tests.support import REPO, CliResult, assert_one_clear_line
@@ -63,11 +64,10 @@ def test_keys_lists_every_field_with_type_default_and_meaning(cli: Cli) -> None:
 
 
 def test_driver_keys_cover_the_options_users_set() -> None:
-    # "backend" and "emulated_link" come from DAQ_BLE_BACKEND and DAQ_BLE_EMULATED_LINK
-    # and "recording" is a replay's --from: the CLI sets those; every other option a driver
-    # takes must be a key of its own.
+    # "backend" and "emulated_link" come from DAQ_BLE_BACKEND and DAQ_BLE_EMULATED_LINK:
+    # the CLI sets those; every other option a driver takes must be a key of its own.
     options = {option for kind in DRIVERS.values() for option in kind.options}
-    assert options - {"backend", "emulated_link", "recording"} == {
+    assert options - {"backend", "emulated_link"} == {
         info.name for info in msgspec.structs.fields(DriverKeys)
     }
 
@@ -196,7 +196,13 @@ def test_dry_run_shows_the_effective_value_of_every_setting(cli: Cli, tmp_path: 
     flat = set(a) | {f"safety.{limit}" for limit in a["safety"]} | set(a["driver_options"])
     assert (
         every_key_name()
-        - {"faults", "plant", "plant_sample", "port", "baudrate", "address", "name"}
+        - set(driver_options("serial") + driver_options("ble"))
+        - {
+            "faults",
+            "plant",
+            "plant_sample",
+            "recording",
+        }
         <= flat
     )
     assert a["plant_units"] == "calibrated" and a["plant_matrix_deg"] is not None

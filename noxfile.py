@@ -9,7 +9,7 @@ from pathlib import Path
 import nox
 
 nox.options.default_venv_backend = "uv|virtualenv"
-nox.options.sessions = ["tests", "slow", "lint"]
+nox.options.sessions = ["tests", "slow", "lint", "docs"]
 nox.options.reuse_venv = "yes"
 
 HERE = Path(__file__).parent
@@ -53,6 +53,14 @@ def lint(session: nox.Session) -> None:
     session.run("ruff", "format", "--check", ".")
     session.run("mypy")
     session.run("lint-imports")
+
+
+@nox.session
+def docs(session: nox.Session) -> None:
+    """The documentation site (``mkdocs.yml``), built strictly into ``site/``: a broken
+    link, reference or figure fails (``docs/hooks/figures.py`` renders the figures)."""
+    session.install("-e", ".[docs]")
+    session.run("mkdocs", "build", "--strict", *session.posargs, env={"NO_MKDOCS_2_WARNING": "1"})
 
 
 @nox.session(default=False)

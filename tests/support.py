@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,6 +27,19 @@ REPO = Path(__file__).resolve().parents[1]
 """The checkout: the folder that holds ``tests/``, ``daq/`` and ``data/``."""
 
 PYTHON = sys.executable
+
+
+def docs_figures() -> Any:
+    """``docs/hooks/figures.py``, the hook that puts the code's figures into the docs: a
+    script beside the docs, not a package, so it is loaded from its path."""
+    import importlib.util
+
+    path = REPO / "docs" / "hooks" / "figures.py"
+    spec = importlib.util.spec_from_file_location("docs_figures", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def paper_data_dir() -> Path:

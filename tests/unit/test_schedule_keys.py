@@ -1,4 +1,4 @@
-"""Schedule keys: every one listed by ``daq schedule --keys`` and the README, an unknown one
+"""Schedule keys: every one listed by ``daq schedule --keys`` and the docs, an unknown one
 named with its line and the nearest valid key, and ``--dry-run`` showing effective values."""
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from daq.core.errors import ConfigError
 from daq.core.safety import SafetyLimits
 from daq.drivers import DRIVERS
 from daq.trial.spec import TrialSpec
-from tests.support import REPO, CliResult, assert_one_clear_line
+from tests.support import REPO, CliResult, assert_one_clear_line, docs_figures
 
 Cli = Callable[..., CliResult]
 
@@ -72,12 +72,13 @@ def test_driver_keys_cover_the_options_users_set() -> None:
     }
 
 
-def test_the_readme_documents_every_key() -> None:
-    readme = (REPO / "README.md").read_text(encoding="utf-8")
-    section = readme.split("## Schedules", 1)[1].split("\n## ", 1)[0]
-    table = "\n".join(line for line in section.splitlines() if line.startswith("|"))
+def test_the_docs_show_every_key() -> None:
+    page = (REPO / "docs" / "guide" / "schedules.md").read_text(encoding="utf-8")
+    section = page.split("# Schedules", 1)[1].split("\n## ", 1)[0]
+    rendered = docs_figures().render(section)
+    table = "\n".join(line for line in rendered.splitlines() if line.startswith("|"))
     expected = keys_markdown()
-    assert table == expected, f"the README's key table should read:\n{expected}"
+    assert table == expected, "the schedules page should show the keys' table from the code"
     assert {line.split("`")[1] for line in expected.splitlines()[2:]} == every_key_name()
 
 

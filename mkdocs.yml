@@ -67,7 +67,19 @@ nav:
       - Development: guide/development.md
   - Reference:
       - Command line: reference/cli.md
-      - Python API: reference/api.md
+      - Python API:
+          - daq: reference/api/daq.md
+          - daq.core: reference/api/daq.core.md
+          - daq.link: reference/api/daq.link.md
+          - daq.recording: reference/api/daq.recording.md
+          - daq.sim: reference/api/daq.sim.md
+          - daq.analysis: reference/api/daq.analysis.md
+          - daq.emulator: reference/api/daq.emulator.md
+          - daq.drivers: reference/api/daq.drivers.md
+          - daq.trial: reference/api/daq.trial.md
+          - daq.model: reference/api/daq.model.md
+          - daq.campaign: reference/api/daq.campaign.md
+          - controllers: reference/api/controllers.md
       - Architecture: architecture.md
       - Link protocol: protocol.md
       - Stability analysis: stability.md

@@ -8,10 +8,11 @@ puts the value in. ``{{ NAME ARG ... }}`` on a page is replaced by:
   them, with units and reasons, as ``daq model show`` lists them;
 * ``{{ default run --kp [FORMAT] }}``: the default of a command's option, from the click
   command the ``daq`` CLI runs (``{{ default model fit --out }}`` for a group's command);
-* ``{{ code daq.references.Step.on_s [FORMAT] }}``: a constant or a default of the code
-  (``daq.console.ProgressDisplay(line_every_s)``: a parameter's default);
+* ``{{ code daq.core.references.Step.on_s [FORMAT] }}``: a constant or a default of the code
+  (``daq.cli.console.ProgressDisplay(line_every_s)``: a parameter's default);
 * ``{{ cli_reference }}``: every command and option, from the CLI by typer's own docs
   generator;
+* ``{{ api daq.core }}``: the API reference of a package's public face (``__all__``);
 * ``{{ schedule_keys }}``: the table of schedule keys, as ``daq schedule --keys`` lists them;
 * ``{{ result PATTERN KEY [FORMAT] }}``: a figure of the newest result file
   ``benchmarks/results/PATTERN`` (``figures.samples_lost``, ``rows[3].latency_p99_ms``);
@@ -90,7 +91,7 @@ def plant_table() -> str:
 
 
 def schedule_keys() -> str:
-    from daq.schedule import keys_markdown
+    from daq.campaign.schedule import keys_markdown
 
     return keys_markdown()
 
@@ -116,6 +117,58 @@ def cli_reference() -> str:
     return re.sub(r"^#", "##", docs, flags=re.M).strip()
 
 
+API_PACKAGES = (
+    "daq",
+    "daq.core",
+    "daq.link",
+    "daq.recording",
+    "daq.sim",
+    "daq.analysis",
+    "daq.emulator",
+    "daq.drivers",
+    "daq.trial",
+    "daq.model",
+    "daq.campaign",
+    "controllers",
+)
+"""The packages with a page in the API reference (``docs/reference/api/``)."""
+
+
+def _owner(module: str) -> str:
+    """The package whose API page documents what ``module`` defines: the deepest one."""
+    owners = [p for p in API_PACKAGES if module == p or module.startswith(f"{p}.")]
+    return max(owners, key=len, default="")
+
+
+def api(package: str) -> str:
+    """mkdocstrings blocks for a package's public face (its ``__all__``): the package's
+    docstring, then each name where it is defined, so the reference follows the code."""
+    import importlib
+    import inspect
+
+    module = importlib.import_module(package)
+    names = getattr(module, "__all__", None)
+    if not names:
+        raise FigureError(f"{package} has no __all__: its public face is not declared")
+    blocks = [f"::: {package}\n    options:\n      members: false\n      show_root_heading: false"]
+    elsewhere = []
+    options = "\n    options:\n      heading_level: 2"
+    for name in names:
+        thing = getattr(module, name)
+        defined = getattr(thing, "__module__", None) or package
+        if not (inspect.isclass(thing) or inspect.isfunction(thing)):
+            blocks.append(f"::: {package}.{name}{options}")
+        elif _owner(defined) == package:
+            blocks.append(
+                f"::: {defined}.{thing.__qualname__}\n    options:\n      heading_level: 2"
+            )
+        else:  # re-exported from a lower package, and documented there
+            elsewhere.append(f"[`{name}`][{defined}.{thing.__qualname__}]")
+    if elsewhere:
+        blocks.append("Also here, from the packages below: " + ", ".join(elsewhere) + ".")
+    return "\n\n".join(blocks)
+
+
 def default(*words: str) -> str:
     """The default of an option: ``run --kp``, ``model fit --out``, then a format if any."""
     at = next((i for i, word in enumerate(words) if word.startswith("-")), None)
@@ -137,8 +190,8 @@ def default(*words: str) -> str:
 
 
 def code(dotted: str, spec: str = ".4g") -> str:
-    """A constant or a default of the code by its dotted name: ``daq.references.Step.on_s``,
-    or a callable's parameter default: ``daq.console.ProgressDisplay(line_every_s)``."""
+    """A constant or a default of the code by its dotted name: ``daq.core.references.Step.on_s``,
+    or a callable's parameter default: ``daq.cli.console.ProgressDisplay(line_every_s)``."""
     import importlib
     import inspect
 
@@ -276,6 +329,7 @@ def _result_link(src_uri: str, pattern: str) -> str:
 FIGURES = {
     "plant": plant,
     "plant_table": plant_table,
+    "api": api,
     "cli_reference": cli_reference,
     "schedule_keys": schedule_keys,
     "default": default,

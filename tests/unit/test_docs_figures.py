@@ -40,15 +40,17 @@ def test_a_default_is_the_commands_own(figures: Any) -> None:
 
 
 def test_a_code_figure_is_the_constant_or_the_parameters_default(figures: Any) -> None:
-    from daq.console import ProgressDisplay
-    from daq.paper import PAPER_TABLE1
-    from daq.references import Step
+    from daq.analysis.paper import PAPER_TABLE1
+    from daq.cli.console import ProgressDisplay
+    from daq.core.references import Step
 
-    assert figures.render("{{ code daq.references.Step.on_s g }}") == f"{Step.on_s:g}"
+    assert figures.render("{{ code daq.core.references.Step.on_s g }}") == f"{Step.on_s:g}"
     every = ProgressDisplay().line_every_s
-    assert figures.render("{{ code daq.console.ProgressDisplay(line_every_s) g }}") == f"{every:g}"
+    assert (
+        figures.render("{{ code daq.cli.console.ProgressDisplay(line_every_s) g }}") == f"{every:g}"
+    )
     row = next(v for v in PAPER_TABLE1 if v.kp == 2.0 and v.duration_s == 30.0)
-    picked = "{{ code daq.paper.PAPER_TABLE1[kp=2.0,duration_s=30.0].pitch_deg }}"
+    picked = "{{ code daq.analysis.paper.PAPER_TABLE1[kp=2.0,duration_s=30.0].pitch_deg }}"
     assert figures.render(picked) == f"{row.pitch_deg:.4g}"
 
 
@@ -80,7 +82,7 @@ def test_a_result_figure_is_the_newest_files(
     [
         ("{{ plant bend.no_such_thing }}", "no parameter 'bend.no_such_thing'"),
         ("{{ default run --no-such-option }}", "has no option --no-such-option"),
-        ("{{ code daq.references.Step.no_such }}", "no 'daq.references.Step.no_such'"),
+        ("{{ code daq.core.references.Step.no_such }}", "no 'daq.core.references.Step.no_such'"),
         ("{{ result no-such-*.json figures.x }}", "no result file"),
         ("{{ made_up }}", "unknown figure"),
     ],
@@ -103,3 +105,16 @@ def test_every_page_of_the_docs_renders(figures: Any) -> None:
         text = page.read_text(encoding="utf-8")
         rendered = figures.render(text, page.relative_to(REPO).as_posix())
         assert "{{" not in rendered.replace("{{!", "").replace("`{{", ""), page
+
+
+def test_the_api_reference_has_a_page_for_each_package_and_each_public_name(figures: Any) -> None:
+    pages = {p.stem for p in (REPO / "docs" / "reference" / "api").glob("*.md")}
+    assert pages == set(figures.API_PACKAGES)
+    blocks = figures.render("{{ api daq.sim }}")
+    import daq.sim
+
+    for name in daq.sim.__all__:  # each defined in daq.sim, so documented on its page
+        assert f".{name}\n" in blocks, name
+    core_only = figures.render("{{ api daq }}")  # daq re-exports: linked, not repeated
+    assert "[`DaqError`][daq.core.errors.DaqError]" in core_only
+    assert "::: daq.core.errors.DaqError" not in core_only

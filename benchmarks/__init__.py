@@ -1,9 +1,13 @@
-"""On-demand speed and memory benchmarks. ``python -m benchmarks [NAME ...]`` runs them.
+"""On-demand speed and memory benchmarks. ``python -m benchmarks [NAME ...]`` runs them,
+``python -m benchmarks compare A B`` sets two result files side by side (``compare.py``).
 
 Each ``bench_<name>.py`` module has ``run() -> list[Result]``. Results are printed with the
 machine, the date and the load average (before the run and after each benchmark), because
 a figure without them means nothing on a shared machine: compare ratios measured in one
-run, not absolute times across runs.
+run, not absolute times across runs. Each run of a benchmark is also written as one JSON
+file under ``results/`` (:func:`write_result`: commit, machine, load, figures); a
+benchmark whose record is richer than its printed figures writes its own
+(``WRITES_ITS_OWN_RESULT``).
 """
 
 from __future__ import annotations

@@ -1,16 +1,33 @@
-"""Run the benchmarks: ``python -m benchmarks`` (all) or ``python -m benchmarks trial``."""
+"""Run the benchmarks: ``python -m benchmarks`` (all) or ``python -m benchmarks trial``;
+``python -m benchmarks compare A.json B.json`` sets two result files side by side."""
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
 import os
 import pkgutil
 import sys
+from pathlib import Path
 
 import benchmarks
 
 
+def compare(paths: list[str]) -> None:
+    from benchmarks.compare import ResultFileError, side_by_side
+
+    if len(paths) != 2:
+        raise SystemExit("error: compare takes two result files: compare A.json B.json")
+    try:
+        print("\n".join(side_by_side(Path(paths[0]), Path(paths[1]))))
+    except ResultFileError as exc:
+        raise SystemExit(f"error: {exc}") from None
+
+
 def main(names: list[str]) -> None:
+    if names[:1] == ["compare"]:
+        compare(names[1:])
+        return
     available = sorted(
         m.name.removeprefix("bench_")
         for m in pkgutil.iter_modules(benchmarks.__path__)
@@ -23,9 +40,15 @@ def main(names: list[str]) -> None:
     for name in names or available:
         module = importlib.import_module(f"benchmarks.bench_{name}")
         print(f"\n## {name}")
-        for result in module.run():
+        ran_at = benchmarks.commit()  # before the run: the checkout may move on meanwhile
+        results = module.run()
+        for result in results:
             note = f"  ({result.note})" if result.note else ""
             print(f"{result.name:<48} {result.value:>12.4g} {result.unit}{note}")
+        # One result file a run: the benchmark's own record where it writes one (soak, ble).
+        if not getattr(module, "WRITES_ITS_OWN_RESULT", False):
+            figures = [dataclasses.asdict(result) for result in results]
+            benchmarks.write_result(name, {"figures": figures}, ran_at=ran_at)
         print(f"({benchmarks.load_average()} after {name})")
 
 

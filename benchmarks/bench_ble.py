@@ -33,6 +33,9 @@ from typing import Any
 import benchmarks
 from benchmarks import Result
 
+WRITES_ITS_OWN_RESULT = True
+"""Its record (every cell's figures) is written by :func:`run`; see ``benchmarks/__main__``."""
+
 RATES_HZ = (50.0, 100.0, 200.0)
 INTERVALS_MS = (7.5, 15.0, 30.0, 50.0)
 LOSSES = (0.0, 0.02)

@@ -5,7 +5,7 @@ DAQ_BENCH_PAPER=1 python -m benchmarks model   # also the fit and the validation
 
 With the paper's logs ($DAQ_PAPER_DATA, else ../shared/paper-data beside the checkout) and
 DAQ_BENCH_PAPER=1 it times ``daq model fit`` and ``daq model validate`` on all of them and
-prints every figure the targets in benchmarks/README.md are judged by.
+prints every figure the fidelity targets are judged by (docs/decisions/).
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 python -m benchmarks sim
 
-The README promises the 60 s figure-eight trial in well under 10 s of wall time.
+The 60 s figure-eight trial of the README's first command runs on it.
 """
 
 from __future__ import annotations

@@ -42,6 +42,9 @@ import benchmarks
 from benchmarks import Result
 from benchmarks.bench_memory import MemoryCurve, rss_mb
 
+WRITES_ITS_OWN_RESULT = True
+"""Its record (the run's figures and the memory curve) is written by :func:`run`."""
+
 RATE_HZ = 500.0
 DROP_RATE = 0.002
 CORRUPT_RATE = 0.002

@@ -334,7 +334,7 @@ def test_the_thermal_time_scale_starts_at_1_and_the_babble_stage_leaves_it_there
 def test_the_tried_antagonist_cooling_entry_sets_its_parameter_and_is_not_fitted_by_default() -> (
     None
 ):
-    """``fit.ANTAGONIST_COOLING`` (benchmarks/README.md) names a real parameter within its
+    """``fit.ANTAGONIST_COOLING`` (docs/decisions/0002) names a real parameter within its
     bounds; the shipped structure does not fit it, so ``daq model fit`` keeps it at 0."""
     (free,) = fit.ANTAGONIST_COOLING
     assert free.low == 0.0 < free.starts[0] < free.high

@@ -91,7 +91,7 @@ def plant_table() -> str:
 
 
 def schedule_keys() -> str:
-    from daq.campaign.schedule import keys_markdown
+    from daq.campaign.keys import keys_markdown
 
     return keys_markdown()
 

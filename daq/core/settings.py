@@ -15,6 +15,8 @@ each front end names it as its user typed it (``--max-duty`` on the command line
 from __future__ import annotations
 
 import math
+import types
+import typing
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -107,6 +109,18 @@ class Setting:
     def parameter(self) -> str:
         """The ``daq run`` function parameter that carries it."""
         return self.key.replace(".", "_")
+
+    def check_type(self, value: Any) -> None:
+        """A :class:`SettingError` if ``value`` is not of this setting's type (strictly: a
+        whole number is a number, but true is not)."""
+        import msgspec
+
+        try:
+            msgspec.convert(value, self.kind, strict=True)
+        except msgspec.ValidationError:
+            raise SettingError(
+                self.key, f"must be {kind_words(self.kind)}, got {value!r}"
+            ) from None
 
     def check(self, value: Any) -> None:
         """A :class:`SettingError` if ``value`` is out of this setting's range."""
@@ -612,6 +626,32 @@ def schedule_settings() -> tuple[Setting, ...]:
 def driver_options(driver: str) -> tuple[str, ...]:
     """The options a driver takes that a user sets (the table's driver rows)."""
     return tuple(s.key for s in SETTINGS if driver in s.drivers)
+
+
+def find(key: str) -> Setting | None:
+    """The setting of a key, or None."""
+    return _BY_KEY.get(key)
+
+
+_WORDS = {float: "a number", int: "a whole number", str: "text", bool: "true or false"}
+
+
+def kind_words(kind: Any) -> str:
+    """A setting's type as an error says it: ``float | None`` is "a number or empty"."""
+    if kind is type(None):
+        return "empty"
+    if kind in _WORDS:
+        return _WORDS[kind]
+    origin = typing.get_origin(kind)
+    if origin in (types.UnionType, typing.Union):
+        return " or ".join(kind_words(arg) for arg in typing.get_args(kind))
+    if origin is tuple:
+        return "2x2 finite numbers"
+    if origin is dict:
+        return "a table"
+    if origin is list:
+        return f"a list of {kind_words(typing.get_args(kind)[0])}"
+    return str(kind)
 
 
 def option_of(key: str) -> str:

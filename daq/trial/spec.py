@@ -31,6 +31,7 @@ from controllers import (
     shadowed_plugins,
 )
 from controllers.plant import AXES, UNITS
+from daq.core import settings
 from daq.core.clock import Clock, VirtualClock, WallClock
 from daq.core.environment import git_revision, versions
 from daq.core.errors import ConfigError, SettingError
@@ -61,17 +62,6 @@ TICK_LIMIT = 2**32 - 1
 
 LABEL_LIMIT = 100
 """A label becomes part of a file name: keep it well inside a file system's 255 bytes."""
-
-_KINDS = {
-    "float": "a number",
-    "int": "a whole number",
-    "str": "text",
-    "bool": "true or false",
-    "object": "a table",
-    "array": "a list",
-    "null": "empty",
-}
-
 
 CONTROLLER_SETTING_KEYS: dict[str, tuple[str, ...]] = {
     "kp": ("kp",),
@@ -275,9 +265,10 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             if unknown:
                 raise ConfigError(f"{where}: unknown safety limit {unknown[0]!r}")
         try:
+            _check_types(values)
             return msgspec.convert(values, cls, strict=True)
-        except msgspec.ValidationError as exc:
-            raise ConfigError(f"{where}: {_in_user_terms(exc, values)}") from None
+        except msgspec.ValidationError as exc:  # the table's types are the spec's: a bug
+            raise ConfigError(f"{where}: {exc}") from None
         except ConfigError as exc:
             message = str(exc)
             raise ConfigError(
@@ -289,30 +280,18 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
         return msgspec.structs.replace(self, **changes)
 
 
-def _in_user_terms(error: msgspec.ValidationError, data: Mapping[str, Any]) -> str:
-    """msgspec's "Expected `int`, got `float` - at `$.seed`" as "seed must be a whole
-    number, got 1.5"."""
-    text = str(error)
-    unknown = re.fullmatch(r"Object contains unknown field `(.+)`(?: - at `\$(.*)`)?", text)
-    if unknown:
-        return f"unknown setting {unknown.group(1)!r}"
-    typed = re.fullmatch(r"Expected `([^`]+)`(?:[^-]*)?, got `?([^`]+?)`? - at `\$\.?(.*)`", text)
-    if typed:
-        expected, path = typed.group(1), typed.group(3)
-        value: Any = data
-        for part in re.findall(r"[^.\[\]]+", path):
-            try:
-                value = value[int(part)] if part.isdigit() else value[part]
-            except (KeyError, IndexError, TypeError, ValueError):
-                value = typed.group(2)
-                break
-        kinds = " or ".join(_KINDS.get(kind.strip(), kind.strip()) for kind in expected.split("|"))
-        name = path.split(".")[0].split("[")[0] or "the trial"
-        if name == "plant_matrix_deg":
-            return f"plant_matrix_deg must be 2x2 finite numbers, got {data.get(name)!r}"
-        return f"{path or name} must be {kinds}, got {value!r}"
-    at = re.search(r" - at `\$\.?(.*)`", text)
-    return f"{at.group(1)}: {text[: at.start()]}" if at else text
+def _check_types(values: Mapping[str, Any]) -> None:
+    """Each value of the wrong type named by its key, in the file's terms ("seed must be a
+    whole number, got 1.5"): the settings table says each key's type."""
+    for key, value in values.items():
+        row = settings.find(key)
+        if row is None or row.place != "spec":
+            raise ConfigError(f"unknown setting {key!r}")
+        if key == "safety":
+            for name, limit in value.items():
+                settings.setting(f"safety.{name}").check_type(limit)
+        else:
+            row.check_type(value)
 
 
 Matrix = tuple[tuple[float, float], tuple[float, float]]

@@ -10,6 +10,9 @@ from typing import TYPE_CHECKING, Any
 from daq.core.exports import lazy_exports
 
 if TYPE_CHECKING:
+    from daq.analysis.campaign_plot import campaign_figure as campaign_figure
+    from daq.analysis.campaign_plot import ranking_figure as ranking_figure
+    from daq.analysis.campaign_plot import sweep_figure as sweep_figure
     from daq.analysis.compare import Comparison as Comparison
     from daq.analysis.compare import rank as rank
     from daq.analysis.metrics import step_error as step_error
@@ -18,11 +21,8 @@ if TYPE_CHECKING:
     from daq.analysis.metrics import tracking_error as tracking_error
     from daq.analysis.paper import comparison as comparison
     from daq.analysis.paper import paper_value as paper_value
-    from daq.analysis.plot import campaign_figure as campaign_figure
-    from daq.analysis.plot import ranking_figure as ranking_figure
     from daq.analysis.plot import recording_figure as recording_figure
     from daq.analysis.plot import save_figure as save_figure
-    from daq.analysis.plot import sweep_figure as sweep_figure
     from daq.analysis.report import read_reports as read_reports
     from daq.analysis.report import render as render
     from daq.analysis.report import report_frame as report_frame
@@ -42,9 +42,9 @@ _EXPORTS = {
     "paper_value": "paper",
     "comparison": "paper",
     "recording_figure": "plot",
-    "campaign_figure": "plot",
-    "sweep_figure": "plot",
-    "ranking_figure": "plot",
+    "campaign_figure": "campaign_plot",
+    "sweep_figure": "campaign_plot",
+    "ranking_figure": "campaign_plot",
     "save_figure": "plot",
 }
 __all__ = sorted(_EXPORTS)

@@ -1,4 +1,6 @@
-"""Figures of recordings for ``daq plot``: one trial in detail, or a campaign as a grid.
+"""Figures of a recording for ``daq plot``: one trial in detail, and the style, the titles
+and the writing that every figure of daq shares (the figures of many trials are in
+:mod:`daq.analysis.campaign_plot`).
 
 Every function takes frames from :func:`daq.load` and returns a matplotlib
 :class:`~matplotlib.figure.Figure`; :func:`save_figure` writes one atomically.
@@ -7,11 +9,6 @@ Every function takes frames from :func:`daq.load` and returns a matplotlib
   commands with the duty limit and the ticks where the controller saturated, and tick
   lateness against the overrun threshold. Panels a recording has no data for (an imported
   lab log has no commands and no lateness) are left out; :func:`missing_panels` says which.
-* :func:`campaign_figure` — one panel per trial, reference and measurement on both axes,
-  titled with controller, gains, reference and errors, like the paper's results figure.
-* :func:`ranking_figure` — the ranking of ``daq report --compare`` as bars: per reference,
-  per controller in rank order, the mean |r − y| of each axis with the spread over the
-  repetitions as error bars.
 
 A trial that ended early (any exit status but ``success``, or a recording cut short
 without an outcome) is drawn with its end marked and the part that never ran shaded, and
@@ -19,16 +16,15 @@ its outcome is in the title.
 
 Only matplotlib's object-oriented API is used (a ``Figure`` on the Agg canvas): no pyplot,
 no global backend, never a window. Matplotlib is imported when this module is, so the CLI
-imports this module only inside ``daq plot``.
+imports these modules only inside ``daq plot``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import os
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, cast
@@ -36,15 +32,12 @@ from typing import Any, cast
 import matplotlib as mpl
 import numpy as np
 import pandas as pd
-from matplotlib.artist import Artist
 from matplotlib.axes import Axes
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.layout_engine import ConstrainedLayoutEngine
-from matplotlib.lines import Line2D
-from matplotlib.patches import Patch
 
-from daq.analysis.compare import RANKED_BY, Comparison, reference_label
+from daq.analysis.compare import reference_label
 from daq.analysis.metrics import summary
 from daq.core.errors import ConfigError
 from daq.core.files import create_temporary
@@ -176,9 +169,9 @@ def recording_figure(frame: pd.DataFrame, *, title: str | None = None) -> Figure
         kinds.append("command")
     if has_lateness:
         kinds.append("lateness")
-    with _style():
+    with style_context():
         heights = {"yaw": 1.25, "pitch": 1.25, "error": 1.0, "command": 1.0, "lateness": 0.75}
-        figure = _figure((8.6, 1.55 * sum(heights[k] for k in kinds) + 1.0))
+        figure = new_figure((8.6, 1.55 * sum(heights[k] for k in kinds) + 1.0))
         axes = figure.subplots(
             len(kinds), 1, sharex=True, height_ratios=[heights[k] for k in kinds], squeeze=False
         )[:, 0]
@@ -192,7 +185,7 @@ def recording_figure(frame: pd.DataFrame, *, title: str | None = None) -> Figure
                 _command_panel(ax, frame)
             else:
                 _lateness_panel(ax, frame)
-            _mark_end(ax, view, label=ax is axes[0], gid=kind)
+            mark_end(ax, view, label=ax is axes[0], gid=kind)
         axes[-1].set_xlabel("time (s)")
         axes[-1].set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
         if not len(frame):
@@ -210,132 +203,6 @@ def recording_figure(frame: pd.DataFrame, *, title: str | None = None) -> Figure
         footer = view.name + (f" · {note}" if note else "")
         _footer(figure, footer)
     return figure
-
-
-def campaign_figure(frames: Sequence[pd.DataFrame], *, title: str | None = None) -> Figure:
-    """A grid of trials, one panel each: reference (dashed) and measurement for both axes."""
-    if not frames:
-        raise ValueError("a campaign figure needs at least one recording")
-    views = [describe(frame) for frame in frames]
-    columns = grid_columns(len(frames))
-    rows = math.ceil(len(frames) / columns)
-    with _style():
-        figure = _figure((3.5 * columns + 0.3, 2.55 * rows + 0.9))
-        grid = figure.subplots(rows, columns, squeeze=False)
-        for index, ax in enumerate(grid.flat):
-            if index >= len(frames):
-                ax.set_visible(False)
-                continue
-            frame, view = frames[index], views[index]
-            t = frame["time_s"].to_numpy()
-            for axis, colour in (("yaw", YAW_COLOUR), ("pitch", PITCH_COLOUR)):
-                ax.plot(
-                    t, frame[f"reference_{axis}_deg"], color=colour, lw=0.9, ls="--", alpha=0.75
-                )
-                ax.plot(t, frame[f"{axis}_deg"], color=colour, lw=1.0)
-            if view.step_window_s is not None:
-                ax.axvspan(*view.step_window_s, color="0.5", alpha=0.08, lw=0)
-            _mark_end(ax, view, label=False, gid=str(index))
-            ax.set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
-            source = " (imported)" if view.imported else ""
-            head = f"{view.controller}  {view.gains}\n{view.reference}{source}\n{view.errors}"
-            if view.ended_early:
-                head += f"\n{view.status} at {view.end_s:.1f} s"
-            ax.set_title(head, fontsize=7.5, color=END_COLOUR if view.ended_early else "black")
-            if index % columns == 0:
-                ax.set_ylabel("bend angle (°)")
-            if index >= len(frames) - columns:
-                ax.set_xlabel("time (s)")
-        handles: list[Artist] = [
-            Line2D([], [], color=YAW_COLOUR, label="yaw measured"),
-            Line2D([], [], color=YAW_COLOUR, ls="--", alpha=0.75, label="yaw reference"),
-            Line2D([], [], color=PITCH_COLOUR, label="pitch measured"),
-            Line2D([], [], color=PITCH_COLOUR, ls="--", alpha=0.75, label="pitch reference"),
-        ]
-        if any(view.ended_early for view in views):
-            handles.append(Line2D([], [], color=END_COLOUR, lw=1.2, label="ended early"))
-        if any(view.step_window_s for view in views):
-            handles.append(Patch(color="0.5", alpha=0.15, lw=0, label="step-error window"))
-        figure.legend(handles=handles, loc="outside lower center", ncols=len(handles))
-        figure.suptitle(title or f"{len(frames)} trials", fontsize=10)
-    return figure
-
-
-RANKING_BAR_WIDTH = 0.38
-
-
-def ranking_figure(comparison: Comparison, *, title: str | None = None) -> Figure:
-    """The ranking as bars: a panel per reference, a pair of bars per group (controller and
-    gains) in rank order, yaw and pitch mean |r − y| with error bars of ± one sample standard
-    deviation over the repetitions (none for a single repetition)."""
-    table = comparison.table
-    if table.empty:
-        raise ValueError("a ranking figure needs at least one group")
-    references = [group for _, group in table.groupby("reference_key", sort=False)]
-    columns = grid_columns(len(references))
-    rows = math.ceil(len(references) / columns)
-    widest = max(len(group) for group in references)
-    with _style():
-        figure = _figure((max(3.6, 0.95 * widest + 1.2) * columns + 0.3, 3.3 * rows + 0.9))
-        grid = figure.subplots(rows, columns, squeeze=False)
-        for index, ax in enumerate(grid.flat):
-            if index >= len(references):
-                ax.set_visible(False)
-                continue
-            groups = references[index]
-            x = np.arange(len(groups))
-            for offset, axis, colour in ((-0.5, "yaw", YAW_COLOUR), (0.5, "pitch", PITCH_COLOUR)):
-                means = groups[f"{axis}_mae_deg_mean"].to_numpy(dtype=float)
-                spread = np.nan_to_num(groups[f"{axis}_mae_deg_std"].to_numpy(dtype=float))
-                bars = ax.bar(
-                    x + offset * RANKING_BAR_WIDTH,
-                    means,
-                    RANKING_BAR_WIDTH,
-                    yerr=spread,
-                    capsize=2.5,
-                    color=colour,
-                    error_kw={"elinewidth": 0.9, "ecolor": "0.15"},
-                    label=axis,
-                )
-                for bar in bars.patches:
-                    bar.set_gid(f"bar-{axis}-{index}")
-            labels = [
-                f"{rank}. {controller}\n{gains}\nsat {_percent(share)}, n = {n}"
-                for rank, controller, gains, share, n in zip(
-                    groups["rank"],
-                    groups["controller"],
-                    groups["gains"],
-                    groups["saturation_share_mean"],
-                    groups["repetitions"],
-                    strict=True,
-                )
-            ]
-            ax.set_xticks(x, labels, fontsize=6.5)
-            ax.set_xlim(-0.6, len(groups) - 0.4)
-            ax.set_title(str(groups["reference"].iloc[0]))
-            ax.set_ylabel("mean |r − y| (°)")
-            ax.grid(axis="x", visible=False)
-        handles: list[Artist] = [
-            Patch(color=YAW_COLOUR, label="yaw"),
-            Patch(color=PITCH_COLOUR, label="pitch"),
-            Line2D([], [], color="0.15", lw=0.9, label="± 1 sample std over the repetitions"),
-        ]
-        figure.legend(handles=handles, loc="outside lower center", ncols=len(handles))
-        trials = int(table["repetitions"].sum())
-        heading = title or f"{trials} trials, ranked per reference by the {RANKED_BY}"
-        figure.suptitle(heading, fontsize=10)
-    return figure
-
-
-def grid_columns(count: int) -> int:
-    """Columns for ``count`` panels: at most four, a landscape grid (about 1.5 columns a
-    row) with few empty cells."""
-
-    def badness(columns: int) -> float:
-        rows = math.ceil(count / columns)
-        return abs(columns - 1.5 * rows) + (rows * columns - count)
-
-    return min(range(min(max(count, 1), 4), 0, -1), key=badness)
 
 
 def output_format(path: Path) -> str:
@@ -368,7 +235,7 @@ def save_figure(figure: Figure, path: Path) -> Path:
             metadata: dict[str, Any] = {"pdf": {"CreationDate": None}, "svg": {"Date": None}}.get(
                 fmt, {}
             )
-            with _style():
+            with style_context():
                 figure.savefig(stream, format=fmt, dpi=PNG_DPI, metadata=metadata)
         os.replace(temporary, path)
     except OSError as exc:
@@ -433,7 +300,7 @@ def _command_panel(ax: Axes, frame: pd.DataFrame) -> None:
         color=SATURATION_COLOUR,
         alpha=0.25,
         lw=0,
-        label=f"saturated ({_percent(share)} of ticks)" if len(saturated) else "saturated",
+        label=f"saturated ({percent(share)} of ticks)" if len(saturated) else "saturated",
     )
     limb_cut = (frame["limit_flags"].to_numpy() & LIMB_FLAG).astype(bool)
     # Thin bands at the foot: the host's thermal budget cut, and the limb's own cut above it.
@@ -533,7 +400,7 @@ def _lateness_panel(ax: Axes, frame: pd.DataFrame) -> None:
     _legend(ax)
 
 
-def _mark_end(ax: Axes, view: TrialView, *, label: bool, gid: str) -> None:
+def mark_end(ax: Axes, view: TrialView, *, label: bool, gid: str) -> None:
     """A line where the trial stopped and the part that never ran shaded; ``gid`` names
     them (``ended-early-GID``, ``not-run-GID``: SVG element ids)."""
     if not view.ended_early:
@@ -580,7 +447,7 @@ def _gains(spec: Mapping[str, Any]) -> str:
     if spec.get("controller") == "open-loop":
         return "open loop"
     kp, ki = spec.get("kp"), spec.get("ki")
-    text = f"$K_P$ = {_g(kp)}, $K_I$ = {_g(ki)}"
+    text = f"$K_P$ = {short_number(kp)}, $K_I$ = {short_number(ki)}"
     if spec.get("pi_form") == "parallel":
         text += " (parallel)"
     return text
@@ -594,11 +461,11 @@ def _deg(value: float | None) -> str:
     return "n/a" if value is None or not math.isfinite(value) else f"{value:.2f}°"
 
 
-def _percent(share: float) -> str:
+def percent(share: float) -> str:
     return "n/a" if not math.isfinite(share) else f"{100 * share:.1f} %"
 
 
-def _g(value: Any) -> str:
+def short_number(value: Any) -> str:
     try:
         return f"{float(value):g}"
     except (TypeError, ValueError):
@@ -639,203 +506,11 @@ def _legend(ax: Axes) -> None:
     ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), borderaxespad=0.0)
 
 
-def _style() -> contextlib.AbstractContextManager[None]:
+def style_context() -> contextlib.AbstractContextManager[None]:
     return mpl.rc_context(cast(Any, STYLE))
 
 
-def _figure(size: tuple[float, float]) -> Figure:
+def new_figure(size: tuple[float, float]) -> Figure:
     figure = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(figure)
     return figure
-
-
-# --- sweeps -----------------------------------------------------------------------------
-
-SWEEP_ERRORS = (("yaw", "yaw_error_deg"), ("pitch", "pitch_error_deg"))
-BETA_COLOUR = "#111111"
-MAX_FACETS = 6
-
-
-def sweep_axes(frame: pd.DataFrame, requested: Sequence[str] | None = None) -> list[str]:
-    """The one or two swept axes to plot against: ``requested``, checked, or the first two
-    numeric grid axes with more than one value."""
-    manifest = frame.attrs.get("sweep", {})
-    swept = [str(axis) for axis in manifest.get("axes", [])]
-    grid = [str(axis) for axis in manifest.get("grid_axes", [])]
-    if requested:
-        if len(requested) > 2:
-            raise ConfigError(f"--axes takes one or two swept axes, got {len(requested)}")
-        for axis in requested:
-            if axis not in swept:
-                raise ConfigError(
-                    f"--axes {axis}: not a swept axis of this sweep; "
-                    f"choose from: {', '.join(swept) or 'none'}"
-                )
-            if not _numeric(frame, axis):
-                raise ConfigError(f"--axes {axis}: its values are not numbers")
-        return list(requested)
-    varied = [a for a in grid if _numeric(frame, a) and frame[a].nunique() > 1]
-    if not varied:
-        raise ConfigError("this sweep has no numeric grid axis with more than one value to plot")
-    return varied[:2]
-
-
-def sweep_figure(
-    frame: pd.DataFrame, *, axes: Sequence[str] | None = None, title: str | None = None
-) -> Figure:
-    """Tracking error over a sweep: over two axes a heat map per error axis with the β = 1
-    contour of the robust-stability test; over one axis the median with the spread (min to
-    max) across the draws (seeds, plausible limbs). One row of panels per combination of
-    the other grid axes. Only trials that completed count; the rest are counted in the title."""
-    chosen = sweep_axes(frame, axes)
-    manifest = frame.attrs.get("sweep", {})
-    others = [
-        a
-        for a in manifest.get("grid_axes", [])
-        if a not in chosen and a in frame.columns and frame[a].nunique() > 1
-    ]
-    ok = frame[frame["outcome"] == "success"] if len(frame) else frame
-    facets: list[tuple[Any, ...]] = (
-        sorted({tuple(row) for row in frame[others].itertuples(index=False)}) if others else [()]
-    )
-    if len(facets) > MAX_FACETS:
-        raise ConfigError(
-            f"{len(facets)} combinations of {', '.join(others)} make too many panels; "
-            "plot fewer with --axes, or sweep fewer values"
-        )
-    with _style():
-        two = len(chosen) == 2
-        figure = _figure((9.2, (3.2 if two else 2.7) * len(facets) + 1.0))
-        grid = figure.subplots(len(facets), 2, squeeze=False)
-        for row, facet in enumerate(facets):
-            subset = ok
-            full = frame
-            for axis, value in zip(others, facet, strict=True):
-                subset = subset[subset[axis] == value]
-                full = full[full[axis] == value]
-            where = ", ".join(
-                f"{_axis_label(a)} = {_g(v)}" for a, v in zip(others, facet, strict=True)
-            )
-            for column, (name, metric) in enumerate(SWEEP_ERRORS):
-                ax = grid[row, column]
-                if two:
-                    _heat_map(ax, subset, full, chosen[0], chosen[1], metric, figure)
-                else:
-                    _error_lines(ax, subset, full, chosen[0], metric)
-                ax.set_title(f"{name} error" + (f" · {where}" if where else ""))
-        failed = int((frame["outcome"] != "success").sum()) if len(frame) else 0
-        heading = title or (
-            f"{manifest.get('plan', {}).get('name', 'sweep')}: {len(frame)} trials"
-            + (f", {failed} did not complete (left out)" if failed else "")
-        )
-        figure.suptitle(heading, fontsize=10)
-    return figure
-
-
-def beta_crossing(values: Sequence[float], betas: Sequence[float]) -> float | None:
-    """Where β first crosses 1 between grid points (linear between neighbours), or None."""
-    pairs = [(x, b) for x, b in zip(values, betas, strict=True) if math.isfinite(b)]
-    for (x0, b0), (x1, b1) in itertools.pairwise(pairs):
-        if (b0 - 1.0) * (b1 - 1.0) <= 0 and b0 != b1:
-            return float(x0 + (1.0 - b0) * (x1 - x0) / (b1 - b0))
-    return None
-
-
-def _heat_map(
-    ax: Axes,
-    ok: pd.DataFrame,
-    full: pd.DataFrame,
-    x: str,
-    y: str,
-    metric: str,
-    figure: Figure,
-) -> None:
-    xs = sorted(full[x].dropna().unique())
-    ys = sorted(full[y].dropna().unique())
-    values = ok.groupby([y, x])[metric].median().unstack(x).reindex(index=ys, columns=xs)
-    image = ax.imshow(values.to_numpy(dtype=float), origin="lower", aspect="auto", cmap="viridis_r")
-    norm = image.norm
-    for (i, j), value in np.ndenumerate(values.to_numpy(dtype=float)):
-        text = "—" if not math.isfinite(value) else f"{value:.1f}"
-        light = (
-            math.isfinite(value) and float(np.asarray(norm(value))) < 0.55
-        )  # viridis_r: yellow end
-        ax.text(
-            j, i, text, ha="center", va="center", fontsize=6.5, color="black" if light else "white"
-        )
-    figure.colorbar(image, ax=ax, label="median |r − y| (°)", shrink=0.9)
-    ax.set_xticks(range(len(xs)), [_g(v) for v in xs])
-    ax.set_yticks(range(len(ys)), [_g(v) for v in ys])
-    ax.set_xlabel(_axis_label(x))
-    ax.set_ylabel(_axis_label(y))
-    ax.grid(False)
-    if "beta" in full.columns and full["beta"].notna().any():
-        beta = full.groupby([y, x])["beta"].median().unstack(x).reindex(index=ys, columns=xs)
-        grid = beta.to_numpy(dtype=float)
-        finite = grid[np.isfinite(grid)]
-        if len(xs) > 1 and len(ys) > 1 and finite.min() < 1.0 < finite.max():
-            contour = ax.contour(
-                np.arange(len(xs)),
-                np.arange(len(ys)),
-                np.where(np.isfinite(grid), grid, finite.max()),
-                levels=[1.0],
-                colors=BETA_COLOUR,
-                linewidths=1.6,
-                linestyles="--",
-            )
-            contour.set_gid("beta-contour")
-            ax.plot([], [], color=BETA_COLOUR, ls="--", label="β = 1 (robust-stability bound)")
-            ax.legend(loc="upper left", fontsize=6.5)
-        else:
-            side = "below" if finite.max() < 1.0 else "above" if finite.min() > 1.0 else "at"
-            ax.annotate(
-                f"β {side} 1 everywhere here",
-                (0.01, 0.01),
-                xycoords="axes fraction",
-                fontsize=6.5,
-                color="0.3",
-            )
-
-
-def _error_lines(ax: Axes, ok: pd.DataFrame, full: pd.DataFrame, x: str, metric: str) -> None:
-    grouped = ok.groupby(x)[metric]
-    xs = np.array(sorted(full[x].dropna().unique()), dtype=float)
-    median = grouped.median().reindex(xs).to_numpy(dtype=float)
-    low = grouped.min().reindex(xs).to_numpy(dtype=float)
-    high = grouped.max().reindex(xs).to_numpy(dtype=float)
-    draws = int(ok.groupby(x).size().max()) if len(ok) else 0
-    ax.fill_between(
-        xs, low, high, color=YAW_COLOUR, alpha=0.2, lw=0, label=f"min–max of {draws} draws"
-    )
-    ax.plot(xs, median, color=YAW_COLOUR, marker="o", ms=3, label="median")
-    if len(xs) > 2 and xs.min() > 0 and xs.max() / xs.min() >= 8:
-        ax.set_xscale("log")
-        ax.set_xticks(xs, [_g(v) for v in xs])
-        ax.minorticks_off()
-    if "beta" in full.columns and full["beta"].notna().any():
-        betas = full.groupby(x)["beta"].median().reindex(xs).to_numpy(dtype=float)
-        crossing = beta_crossing(list(xs), list(betas))
-        if crossing is not None:
-            ax.axvline(
-                crossing,
-                color=BETA_COLOUR,
-                ls="--",
-                lw=1.2,
-                label=f"β = 1 at {_axis_label(x)} ≈ {crossing:.3g}",
-                gid="beta-bound",
-            )
-    ax.set_xlabel(_axis_label(x))
-    ax.set_ylabel("|r − y| (°)")
-    ax.legend(loc="upper right", fontsize=6.5)
-
-
-def _axis_label(axis: str) -> str:
-    return {"kp": "$K_P$", "ki": "$K_I$", "period_s": "period (s)"}.get(axis, axis)
-
-
-def _numeric(frame: pd.DataFrame, axis: str) -> bool:
-    return (
-        axis in frame.columns
-        and bool(pd.api.types.is_numeric_dtype(frame[axis]))
-        and not bool(pd.api.types.is_bool_dtype(frame[axis]))
-    )

@@ -54,13 +54,8 @@ def plot(
     from daq import load
 
     # Here, not at module level: matplotlib loads only when a plot is asked for.
-    from daq.analysis.plot import (
-        campaign_figure,
-        missing_panels,
-        output_format,
-        recording_figure,
-        save_figure,
-    )
+    from daq.analysis.campaign_plot import campaign_figure
+    from daq.analysis.plot import missing_panels, output_format, recording_figure, save_figure
     from daq.analysis.report import find_recordings
     from daq.core.files import check_output_file
 
@@ -97,7 +92,8 @@ def plot(
 
 
 def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) -> None:
-    from daq.analysis.plot import save_figure, sweep_axes, sweep_figure
+    from daq.analysis.campaign_plot import sweep_axes, sweep_figure
+    from daq.analysis.plot import save_figure
     from daq.campaign.sweep import load_sweep
 
     frame = load_sweep(folder)
@@ -108,8 +104,9 @@ def _plot_sweep(folder: Path, out: Path, title: str | None, axes: str | None) ->
 
 
 def _plot_ranking(paths: list[Path], out: Path, title: str | None) -> None:
+    from daq.analysis.campaign_plot import ranking_figure
     from daq.analysis.compare import no_completed_trials, rank
-    from daq.analysis.plot import ranking_figure, save_figure
+    from daq.analysis.plot import save_figure
     from daq.analysis.report import comparison_row, read_reports
 
     frame, unreadable = read_reports(paths, comparison_row)

@@ -20,16 +20,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 import daq
+from daq.analysis.campaign_plot import campaign_figure, grid_columns
 from daq.analysis.metrics import summary
-from daq.analysis.plot import (
-    END_MARKER,
-    PNG_DPI,
-    YAW_COLOUR,
-    campaign_figure,
-    grid_columns,
-    missing_panels,
-    recording_figure,
-)
+from daq.analysis.plot import END_MARKER, PNG_DPI, YAW_COLOUR, missing_panels, recording_figure
 from tests.support import PNG_SIGNATURE, CliResult, png_size
 
 RECORDING_LABELS = [

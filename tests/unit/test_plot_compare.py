@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 from matplotlib.container import BarContainer
 
+from daq.analysis.campaign_plot import ranking_figure
 from daq.analysis.compare import rank
-from daq.analysis.plot import PNG_DPI, ranking_figure
+from daq.analysis.plot import PNG_DPI
 from daq.analysis.report import comparison_row, read_reports
 from daq.trial.spec import TrialSpec
 from tests.support import CliResult, assert_one_clear_line, png_size, write_recording

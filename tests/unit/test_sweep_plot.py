@@ -13,7 +13,7 @@ from matplotlib.collections import PolyCollection
 from matplotlib.image import AxesImage
 from matplotlib.lines import Line2D
 
-from daq.analysis.plot import beta_crossing, sweep_axes, sweep_figure
+from daq.analysis.campaign_plot import beta_crossing, sweep_axes, sweep_figure
 from daq.campaign.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
 from daq.core.errors import ConfigError
 from tests.support import TINY_SWEEP, CliResult, run_tiny_sweep

@@ -32,6 +32,7 @@ from daq.analysis.plot import (
     END_COLOUR,
     PITCH_COLOUR,
     YAW_COLOUR,
+    TrialView,
     describe,
     mark_end,
     new_figure,
@@ -42,39 +43,38 @@ from daq.analysis.plot import (
 from daq.core.errors import ConfigError
 
 
-def campaign_figure(frames: Sequence[pd.DataFrame], *, title: str | None = None) -> Figure:
-    """A grid of trials, one panel each: reference (dashed) and measurement for both axes."""
+def campaign_figure(
+    frames: Sequence[pd.DataFrame],
+    *,
+    title: str | None = None,
+    labels: Sequence[str] | None = None,
+    groups: Sequence[str] | None = None,
+) -> Figure:
+    """A grid of trials, one panel each: reference (dashed) and measurement for both axes.
+
+    ``labels`` heads each trial's panel (a campaign's run, label and seed); with ``groups``
+    (a campaign's controllers, the frames in group order) each group starts a row of its own
+    unless every group is a single trial."""
     if not frames:
         raise ValueError("a campaign figure needs at least one recording")
+    if labels is not None and len(labels) != len(frames):
+        raise ValueError("a campaign figure needs one label per recording")
     views = [describe(frame) for frame in frames]
-    columns = grid_columns(len(frames))
-    rows = math.ceil(len(frames) / columns)
+    columns, cells = grid_cells(groups if groups is not None else [""] * len(frames))
+    rows = len(cells) // columns
     with style_context():
-        figure = new_figure((3.5 * columns + 0.3, 2.55 * rows + 0.9))
+        figure = new_figure((3.5 * columns + 0.3, 2.55 * rows + (1.05 if labels else 0.9)))
         grid = figure.subplots(rows, columns, squeeze=False)
-        for index, ax in enumerate(grid.flat):
-            if index >= len(frames):
+        for cell, ax in enumerate(grid.flat):
+            index = cells[cell]
+            if index is None:
                 ax.set_visible(False)
                 continue
-            frame, view = frames[index], views[index]
-            t = frame["time_s"].to_numpy()
-            for axis, colour in (("yaw", YAW_COLOUR), ("pitch", PITCH_COLOUR)):
-                ax.plot(
-                    t, frame[f"reference_{axis}_deg"], color=colour, lw=0.9, ls="--", alpha=0.75
-                )
-                ax.plot(t, frame[f"{axis}_deg"], color=colour, lw=1.0)
-            if view.step_window_s is not None:
-                ax.axvspan(*view.step_window_s, color="0.5", alpha=0.08, lw=0)
-            mark_end(ax, view, label=False, gid=str(index))
-            ax.set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
-            source = " (imported)" if view.imported else ""
-            head = f"{view.controller}  {view.gains}\n{view.reference}{source}\n{view.errors}"
-            if view.ended_early:
-                head += f"\n{view.status} at {view.end_s:.1f} s"
-            ax.set_title(head, fontsize=7.5, color=END_COLOUR if view.ended_early else "black")
-            if index % columns == 0:
+            label = labels[index] if labels is not None else None
+            _trial_panel(ax, frames[index], views[index], gid=str(index), label=label)
+            if cell % columns == 0:
                 ax.set_ylabel("bend angle (°)")
-            if index >= len(frames) - columns:
+            if cell + columns >= len(cells) or cells[cell + columns] is None:
                 ax.set_xlabel("time (s)")
         handles: list[Artist] = [
             Line2D([], [], color=YAW_COLOUR, label="yaw measured"),
@@ -89,6 +89,48 @@ def campaign_figure(frames: Sequence[pd.DataFrame], *, title: str | None = None)
         figure.legend(handles=handles, loc="outside lower center", ncols=len(handles))
         figure.suptitle(title or f"{len(frames)} trials", fontsize=10)
     return figure
+
+
+def _trial_panel(
+    ax: Axes, frame: pd.DataFrame, view: TrialView, *, gid: str, label: str | None
+) -> None:
+    """One trial of a grid: both axes' reference and measurement, titled with ``label``
+    and what ran."""
+    t = frame["time_s"].to_numpy()
+    for axis, colour in (("yaw", YAW_COLOUR), ("pitch", PITCH_COLOUR)):
+        ax.plot(t, frame[f"reference_{axis}_deg"], color=colour, lw=0.9, ls="--", alpha=0.75)
+        ax.plot(t, frame[f"{axis}_deg"], color=colour, lw=1.0)
+    if view.step_window_s is not None:
+        ax.axvspan(*view.step_window_s, color="0.5", alpha=0.08, lw=0)
+    mark_end(ax, view, label=False, gid=gid)
+    ax.set_xlim(0.0, max(view.planned_s, float(t[-1]) if len(t) else 0.0, 1e-3))
+    source = " (imported)" if view.imported else ""
+    head = f"{view.controller}  {view.gains}\n{view.reference}{source}\n{view.errors}"
+    if label:
+        head = f"{label}\n{head}"
+    if view.ended_early:
+        head += f"\n{view.status} at {view.end_s:.1f} s"
+    ax.set_title(head, fontsize=7.5, color=END_COLOUR if view.ended_early else "black")
+
+
+def grid_cells(groups: Sequence[str]) -> tuple[int, list[int | None]]:
+    """The grid for trials of ``groups`` (one entry per trial, a group's trials together):
+    its columns, and per cell, row by row, the trial in it or None. One group, or groups of
+    one trial each, fill the grid in turn (:func:`grid_columns`); otherwise each group
+    starts a row, at the columns its largest group fits best."""
+    sizes = [len(list(members)) for _, members in itertools.groupby(groups)]
+    if len(sizes) <= 1 or max(sizes) == 1:
+        columns = grid_columns(len(groups))
+        cells: list[int | None] = list(range(len(groups)))
+    else:
+        columns = grid_columns(max(sizes))
+        cells, start = [], 0
+        for size in sizes:
+            padded = math.ceil(size / columns) * columns
+            cells += [start + i if i < size else None for i in range(padded)]
+            start += size
+    cells += [None] * (-len(cells) % columns)
+    return columns, cells
 
 
 RANKING_BAR_WIDTH = 0.38

@@ -10,10 +10,10 @@ from __future__ import annotations
 import json
 import math
 import re
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 from daq.analysis.compare import RANKED_BY, SPREAD, Comparison, comparison_fields
 from daq.analysis.metrics import SETTLING_BAND, STEADY_WINDOW_S, summary
@@ -29,18 +29,101 @@ FORMATS = ("table", "csv", "markdown", "json")
 
 def find_recordings(paths: Iterable[Path]) -> list[Path]:
     """The recordings named, with folders expanded to the ``.mcap`` files below them."""
-    found: list[Path] = []
+    return [entry.path for entry in listed_recordings(paths)]
+
+
+class ManifestEntry(Protocol):
+    """A row of a campaign's manifest, as :class:`daq.campaign.manifest.ManifestRow` holds
+    it (read by the caller: the campaign layer sits above this one)."""
+
+    @property
+    def run(self) -> int: ...
+    @property
+    def label(self) -> str: ...
+    @property
+    def settings(self) -> Mapping[str, Any]: ...
+    @property
+    def file(self) -> str: ...
+    @property
+    def set_aside(self) -> str | None: ...
+
+
+ManifestReader = Callable[[Path], Sequence[ManifestEntry]]
+"""A folder's manifest rows, none for a folder that is not a campaign's."""
+
+
+@dataclass(frozen=True)
+class Listed:
+    """A recording to report, and, for one of a campaign, its run as its manifest has it."""
+
+    path: Path
+    run: int | None = None
+    label: str = ""
+    seed: int | None = None
+    controller: str = ""
+
+    @property
+    def caption(self) -> str:
+        """``run 2 · hanus-r2 · seed 6``: the run as its manifest has it; empty for a
+        recording of no campaign."""
+        if self.run is None:
+            return ""
+        parts = [f"run {self.run}", self.label]
+        if self.seed is not None:
+            parts.append(f"seed {self.seed}")
+        return " · ".join(part for part in parts if part)
+
+
+def listed_recordings(
+    paths: Iterable[Path], manifest: ManifestReader | None = None
+) -> list[Listed]:
+    """The recordings named. A campaign folder (one ``manifest`` finds rows in) gives the
+    runs its manifest lists, grouped by controller (in the order each first ran), in run
+    order within a group; any other folder, the ``.mcap`` files below it, by name."""
+    found: list[Listed] = []
     for path in paths:
-        if path.is_dir():
+        rows = manifest(path) if manifest is not None and path.is_dir() else ()
+        if rows:
+            found.extend(campaign_runs(path, rows))
+        elif path.is_dir():
             inside = sorted(path.rglob("*.mcap"))
             if not inside:
                 raise RecordingError(path, "holds no .mcap recordings")
-            found.extend(inside)
+            found.extend(Listed(recording) for recording in inside)
         elif path.exists():
-            found.append(path)
+            found.append(Listed(path))
         else:
             raise RecordingError(path, "no such recording or folder")
     return found
+
+
+def campaign_runs(folder: Path, rows: Sequence[ManifestEntry]) -> list[Listed]:
+    """A campaign's current runs: per run its last row (a run done again has a row per
+    attempt), none whose recording was set aside, grouped by controller, then by run."""
+    latest = {row.run: row for row in rows}
+    current = sorted((row for row in latest.values() if row.set_aside is None), key=_run)
+    first: dict[str, int] = {}
+    for row in current:
+        first.setdefault(str(row.settings.get("controller", "")), row.run)
+    current.sort(key=lambda row: (first[str(row.settings.get("controller", ""))], row.run))
+    return [
+        Listed(
+            folder / row.file,
+            run=row.run,
+            label=row.label,
+            seed=_whole_or_none(row.settings.get("seed")),
+            controller=str(row.settings.get("controller", "")),
+        )
+        for row in current
+    ]
+
+
+def _run(row: ManifestEntry) -> int:
+    return row.run
+
+
+def _whole_or_none(value: Any) -> int | None:
+    return int(value) if isinstance(value, int | float) and not isinstance(value, bool) else None
 
 
 def _shown_as(path: Path, given: Iterable[Path]) -> str:
@@ -166,15 +249,23 @@ def comparison_row(frame: pd.DataFrame) -> dict[str, Any]:
 
 
 def read_reports(
-    paths: Iterable[Path], row: Callable[[pd.DataFrame], dict[str, Any]] = report_row
+    paths: Iterable[Path],
+    row: Callable[[pd.DataFrame], dict[str, Any]] = report_row,
+    *,
+    manifest: ManifestReader | None = None,
 ) -> tuple[pd.DataFrame, list[Unreadable]]:
     """A row per readable recording (``row`` makes it), and the unreadable ones with their
-    reasons."""
+    reasons. With ``manifest``, a campaign folder's recordings are its runs, in the order of
+    :func:`listed_recordings`, each row with its ``run``, ``label`` and ``seed``."""
     import pandas as pd
 
     given = list(paths)
     rows, unreadable = [], []
-    for path in find_recordings(given):
+    for listed in listed_recordings(given, manifest):
+        path = listed.path
+        if listed.run is not None and not path.exists():
+            unreadable.append(Unreadable(path, f"run {listed.run} ({listed.label}): {MISSING}"))
+            continue
         try:
             entry = row(load(path))
         except DaqError as exc:
@@ -188,8 +279,13 @@ def read_reports(
             )
             continue
         entry["recording"] = _shown_as(path, given)
+        if listed.run is not None:
+            entry |= {"run": listed.run, "label": listed.label, "seed": listed.seed}
         rows.append(entry)
     return pd.DataFrame(rows), unreadable
+
+
+MISSING = "its manifest lists the recording, but it is not there"
 
 
 def report_frame(paths: Iterable[Path]) -> pd.DataFrame:
@@ -210,10 +306,14 @@ class Column:
 
 
 SUMMARY_COLUMNS: dict[str, Column] = {
+    # A campaign's only (from its manifest): columns that no row has are left out.
+    "run": Column("run", "{:.0f}", True),
+    "label": Column("label"),
     "recording": Column("recording"),
     "controller": Column("controller"),
     "kp": Column("kp", "{:g}", True),
     "ki": Column("ki", "{:g}", True),
+    "seed": Column("seed", "{:.0f}", True),
     "reference": Column("reference"),
     "duration_s": Column("dur s", "{:.1f}", True),
     "metric": Column("metric"),
@@ -271,9 +371,16 @@ def jsonable(value: Any) -> Any:
     return value
 
 
-def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_COLUMNS) -> str:
+def render(
+    frame: pd.DataFrame,
+    fmt: str,
+    columns: dict[str, Column] = SUMMARY_COLUMNS,
+    *,
+    break_on: str | None = None,
+) -> str:
     """The report as text: ``table`` and ``markdown`` for people, ``csv`` and ``json`` (every
-    column, full precision, NaN as null) for programs."""
+    column, full precision, NaN as null) for programs. A ``table`` has a blank line wherever
+    the ``break_on`` column's value changes (a campaign's controllers)."""
     if fmt == "json":
         return json.dumps(jsonable(frame.to_dict(orient="records")), indent=2)
     if fmt == "csv":
@@ -303,7 +410,13 @@ def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_C
             )
             return "  ".join(aligned).rstrip()
 
-        return "\n".join([line(headings), line(["-" * w for w in widths]), *map(line, rows)])
+        lines = [line(headings), line(["-" * w for w in widths])]
+        groups = frame[break_on].tolist() if break_on in frame.columns else [None] * len(rows)
+        for index, cells in enumerate(rows):
+            if index and groups[index] != groups[index - 1]:
+                lines.append("")
+            lines.append(line(cells))
+        return "\n".join(lines)
     raise ValueError(f"unknown report format {fmt!r}")
 
 

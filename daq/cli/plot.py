@@ -51,12 +51,7 @@ def plot(
 
     Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
     """
-    from daq import load
-
-    # Here, not at module level: matplotlib loads only when a plot is asked for.
-    from daq.analysis.campaign_plot import campaign_figure
-    from daq.analysis.plot import missing_panels, output_format, recording_figure, save_figure
-    from daq.analysis.report import find_recordings
+    from daq.analysis.plot import output_format
     from daq.core.files import check_output_file
 
     output_format(out)  # a wrong suffix or a missing folder fails before anything is read
@@ -73,7 +68,25 @@ def plot(
         return
     if axes is not None:
         raise ConfigError("--axes is for a sweep folder (written by daq sweep)")
-    frames = [load(path) for path in find_recordings(paths)]
+    _plot_recordings(paths, out, title)
+
+
+def _plot_recordings(paths: list[Path], out: Path, title: str | None) -> None:
+    """One recording in detail, or a grid: a campaign folder's runs as its manifest lists
+    them (grouped by controller, each panel headed with its run, label and seed)."""
+    from daq import load
+
+    # Here, not at module level: matplotlib loads only when a plot is asked for.
+    from daq.analysis.campaign_plot import campaign_figure
+    from daq.analysis.plot import missing_panels, recording_figure, save_figure
+    from daq.analysis.report import MISSING, listed_recordings
+    from daq.campaign.manifest import read_manifest
+
+    listed = listed_recordings(paths, read_manifest)
+    for entry in listed:
+        if entry.run is not None and not entry.path.exists():
+            raise RecordingError(entry.path, f"run {entry.run} ({entry.label}): {MISSING}")
+    frames = [load(entry.path) for entry in listed]
     single = len(paths) == 1 and not paths[0].is_dir()
     if single:
         figure = recording_figure(frames[0], title=title)
@@ -81,7 +94,13 @@ def plot(
     else:
         default = paths[0].name if len(paths) == 1 else None
         heading = title or (f"{default}: {len(frames)} trials" if default else None)
-        figure = campaign_figure(frames, title=heading)
+        campaign = any(entry.run is not None for entry in listed)
+        figure = campaign_figure(
+            frames,
+            title=heading,
+            labels=[entry.caption for entry in listed] if campaign else None,
+            groups=[entry.controller for entry in listed] if campaign else None,
+        )
         what = f"grid of {len(frames)} trial{'s' if len(frames) != 1 else ''}"
     save_figure(figure, out)
     print(f"wrote {out} ({what})")
@@ -108,8 +127,9 @@ def _plot_ranking(paths: list[Path], out: Path, title: str | None) -> None:
     from daq.analysis.compare import no_completed_trials, rank
     from daq.analysis.plot import save_figure
     from daq.analysis.report import comparison_row, read_reports
+    from daq.campaign.manifest import read_manifest
 
-    frame, unreadable = read_reports(paths, comparison_row)
+    frame, unreadable = read_reports(paths, comparison_row, manifest=read_manifest)
     if unreadable:
         raise RecordingError(unreadable[0].path, unreadable[0].reason)
     result = rank(frame)

@@ -15,13 +15,19 @@ from daq.core.errors import ConfigError, ReportError
 if TYPE_CHECKING:
     import pandas as pd
 
+    from daq.analysis.report import Unreadable
+
 log = logging.getLogger(__name__)
 
 
 def report(
     paths: Annotated[
         list[Path] | None,
-        typer.Argument(help="Recordings or folders of recordings.", show_default="runs/"),
+        typer.Argument(
+            help="Recordings, folders of recordings (a campaign's: as its manifest lists "
+            "them), or a sweep folder.",
+            show_default="runs/",
+        ),
     ] = None,
     fmt: Annotated[
         ReportFormat, typer.Option("--format", "-f", help="How to print the table.")
@@ -45,6 +51,10 @@ def report(
 ) -> None:
     """One row per recording: what ran, its yaw and pitch error, saturation, overruns.
 
+    A campaign folder (daq schedule) lists its runs from its manifest: grouped by
+    controller, in run order, each with its label (-r2: a repetition) and seed. A sweep
+    folder (daq sweep) gives its table: a row per point.
+
     With --compare, one row per group of repeated trials instead (same recorded reference,
     controller, gains and settings; seeds differ), ranked per reference.
 
@@ -62,15 +72,19 @@ def report(
         report_row,
         row_warnings,
     )
+    from daq.campaign.manifest import read_manifest
 
     if paper and compare:
         raise ConfigError("--paper and --compare are two different tables; choose one")
-    frame, unreadable = read_reports(
-        paths or [Path("runs")], comparison_row if compare else report_row
-    )
-    for row in frame.to_dict(orient="records"):
-        record = {str(key): value for key, value in row.items()}
-        for message in coverage_warnings(record) + row_warnings(record):
+    given = paths or [Path("runs")]
+    if _is_sweep_report(given, "--compare" if compare else "--paper" if paper else None):
+        _print_sweep(given[0], fmt)
+        return
+    row = comparison_row if compare else report_row
+    frame, unreadable = read_reports(given, row, manifest=read_manifest)
+    for record in frame.to_dict(orient="records"):
+        named = {str(key): value for key, value in record.items()}
+        for message in coverage_warnings(named) + row_warnings(named):
             log.warning(message)
     if compare:
         _print_comparison(frame, fmt)
@@ -81,10 +95,59 @@ def report(
             log.info("%d recording(s) not comparable to the paper's runs left out", left_out)
         print(render(table, fmt.value, PAPER_COLUMNS))
     elif not frame.empty:
-        print(render(frame, fmt.value, SUMMARY_COLUMNS))
+        campaign = "run" in frame.columns  # a campaign's runs: a blank line between controllers
+        print(
+            render(frame, fmt.value, SUMMARY_COLUMNS, break_on="controller" if campaign else None)
+        )
+    _raise_for_unreadable(len(frame), unreadable)
+
+
+def _is_sweep_report(paths: list[Path], option: str | None) -> bool:
+    """Whether ``paths`` ask for a sweep's table: a sweep folder, alone. With ``option``
+    (``--compare``, ``--paper``), a sweep folder's kept recordings are read instead, like
+    any folder's, and one that kept none is refused."""
+    from daq.campaign.sweep import is_sweep
+
+    sweeps = [path for path in paths if path.is_dir() and is_sweep(path)]
+    if not sweeps:
+        return False
+    if option is not None:
+        for sweep in sweeps:
+            if not any(sweep.rglob("*.mcap")):
+                raise ConfigError(
+                    f"{sweep} is a sweep folder that kept no recordings, and {option} reads "
+                    f"recordings (daq sweep --keep-recordings keeps them); "
+                    f"daq report {sweep} shows its table"
+                )
+        return False
+    if len(paths) > 1:
+        raise ConfigError(
+            f"{sweeps[0]} is a sweep folder: report it on its own (daq report {sweeps[0]}); "
+            "its table has columns of its own"
+        )
+    return True
+
+
+def _print_sweep(folder: Path, fmt: ReportFormat) -> None:
+    from daq.analysis.sweep_report import not_completed, render_sweep, sweep_table
+    from daq.campaign.sweep import load_sweep
+
+    table = sweep_table(load_sweep(folder))
+    if table.empty:
+        log.warning("%s: no point of this sweep has finished yet", folder)
+        if fmt is ReportFormat.JSON:
+            print("[]")
+        return
+    note = not_completed(table)
+    if note:
+        log.warning("%s: %s", folder, note)
+    print(render_sweep(table, fmt.value))
+
+
+def _raise_for_unreadable(readable: int, unreadable: list[Unreadable]) -> None:
+    """Nothing if every recording was read; else the one, or the count (each one logged)."""
     if not unreadable:
         return
-    readable = len(frame)
     rest = f"; reported the other {readable}" if readable else ""
     if len(unreadable) == 1:
         raise ReportError(f"{unreadable[0].path}: {unreadable[0].reason}{rest}")

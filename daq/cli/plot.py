@@ -78,8 +78,8 @@ def _plot_recordings(paths: list[Path], out: Path, title: str | None) -> None:
 
     # Here, not at module level: matplotlib loads only when a plot is asked for.
     from daq.analysis.campaign_plot import campaign_figure
+    from daq.analysis.listing import MISSING, listed_recordings
     from daq.analysis.plot import missing_panels, recording_figure, save_figure
-    from daq.analysis.report import MISSING, listed_recordings
     from daq.campaign.manifest import read_manifest
 
     listed = listed_recordings(paths, read_manifest)

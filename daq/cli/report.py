@@ -61,16 +61,12 @@ def report(
     Recordings that cannot be read are listed after the table with their reasons, and the
     command then exits 1.
     """
-    from daq.analysis.paper import comparison
     from daq.analysis.report import (
-        PAPER_COLUMNS,
         SUMMARY_COLUMNS,
         comparison_row,
-        coverage_warnings,
         read_reports,
         render,
         report_row,
-        row_warnings,
     )
     from daq.campaign.manifest import read_manifest
 
@@ -82,24 +78,39 @@ def report(
         return
     row = comparison_row if compare else report_row
     frame, unreadable = read_reports(given, row, manifest=read_manifest)
-    for record in frame.to_dict(orient="records"):
-        named = {str(key): value for key, value in record.items()}
-        for message in coverage_warnings(named) + row_warnings(named):
-            log.warning(message)
+    _log_warnings(frame)
     if compare:
         _print_comparison(frame, fmt)
     elif paper:
-        table = comparison(frame)
-        left_out = len(frame) - len(table)
-        if left_out:
-            log.info("%d recording(s) not comparable to the paper's runs left out", left_out)
-        print(render(table, fmt.value, PAPER_COLUMNS))
+        _print_paper(frame, fmt)
     elif not frame.empty:
         campaign = "run" in frame.columns  # a campaign's runs: a blank line between controllers
         print(
             render(frame, fmt.value, SUMMARY_COLUMNS, break_on="controller" if campaign else None)
         )
     _raise_for_unreadable(len(frame), unreadable)
+
+
+def _log_warnings(frame: pd.DataFrame) -> None:
+    """What each row says that its numbers alone do not (a trial too short, a stall, …)."""
+    from daq.analysis.report import coverage_warnings, row_warnings
+
+    for record in frame.to_dict(orient="records"):
+        named = {str(key): value for key, value in record.items()}
+        for message in coverage_warnings(named) + row_warnings(named):
+            log.warning(message)
+
+
+def _print_paper(frame: pd.DataFrame, fmt: ReportFormat) -> None:
+    """The recordings comparable to the paper's runs, beside its published values."""
+    from daq.analysis.paper import comparison
+    from daq.analysis.report import PAPER_COLUMNS, render
+
+    table = comparison(frame)
+    left_out = len(frame) - len(table)
+    if left_out:
+        log.info("%d recording(s) not comparable to the paper's runs left out", left_out)
+    print(render(table, fmt.value, PAPER_COLUMNS))
 
 
 def _is_sweep_report(paths: list[Path], option: str | None) -> bool:

@@ -226,9 +226,12 @@ def test_a_campaign_plots_its_runs_grouped_with_their_labels(
     assert [ax.get_title().splitlines()[1].split()[0] for ax in shown] == [g[3] for g in GROUPED]
     # svd-hanus fills the first row; diag-pi starts the second.
     assert len(figure.axes) == 6
-    first, second = (ax.get_subplotspec().rowspan.start for ax in (shown[2], shown[3]))
-    assert (first, second) == (0, 1)
-    assert shown[3].get_subplotspec().colspan.start == 0
+    places = []
+    for ax in shown:
+        spec = ax.get_subplotspec()
+        assert spec is not None
+        places.append((spec.rowspan.start, spec.colspan.start))
+    assert places == [(0, 0), (0, 1), (0, 2), (1, 0)]
 
 
 @pytest.mark.parametrize(

@@ -20,7 +20,7 @@ import pytest
 import daq
 from daq.analysis.campaign_plot import campaign_figure, grid_cells
 from daq.analysis.listing import listed_recordings
-from daq.analysis.sweep_report import sweep_table
+from daq.analysis.sweep_report import not_completed, sweep_table
 from daq.campaign.manifest import read_manifest, sha256_of
 from daq.campaign.sweep import InlineExecutor, load_sweep, parse_plan, run_sweep
 from tests.support import CliResult, assert_one_clear_line, png_size
@@ -330,3 +330,24 @@ def test_a_sweep_plots(cli: Cli, sweep: Path, tmp_path: Path) -> None:
     result = cli("plot", sweep, "-o", tmp_path / "kp.svg")
     assert result.code == 0, result.err
     assert "lines of 8 trials over kp" in result.out
+
+
+def test_points_that_did_not_complete_are_counted_with_the_first_reason(sweep: Path) -> None:
+    frame = load_sweep(sweep)
+    assert not_completed(sweep_table(frame)) == ""
+    failed = frame["point"].isin([3, 6])
+    frame.loc[failed, "outcome"] = "error"
+    frame.loc[failed, "reason"] = "RuntimeError: lost worker"
+    note = not_completed(sweep_table(frame))
+    assert note.startswith("2 of 8 points did not complete")
+    # The first as the table lists it: svd-hanus's points come before diag-pi's.
+    assert "point 6 (kp=2,controller=svd-hanus-r2): error: RuntimeError: lost worker" in note
+
+
+def test_a_sweep_with_no_finished_point_yet_is_an_empty_table(cli: Cli, sweep: Path, tmp_path):
+    started = tmp_path / "started"
+    started.mkdir()
+    (started / "manifest.json").write_bytes((sweep / "manifest.json").read_bytes())
+    result = cli("report", started, "-f", "json")
+    assert result.code == 0, result.err
+    assert json.loads(result.out) == [] and "no point of this sweep has finished" in result.err

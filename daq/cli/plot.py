@@ -49,6 +49,9 @@ def plot(
     sweep folder (daq sweep) as error over its swept axes, or (--compare) the ranking of
     repeated trials.
 
+    A campaign folder (daq schedule) gives its runs as its manifest lists them: a row of
+    panels per controller, each panel headed with its run, label (-r2) and seed.
+
     Example: daq plot runs/trial.mcap --out trial.png; daq plot runs/campaign --out grid.pdf
     """
     from daq.analysis.plot import output_format

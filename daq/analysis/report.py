@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from daq.analysis.compare import RANKED_BY, SPREAD, Comparison, comparison_fields
+from daq.analysis.listing import MISSING, ManifestReader, listed_recordings
 from daq.analysis.metrics import SETTLING_BAND, STEADY_WINDOW_S, summary
 from daq.core.errors import DaqError, RecordingError
 from daq.recording.reader import load
@@ -25,22 +26,6 @@ if TYPE_CHECKING:
     from rich.table import Table
 
 FORMATS = ("table", "csv", "markdown", "json")
-
-
-def find_recordings(paths: Iterable[Path]) -> list[Path]:
-    """The recordings named, with folders expanded to the ``.mcap`` files below them."""
-    found: list[Path] = []
-    for path in paths:
-        if path.is_dir():
-            inside = sorted(path.rglob("*.mcap"))
-            if not inside:
-                raise RecordingError(path, "holds no .mcap recordings")
-            found.extend(inside)
-        elif path.exists():
-            found.append(path)
-        else:
-            raise RecordingError(path, "no such recording or folder")
-    return found
 
 
 def _shown_as(path: Path, given: Iterable[Path]) -> str:
@@ -166,15 +151,23 @@ def comparison_row(frame: pd.DataFrame) -> dict[str, Any]:
 
 
 def read_reports(
-    paths: Iterable[Path], row: Callable[[pd.DataFrame], dict[str, Any]] = report_row
+    paths: Iterable[Path],
+    row: Callable[[pd.DataFrame], dict[str, Any]] = report_row,
+    *,
+    manifest: ManifestReader | None = None,
 ) -> tuple[pd.DataFrame, list[Unreadable]]:
     """A row per readable recording (``row`` makes it), and the unreadable ones with their
-    reasons."""
+    reasons. With ``manifest``, a campaign folder's recordings are its runs, in the order of
+    :func:`listed_recordings`, each row with its ``run``, ``label`` and ``seed``."""
     import pandas as pd
 
     given = list(paths)
     rows, unreadable = [], []
-    for path in find_recordings(given):
+    for listed in listed_recordings(given, manifest):
+        path = listed.path
+        if listed.run is not None and not path.exists():
+            unreadable.append(Unreadable(path, f"run {listed.run} ({listed.label}): {MISSING}"))
+            continue
         try:
             entry = row(load(path))
         except DaqError as exc:
@@ -188,6 +181,8 @@ def read_reports(
             )
             continue
         entry["recording"] = _shown_as(path, given)
+        if listed.run is not None:
+            entry |= {"run": listed.run, "label": listed.label, "seed": listed.seed}
         rows.append(entry)
     return pd.DataFrame(rows), unreadable
 
@@ -210,10 +205,14 @@ class Column:
 
 
 SUMMARY_COLUMNS: dict[str, Column] = {
+    # A campaign's only (from its manifest): columns that no row has are left out.
+    "run": Column("run", "{:.0f}", True),
+    "label": Column("label"),
     "recording": Column("recording"),
     "controller": Column("controller"),
     "kp": Column("kp", "{:g}", True),
     "ki": Column("ki", "{:g}", True),
+    "seed": Column("seed", "{:.0f}", True),
     "reference": Column("reference"),
     "duration_s": Column("dur s", "{:.1f}", True),
     "metric": Column("metric"),
@@ -271,9 +270,16 @@ def jsonable(value: Any) -> Any:
     return value
 
 
-def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_COLUMNS) -> str:
+def render(
+    frame: pd.DataFrame,
+    fmt: str,
+    columns: dict[str, Column] = SUMMARY_COLUMNS,
+    *,
+    break_on: str | None = None,
+) -> str:
     """The report as text: ``table`` and ``markdown`` for people, ``csv`` and ``json`` (every
-    column, full precision, NaN as null) for programs."""
+    column, full precision, NaN as null) for programs. A ``table`` has a blank line wherever
+    the ``break_on`` column's value changes (a campaign's controllers)."""
     if fmt == "json":
         return json.dumps(jsonable(frame.to_dict(orient="records")), indent=2)
     if fmt == "csv":
@@ -303,7 +309,13 @@ def render(frame: pd.DataFrame, fmt: str, columns: dict[str, Column] = SUMMARY_C
             )
             return "  ".join(aligned).rstrip()
 
-        return "\n".join([line(headings), line(["-" * w for w in widths]), *map(line, rows)])
+        lines = [line(headings), line(["-" * w for w in widths])]
+        groups = frame[break_on].tolist() if break_on in frame.columns else [None] * len(rows)
+        for index, cells in enumerate(rows):
+            if index and groups[index] != groups[index - 1]:
+                lines.append("")
+            lines.append(line(cells))
+        return "\n".join(lines)
     raise ValueError(f"unknown report format {fmt!r}")
 
 

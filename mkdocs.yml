@@ -62,6 +62,7 @@ nav:
       - Firmware: guide/firmware.md
       - Replay, import and golden recordings: guide/replay-import.md
       - Reports and plots: guide/reports-plots.md
+      - Reading campaigns and sweeps: reports.md
       - Robust stability: guide/stability.md
       - Timing, safety and recordings: guide/timing-safety.md
       - Development: guide/development.md

@@ -175,7 +175,8 @@ def run() -> list[Result]:
 def _emulate() -> None:
     """The limb's process: a pty emulator whose firmware stalls its output once a minute."""
     from daq.emulator.control import paper_controller
-    from daq.emulator.firmware import Faults, LimbFirmware
+    from daq.emulator.faults import Faults
+    from daq.emulator.firmware import LimbFirmware
     from daq.emulator.pty import PtyEmulator
 
     class SpikyFirmware(LimbFirmware):

@@ -285,7 +285,8 @@ def emulate(
         raise ConfigError("the BLE link's settings (--interval-ms, …) need --ble")
     from daq.core.errors import LinkPathInUseError
     from daq.emulator.control import paper_controller
-    from daq.emulator.firmware import Faults, LimbFirmware
+    from daq.emulator.faults import Faults
+    from daq.emulator.firmware import LimbFirmware
     from daq.emulator.pty import PtyEmulator
     from daq.sim.params import LimbParams
 

@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
-from daq.emulator.firmware import Faults, FirmwareStats, LimbFirmware
+from daq.emulator.faults import Faults
+from daq.emulator.firmware import FirmwareStats, LimbFirmware
 
 __all__ = ["Faults", "FirmwareStats", "LimbFirmware"]

@@ -42,11 +42,12 @@ from typing import Protocol
 import numpy as np
 
 from daq.core.samples import Measurement, Vector
+from daq.emulator.faults import Faults
+from daq.emulator.thermal import ThermalBins as ThermalBins
 from daq.link.framing import FrameDecoder, SequenceTracker, encode_frame
 from daq.link.messages import (
     ANGLE_INVALID,
     DUTY_FULL_SCALE,
-    PROTOCOL_VERSION,
     Ack,
     Capability,
     Config,
@@ -69,8 +70,6 @@ from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
 
 FIRMWARE_VERSION = (1, 0)
-AFTER_FIELDS = ("freeze_after_s", "sensor_fault_after_s", "sensor_stop_after_s", "mute_after_s")
-"""The :class:`Faults` that start some time after the host's connection."""
 
 
 class ControlCommand(Protocol):
@@ -98,124 +97,6 @@ PARAMS: dict[Param, tuple[int, int, int]] = {
     Param.CONTROL_KI_MILLI: (0, 100_000, 1500),
     Param.SESSION_TIMEOUT_MS: (100, 60_000, 3000),
 }
-
-
-@dataclass
-class Faults:
-    """What goes wrong, on purpose.
-
-    The ``*_after_s`` times count from the host's connection (the last HELLO), so a fault
-    lands at the same point of every trial, however long the emulator ran before it.
-    """
-
-    protocol_version: int = PROTOCOL_VERSION
-    """The version this firmware claims in HELLO_REPLY (and the only one it accepts)."""
-    corrupt_rate: float = 0.0
-    """Share of transmitted frames with one byte replaced by another non-zero byte."""
-    drop_rate: float = 0.0
-    """Share of transmitted frames that never leave."""
-    latency_s: float = 0.0
-    """Every transmitted frame is held this long (a slow link)."""
-    garbage_every_s: float | None = None
-    """Send a burst of random bytes this often (line noise)."""
-    freeze_after_s: float | None = None
-    """The sensor freezes: new samples keep coming with the values of this moment."""
-    sensor_fault_after_s: float | None = None
-    """The sensor can no longer be read: SENSOR_FAULT and no reading."""
-    sensor_stop_after_s: float | None = None
-    """The sensor stops delivering samples: telemetry goes on, flagged STALE."""
-    mute_after_s: float | None = None
-    """The firmware stops transmitting altogether (it still listens, and its watchdog works)."""
-    legacy_ascii: bool = False
-    """Behave like the lab's old firmware: newline-terminated ASCII ``yaw,pitch``, no frames."""
-    seed: int = 0
-
-    def __post_init__(self) -> None:
-        for name in ("corrupt_rate", "drop_rate"):
-            value = getattr(self, name)
-            if not 0.0 <= value <= 1.0:
-                raise ValueError(f"{name} is a share between 0 and 1, got {value!r}")
-        if not (math.isfinite(self.latency_s) and self.latency_s >= 0):
-            raise ValueError(f"latency_s must be finite and not negative, got {self.latency_s!r}")
-        if self.garbage_every_s is not None and not (
-            math.isfinite(self.garbage_every_s) and self.garbage_every_s > 0
-        ):
-            raise ValueError(f"garbage_every_s must be positive, got {self.garbage_every_s!r}")
-        for name in AFTER_FIELDS:
-            value = getattr(self, name)
-            if value is not None and not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"{name} must be finite and not negative, got {value!r}")
-        if not 0 <= self.protocol_version <= 0xFF:
-            raise ValueError(f"protocol_version is a byte, got {self.protocol_version!r}")
-
-
-THERMAL_WINDOW_S = 20
-"""The thermal budget's window, in whole seconds: one bin a second (``FW_THERMAL_WINDOW_S``)."""
-THERMAL_MAX_MEAN_DUTY = 8000
-"""The largest mean duty per coil over the window, 1/10000 (``FW_THERMAL_MAX_MEAN_DUTY``)."""
-THERMAL_HOLD_MS = 10
-"""How long a new command is assumed to be held (``FW_THERMAL_HOLD_MS``): the board polls
-every millisecond, so the budget acts again long before."""
-THERMAL_BIN_MS = 1000
-THERMAL_CAPACITY = THERMAL_WINDOW_S * 1000 * THERMAL_MAX_MEAN_DUTY
-"""Duty-milliseconds per coil (duty in 1/10000)."""
-
-
-def _coil_duties(u: tuple[int, int]) -> tuple[int, int, int, int]:
-    u1, u2 = u
-    return max(u1, 0), max(-u1, 0), max(u2, 0), max(-u2, 0)
-
-
-class ThermalBins:
-    """The firmware's thermal budget (``firmware/src/core.c``), in its integers: duty-ms per
-    coil in one-second bins, the window plus the bin in progress (it errs warm)."""
-
-    def __init__(self, now_ms: int) -> None:
-        self.energy = [[0, 0, 0, 0] for _ in range(THERMAL_WINDOW_S + 1)]
-        self.bin_start_ms = now_ms
-        self.charged_ms = now_ms
-        self.current = 0
-
-    def charge(self, held: tuple[int, int], now_ms: int) -> None:
-        """Charge the duties held since the last charge, bin by bin."""
-        duty = _coil_duties(held)
-        bins = THERMAL_WINDOW_S + 1
-        if now_ms - self.charged_ms >= bins * THERMAL_BIN_MS:
-            # A long gap: the whole window was spent at these duties.
-            self.energy = [[d * THERMAL_BIN_MS for d in duty] for _ in range(bins)]
-            self.bin_start_ms = self.charged_ms = now_ms
-            return
-        while now_ms > self.charged_ms:
-            into = now_ms - self.bin_start_ms
-            upto = self.bin_start_ms + THERMAL_BIN_MS if into >= THERMAL_BIN_MS else now_ms
-            dt = upto - self.charged_ms
-            energy = self.energy[self.current]
-            for i in range(4):
-                energy[i] += duty[i] * dt
-            self.charged_ms = upto
-            if into >= THERMAL_BIN_MS:
-                self.current = (self.current + 1) % bins
-                self.energy[self.current] = [0, 0, 0, 0]
-                self.bin_start_ms = upto
-
-    def limit(self, u: tuple[int, int]) -> tuple[tuple[int, int], bool]:
-        """The command allowed from now on, scaled as a whole (keeping its direction) so the
-        hottest coil just fits if held ``THERMAL_HOLD_MS``; and whether it was cut."""
-        duty = _coil_duties(u)
-        best_allowed, best_duty, cut = 1, 1, False
-        for i in range(4):
-            if duty[i] == 0:
-                continue
-            used = sum(energy[i] for energy in self.energy)
-            allowed = max(THERMAL_CAPACITY - used, 0) // THERMAL_HOLD_MS
-            if duty[i] > allowed and (not cut or allowed * best_duty < best_allowed * duty[i]):
-                best_allowed, best_duty, cut = allowed, duty[i], True
-        if not cut:
-            return u, False
-        # C's integer division truncates towards zero.
-        return tuple(  # type: ignore[return-value]
-            int(math.copysign(abs(v) * best_allowed // best_duty, v)) for v in u
-        ), True
 
 
 def _millis(now: float) -> int:

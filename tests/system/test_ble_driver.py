@@ -25,7 +25,8 @@ from daq.core.safety import SafetyMonitor
 from daq.drivers.ble import NUS_SERVICE, BleDriver, scan
 from daq.drivers.link import LinkSettings
 from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
-from daq.emulator.firmware import Faults, LimbFirmware
+from daq.emulator.faults import Faults
+from daq.emulator.firmware import LimbFirmware
 from daq.recording.writer import McapRecorder
 from daq.trial.spec import TrialSpec, run_trial, trial_info
 from tests.support import CliResult

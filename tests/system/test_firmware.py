@@ -54,7 +54,8 @@ PYTHON = sys.executable
 class Link:
     """daq's own implementation of the protocol: the frame codec, the messages, the emulator."""
 
-    from daq.emulator.firmware import Faults, LimbFirmware
+    from daq.emulator.faults import Faults
+    from daq.emulator.firmware import LimbFirmware
     from daq.link.framing import FrameDecoder
     from daq.link.messages import (
         MESSAGES,

@@ -27,7 +27,8 @@ from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.drivers import make_driver
 from daq.drivers.link import LinkSettings
 from daq.drivers.serial import STALLED_LIMIT_S, SerialDriver, SerialTransport
-from daq.emulator.firmware import Faults, LimbFirmware
+from daq.emulator.faults import Faults
+from daq.emulator.firmware import LimbFirmware
 from daq.emulator.pty import PtyEmulator
 from daq.recording.writer import McapRecorder
 from daq.trial.spec import TrialSpec, run_trial, trial_info

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from daq.emulator.control import paper_controller
-from daq.emulator.firmware import Faults, LimbFirmware
+from daq.emulator.faults import Faults
+from daq.emulator.firmware import LimbFirmware
 from daq.link.framing import FrameDecoder, encode_frame
 from daq.link.messages import (
     ANGLE_INVALID,

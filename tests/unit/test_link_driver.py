@@ -21,7 +21,8 @@ from daq.drivers.ble import BleDriver
 from daq.drivers.link import LinkDriver, LinkSettings
 from daq.drivers.serial import SerialDriver
 from daq.emulator.control import paper_controller
-from daq.emulator.firmware import Faults, LimbFirmware
+from daq.emulator.faults import Faults
+from daq.emulator.firmware import LimbFirmware
 from daq.emulator.memory import MemoryTransport
 from daq.link.framing import FrameDecoder
 from daq.link.messages import Config, MsgType
@@ -342,10 +343,10 @@ def test_the_recording_shows_what_the_limb_applied(
     """A limb whose own thermal budget is small (2 duty-seconds a coil) cuts a saturated
     step the host's budget (off here) lets through: the recording shows the duties the limb
     applied beside those commanded, flags the ticks and says so in an event."""
-    import daq.emulator.firmware as firmware_module
+    import daq.emulator.thermal as thermal_module
     from daq.analysis.report import report_row
 
-    monkeypatch.setattr(firmware_module, "THERMAL_CAPACITY", 2 * 1000 * 10_000)
+    monkeypatch.setattr(thermal_module, "THERMAL_CAPACITY", 2 * 1000 * 10_000)
     driver, firmware, _, clock = memory_limb()
     out = tmp_path / "cut.mcap"
     run_loop(

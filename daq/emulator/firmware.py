@@ -15,8 +15,8 @@ Its safety duties are the firmware's:
 * PWM off on every exit of the program that plays it (:meth:`LimbFirmware.power_off`);
 * its own duty limit (``MAX_DUTY``);
 * the per-coil thermal budget, by the C core's rules to the last integer
-  (:class:`ThermalBins`): it survives HELLO, and cuts a command at once and a held one at
-  each poll.
+  (:class:`~daq.emulator.thermal.ThermalBins`): it survives HELLO, and cuts a command at
+  once and a held one at each poll.
 
 The watchdog and the session timeout act at their own time even when the emulator is run
 less often than a board's millisecond loop (a host process that stalled with the emulator
@@ -27,7 +27,8 @@ one the firmware offers host-side control only (HELLO_REPLY says so). The paper'
 :func:`daq.emulator.control.paper_controller` — kept out of this module so that the
 drivers, which may load this emulator, never depend on the ``controllers`` package.
 
-:class:`Faults` injects what real links and sensors do wrong, for robustness tests.
+:class:`~daq.emulator.faults.Faults` injects what real links and sensors do wrong, for
+robustness tests.
 """
 
 from __future__ import annotations

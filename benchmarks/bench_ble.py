@@ -56,8 +56,9 @@ def trial(folder: Path, rate_hz: float, interval_ms: float | None, loss: float) 
     from daq.core.clock import VirtualClock
     from daq.drivers.ble import BleDriver
     from daq.drivers.link import LinkDriver
-    from daq.emulator.ble import EmulatedAir, EmulatedPeripheral, LinkTiming
+    from daq.emulator.ble import EmulatedAir, EmulatedPeripheral
     from daq.emulator.firmware import LimbFirmware
+    from daq.emulator.linklayer import LinkTiming
     from daq.emulator.memory import MemoryTransport
     from daq.trial.spec import TrialSpec, run_trial
 

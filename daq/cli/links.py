@@ -21,7 +21,7 @@ import typer
 from daq.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from daq.emulator.ble import LinkTiming
+    from daq.emulator.linklayer import LinkTiming
 
 FAULTS = "Faults to inject"
 BLE_LINK = "The emulated BLE link (with --ble)"
@@ -46,7 +46,7 @@ def ble_backend_from_environment() -> str | None:
 
 def emulated_link_from_environment(backend: str | None) -> str | None:
     """``DAQ_BLE_EMULATED_LINK`` (checked) for the emulator ``backend``; None when unset."""
-    from daq.emulator.ble import LinkTiming
+    from daq.emulator.linklayer import LinkTiming
 
     link = os.environ.get(BLE_LINK_ENV, "").strip()
     if not link:
@@ -245,7 +245,7 @@ def emulate(
     --interval-ms 30)", then daq run --driver ble --name daq-limb-emu.
     """
     if ble:
-        from daq.emulator.ble import LinkTiming
+        from daq.emulator.linklayer import LinkTiming
 
         pty_settings = (protocol_version, corrupt_rate, drop_rate, latency_ms, legacy_ascii)
         pty_times = (garbage_every, freeze_after, sensor_fault_after, sensor_stop_after, mute_after)

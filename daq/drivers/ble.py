@@ -62,7 +62,8 @@ def _platform() -> Backends:
 
 
 def _emulator(link: str | None = None) -> Backends:
-    from daq.emulator.ble import LinkTiming, default_air
+    from daq.emulator.ble import default_air
+    from daq.emulator.linklayer import LinkTiming
 
     return default_air(LinkTiming.parse(link)).backends()
 

@@ -20,16 +20,9 @@ from daq.core.clock import VirtualClock
 from daq.core.errors import ConfigError, LinkLostError
 from daq.drivers.ble import BleDriver
 from daq.drivers.link import LATENCY_BINS, LinkDriver, TickTiming
-from daq.emulator.ble import (
-    NUS_NOTIFY,
-    NUS_WRITE,
-    Connection,
-    EmulatedAir,
-    EmulatedPeripheral,
-    LinkTiming,
-    att_packets,
-)
+from daq.emulator.ble import NUS_NOTIFY, NUS_WRITE, EmulatedAir, EmulatedPeripheral
 from daq.emulator.firmware import LimbFirmware
+from daq.emulator.linklayer import Connection, LinkTiming, att_packets
 from daq.emulator.memory import MemoryTransport
 from daq.link.framing import FrameDecoder, encode_frame
 from daq.link.messages import Hello, HelloReply

@@ -335,7 +335,7 @@ class BleDriver(LinkDriver):
 
 def build(clock: Clock, options: Mapping[str, Any], seed: int) -> BleDriver:
     """The registry's factory: ``address`` or ``name``, ``backend`` (:data:`BACKENDS`) and,
-    for the emulator, ``emulated_link`` (its :class:`~daq.emulator.ble.LinkTiming`)."""
+    for the emulator, ``emulated_link`` (its :class:`~daq.emulator.linklayer.LinkTiming`)."""
     backend = options.get("backend", "platform")
     if not isinstance(backend, str):
         raise ConfigError(f"the BLE backend must be a name, got {backend!r}")

@@ -14,6 +14,10 @@ notification wrapping, the disconnect callback — is bleak's real code. The per
 write characteristic go to the firmware; the firmware's frames come back as notifications,
 one frame per notification when it fits the ATT payload (MTU − 3), split otherwise.
 
+Between the two sits a :class:`~daq.emulator.linklayer.Connection`, the link layer as BLE
+paces it (:mod:`daq.emulator.linklayer`: connection events, packets per event, losses,
+peripheral latency, supervision timeout).
+
 The air runs on a :class:`~daq.core.clock.Clock`: the wall clock by default, or the trial's
 :class:`~daq.core.clock.VirtualClock`, where the link runs its events up to the clock's time
 whenever the event loop gives it a turn (a clock with ``yield_every=1`` gives it one every

@@ -1,6 +1,7 @@
 """The BLE link layer between a central and the emulated limb, event by event.
 
-Between the two sits a :class:`Connection`, the link layer as BLE paces it
+Between the central (the host's bleak) and the peripheral (the emulated limb,
+:mod:`daq.emulator.ble`) sits a :class:`Connection`, the link layer as BLE paces it
 (:class:`LinkTiming`): data moves only at connection events, every ``interval_ms``; each
 event carries at most ``packets_per_event`` link-layer packets each way (an ATT payload
 longer than the data length takes several); a packet lost on the air (``loss_rate``) is

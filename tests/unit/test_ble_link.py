@@ -19,7 +19,8 @@ from daq.analysis.report import report_row
 from daq.core.clock import VirtualClock
 from daq.core.errors import ConfigError, LinkLostError
 from daq.drivers.ble import BleDriver
-from daq.drivers.link import LATENCY_BINS, LinkDriver, TickTiming
+from daq.drivers.link import LinkDriver
+from daq.drivers.linkstats import LATENCY_BINS, TickTiming
 from daq.emulator.ble import NUS_NOTIFY, NUS_WRITE, EmulatedAir, EmulatedPeripheral
 from daq.emulator.firmware import LimbFirmware
 from daq.emulator.linklayer import Connection, LinkTiming, att_packets

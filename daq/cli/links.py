@@ -14,13 +14,14 @@ import signal
 import sys
 from pathlib import Path
 from types import FrameType
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
 from daq.core.errors import ConfigError
 
 if TYPE_CHECKING:
+    from daq.emulator.faults import Faults
     from daq.emulator.linklayer import LinkTiming
 
 FAULTS = "Faults to inject"
@@ -124,113 +125,97 @@ def scan(
         print(f"{device.address:<20} {device.rssi:>5}  {limb:<4}{link}  {device.name or '-'}")
 
 
+def _fault(help: str) -> Any:
+    return typer.Option(help=help, rich_help_panel=FAULTS)
+
+
+def _link_setting(help: str) -> Any:
+    return typer.Option(help=help, rich_help_panel=BLE_LINK)
+
+
+# ``daq emulate``'s options, one alias each, so the command reads as its list of settings.
+PlantOption = Annotated[
+    Path | None, typer.Option(help="A plant parameter file (JSON) for the simulated limb.")
+]
+SeedOption = Annotated[int, typer.Option(help="Seed for the simulated sensor's noise.")]
+PtyLinkOption = Annotated[
+    Path | None,
+    typer.Option(help="Also make this path a symlink to the pty, for a stable --port."),
+]
+ProtocolVersionOption = Annotated[int, _fault("The link protocol version to claim.")]
+CorruptRateOption = Annotated[float, _fault("Share of frames sent with one byte damaged.")]
+DropRateOption = Annotated[float, _fault("Share of frames never sent.")]
+LatencyOption = Annotated[float, _fault("Delay on every frame sent, ms.")]
+GarbageOption = Annotated[float | None, _fault("Send random bytes every this many seconds.")]
+FreezeAfterOption = Annotated[
+    float | None, _fault("Seconds after the host connects when the sensor freezes.")
+]
+SensorFaultAfterOption = Annotated[
+    float | None, _fault("Seconds after the host connects when the sensor fails.")
+]
+SensorStopAfterOption = Annotated[
+    float | None, _fault("Seconds after the host connects when the sensor stops.")
+]
+MuteAfterOption = Annotated[
+    float | None, _fault("Seconds after the host connects when the limb goes mute.")
+]
+LegacyAsciiOption = Annotated[
+    bool, _fault("Talk like the lab's old firmware (ASCII lines, no frames).")
+]
+BleOption = Annotated[
+    bool,
+    typer.Option(
+        "--ble",
+        help="Set up the emulated BLE limb instead: print the environment that gives "
+        "daq run --driver ble this link.",
+        rich_help_panel=BLE_LINK,
+    ),
+]
+IntervalOption = Annotated[float, _link_setting("Connection interval, ms (7.5 to 4000).")]
+PeripheralLatencyOption = Annotated[
+    int, _link_setting("Events the limb may sleep through with nothing to send.")
+]
+SupervisionTimeoutOption = Annotated[
+    float, _link_setting("No packet for this long drops the link, ms.")
+]
+MtuOption = Annotated[
+    int, _link_setting("The ATT MTU the host offers (the limb's is 247; the smaller one holds).")
+]
+DataLengthOption = Annotated[
+    int, _link_setting("Link-layer payload octets (27 without data length extension).")
+]
+PacketsPerEventOption = Annotated[int, _link_setting("Link-layer packets each way per event.")]
+LossRateOption = Annotated[
+    float, _link_setting("Share of packets lost on the air (resent at the next event).")
+]
+LINK_DEFAULTS = (15.0, 0, 4000.0, 247, 251, 6, 0.0)
+"""The BLE link options' defaults, in the order of :func:`emulate`'s parameters."""
+PTY_DEFAULTS = (1, 0.0, 0.0, 0.0, False)
+"""The defaults of the pty emulator's protocol version, rates, latency and ASCII mode."""
+
+
 def emulate(
-    plant: Annotated[
-        Path | None, typer.Option(help="A plant parameter file (JSON) for the simulated limb.")
-    ] = None,
-    seed: Annotated[int, typer.Option(help="Seed for the simulated sensor's noise.")] = 0,
-    link: Annotated[
-        Path | None,
-        typer.Option(help="Also make this path a symlink to the pty, for a stable --port."),
-    ] = None,
-    protocol_version: Annotated[
-        int, typer.Option(help="The link protocol version to claim.", rich_help_panel=FAULTS)
-    ] = 1,
-    corrupt_rate: Annotated[
-        float,
-        typer.Option(help="Share of frames sent with one byte damaged.", rich_help_panel=FAULTS),
-    ] = 0.0,
-    drop_rate: Annotated[
-        float, typer.Option(help="Share of frames never sent.", rich_help_panel=FAULTS)
-    ] = 0.0,
-    latency_ms: Annotated[
-        float, typer.Option(help="Delay on every frame sent, ms.", rich_help_panel=FAULTS)
-    ] = 0.0,
-    garbage_every: Annotated[
-        float | None,
-        typer.Option(help="Send random bytes every this many seconds.", rich_help_panel=FAULTS),
-    ] = None,
-    freeze_after: Annotated[
-        float | None,
-        typer.Option(
-            help="Seconds after the host connects when the sensor freezes.", rich_help_panel=FAULTS
-        ),
-    ] = None,
-    sensor_fault_after: Annotated[
-        float | None,
-        typer.Option(
-            help="Seconds after the host connects when the sensor fails.", rich_help_panel=FAULTS
-        ),
-    ] = None,
-    sensor_stop_after: Annotated[
-        float | None,
-        typer.Option(
-            help="Seconds after the host connects when the sensor stops.", rich_help_panel=FAULTS
-        ),
-    ] = None,
-    mute_after: Annotated[
-        float | None,
-        typer.Option(
-            help="Seconds after the host connects when the limb goes mute.",
-            rich_help_panel=FAULTS,
-        ),
-    ] = None,
-    legacy_ascii: Annotated[
-        bool,
-        typer.Option(
-            help="Talk like the lab's old firmware (ASCII lines, no frames).",
-            rich_help_panel=FAULTS,
-        ),
-    ] = False,
-    ble: Annotated[
-        bool,
-        typer.Option(
-            "--ble",
-            help="Set up the emulated BLE limb instead: print the environment that gives "
-            "daq run --driver ble this link.",
-            rich_help_panel=BLE_LINK,
-        ),
-    ] = False,
-    interval_ms: Annotated[
-        float,
-        typer.Option(help="Connection interval, ms (7.5 to 4000).", rich_help_panel=BLE_LINK),
-    ] = 15.0,
-    peripheral_latency: Annotated[
-        int,
-        typer.Option(
-            help="Events the limb may sleep through with nothing to send.",
-            rich_help_panel=BLE_LINK,
-        ),
-    ] = 0,
-    supervision_timeout_ms: Annotated[
-        float,
-        typer.Option(help="No packet for this long drops the link, ms.", rich_help_panel=BLE_LINK),
-    ] = 4000.0,
-    mtu: Annotated[
-        int,
-        typer.Option(
-            help="The ATT MTU the host offers (the limb's is 247; the smaller one holds).",
-            rich_help_panel=BLE_LINK,
-        ),
-    ] = 247,
-    data_length: Annotated[
-        int,
-        typer.Option(
-            help="Link-layer payload octets (27 without data length extension).",
-            rich_help_panel=BLE_LINK,
-        ),
-    ] = 251,
-    packets_per_event: Annotated[
-        int,
-        typer.Option(help="Link-layer packets each way per event.", rich_help_panel=BLE_LINK),
-    ] = 6,
-    loss_rate: Annotated[
-        float,
-        typer.Option(
-            help="Share of packets lost on the air (resent at the next event).",
-            rich_help_panel=BLE_LINK,
-        ),
-    ] = 0.0,
+    plant: PlantOption = None,
+    seed: SeedOption = 0,
+    link: PtyLinkOption = None,
+    protocol_version: ProtocolVersionOption = 1,
+    corrupt_rate: CorruptRateOption = 0.0,
+    drop_rate: DropRateOption = 0.0,
+    latency_ms: LatencyOption = 0.0,
+    garbage_every: GarbageOption = None,
+    freeze_after: FreezeAfterOption = None,
+    sensor_fault_after: SensorFaultAfterOption = None,
+    sensor_stop_after: SensorStopAfterOption = None,
+    mute_after: MuteAfterOption = None,
+    legacy_ascii: LegacyAsciiOption = False,
+    ble: BleOption = False,
+    interval_ms: IntervalOption = LINK_DEFAULTS[0],
+    peripheral_latency: PeripheralLatencyOption = LINK_DEFAULTS[1],
+    supervision_timeout_ms: SupervisionTimeoutOption = LINK_DEFAULTS[2],
+    mtu: MtuOption = LINK_DEFAULTS[3],
+    data_length: DataLengthOption = LINK_DEFAULTS[4],
+    packets_per_event: PacketsPerEventOption = LINK_DEFAULTS[5],
+    loss_rate: LossRateOption = LINK_DEFAULTS[6],
 ) -> None:
     """Run an emulated limb on a pseudo-terminal and print its path.
 
@@ -244,34 +229,6 @@ def emulate(
     radio), so this prints the environment for it: eval "$(daq emulate --ble
     --interval-ms 30)", then daq run --driver ble --name daq-limb-emu.
     """
-    if ble:
-        from daq.emulator.linklayer import LinkTiming
-
-        pty_settings = (protocol_version, corrupt_rate, drop_rate, latency_ms, legacy_ascii)
-        pty_times = (garbage_every, freeze_after, sensor_fault_after, sensor_stop_after, mute_after)
-        if (
-            plant is not None
-            or link is not None
-            or pty_settings != (1, 0.0, 0.0, 0.0, False)
-            or any(after is not None for after in pty_times)
-        ):
-            raise ConfigError(
-                "--ble takes the link's settings and --seed only: --plant, --link and the "
-                "faults are the pty emulator's"
-            )
-        _print_ble_environment(
-            LinkTiming(
-                interval_ms=interval_ms,
-                peripheral_latency=peripheral_latency,
-                supervision_timeout_ms=supervision_timeout_ms,
-                central_mtu=mtu,
-                data_length=data_length,
-                packets_per_event=packets_per_event,
-                loss_rate=loss_rate,
-                seed=seed,
-            )
-        )
-        return
     link_settings = (
         interval_ms,
         peripheral_latency,
@@ -281,20 +238,63 @@ def emulate(
         packets_per_event,
         loss_rate,
     )
-    if link_settings != (15.0, 0, 4000.0, 247, 251, 6, 0.0):
+    afters = {
+        "--freeze-after": freeze_after,
+        "--sensor-fault-after": sensor_fault_after,
+        "--sensor-stop-after": sensor_stop_after,
+        "--mute-after": mute_after,
+    }
+    if ble:
+        pty_options = (plant, link, garbage_every, *afters.values())
+        pty_settings = (protocol_version, corrupt_rate, drop_rate, latency_ms, legacy_ascii)
+        if any(given is not None for given in pty_options) or pty_settings != PTY_DEFAULTS:
+            raise ConfigError(
+                "--ble takes the link's settings and --seed only: --plant, --link and the "
+                "faults are the pty emulator's"
+            )
+        _print_ble_environment(_link_timing(link_settings, seed))
+        return
+    if link_settings != LINK_DEFAULTS:
         raise ConfigError("the BLE link's settings (--interval-ms, …) need --ble")
-    from daq.core.errors import LinkPathInUseError
-    from daq.emulator.control import paper_controller
-    from daq.emulator.faults import Faults
-    from daq.emulator.firmware import LimbFirmware
-    from daq.emulator.pty import PtyEmulator
-    from daq.sim.params import LimbParams
-
     if seed < 0:
         raise ConfigError(f"--seed must be 0 or more, got {seed}")
+    rates = (corrupt_rate, drop_rate)
+    faults = _faults(protocol_version, rates, latency_ms, garbage_every, afters, legacy_ascii, seed)
+    _serve_on_pty(plant, seed, link, faults)
+
+
+def _link_timing(settings: tuple[float, int, float, int, int, int, float], seed: int) -> LinkTiming:
+    """The emulated BLE link of ``daq emulate --ble``'s settings (checked by LinkTiming)."""
+    from daq.emulator.linklayer import LinkTiming
+
+    interval_ms, latency, timeout_ms, mtu, data_length, packets, loss_rate = settings
+    return LinkTiming(
+        interval_ms=interval_ms,
+        peripheral_latency=latency,
+        supervision_timeout_ms=timeout_ms,
+        central_mtu=mtu,
+        data_length=data_length,
+        packets_per_event=packets,
+        loss_rate=loss_rate,
+        seed=seed,
+    )
+
+
+def _faults(
+    protocol_version: int,
+    rates: tuple[float, float],
+    latency_ms: float,
+    garbage_every: float | None,
+    afters: dict[str, float | None],
+    legacy_ascii: bool,
+    seed: int,
+) -> Faults:
+    """The pty emulator's faults, each option checked under its own name."""
+    from daq.emulator.faults import Faults
+
     if not 0 <= protocol_version <= 255:
         raise ConfigError(f"--protocol-version is a byte (0 to 255), got {protocol_version}")
-    for name, rate in (("--corrupt-rate", corrupt_rate), ("--drop-rate", drop_rate)):
+    for name, rate in zip(("--corrupt-rate", "--drop-rate"), rates, strict=True):
         if not 0.0 <= rate <= 1.0:
             raise ConfigError(f"{name} is a share between 0 and 1, got {rate:g}")
     if not 0.0 <= latency_ms <= MAX_LATENCY_MS:
@@ -305,28 +305,34 @@ def emulate(
         raise ConfigError(
             f"--garbage-every must be a positive number of seconds, got {garbage_every:g}"
         )
-    for name, after in (
-        ("--freeze-after", freeze_after),
-        ("--sensor-fault-after", sensor_fault_after),
-        ("--sensor-stop-after", sensor_stop_after),
-        ("--mute-after", mute_after),
-    ):
+    for name, after in afters.items():
         if after is not None and not (math.isfinite(after) and after >= 0):
             raise ConfigError(f"{name} must be a number of seconds, 0 or more, got {after:g}")
-    params = LimbParams.load(plant) if plant else LimbParams()
-    faults = Faults(
+    freeze, sensor_fault, sensor_stop, mute = afters.values()
+    return Faults(
         protocol_version=protocol_version,
-        corrupt_rate=corrupt_rate,
-        drop_rate=drop_rate,
+        corrupt_rate=rates[0],
+        drop_rate=rates[1],
         latency_s=latency_ms / 1000.0,
         garbage_every_s=garbage_every,
-        freeze_after_s=freeze_after,
-        sensor_fault_after_s=sensor_fault_after,
-        sensor_stop_after_s=sensor_stop_after,
-        mute_after_s=mute_after,
+        freeze_after_s=freeze,
+        sensor_fault_after_s=sensor_fault,
+        sensor_stop_after_s=sensor_stop,
+        mute_after_s=mute,
         legacy_ascii=legacy_ascii,
         seed=seed,
     )
+
+
+def _serve_on_pty(plant: Path | None, seed: int, link: Path | None, faults: Faults) -> None:
+    """The emulated limb on a pty (and ``link``) with ``faults``, until a signal stops it."""
+    from daq.core.errors import LinkPathInUseError
+    from daq.emulator.control import paper_controller
+    from daq.emulator.firmware import LimbFirmware
+    from daq.emulator.pty import PtyEmulator
+    from daq.sim.params import LimbParams
+
+    params = LimbParams.load(plant) if plant else LimbParams()
     firmware = LimbFirmware(params, seed=seed, faults=faults, controller=paper_controller)
     try:
         emulator = PtyEmulator(firmware, link=link)
@@ -348,7 +354,7 @@ def emulate(
     print(emulator.path, flush=True)
     where = f"{emulator.path}" + (f" (also {link})" if link else "")
     print(
-        f"emulated limb on {where}: protocol v{protocol_version}, 115200 8N1; "
+        f"emulated limb on {where}: protocol v{faults.protocol_version}, 115200 8N1; "
         f"run: daq run --driver serial --port {link or emulator.path}   (Ctrl-C stops)",
         file=sys.stderr,
         flush=True,

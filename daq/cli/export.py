@@ -39,36 +39,48 @@ def _plant_matrix(
     return ((rows[0][0], rows[0][1]), (rows[1][0], rows[1][1]))
 
 
+# ``daq export controller``'s options.
+ControllerOption = Annotated[
+    str, typer.Option("--controller", "-c", help="svd-hanus, svd-pi or diag-pi.")
+]
+KpOption = Annotated[float, typer.Option(help="Proportional gain K_P (steps of 0.001).")]
+KiOption = Annotated[float, typer.Option(help="Integral gain K_I (steps of 0.001).")]
+RateOption = Annotated[
+    float, typer.Option(help="The firmware's control rate, Hz: its sensor rate.")
+]
+PiFormOption = Annotated[str, typer.Option(help="standard: K_P(1 + K_I/s); parallel: K_P + K_I/s.")]
+PlantUnitsOption = Annotated[
+    str, typer.Option(help="si, lab-mm or identified (with --plant-matrix).")
+]
+PlantMatrixOption = Annotated[
+    str | None,
+    typer.Option(help="identified: G in deg per unit duty, 'yaw_u1,yaw_u2;pitch_u1,pitch_u2'."),
+]
+PlantAxesOption = Annotated[str, typer.Option(help="lab or paper (eq. 2's rows).")]
+PairingOption = Annotated[str, typer.Option(help="diag-pi: inputs driving yaw,pitch.")]
+DiscretisationOption = Annotated[
+    str, typer.Option(help="c2d method: tustin, zoh, euler or backward_diff.")
+]
+InputLimitOption = Annotated[float, typer.Option(help="Largest duty magnitude.")]
+HeaderOutOption = Annotated[
+    Path | None, typer.Option("--out", "-o", help="The header to write (default: stdout).")
+]
+
+
 @app.command("controller")
 def controller(
-    name: Annotated[
-        str,
-        typer.Option("--controller", "-c", help="svd-hanus, svd-pi or diag-pi."),
-    ] = "svd-hanus",
-    kp: Annotated[float, typer.Option(help="Proportional gain K_P (steps of 0.001).")] = 2.0,
-    ki: Annotated[float, typer.Option(help="Integral gain K_I (steps of 0.001).")] = 1.5,
-    rate: Annotated[
-        float, typer.Option(help="The firmware's control rate, Hz: its sensor rate.")
-    ] = 100.0,
-    pi_form: Annotated[
-        str, typer.Option(help="standard: K_P(1 + K_I/s); parallel: K_P + K_I/s.")
-    ] = "standard",
-    plant_units: Annotated[
-        str, typer.Option(help="si, lab-mm or identified (with --plant-matrix).")
-    ] = "si",
-    plant_matrix: Annotated[
-        str | None,
-        typer.Option(help="identified: G in deg per unit duty, 'yaw_u1,yaw_u2;pitch_u1,pitch_u2'."),
-    ] = None,
-    plant_axes: Annotated[str, typer.Option(help="lab or paper (eq. 2's rows).")] = "lab",
-    pairing: Annotated[str, typer.Option(help="diag-pi: inputs driving yaw,pitch.")] = "u1,u2",
-    discretisation: Annotated[
-        str, typer.Option(help="c2d method: tustin, zoh, euler or backward_diff.")
-    ] = "tustin",
-    input_limit: Annotated[float, typer.Option(help="Largest duty magnitude.")] = 1.0,
-    out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="The header to write (default: stdout).")
-    ] = None,
+    name: ControllerOption = "svd-hanus",
+    kp: KpOption = 2.0,
+    ki: KiOption = 1.5,
+    rate: RateOption = 100.0,
+    pi_form: PiFormOption = "standard",
+    plant_units: PlantUnitsOption = "si",
+    plant_matrix: PlantMatrixOption = None,
+    plant_axes: PlantAxesOption = "lab",
+    pairing: PairingOption = "u1,u2",
+    discretisation: DiscretisationOption = "tustin",
+    input_limit: InputLimitOption = 1.0,
+    out: HeaderOutOption = None,
 ) -> None:
     """Write the discretised controller as a C header for the firmware's REFERENCE mode.
 
@@ -82,13 +94,7 @@ def controller(
 
     if out is not None:
         _check_out(out)
-    for option, value in (("--kp", kp), ("--ki", ki), ("--input-limit", input_limit)):
-        if not value >= 0 or value == float("inf"):
-            raise ConfigError(f"{option} must be a finite non-negative number, got {value:g}")
-    if not 0 < rate < float("inf"):
-        raise ConfigError(f"--rate must be a positive number of Hz, got {rate:g}")
-    if not 0 < input_limit <= 1:
-        raise ConfigError(f"--input-limit is a duty in (0, 1], got {input_limit:g}")
+    _check_numbers(kp, ki, rate, input_limit)
     if pairing not in PAIRINGS:
         raise ConfigError(f"--pairing {pairing!r}: choose one of {', '.join(PAIRINGS)}")
     matrix = _plant_matrix(plant_matrix, plant_units)
@@ -134,6 +140,17 @@ def controller(
         f"{discretisation}, plant {plant_units}/{plant_axes}",
         file=sys.stderr,
     )
+
+
+def _check_numbers(kp: float, ki: float, rate: float, input_limit: float) -> None:
+    """The gains, the rate and the duty limit, each named by its option."""
+    for option, value in (("--kp", kp), ("--ki", ki), ("--input-limit", input_limit)):
+        if not value >= 0 or value == float("inf"):
+            raise ConfigError(f"{option} must be a finite non-negative number, got {value:g}")
+    if not 0 < rate < float("inf"):
+        raise ConfigError(f"--rate must be a positive number of Hz, got {rate:g}")
+    if not 0 < input_limit <= 1:
+        raise ConfigError(f"--input-limit is a duty in (0, 1], got {input_limit:g}")
 
 
 def _check_out(path: Path) -> None:

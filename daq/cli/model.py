@@ -14,8 +14,8 @@ from daq.core.errors import ConfigError
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from daq.model.closedloop import FullCalibration, LogScore
-    from daq.model.fit import Score
+    from daq.model.closedloop import FullCalibration, LogScore, Validation
+    from daq.model.fit import Score, Scored
     from daq.sim.params import LimbParams
 
 app = typer.Typer(
@@ -35,6 +35,12 @@ WeightingOption = Annotated[
     ),
 ]
 """``fit`` and ``validate`` alike (checked by ``daq.model.closedloop.closed_loop_divisors``)."""
+FormatOption = Annotated[str, typer.Option("--format", "-f", help="table or json.")]
+"""Every ``daq model`` command's output: a table to read or JSON (checked by ``_format``)."""
+PlantOption = Annotated[
+    Path | None, typer.Option(help="A plant parameter file.", show_default="the shipped fit")
+]
+"""The plant ``check`` and ``show`` take (``_params`` loads it)."""
 
 
 def _format(fmt: str) -> str:
@@ -78,7 +84,7 @@ def fit(
         typer.Option(help="Joint fit: at most this many least-squares iterations per start."),
     ] = 30,
     weighting: WeightingOption = "sample",
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    fmt: FormatOption = "table",
 ) -> None:
     """Fit the simulated limb's parameters to logs and write them to a file.
 
@@ -241,10 +247,8 @@ def _log_table(scores: Sequence[LogScore], title: str) -> list[str]:
 def check(
     inputs: Annotated[Path, typer.Option("--inputs", help="Commands: time_s,u1,u2.")],
     outputs: Annotated[Path, typer.Option("--outputs", help="Logged bend: time_s,yaw,pitch.")],
-    plant: Annotated[
-        Path | None, typer.Option(help="A plant parameter file.", show_default="the shipped fit")
-    ] = None,
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    plant: PlantOption = None,
+    fmt: FormatOption = "table",
     offset: Annotated[
         str,
         typer.Option(
@@ -298,24 +302,7 @@ def check(
         except OSError as exc:
             raise ConfigError(f"--out {out}: cannot write it ({exc.strerror or exc})") from None
     if fmt == "json":
-        print(
-            json.dumps(
-                {
-                    "run": run.name,
-                    **result.to_dict(),
-                    "offset": {
-                        "rule": offset_rule(offset, relax),
-                        "yaw_deg": round(float(placed.offset[0]), 4),
-                        "pitch_deg": round(float(placed.offset[1]), 4),
-                        "relax_per_s": relax,
-                    },
-                    "time_scale": time_scale,
-                    "thermal_speed": BABBLE_SPEED,
-                    "open_loop": True,
-                    **({"out": str(out)} if out is not None else {}),
-                }
-            )
-        )
+        print(json.dumps(_check_json(run.name, result, placed, offset, relax, time_scale, out)))
         return
     dropped = ", ".join(f"{n} {why}" for why, n in result.dropped.items() if n) or "none"
     print(
@@ -333,6 +320,33 @@ BABBLE_SPEED = (
     "the babble runs' thermal speed (a lab CSV log is a babble run: "
     "actuators.thermal_time_scale is not applied)"
 )
+
+
+def _check_json(
+    name: str,
+    result: Score,
+    placed: Scored,
+    offset: str,
+    relax: float,
+    time_scale: float,
+    out: Path | None,
+) -> dict[str, Any]:
+    from daq.model.fit import offset_rule
+
+    return {
+        "run": name,
+        **result.to_dict(),
+        "offset": {
+            "rule": offset_rule(offset, relax),
+            "yaw_deg": round(float(placed.offset[0]), 4),
+            "pitch_deg": round(float(placed.offset[1]), 4),
+            "relax_per_s": relax,
+        },
+        "time_scale": time_scale,
+        "thermal_speed": BABBLE_SPEED,
+        "open_loop": True,
+        **({"out": str(out)} if out is not None else {}),
+    }
 
 
 @app.command("validate")
@@ -355,7 +369,7 @@ def validate(
         str | None,
         typer.Option(help="Only one part: open-loop or closed-loop (default: both)."),
     ] = None,
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    fmt: FormatOption = "table",
 ) -> None:
     """Held-out validation: leave-one-run-out over the open-loop runs, leave-one-trial-out
     over the closed-loop logs. Every fold is fitted without the data it is scored on.
@@ -367,7 +381,6 @@ def validate(
     import time
 
     from daq.model.closedloop import closed_loop_divisors, load_data, validate_all
-    from daq.model.validate import OFFSET_RULE, pooled_folds
 
     fmt = _format(fmt)
     if max_evaluations < 1:
@@ -390,35 +403,42 @@ def validate(
             progress=lambda line: print(line, file=sys.stderr, flush=True),
         )
     elapsed = time.monotonic() - started
-    targets = result.targets()
     if fmt == "json":
-        pooled = pooled_folds(result.open_loop) if result.open_loop else {}
-        print(
-            json.dumps(
-                {
-                    "offset_rule": OFFSET_RULE,
-                    "open_loop": [f.to_dict() for f in result.open_loop],
-                    "open_loop_pooled": {k: v.to_dict() for k, v in pooled.items()},
-                    "left_out_as_misaligned": result.skipped,
-                    "closed_loop": [
-                        score.to_dict()
-                        | {
-                            "lab_loop_fitted": unknowns.to_dict(),
-                            "thermal_time_scale_fitted": thermal,
-                        }
-                        for (score, unknowns), thermal in zip(
-                            result.closed_loop, result.closed_loop_thermal, strict=True
-                        )
-                    ],
-                    "targets": [
-                        {"target": name, "met": met, "figures": figures}
-                        for name, met, figures in targets
-                    ],
-                    "elapsed_s": round(elapsed, 1),
-                }
-            )
-        )
+        print(json.dumps(_validate_json(result, elapsed)))
         return
+    print("\n".join(_validate_table(result, elapsed)))
+
+
+def _validate_json(result: Validation, elapsed: float) -> dict[str, Any]:
+    from daq.model.validate import OFFSET_RULE, pooled_folds
+
+    pooled = pooled_folds(result.open_loop) if result.open_loop else {}
+    return {
+        "offset_rule": OFFSET_RULE,
+        "open_loop": [f.to_dict() for f in result.open_loop],
+        "open_loop_pooled": {k: v.to_dict() for k, v in pooled.items()},
+        "left_out_as_misaligned": result.skipped,
+        "closed_loop": [
+            score.to_dict()
+            | {
+                "lab_loop_fitted": unknowns.to_dict(),
+                "thermal_time_scale_fitted": thermal,
+            }
+            for (score, unknowns), thermal in zip(
+                result.closed_loop, result.closed_loop_thermal, strict=True
+            )
+        ],
+        "targets": [
+            {"target": name, "met": met, "figures": figures}
+            for name, met, figures in result.targets()
+        ],
+        "elapsed_s": round(elapsed, 1),
+    }
+
+
+def _validate_table(result: Validation, elapsed: float) -> list[str]:
+    from daq.model.validate import OFFSET_RULE, pooled_folds
+
     lines: list[str] = []
     if result.open_loop:
         lines += [
@@ -445,18 +465,16 @@ def validate(
             *_log_table([s for s, _ in result.closed_loop], "Closed loop, each log held out"),
         ]
     lines += ["", "Targets:"]
-    for name, met, figures in targets:
+    for name, met, figures in result.targets():
         lines.append(f"  {'met    ' if met else 'NOT met'}  {name}: {figures}")
     lines.append(f"validated in {elapsed:.0f} s")
-    print("\n".join(lines))
+    return lines
 
 
 @app.command("show")
 def show(
-    plant: Annotated[
-        Path | None, typer.Option(help="A plant parameter file.", show_default="the shipped fit")
-    ] = None,
-    fmt: Annotated[str, typer.Option("--format", "-f", help="table or json.")] = "table",
+    plant: PlantOption = None,
+    fmt: FormatOption = "table",
 ) -> None:
     """Every parameter with its unit and reason, the limb's identified gain matrix, and the
     loop gain each controller model gives on it."""

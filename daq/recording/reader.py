@@ -82,78 +82,12 @@ def read_raw(path: Path | str) -> RawRecording:
         if head.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
             raise RecordingError(path, "is not an MCAP file")
     raw = RawRecording(path)
-    channels: dict[int, str] = {}
-    schemas: dict[int, str] = {}
-    schema_data: dict[int, bytes] = {}
-    template: list[np.ndarray[Any, Any]] = []
-    event_schemas: dict[int, str] = {}  # event channel id -> its schema's name
-    event_messages: list[tuple[str, bytes]] = []  # decoded once the epoch is known
-    decompressor = zstandard.ZstdDecompressor()
-
-    def message(record: Message) -> None:
-        topic = channels.get(record.channel_id)
-        if topic == SAMPLE_TOPIC:
-            if not raw.sample_blocks or not isinstance(raw.sample_blocks[-1], list):
-                raw.sample_blocks.append([])
-            block = raw.sample_blocks[-1]
-            assert isinstance(block, list)
-            block.append(record.data)
-        elif topic == EVENT_TOPIC:
-            event_messages.append((event_schemas[record.channel_id], record.data))
-
-    def channel(record: Channel) -> None:
-        channels[record.id] = record.topic
-        if record.topic == EVENT_TOPIC:
-            name = schemas.get(record.schema_id, "")
-            if name not in (EVENT_SCHEMA_NAME, LEGACY_EVENT_SCHEMA_NAME):
-                raise RecordingError(path, f"unexpected schema {name!r} on {EVENT_TOPIC}")
-            event_schemas[record.id] = name
-        if record.topic == SAMPLE_TOPIC:
-            if schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME:
-                raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
-            if schema_data.get(record.schema_id) == V1_SAMPLE_MSGDEF.encode():
-                raw.sample_dtype = V1_SAMPLE_DTYPE
-            template[:] = [_sample_template(record.id, raw.sample_dtype)]
-
+    taker = _RecordTaker(raw)
     at = [len(MCAP_MAGIC)] * 2  # where the last records read start, for a damaged file
     try:
         with open(path, "rb") as stream:
             for record in _records(stream.read(), at):
-                if isinstance(record, Chunk):
-                    block = _sample_chunk(
-                        path,
-                        record,
-                        template[0] if template else None,
-                        decompressor,
-                        raw.sample_dtype,
-                    )
-                    if block is not None:
-                        raw.sample_blocks.append(block)
-                        continue
-                    for inner in breakup_chunk(record, validate_crc=True):
-                        if isinstance(inner, Message):
-                            message(inner)
-                        elif isinstance(inner, Channel):
-                            channel(inner)
-                        elif isinstance(inner, Schema):
-                            schemas[inner.id] = inner.name
-                            schema_data[inner.id] = inner.data
-                elif isinstance(record, Message):
-                    message(record)
-                elif isinstance(record, Channel):
-                    channel(record)
-                elif isinstance(record, Schema):
-                    schemas[record.id] = record.name
-                    schema_data[record.id] = record.data
-                elif isinstance(record, Metadata):
-                    if record.name == TRIAL_METADATA:
-                        raw.trial = _parse_trial(path, record.metadata)
-                    elif record.name == OUTCOME_METADATA:
-                        raw.outcome = _parse_outcome(record.metadata)
-                    elif record.name == CLOCK_METADATA:
-                        raw.epoch_ns = int(record.metadata["epoch_ns"])
-                elif isinstance(record, Footer):
-                    raw.complete = True
+                taker.take(record)
     except InvalidMagic:
         raise RecordingError(path, "is not an MCAP file") from None
     except (EndOfFile, struct.error):
@@ -177,8 +111,84 @@ def read_raw(path: Path | str) -> RawRecording:
         raise RecordingError(path, f"is corrupt: {type(exc).__name__}: {exc}") from None
     if not raw.trial:
         raise RecordingError(path, "is an MCAP file but not a daq recording (no trial metadata)")
-    raw.events = _decode_events(path, event_messages, raw.epoch_ns)
+    raw.events = _decode_events(path, taker.event_messages, raw.epoch_ns)
     return raw
+
+
+class _RecordTaker:
+    """Takes a recording's records in file order into ``raw``, remembering the channels and
+    schemas that later records refer to."""
+
+    def __init__(self, raw: RawRecording) -> None:
+        self.raw = raw
+        self.channels: dict[int, str] = {}
+        self.schemas: dict[int, str] = {}
+        self.schema_data: dict[int, bytes] = {}
+        self.template: np.ndarray[Any, Any] | None = None
+        """The bytes every sample record on the sample channel starts with, once known."""
+        self.event_schemas: dict[int, str] = {}  # event channel id -> its schema's name
+        self.event_messages: list[tuple[str, bytes]] = []  # decoded once the epoch is known
+        self.decompressor = zstandard.ZstdDecompressor()
+
+    def take(self, record: McapRecord) -> None:
+        raw = self.raw
+        if isinstance(record, Chunk):
+            block = _sample_chunk(
+                raw.path, record, self.template, self.decompressor, raw.sample_dtype
+            )
+            if block is not None:
+                raw.sample_blocks.append(block)
+                return
+            for inner in breakup_chunk(record, validate_crc=True):
+                self._take_indexed(inner)
+        elif isinstance(record, Metadata):
+            if record.name == TRIAL_METADATA:
+                raw.trial = _parse_trial(raw.path, record.metadata)
+            elif record.name == OUTCOME_METADATA:
+                raw.outcome = _parse_outcome(record.metadata)
+            elif record.name == CLOCK_METADATA:
+                raw.epoch_ns = int(record.metadata["epoch_ns"])
+        elif isinstance(record, Footer):
+            raw.complete = True
+        else:
+            self._take_indexed(record)
+
+    def _take_indexed(self, record: McapRecord) -> None:
+        """A message, channel or schema, in a chunk or not; anything else is skipped."""
+        if isinstance(record, Message):
+            self._message(record)
+        elif isinstance(record, Channel):
+            self._channel(record)
+        elif isinstance(record, Schema):
+            self.schemas[record.id] = record.name
+            self.schema_data[record.id] = record.data
+
+    def _message(self, record: Message) -> None:
+        topic = self.channels.get(record.channel_id)
+        blocks = self.raw.sample_blocks
+        if topic == SAMPLE_TOPIC:
+            if not blocks or not isinstance(blocks[-1], list):
+                blocks.append([])
+            block = blocks[-1]
+            assert isinstance(block, list)
+            block.append(record.data)
+        elif topic == EVENT_TOPIC:
+            self.event_messages.append((self.event_schemas[record.channel_id], record.data))
+
+    def _channel(self, record: Channel) -> None:
+        path = self.raw.path
+        self.channels[record.id] = record.topic
+        if record.topic == EVENT_TOPIC:
+            name = self.schemas.get(record.schema_id, "")
+            if name not in (EVENT_SCHEMA_NAME, LEGACY_EVENT_SCHEMA_NAME):
+                raise RecordingError(path, f"unexpected schema {name!r} on {EVENT_TOPIC}")
+            self.event_schemas[record.id] = name
+        if record.topic == SAMPLE_TOPIC:
+            if self.schemas.get(record.schema_id) != SAMPLE_SCHEMA_NAME:
+                raise RecordingError(path, f"unexpected schema on {SAMPLE_TOPIC}")
+            if self.schema_data.get(record.schema_id) == V1_SAMPLE_MSGDEF.encode():
+                self.raw.sample_dtype = V1_SAMPLE_DTYPE
+            self.template = _sample_template(record.id, self.raw.sample_dtype)
 
 
 def _decode_events(

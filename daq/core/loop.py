@@ -143,6 +143,66 @@ class TimingLoop:
         await self._connect()
         # How long the limb may hold a command (its watchdog) bounds what a stall can cost.
         self.safety.hold_commands_at_most(getattr(self.driver, "command_hold_s", None))
+        await self._start_subscribers(info)
+        tally = _Tally()
+        status, reason = "success", "completed"
+        pending: BaseException | None = None
+        frozen = False
+        try:
+            self._event(0.0, "start", f"driver {self.driver.name} connected")
+            self._driver_events(0.0)
+            if realtime is not None:
+                self._event(0.0, "realtime", realtime.description)
+            if not isinstance(self.clock, VirtualClock):
+                # The setup's garbage goes now; what is left stays out of every collection.
+                gc.collect()
+            gc.freeze()
+            frozen = True
+            await self._ticks(tally)
+        except (
+            SafetyError,
+            DriverError,
+            asyncio.CancelledError,
+            KeyboardInterrupt,
+            Exception,
+        ) as exc:
+            status, reason, pending = self._ended_by(exc, tally)
+        finally:
+            if frozen:
+                gc.unfreeze()
+            if tally.ticks:
+                try:
+                    self._trial_summary(
+                        tally.time_s, self.clock.now() - tally.t0, tally.stalls, tally.longest_stall
+                    )
+                except BaseException as exc:  # never in the way of the shutdown
+                    pending = pending or exc
+            try:
+                await self._shutdown(tally.time_s)
+            except BaseException as exc:
+                # A second Ctrl-C (or cancellation) stops the shutdown at once; the limb's
+                # watchdog covers what was not sent. The recording is still closed.
+                reason += "; shutdown cut short by a second interrupt"
+                pending = exc
+            finally:
+                self.outcome = Outcome(
+                    status,
+                    reason,
+                    tally.ticks,
+                    tally.overruns,
+                    tally.max_lateness,
+                    tally.time_s,
+                    tally.stalls,
+                    tally.longest_stall,
+                )
+                self._stop_subscribers(self.outcome)
+        if pending is not None:
+            raise pending
+        return self.outcome
+
+    async def _start_subscribers(self, info: dict[str, Any]) -> None:
+        """Start every subscriber with the trial's info; if one fails, the limb is commanded
+        off and those started are stopped before the error goes on."""
         started: list[Subscriber] = []
         try:
             # What the driver found (a firmware version, an address) is known only now.
@@ -156,43 +216,47 @@ class TimingLoop:
             failed = Outcome("fail", f"could not start: {exc}", 0, 0, 0.0, 0.0)
             self._stop_subscribers(failed, started)
             raise
-        settings, clock, driver, controller = (
-            self.settings,
-            self.clock,
-            self.driver,
-            self.controller,
-        )
-        reference, safety = self.reference, self.safety
-        period, n_ticks = settings.period_s, settings.ticks
+
+    def _ended_by(self, exc: BaseException, tally: _Tally) -> tuple[str, str, BaseException | None]:
+        """(status, reason, the error to raise after the shutdown) for what ended the ticks."""
+        time_s = tally.time_s
+        if isinstance(exc, SafetyError):
+            self._event(time_s, "safety", str(exc))
+            return "abort", str(exc), None
+        if isinstance(exc, LinkLostError):
+            self._event(time_s, "link", str(exc))
+            return "link-lost", str(exc), None
+        if isinstance(exc, DriverError):
+            self._event(time_s, "link", str(exc))
+            return ("fail" if tally.ticks == 0 else "link-lost"), str(exc), None
+        if isinstance(exc, asyncio.CancelledError):
+            return "abort", f"interrupted ({exc.args[0] if exc.args else 'Ctrl-C'})", exc
+        if isinstance(exc, KeyboardInterrupt):  # raised in the tick itself, e.g. by a subscriber
+            return "abort", "interrupted (Ctrl-C)", exc
+        if isinstance(exc, DaqError):
+            return "fail", str(exc), None
+        return "fail", f"internal error: {type(exc).__name__}: {exc}", exc
+
+    async def _ticks(self, tally: _Tally) -> None:
+        """The ticks, on absolute deadlines, until the trial's length or an error; what they
+        came to is left in ``tally`` however they end. Hot: everything is bound locally."""
+        clock, driver, safety = self.clock, self.driver, self.safety
+        period, n_ticks = self.settings.period_s, self.settings.ticks
         ticks = overruns = stalls = 0
-        max_lateness = longest_stall = 0.0
-        last_start = 0.0
-        time_s = 0.0
-        status, reason = "success", "completed"
-        pending: BaseException | None = None
-        frozen = False
+        max_lateness = longest_stall = last_start = time_s = 0.0
         publishers = [subscriber.sample for subscriber in self.subscribers]
         reports_applied = bool(getattr(driver, "reports_applied", False))
+        # On simulated time the wait is a jump (no coroutine per tick): the same deadlines,
+        # lateness and event-loop turns as sleep_until, without the real-time machinery.
+        virtual = clock if type(clock) is VirtualClock else None
+        now = clock.now
+        read, send, drain = driver.read, driver.send, self._drain
+        check, limit = safety.check, safety.limit
+        compute, update = self.controller.compute, self.controller.update
+        reference = self.reference
+        t0 = tally.t0 = now()
+        k = 0
         try:
-            self._event(0.0, "start", f"driver {driver.name} connected")
-            self._driver_events(0.0)
-            if realtime is not None:
-                self._event(0.0, "realtime", realtime.description)
-            if not isinstance(clock, VirtualClock):
-                # The setup's garbage goes now; what is left stays out of every collection.
-                gc.collect()
-            gc.freeze()
-            frozen = True
-            # On simulated time the wait is a jump (no coroutine per tick): the same deadlines,
-            # lateness and event-loop turns as sleep_until, without the real-time machinery.
-            virtual = clock if type(clock) is VirtualClock else None
-            now = clock.now
-            read, send, drain = driver.read, driver.send, self._drain
-            check, limit = safety.check, safety.limit
-            compute, update = controller.compute, controller.update
-            sample_ = TickSample
-            t0 = now()
-            k = 0
             while k < n_ticks:
                 deadline = t0 + k * period
                 if virtual is None:
@@ -221,92 +285,26 @@ class TimingLoop:
                 check(measurement, time_s)
                 target = reference(time_s)
                 command = compute(target, measurement.vector())
-                proposed, unsaturated = command.proposed, command.unsaturated
-                applied, flags = limit(proposed, last_start)
+                applied, flags = limit(command.proposed, last_start)
                 await send(applied)
                 update(applied)
-                r_yaw, r_pitch = target.tolist()
-                c1, c2 = unsaturated.tolist()
-                p1, p2 = proposed.tolist()
-                u1, u2 = applied.tolist()
-                if reports_applied:
-                    a1, a2 = measurement.u1_applied, measurement.u2_applied
-                    if measurement.duty_limited:
-                        flags |= LimitFlag.LIMB
-                else:
-                    a1, a2 = u1, u2
-                # Positional, in TickSample's field order: tick, time, lateness, reference,
-                # measurement, sensor time and sequence, unsaturated and applied command,
-                # saturated (as np.array_equal: NaN differs from everything, itself
-                # included), the limit flags and the duties the limb applied.
-                sample = sample_(
-                    k,
-                    time_s,
-                    lateness,
-                    r_yaw,
-                    r_pitch,
-                    measurement.yaw_deg,
-                    measurement.pitch_deg,
-                    measurement.time_s,
-                    measurement.sequence,
-                    c1,
-                    c2,
-                    u1,
-                    u2,
-                    not (p1 == c1 and p2 == c2),
-                    int(flags),
-                    a1,
-                    a2,
-                )
+                sample = _tick_sample(
+                    k, time_s, lateness, target, measurement, command, applied, flags,
+                    reports_applied,
+                )  # fmt: skip
                 for publish in publishers:
                     publish(sample)
                 ticks += 1
                 if lateness > max_lateness:
                     max_lateness = lateness
                 k += 1
-        except SafetyError as exc:
-            status, reason = "abort", str(exc)
-            self._event(time_s, "safety", reason)
-        except LinkLostError as exc:
-            status, reason = "link-lost", str(exc)
-            self._event(time_s, "link", reason)
-        except DriverError as exc:
-            status, reason = ("fail" if ticks == 0 else "link-lost"), str(exc)
-            self._event(time_s, "link", reason)
-        except asyncio.CancelledError as exc:
-            status, reason = "abort", f"interrupted ({exc.args[0] if exc.args else 'Ctrl-C'})"
-            pending = exc
-        except KeyboardInterrupt as exc:  # raised in the tick itself, e.g. by a subscriber
-            status, reason = "abort", "interrupted (Ctrl-C)"
-            pending = exc
-        except DaqError as exc:
-            status, reason = "fail", str(exc)
-        except Exception as exc:
-            status, reason = "fail", f"internal error: {type(exc).__name__}: {exc}"
-            pending = exc
         finally:
-            if frozen:
-                gc.unfreeze()
-            if ticks:
-                try:
-                    self._trial_summary(time_s, clock.now() - t0, stalls, longest_stall)
-                except BaseException as exc:  # never in the way of the shutdown
-                    pending = pending or exc
-            try:
-                await self._shutdown(time_s)
-            except BaseException as exc:
-                # A second Ctrl-C (or cancellation) stops the shutdown at once; the limb's
-                # watchdog covers what was not sent. The recording is still closed.
-                reason += "; shutdown cut short by a second interrupt"
-                pending = exc
-            finally:
-                self.outcome = Outcome(
-                    status, reason, ticks, overruns, max_lateness, time_s, stalls, longest_stall
-                )
-                self._stop_subscribers(self.outcome)
-        if pending is not None:
-            raise pending
-        return self.outcome
+            tally.ticks, tally.overruns, tally.stalls = ticks, overruns, stalls
+            tally.max_lateness, tally.longest_stall, tally.time_s = (
+                max_lateness,
+                longest_stall,
+                time_s,
+            )
 
     def _applied_source(self) -> str:
         if getattr(self.driver, "reports_applied", False):
@@ -380,6 +378,66 @@ class TimingLoop:
                     first_error = first_error or exc
         if first_error is not None:
             raise first_error
+
+
+@dataclass
+class _Tally:
+    """What the ticks came to so far: the outcome's figures, kept however they end."""
+
+    ticks: int = 0
+    overruns: int = 0
+    stalls: int = 0
+    max_lateness: float = 0.0
+    longest_stall: float = 0.0
+    time_s: float = 0.0
+    t0: float = 0.0
+
+
+def _tick_sample(
+    k: int,
+    time_s: float,
+    lateness: float,
+    target: Any,
+    measurement: Any,
+    command: Any,
+    applied: Any,
+    flags: LimitFlag,
+    reports_applied: bool,
+) -> TickSample:
+    """One tick as its subscribers see it."""
+    r_yaw, r_pitch = target.tolist()
+    c1, c2 = command.unsaturated.tolist()
+    p1, p2 = command.proposed.tolist()
+    u1, u2 = applied.tolist()
+    if reports_applied:
+        a1, a2 = measurement.u1_applied, measurement.u2_applied
+        if measurement.duty_limited:
+            flags |= LimitFlag.LIMB
+    else:
+        a1, a2 = u1, u2
+    # Positional, in TickSample's field order: tick, time, lateness, reference, measurement,
+    # sensor time and sequence, unsaturated and applied command, saturated (as
+    # np.array_equal: NaN differs from everything, itself included), the limit flags and
+    # the duties the limb applied.
+    return TickSample(
+        k,
+        time_s,
+        lateness,
+        r_yaw,
+        r_pitch,
+        measurement.yaw_deg,
+        measurement.pitch_deg,
+        measurement.time_s,
+        measurement.sequence,
+        c1,
+        c2,
+        u1,
+        u2,
+        not (p1 == c1 and p2 == c2),
+        int(flags),
+        a1,
+        a2,
+    )
 
 
 @contextlib.contextmanager

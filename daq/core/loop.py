@@ -57,7 +57,7 @@ from daq.core.errors import (
     SettingError,
 )
 from daq.core.references import Reference
-from daq.core.safety import SafetyMonitor
+from daq.core.safety import SafetyLimits, SafetyMonitor
 from daq.core.samples import LimitFlag, Outcome, Subscriber, TickSample
 from daq.core.settings import check
 
@@ -309,9 +309,7 @@ class TimingLoop:
         return self.outcome
 
     def _applied_source(self) -> str:
-        if getattr(self.driver, "reports_applied", False):
-            return "reported by the limb with each sample"
-        return "the commanded ones: this driver's limb does not report its duties"
+        return applied_source(self.driver)
 
     def _trial_summary(self, time_s: float, end_s: float, stalls: int, longest: float) -> None:
         """The events that say what the host's stalls and the thermal budget came to."""
@@ -330,13 +328,7 @@ class TimingLoop:
             )
         worst = self.safety.finish(end_s)
         if worst is not None:
-            limits = self.safety.limits
-            self._event(
-                time_s,
-                "thermal",
-                f"worst {limits.thermal_window_s:g} s mean duty of any coil {worst:.3f} "
-                f"(budget {limits.thermal_max_mean_duty:g})",
-            )
+            self._event(time_s, "thermal", thermal_summary(self.safety.limits, worst))
 
     async def _connect(self) -> None:
         try:
@@ -380,6 +372,21 @@ class TimingLoop:
                     first_error = first_error or exc
         if first_error is not None:
             raise first_error
+
+
+def applied_source(driver: Driver) -> str:
+    """What a recording's applied duties are, for its ``loop`` metadata."""
+    if getattr(driver, "reports_applied", False):
+        return "reported by the limb with each sample"
+    return "the commanded ones: this driver's limb does not report its duties"
+
+
+def thermal_summary(limits: SafetyLimits, worst: float) -> str:
+    """The ``thermal`` event's message at the end of a trial with a thermal budget."""
+    return (
+        f"worst {limits.thermal_window_s:g} s mean duty of any coil {worst:.3f} "
+        f"(budget {limits.thermal_max_mean_duty:g})"
+    )
 
 
 @contextlib.contextmanager

@@ -168,6 +168,27 @@ class SafetyMonitor:
         if self._thermal is not None:
             self._thermal.hold_s = math.inf if hold_s is None else self._reserve_s
 
+    @property
+    def budget_terms(self) -> tuple[float, float, float, float] | None:
+        """The thermal budget as it runs on this trial: (window, capacity in duty-seconds,
+        longest hold charged, room kept for), all in seconds; None without a budget."""
+        if self._thermal is None:
+            return None
+        t = self._thermal
+        return t.window_s, t.capacity, t.hold_s, self._reserve_s
+
+    def resume(
+        self,
+        last_sequence: int | None,
+        last_new_t: float,
+        last_values: tuple[float, float] | None,
+        same_since: float | None,
+    ) -> None:
+        """Take up the checks where another run of them left off (a compiled trial's), so
+        :meth:`check` says in its own words why that run stopped."""
+        self._last_sequence, self._last_new_t = last_sequence, last_new_t
+        self._last_values, self._same_since = last_values, same_since
+
     def finish(self, t: float) -> float | None:
         """The end of the trial at ``t``: the worst windowed mean duty of any coil, as the
         budget charged it (None without a budget)."""

@@ -192,6 +192,14 @@ class ChunkedWriter:
         self._fast_entries.append((log_time, len(self._fast_data)))
         self._fast_data += record
 
+    def add_record_block(self, log_times: list[int], records: bytes | memoryview) -> None:
+        """Many complete Message records of one size on the fast channel at once, as
+        :meth:`add_record` would add them one by one."""
+        size = len(records) // len(log_times) if log_times else 0
+        base = len(self._fast_data)
+        self._fast_entries.extend(zip(log_times, range(base, base + size * len(log_times), size)))
+        self._fast_data += records
+
     def add_message(
         self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
     ) -> None:

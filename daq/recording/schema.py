@@ -238,6 +238,25 @@ def sample_record(s: TickSample, channel_id: int, log_time: int) -> bytes:
     )
 
 
+def sample_records(
+    columns: dict[str, Any], channel_id: int, log_times: np.ndarray[Any, Any]
+) -> np.ndarray[Any, Any]:
+    """Many samples' MCAP Message records at once, as one array laid out as
+    :data:`SAMPLE_RECORD_DTYPE` (its bytes are the records :func:`sample_record` packs one
+    by one): ``columns`` holds an array per :class:`~daq.samples.TickSample` field."""
+    records = np.zeros(len(log_times), dtype=SAMPLE_RECORD_DTYPE)
+    records["_opcode"] = MESSAGE_OPCODE
+    records["_length"] = SAMPLE_RECORD_LENGTH
+    records["_channel"] = channel_id
+    records["_sequence"] = columns["tick"]
+    records["_log_time"] = log_times
+    records["_publish_time"] = log_times
+    records["_cdr_header"] = np.frombuffer(CDR_LE_HEADER, dtype="V4")[0]
+    for name, *_ in SAMPLE_FIELDS:
+        records[name] = columns[name]
+    return records
+
+
 def encode_event(log_time_ns: int, kind: str, message: str) -> bytes:
     """One event as a foxglove.Log JSON message stamped ``log_time_ns`` (Unix time)."""
     sec, nsec = divmod(max(log_time_ns, 0), 1_000_000_000)

@@ -18,6 +18,8 @@ import time
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
+import numpy as np
+
 from daq.core.errors import RecordingError
 from daq.core.samples import Outcome, TickSample
 from daq.recording.schema import (
@@ -28,8 +30,10 @@ from daq.recording.schema import (
     SAMPLE_MSGDEF,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
+    SAMPLE_RECORD,
     encode_event,
     sample_record,
+    sample_records,
 )
 
 if TYPE_CHECKING:
@@ -138,6 +142,38 @@ class McapRecorder:
             and time.monotonic() - self._last_flush_wall >= self.flush_period_s
         ):
             self._flush(sample.time_s)
+
+    def sample_block(self, columns: dict[str, Any]) -> None:
+        """Many samples at once (a compiled trial's), an array per
+        :class:`~daq.samples.TickSample` field: packed as one array, chunks closed at the
+        samples :meth:`sample` would close them at on trial time."""
+        writer = self._writer
+        assert writer is not None, "start() first"
+        times = np.asarray(columns["time_s"], dtype=float)
+        log_times = self._epoch_ns + np.rint(times * 1e9).astype(np.int64)
+        data = memoryview(
+            sample_records(columns, self._sample_channel, log_times).tobytes()
+        ).cast("B")
+        size = SAMPLE_RECORD.size
+        start, n = 0, len(times)
+        while start < n:
+            end = self._flush_index(times, start)
+            logs = log_times[start:end].tolist()
+            writer.add_record_block(logs, data[start * size : end * size])
+            self.samples += end - start
+            if end <= n and times[end - 1] - self._last_flush_t >= self.flush_period_s:
+                self._flush(float(times[end - 1]))
+            start = end
+
+    def _flush_index(self, times: np.ndarray[Any, Any], start: int) -> int:
+        """One past the first sample from ``start`` on whose time closes a chunk (as
+        :meth:`sample` decides), or the end."""
+        last, period = self._last_flush_t, self.flush_period_s
+        at = int(np.searchsorted(times, last + period - 1e-6, side="left"))
+        at = max(at, start)
+        while at < len(times) and times[at] - last < period:
+            at += 1
+        return min(at + 1, len(times))
 
     def _flush(self, time_s: float) -> None:
         assert self._writer is not None

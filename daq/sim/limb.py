@@ -2,7 +2,8 @@
 bending, a quantised noisy sensor with an optional on-board filter, and a delaying,
 jittering link — plus faults on request (:mod:`daq.sim.faults`).
 
-The equations are in :mod:`daq.sim.model`. Time is whatever the caller says it is: the
+The equations are stated in :mod:`daq.sim.model` and written, once, in
+:mod:`daq.sim.equations`, which the compiled trial runs too. Time is whatever the caller says it is: the
 limb advances its physics to the time it is given, so it runs as fast as a virtual clock
 allows or in step with a wall clock. Inner loops use plain floats and precomputed factors.
 """
@@ -17,12 +18,19 @@ from typing import Literal
 import numpy as np
 
 from daq.core.samples import Measurement, Vector
-from daq.sim.faults import STALL_RAMP_S, STALL_VALUE_DEG, Faults
-from daq.sim.model import PITCH_SIGNS, YAW_SIGNS, lag_factors, pair_duties, ramp
+from daq.sim.equations import (
+    MAX_STEP_S,
+    limb_constants,
+    pair_duties,
+    physics_step,
+    sensor_constants,
+    sensor_reading,
+    step_factors,
+)
+from daq.sim.faults import Faults
 from daq.sim.params import LimbParams
 
-MAX_STEP_S = 0.01
-"""Longest physics step; steps also end on every command change and sensor sample."""
+__all__ = ["MAX_STEP_S", "LimbPhysics", "LimbState", "SimulatedLimb"]
 
 DRAW_BLOCK = 512
 """Random numbers are drawn this many at a time (a draw of one costs as much as hundreds)."""
@@ -60,18 +68,30 @@ class LimbState:
     """Per coil (u1+, u1−, u2+, u2−), normalised: 0 ambient, 1 austenite finish."""
     fraction: list[float] = field(default_factory=lambda: [0.0] * 4)
     """Per coil, the austenite fraction: 0 relaxed martensite, 1 fully contracted."""
-    target: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    """The bend the coils pull towards, (yaw, pitch) degrees."""
-    body: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    """The silicone body's lagged bend, (yaw, pitch) degrees."""
-    creep: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    """The slow creep on top of it, (yaw, pitch) degrees."""
-    angles: list[float] = field(default_factory=lambda: [0.0, 0.0])
-    """The true bend, body plus creep, (yaw, pitch) degrees."""
+    pose: list[float] = field(default_factory=lambda: [0.0] * 8)
+    """The bend the coils pull towards, the silicone body's lagged bend, the slow creep on
+    top of it and the true bend (body plus creep), each (yaw, pitch) degrees
+    (:data:`daq.sim.equations.POSE`)."""
+
+    @property
+    def target(self) -> list[float]:
+        return self.pose[0:2]
+
+    @property
+    def body(self) -> list[float]:
+        return self.pose[2:4]
+
+    @property
+    def creep(self) -> list[float]:
+        return self.pose[4:6]
+
+    @property
+    def angles(self) -> list[float]:
+        return self.pose[6:8]
 
     @property
     def angles_deg(self) -> Vector:
-        return np.array(self.angles)
+        return np.array(self.pose[6:8])
 
     @property
     def activation(self) -> Vector:
@@ -80,29 +100,20 @@ class LimbState:
 
 
 class LimbPhysics:
-    """The limb's mechanics with a held input; no sensor, no link."""
+    """The limb's mechanics with a held input; no sensor, no link. The step is
+    :func:`daq.sim.equations.physics_step`, the one the compiled trial runs."""
 
     def __init__(self, params: LimbParams) -> None:
         self.params = params
-        a, tr, b = params.actuators, params.transformation, params.bend
-        self._share = a.supply_share
-        self._heat_gain = a.cooling_time_s / a.heating_time_s
-        self._cooling = a.cooling_s()
-        self._a_start = tr.austenite_start
-        self._a_width = 1.0 - tr.austenite_start
-        self._m_finish = tr.martensite_finish
-        self._m_width = tr.martensite_start - tr.martensite_finish
-        self._antagonist_cooling = a.antagonist_cooling
-        self._yaw = [b.gain_deg[0] * s * y for s, y in zip(a.strength, YAW_SIGNS, strict=True)]
-        self._pitch = [b.gain_deg[1] * s * p for s, p in zip(a.strength, PITCH_SIGNS, strict=True)]
-        self._stiffening = b.stiffening
-        self._lag_s = b.lag_s
-        self._creep_gain = b.creep_gain
-        self._creep_s = b.creep_time_s
+        self.constants = limb_constants(params)
         self.heating = [1.0, 1.0, 1.0, 1.0]
         """Per coil 1, or 0 for a coil that has stopped heating (a fault)."""
         self.state = LimbState()
         self._factors: dict[float, tuple[float, float, float, float, float, float]] = {}
+
+    @property
+    def _cooling(self) -> float:
+        return self.constants.cooling_s
 
     def reset(self) -> None:
         self.state = LimbState()
@@ -111,96 +122,26 @@ class LimbPhysics:
     def _step_factors(self, dt: float) -> tuple[float, float, float, float, float, float]:
         cached = self._factors.get(dt)
         if cached is None:
-            decay = math.exp(-dt / self._cooling)
-            lag_a, _, lag_old = lag_factors(self._lag_s, dt)
-            creep_a, _, creep_old = lag_factors(self._creep_s, dt)
-            cached = (decay, (1.0 - decay) * self._heat_gain, lag_a, lag_old, creep_a, creep_old)
+            cached = step_factors(self.constants, dt)
             if len(self._factors) < 64:
                 self._factors[dt] = cached
         return cached
 
-    def step(self, duties: Vector | list[float], dt: float) -> None:
+    def step(self, duties: Vector | list[float] | tuple[float, ...], dt: float) -> None:
         """Advance ``dt`` seconds with the four coil duties held."""
-        decay, gain, lag_a, lag_old, creep_a, creep_old = self._step_factors(dt)
-        lag_new = 1.0 - lag_a - lag_old
-        st = self.state
-        if type(duties) is not list:
+        if type(duties) is not list and type(duties) is not tuple:
             duties = [float(d) for d in duties]
-        d0, d1, d2, d3 = duties
-        total = d0 + d1 + d2 + d3
-        share, heated = self._share, self.heating
-        a_start, a_width = self._a_start, self._a_width
-        m_finish, m_width = self._m_finish, self._m_width
-        yaw_pull, pitch_pull = self._yaw, self._pitch
-        cos, pi = math.cos, math.pi
-        temps, fracs = st.temperature, st.fraction
-        faster = self._antagonist_cooling
-        before = fracs[:] if faster else fracs
-        pull_yaw = pull_pitch = contracted = 0.0
-        for i in range(4):
-            d = duties[i]
-            power = heated[i] * d / (1.0 + share * (total - d))
-            if faster:
-                # Heat lost faster while the antagonist contracts (at the start of the step).
-                rate = 1.0 + faster * before[i ^ 1]
-                decay = math.exp(-dt * rate / self._cooling)
-                gain = (1.0 - decay) * self._heat_gain / rate
-            temp = decay * temps[i] + gain * power
-            temps[i] = temp
-            # The two branches of the hysteresis, :func:`ramp` written out (it runs 8 times
-            # a step, several steps a tick).
-            x = (temp - a_start) / a_width
-            heating = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * cos(pi * x)
-            x = (temp - m_finish) / m_width
-            cooling = 0.0 if x <= 0.0 else 1.0 if x >= 1.0 else 0.5 - 0.5 * cos(pi * x)
-            low, high = (heating, cooling) if heating <= cooling else (cooling, heating)
-            frac = fracs[i]
-            frac = low if frac < low else high if frac > high else frac
-            fracs[i] = frac
-            pull_yaw += yaw_pull[i] * frac
-            pull_pitch += pitch_pull[i] * frac
-            contracted += frac
-        stiffness = 1.0 + self._stiffening * contracted
-        new_yaw, new_pitch = pull_yaw / stiffness, pull_pitch / stiffness
-        old_yaw, old_pitch = st.target
-        yaw, pitch = st.body
-        body = [
-            lag_a * yaw + lag_new * new_yaw + lag_old * old_yaw,
-            lag_a * pitch + lag_new * new_pitch + lag_old * old_pitch,
-        ]
-        st.body = body
-        st.target = [new_yaw, new_pitch]
-        c = self._creep_gain
-        if c > 0:
-            creep_new = 1.0 - creep_a - creep_old
-            yaw, pitch = st.creep
-            creep = [
-                creep_a * yaw + c * (creep_new * new_yaw + creep_old * old_yaw),
-                creep_a * pitch + c * (creep_new * new_pitch + creep_old * old_pitch),
-            ]
-            st.creep = creep
-            st.angles = [body[0] + creep[0], body[1] + creep[1]]
-        else:
-            st.angles = body
-
-
-class _LowPass:
-    """The sensor's optional on-board 2nd-order Butterworth low-pass (RBJ biquad)."""
-
-    def __init__(self, cutoff_hz: float, rate_hz: float) -> None:
-        w0 = 2.0 * math.pi * cutoff_hz / rate_hz
-        alpha = math.sin(w0) / math.sqrt(2.0)
-        a0 = 1.0 + alpha
-        self.b = ((1 - math.cos(w0)) / 2 / a0, (1 - math.cos(w0)) / a0, (1 - math.cos(w0)) / 2 / a0)
-        self.a = (-2.0 * math.cos(w0) / a0, (1.0 - alpha) / a0)
-        self.state = [[0.0, 0.0], [0.0, 0.0]]
-
-    def __call__(self, axis: int, x: float) -> float:
-        s = self.state[axis]
-        y = self.b[0] * x + s[0]
-        s[0] = self.b[1] * x - self.a[0] * y + s[1]
-        s[1] = self.b[2] * x - self.a[1] * y
-        return y
+        st = self.state
+        physics_step(
+            self.constants,
+            st.temperature,
+            st.fraction,
+            st.pose,
+            duties,
+            self.heating,
+            dt,
+            self._step_factors(dt),
+        )
 
 
 class SimulatedLimb:
@@ -223,17 +164,17 @@ class SimulatedLimb:
         self._fault_rng = np.random.default_rng([self.seed, 1])
         self._t = t
         self._start_t = t
-        self._duties: list[float] = [0.0] * 4
-        self._pending: deque[tuple[float, list[float]]] = deque()
+        self._duties: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+        self._pending: deque[tuple[float, tuple[float, float, float, float]]] = deque()
         self._in_flight: deque[tuple[float, Measurement]] = deque()
         self._last_command_t = -math.inf
         self._last_arrival_t = -math.inf
         self._spikes: deque[tuple[float, float]] = deque()
         self._next_spike_t = t + self._spike_gap()
-        s = self.params.sensor
-        self._filter = _LowPass(s.filter_hz, s.rate_hz) if s.filter_hz > 0 else None
+        self._sensor = sensor_constants(self.params, self.faults.stall_at_s)
+        self._filtered = [0.0] * 4
         self._reported = [0.0, 0.0]
-        self._stall_from: tuple[float, float] | None = None
+        self._stall_from = [0.0, 0.0, 0.0]
         self._dead_at = None if self.faults.dead_coil is None else t + self.faults.dead_coil_at_s
         self._sequence = 0
         self._latest = self._take_sample(t)
@@ -330,33 +271,26 @@ class SimulatedLimb:
         return self._start_t + index / self.params.sensor.rate_hz
 
     def _take_sample(self, t: float) -> Measurement:
-        s = self.params.sensor
-        angles = self.physics.state.angles
-        values = [angles[0], angles[1]]
-        if s.noise_deg > 0:
-            take, scale = self._noise.take, s.noise_deg
-            values = [values[0] + scale * take(), values[1] + scale * take()]
-        if self._filter is not None:
-            values = [self._filter(0, values[0]), self._filter(1, values[1])]
-        if s.deadzone_deg > 0:
-            for axis in (0, 1):
-                if abs(values[axis] - self._reported[axis]) > s.deadzone_deg:
-                    self._reported[axis] = values[axis]
-            values = list(self._reported)
-        stall = self.faults.stall_at_s
-        if stall is not None and t >= self._start_t + stall:
-            if self._stall_from is None:
-                self._stall_from = (values[0], values[1])
-            x = (t - self._start_t - stall) / STALL_RAMP_S
-            # Overshoot of about 10 % near the end of the ramp, then exactly the fault value.
-            shape = 1.0 if x >= 1.0 else ramp(x) * (1.0 + 0.4 * math.sin(math.pi * x))
-            values = [
-                start + (fault - start) * shape
-                for start, fault in zip(self._stall_from, STALL_VALUE_DEG, strict=True)
-            ]
-        step = s.resolution_deg
-        sample = Measurement(
-            t, round(values[0] / step) * step, round(values[1] / step) * step, self._sequence
+        sensor = self._sensor
+        angles = self.physics.state.pose
+        if sensor.noise_deg > 0:
+            take = self._noise.take
+            noise_yaw = take()
+            noise_pitch = take()
+        else:
+            noise_yaw = noise_pitch = 0.0
+        yaw, pitch = sensor_reading(
+            sensor,
+            angles[6],
+            angles[7],
+            noise_yaw,
+            noise_pitch,
+            self._filtered,
+            self._reported,
+            self._stall_from,
+            t,
+            self._start_t,
         )
+        sample = Measurement(t, yaw, pitch, self._sequence)
         self._sequence += 1
         return sample

@@ -40,23 +40,20 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from daq.sim.equations import (
+    PITCH_SIGNS,
+    YAW_SIGNS,
+    LimbConstants,
+    lag_factors,
+    limb_constants,
+    pair_duties,
+    ramp,
+)
 from daq.sim.params import LimbParams
 
 Array = NDArray[np.float64]
 
-YAW_SIGNS = (1.0, -1.0, 1.0, -1.0)
-"""Coil u1+, u1−, u2+, u2−: the sign of its pull on yaw (yaw follows u1 + u2)."""
-PITCH_SIGNS = (1.0, -1.0, -1.0, 1.0)
-"""... and on pitch (pitch follows u1 − u2)."""
-
-
-def ramp(x: float) -> float:
-    """The Liang–Rogers cosine ramp from 0 (x <= 0) to 1 (x >= 1)."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    return 0.5 - 0.5 * math.cos(math.pi * x)
+__all__ = ["PITCH_SIGNS", "YAW_SIGNS", "lag_factors", "pair_duties", "ramp"]  # one definition, in daq.sim.equations
 
 
 def ramp_array(x: Array) -> Array:
@@ -74,12 +71,6 @@ def coil_duties(u: Array) -> Array:
          np.maximum(-u[..., 1], 0.0)],
         axis=-1,
     )  # fmt: skip
-
-
-def pair_duties(u1: float, u2: float) -> list[float]:
-    """:func:`coil_duties` of one command, in plain floats: the simulated limb's per-tick
-    path, where numpy's per-call cost is most of the work (a test keeps the two equal)."""
-    return [max(u1, 0.0), max(-u1, 0.0), max(u2, 0.0), max(-u2, 0.0)]
 
 
 def shared_power(duties: Array, share: float) -> Array:
@@ -140,31 +131,29 @@ def simulate(
     Both link delays shift the commands: a reading at host time t shows the limb at
     t − sensor delay, driven by commands sent before that − command delay.
     """
-    a, tr, b = params.actuators, params.transformation, params.bend
+    b = params.bend
+    c = limb_constants(params, babble=babble)
     delay = params.link.command_delay_s + params.link.sensor_delay_s
     end = float(max(output_times.max(), 0.0)) + dt
     grid = np.arange(0.0, end + dt, dt)
     edges = np.concatenate([grid, [grid[-1] + dt]])
-    power = shared_power(coil_duties(commands), a.supply_share)
+    power = shared_power(coil_duties(commands), c.share)
     mean_power = held_average(command_times + delay, power, edges)[: len(grid)]
-    cooling_s = a.cooling_s(babble=babble)
-    if a.antagonist_cooling:
-        fraction = coupled_fractions(params, mean_power, dt, cooling_s)
+    if c.antagonist_cooling:
+        fraction = coupled_fractions(c, mean_power, dt)
     else:
         # Exact thermal step for each interval's mean power: T_k+1 = e·T_k + (1 − e)·T∞.
-        decay = math.exp(-dt / cooling_s)
-        gain = (1.0 - decay) * a.cooling_time_s / a.heating_time_s
+        decay = math.exp(-dt / c.cooling_s)
+        gain = (1.0 - decay) * c.heat_gain
         temps = np.empty_like(mean_power)
         from scipy.signal import lfilter  # local: keeps `import daq` light
 
         temps[0] = 0.0
         temps[1:] = lfilter([gain], [1.0, -decay], mean_power[:-1], axis=0)
-        heating = ramp_array((temps - tr.austenite_start) / (1.0 - tr.austenite_start))
-        cooling = ramp_array(
-            (temps - tr.martensite_finish) / (tr.martensite_start - tr.martensite_finish)
-        )
+        heating = ramp_array((temps - c.a_start) / c.a_width)
+        cooling = ramp_array((temps - c.m_finish) / c.m_width)
         fraction = clamp_scan(np.minimum(heating, cooling), np.maximum(heating, cooling), 0.0)
-    target = bend_targets(params, fraction)
+    target = bend_targets(params, fraction, c)
     angles = first_order_hold_lag(target, b.lag_s, dt)
     if b.creep_gain > 0:
         angles = angles + first_order_hold_lag(b.creep_gain * target, b.creep_time_s, dt)
@@ -172,22 +161,21 @@ def simulate(
     return out
 
 
-def coupled_fractions(params: LimbParams, mean_power: Array, dt: float, cooling_s: float) -> Array:
+def coupled_fractions(c: LimbConstants, mean_power: Array, dt: float) -> Array:
     """The austenite fractions on the grid, for (N, 4) mean powers, when each coil loses
     heat ``1 + antagonist_cooling`` x its antagonist's fraction (one step earlier) times as
     fast. The coils no longer evolve apart, so the thermal step and the play operator run
     step by step (compiled)."""
-    a, tr = params.actuators, params.transformation
     out: Array = _coupled_kernel()(
         np.ascontiguousarray(mean_power, dtype=float),
         float(dt),
-        float(cooling_s),
-        float(a.cooling_time_s / a.heating_time_s),
-        float(tr.austenite_start),
-        float(1.0 - tr.austenite_start),
-        float(tr.martensite_finish),
-        float(tr.martensite_start - tr.martensite_finish),
-        float(a.antagonist_cooling),
+        float(c.cooling_s),
+        float(c.heat_gain),
+        float(c.a_start),
+        float(c.a_width),
+        float(c.m_finish),
+        float(c.m_width),
+        float(c.antagonist_cooling),
     )
     return out
 
@@ -242,22 +230,17 @@ def _coupled_kernel() -> Any:
     return _COUPLED_KERNEL
 
 
-def bend_targets(params: LimbParams, fraction: Array) -> Array:
-    """θ* for (N, 4) austenite fractions."""
-    b = params.bend
-    pull = fraction * np.asarray(params.actuators.strength)
-    stiffness = 1.0 + b.stiffening * fraction.sum(axis=1)
-    yaw = b.gain_deg[0] * (pull @ np.asarray(YAW_SIGNS)) / stiffness
-    pitch = b.gain_deg[1] * (pull @ np.asarray(PITCH_SIGNS)) / stiffness
+def bend_targets(
+    params: LimbParams, fraction: Array, constants: LimbConstants | None = None
+) -> Array:
+    """θ* for (N, 4) austenite fractions: each coil's pull (its gain, strength and bending
+    direction, :class:`~daq.sim.equations.LimbConstants`) through the stiffening beam."""
+    c = constants or limb_constants(params)
+    stiffness = 1.0 + c.stiffening * fraction.sum(axis=1)
+    yaw = (fraction @ np.asarray(c.yaw_pull)) / stiffness
+    pitch = (fraction @ np.asarray(c.pitch_pull)) / stiffness
     out: Array = np.stack([yaw, pitch], axis=1)
     return out
-
-
-def lag_factors(tau: float, dt: float) -> tuple[float, float, float]:
-    """(a, b_new, b_old) of the exact first-order-hold step x' = a·x + b_new·v' + b_old·v."""
-    a = math.exp(-dt / tau)
-    ratio = tau / dt * (1.0 - a)
-    return a, 1.0 - ratio, ratio - a
 
 
 def first_order_hold_lag(target: Array, tau: float, dt: float) -> Array:

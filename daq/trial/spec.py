@@ -439,10 +439,13 @@ def trial_info(
     reference: Reference,
     driver_info: dict[str, Any],
     clock: str,
+    engine: str = "loop",
 ) -> dict[str, Any]:
-    """Everything a recording carries about how it was made."""
+    """Everything a recording carries about how it was made, and which engine ran it
+    (``loop`` or ``kernel``, :mod:`daq.trial.engine`)."""
     return {
         "spec": spec.to_dict(),
+        "engine": engine,
         "controller": controller.describe(),
         "controller_package": controller_package(spec.controller),
         "reference": reference.describe(),
@@ -471,9 +474,14 @@ def run_trial(
     clock: Clock | None = None,
     subscribers: Sequence[Subscriber] = (),
     overwrite: bool = False,
+    engine: str = "auto",
 ) -> TrialResult:
     """Run one trial to ``path`` and say how it went. Bad settings fail before any file is
     created.
+
+    ``engine`` (:func:`daq.trial.engine.choose_engine`): ``auto`` runs a simulated trial that
+    needs no clock on the compiled kernel and anything else on the timing loop; ``loop``
+    always the loop; ``kernel`` the kernel or an error saying why not.
 
     Every piece is built from ``spec`` unless given: pass a ``driver`` already built (a test
     double, a link with an injected transport) together with the ``clock`` it runs on (else
@@ -481,6 +489,13 @@ def run_trial(
     (actuators off, recording closed) and come back as ``interrupted``; a limb that cannot
     be reached raises its :class:`~daq.core.errors.DriverError` and leaves no recording.
     """
+    from daq.trial.engine import choose_engine
+
+    caller_built = driver is not None or clock is not None
+    if choose_engine(spec, engine, subscribers=subscribers, caller_built=caller_built) == "kernel":
+        from daq.trial.engine import run_on_kernel
+
+        return run_on_kernel(spec, path, subscribers=subscribers, overwrite=overwrite)
     controller = spec.make_controller()
     reference = spec.make_reference()
     if clock is None and driver is not None:

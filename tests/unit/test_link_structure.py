@@ -44,7 +44,7 @@ def test_the_float_form_of_the_coil_mapping_is_the_array_form() -> None:
     for u1 in grid:
         for u2 in grid:
             expected = coil_duties(np.array([u1, u2]))
-            assert pair_duties(float(u1), float(u2)) == expected.tolist()
+            assert list(pair_duties(float(u1), float(u2))) == expected.tolist()
     assert all(math.isnan(d) for d in pair_duties(math.nan, math.nan))  # as numpy does
     assert np.isnan(coil_duties(np.array([math.nan, math.nan]))).all()
 

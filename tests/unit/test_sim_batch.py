@@ -141,11 +141,9 @@ def test_the_batch_path_stops_where_the_timing_loop_aborts(
     assert np.max(np.abs(timing - batch)) < 1e-9
 
 
-def test_the_batch_path_refuses_what_it_does_not_simulate() -> None:
+def test_the_batch_path_refuses_a_reference_that_does_not_cover_the_ticks() -> None:
     spec = TrialSpec(duration_s=1.0)
     law = law_of(spec.make_controller())
-    with pytest.raises(ConfigError, match="without sensor noise"):
-        run_closed_loop(LimbParams(), law, np.zeros((100, 2)), rate_hz=100.0, ticks=100)
     with pytest.raises(ConfigError, match="one reference per tick"):
         run_closed_loop(noiseless(), law, np.zeros((10, 2)), rate_hz=100.0, ticks=100)
 

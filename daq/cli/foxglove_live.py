@@ -50,6 +50,7 @@ class FoxgloveLive(View):
     :attr:`port`). Raises :class:`~daq.core.errors.LiveServerError` if it cannot."""
 
     name: ClassVar[str] = "Foxglove server"
+    live: ClassVar[bool] = True
 
     def __init__(self, port: int = DEFAULT_PORT) -> None:
         if not 0 <= port <= 65535:

@@ -103,6 +103,7 @@ def run(ctx: typer.Context, **options: Any) -> None:
         quiet=values["quiet"],
         dry_run=values["dry_run"],
         foxglove_port=values["foxglove_port"] if values["foxglove"] else None,
+        engine=values["engine"],
     )
     if report is not None:
         report.raise_for_outcome()
@@ -216,21 +217,26 @@ def run_and_print(
     quiet: bool = False,
     dry_run: bool = False,
     foxglove_port: int | None = None,
+    engine: str = "auto",
 ) -> RunReport | None:
     """Run a spec as ``daq run`` does and print its summary (the spec itself for a dry
     run, which returns None). ``foxglove_port``: also serve the trial live to Foxglove
-    there. The caller decides what an unfinished trial means."""
+    there. ``engine``: what runs it (:func:`daq.trial.engine.choose_engine`), said in the
+    dry run's and ``--json``'s output. The caller decides what an unfinished trial means."""
     from daq.cli.console import stdout
     from daq.trial import runner
+    from daq.trial.engine import choose_engine
 
     try:
         path = runner.prepare(spec, out, overwrite=overwrite)
     except SettingError as exc:  # the reference's settings, checked as it is built
         raise ConfigError(exc.worded(option_of)) from None
+    live = foxglove_port is not None  # the Foxglove server must see each tick as it comes
+    chosen = choose_engine(spec, engine, live=live)
     if dry_run:
         for message in runner.spec_warnings(spec):
             log.warning(message)
-        stdout.print_json(json.dumps(_as_run(spec)))
+        stdout.print_json(json.dumps(_as_run(spec) | {"engine": chosen}))
         return None
     # Only a trial that runs needs these (the report reads its recording back).
     from daq.analysis.report import jsonable
@@ -245,13 +251,15 @@ def run_and_print(
         log.info("Foxglove: open a Foxglove WebSocket connection to %s", server.url)
         subscribers.append(server)
     try:
-        report = runner.execute(spec, path, overwrite=overwrite, subscribers=subscribers)
+        report = runner.execute(
+            spec, path, overwrite=overwrite, subscribers=subscribers, engine=engine
+        )
     finally:
         if server is not None:
             server.close()  # also if the trial never started (a limb that did not answer)
     if report.row:
         if as_json:
-            print(json.dumps(jsonable(report.row)))
+            print(json.dumps(jsonable(report.row | {"engine": report.result.engine})))
         else:
             print("\n".join(summary_lines(report.row)))
     return report

@@ -272,6 +272,10 @@ SETTINGS: tuple[Setting, ...] = (
         bool, False, place="cli", option="--quiet", short="-q", panel=OUTPUT, replayable=True),
     Setting("dry_run", "Check the settings and print the trial, touching nothing.",
         bool, False, place="cli", option="--dry-run", panel=OUTPUT, replayable=True),
+    Setting("engine",
+        "What runs a simulated trial: auto (the compiled kernel wherever the trial allows it, "
+        "else the timing loop), kernel, or loop.",
+        str, "auto", place="cli", option="--engine", panel=OUTPUT, replayable=True),
     Setting("foxglove",
         "Serve the trial live to the Foxglove app on localhost (needs foxglove-sdk).",
         bool, False, place="cli", option="--foxglove", panel=OUTPUT, replayable=True),

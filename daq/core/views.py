@@ -44,6 +44,10 @@ class View:
     name: ClassVar[str] = "view"
     """How a failure names the view: ``"live view"``, ``"Foxglove server"``."""
 
+    live: ClassVar[bool] = False
+    """The view must see each tick as it happens (a live server): a trial it watches runs
+    on the timing loop, not the compiled kernel (which gives views its ticks after)."""
+
     idle_every_s: float | None = None
     """How often, in seconds of wall time, the view wants :meth:`idle` called once it has
     started (read after ``start``); None: never."""

@@ -38,7 +38,11 @@ KERNEL_DRIVER_OPTIONS = frozenset({"plant", "plant_sample", "faults"})
 
 
 def kernel_blockers(
-    spec: TrialSpec, *, subscribers: Sequence[Subscriber] = (), caller_built: bool = False
+    spec: TrialSpec,
+    *,
+    subscribers: Sequence[Subscriber] = (),
+    caller_built: bool = False,
+    live: bool = False,
 ) -> list[str]:
     """Why ``spec`` cannot run on the kernel (empty: it can)."""
     from controllers import CONTROLLERS
@@ -65,6 +69,8 @@ def kernel_blockers(
         for s in subscribers
         if getattr(s, "live", False)
     ]
+    if live:
+        found.append("a live view must see each tick as it comes")
     return found
 
 
@@ -74,6 +80,7 @@ def choose_engine(
     *,
     subscribers: Sequence[Subscriber] = (),
     caller_built: bool = False,
+    live: bool = False,
 ) -> str:
     """``kernel`` or ``loop``: the loop if asked for or if the kernel cannot run the trial;
     asking for the kernel when it cannot is an error that says why."""
@@ -81,7 +88,9 @@ def choose_engine(
         raise ConfigError(f"unknown engine {requested!r}; choose one of: {', '.join(ENGINES)}")
     if requested == "loop":
         return "loop"
-    blockers = kernel_blockers(spec, subscribers=subscribers, caller_built=caller_built)
+    blockers = kernel_blockers(
+        spec, subscribers=subscribers, caller_built=caller_built, live=live
+    )
     if blockers and requested == "kernel":
         raise ConfigError(f"--engine kernel cannot run this trial: {blockers[0]}")
     return "loop" if blockers else "kernel"
@@ -177,15 +186,22 @@ def run_on_kernel(
         )  # fmt: skip
         if arrived:
             reason = f"interrupted by {arrived[0]} before the first tick"
-            return TrialResult(path, Outcome("abort", reason, 0, 0, 0.0, 0.0), arrived[0])
+            outcome = Outcome("abort", reason, 0, 0, 0.0, 0.0)
+            return TrialResult(path, outcome, arrived[0], engine="kernel")
         info = trial_info(spec, controller, reference, driver.describe(), "VirtualClock")
         info["engine"] = "kernel"
         info["loop"] = info["loop"] | {"applied_duties": applied_source(driver)}
         recorder = McapRecorder(path, overwrite=overwrite, background=False)
         publish = with_views(recorder, subscribers)
         outcome = _outcome(trial, monitor, settings.period_s)
-        _publish(publish, recorder, info, trial, outcome, driver.name, spec, monitor)
-    return TrialResult(path, outcome, arrived[0] if arrived else None)
+        outcome, pending = _publish(
+            publish, recorder, info, trial, outcome, driver.name, spec, monitor
+        )
+    if isinstance(pending, KeyboardInterrupt):
+        arrived.insert(0, "Ctrl-C")
+    elif pending is not None:
+        raise pending
+    return TrialResult(path, outcome, arrived[0] if arrived else None, engine="kernel")
 
 
 def _outcome(trial: KernelTrial, monitor: Any, period: float) -> Outcome:
@@ -216,8 +232,11 @@ def _outcome(trial: KernelTrial, monitor: Any, period: float) -> Outcome:
 def _publish(
     subscribers: list[Subscriber], recorder: Any, info: dict[str, Any], trial: KernelTrial,
     outcome: Outcome, driver_name: str, spec: TrialSpec, monitor: Any,
-) -> None:  # fmt: skip
-    """Start, events and samples, the summary and the stop, as the timing loop sends them."""
+) -> tuple[Outcome, BaseException | None]:  # fmt: skip
+    """Start, events and samples, the summary and the stop, as the timing loop sends them;
+    a subscriber that fails in a sample (or a Ctrl-C there) ends the trial at that tick, as
+    in the loop. Returns the outcome and what to raise after (a Ctrl-C, an internal error)."""
+    from daq.core.errors import DaqError
     from daq.core.loop import thermal_summary
     from daq.sim import kernel as k
 
@@ -229,22 +248,37 @@ def _publish(
             subscriber.event(time_s, kind, message)
 
     event(0.0, "start", f"driver {driver_name} connected")
-    columns = _columns(trial, 1.0 / spec.rate_hz)
-    if subscribers == [recorder]:
-        recorder.sample_block(columns)
-    else:
-        for sample in _tick_samples(columns):
-            for subscriber in subscribers:
-                subscriber.sample(sample)
+    period = 1.0 / spec.rate_hz
+    columns = _columns(trial, period)
+    done, pending = 0, None
+    try:
+        if subscribers == [recorder]:
+            recorder.sample_block(columns)
+            done = trial.ticks
+        else:
+            for sample in _tick_samples(columns):
+                for subscriber in subscribers:
+                    subscriber.sample(sample)
+                done += 1
+    except KeyboardInterrupt as exc:
+        outcome, pending = Outcome("abort", "interrupted (Ctrl-C)", done, 0, 0.0, done * period), exc
+    except DaqError as exc:
+        outcome = Outcome("fail", str(exc), done, 0, 0.0, done * period)
+    except Exception as exc:
+        reason = f"internal error: {type(exc).__name__}: {exc}"
+        outcome, pending = Outcome("fail", reason, done, 0, 0.0, done * period), exc
+    whole = done == trial.ticks and pending is None and outcome.exit_status != "fail"
     time_s = outcome.end_time_s
-    if trial.why:
+    if whole and trial.why:
         event(time_s, "safety", outcome.reason)
-    if trial.ticks and monitor.budget_terms is not None:
-        window = monitor.budget_terms[0]
-        event(time_s, "thermal", thermal_summary(spec.safety, trial.detail[k.D_WORST] / window))
+    # The budget's summary is the whole trial's: not said of one a subscriber cut short.
+    terms = monitor.budget_terms
+    if whole and trial.ticks and terms is not None:
+        event(time_s, "thermal", thermal_summary(spec.safety, trial.detail[k.D_WORST] / terms[0]))
     event(time_s, "actuators", "commanded off")
     for subscriber in subscribers:
         subscriber.stop(outcome)
+    return outcome, pending
 
 
 def _columns(trial: KernelTrial, period: float) -> dict[str, Any]:

@@ -60,13 +60,15 @@ def execute(
     subscribers: Sequence[Subscriber] = (),
     driver: Driver | None = None,
     clock: Clock | None = None,
+    engine: str = "auto",
 ) -> RunReport:
     """Run ``spec`` to ``path`` and report on it (``driver`` and ``clock``, if given, as
     :func:`~daq.trial.spec.run_trial` takes them). Warnings are logged before the trial starts
     (what it cannot measure) and after (what the result says)."""
     result, before = run_only(
-        spec, path, overwrite=overwrite, subscribers=subscribers, driver=driver, clock=clock
-    )
+        spec, path, overwrite=overwrite, subscribers=subscribers, driver=driver, clock=clock,
+        engine=engine,
+    )  # fmt: skip
     return summarise(spec, result, before)
 
 
@@ -78,6 +80,7 @@ def run_only(
     subscribers: Sequence[Subscriber] = (),
     driver: Driver | None = None,
     clock: Clock | None = None,
+    engine: str = "auto",
 ) -> tuple[TrialResult, tuple[str, ...]]:
     """The trial half of :func:`execute`: its warnings logged, the trial run; the report is
     left to :func:`summarise` (which a schedule's worker processes leave to the schedule)."""
@@ -85,8 +88,9 @@ def run_only(
     for message in before:
         log.warning(message)
     result = run_trial(
-        spec, path, driver=driver, clock=clock, subscribers=subscribers, overwrite=overwrite
-    )
+        spec, path, driver=driver, clock=clock, subscribers=subscribers, overwrite=overwrite,
+        engine=engine,
+    )  # fmt: skip
     return result, tuple(before)
 
 

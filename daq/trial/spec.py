@@ -368,6 +368,8 @@ class TrialResult:
     outcome: Outcome
     interrupted: str | None = None
     """``"Ctrl-C"``, ``"SIGTERM"`` or ``"SIGHUP"`` if a signal stopped the trial, else None."""
+    engine: str = "loop"
+    """What ran it: ``loop`` (:mod:`daq.core.loop`) or ``kernel`` (:mod:`daq.trial.engine`)."""
 
     @property
     def exit_status(self) -> str:

@@ -59,6 +59,7 @@ def test_json_output_is_valid_json_even_without_a_metric(cli, tmp_path: Path) ->
     out = tmp_path / "short.mcap"
     row = strict_json(cli("run", "-t", "step", "-d", "2", "--out", out, "--json").out)
     assert isinstance(row, dict) and row["yaw_error_deg"] is None
+    assert row.pop("engine") == "kernel"  # what ran it: said by daq run, not by the report
     assert strict_json(cli("report", out, "-f", "json").out) == [row]
 
 
@@ -66,6 +67,7 @@ def test_run_json_summary_matches_the_report(cli, tmp_path: Path) -> None:
     out = tmp_path / "a.mcap"
     summary = json.loads(cli("run", "-d", "5", "--out", out, "--json").out)
     row = json.loads(cli("report", out, "-f", "json").out)[0]
+    assert summary.pop("engine") == "kernel"
     assert summary == row
 
 

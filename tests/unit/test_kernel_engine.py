@@ -234,3 +234,16 @@ def test_the_loop_engine_is_forced_and_recorded(tmp_path: Path) -> None:
     assert load(tmp_path / "auto.mcap").attrs["trial"]["engine"] == "kernel"
     with pytest.raises(ConfigError, match="unknown engine"):
         run_trial(spec, tmp_path / "x.mcap", engine="fast")
+
+
+def test_daq_run_says_which_engine_runs_the_trial(cli: Any, tmp_path: Path) -> None:
+    import json
+
+    dry = cli("run", "--duration", "2", "--dry-run")
+    assert dry.code == 0 and json.loads(dry.out)["engine"] == "kernel"
+    forced = cli("run", "--duration", "2", "--dry-run", "--engine", "loop")
+    assert json.loads(forced.out)["engine"] == "loop"
+    ran = cli("run", "--duration", "2", "--json", "-o", tmp_path / "run.mcap")
+    assert ran.code == 0 and json.loads(ran.out.strip().splitlines()[-1])["engine"] == "kernel"
+    refused = cli("run", "--duration", "2", "--realtime", "--engine", "kernel", "--dry-run")
+    assert refused.code != 0 and "cannot run this trial" in refused.err

@@ -197,7 +197,9 @@ class ChunkedWriter:
         :meth:`add_record` would add them one by one."""
         size = len(records) // len(log_times) if log_times else 0
         base = len(self._fast_data)
-        self._fast_entries.extend(zip(log_times, range(base, base + size * len(log_times), size)))
+        self._fast_entries.extend(
+            zip(log_times, range(base, base + size * len(log_times), size), strict=True)
+        )
         self._fast_data += records
 
     def add_message(

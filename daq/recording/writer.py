@@ -28,9 +28,9 @@ from daq.recording.schema import (
     EVENT_TOPIC,
     FORMAT_VERSION,
     SAMPLE_MSGDEF,
+    SAMPLE_RECORD,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
-    SAMPLE_RECORD,
     encode_event,
     sample_record,
     sample_records,
@@ -151,9 +151,9 @@ class McapRecorder:
         assert writer is not None, "start() first"
         times = np.asarray(columns["time_s"], dtype=float)
         log_times = self._epoch_ns + np.rint(times * 1e9).astype(np.int64)
-        data = memoryview(
-            sample_records(columns, self._sample_channel, log_times).tobytes()
-        ).cast("B")
+        data = memoryview(sample_records(columns, self._sample_channel, log_times).tobytes()).cast(
+            "B"
+        )
         size = SAMPLE_RECORD.size
         start, n = 0, len(times)
         while start < n:

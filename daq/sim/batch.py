@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -230,10 +230,12 @@ class LinearLaw:
             raise ConfigError(f"unknown saturation {self.saturation!r}")
         identity = bool(np.array_equal(self.a, np.eye(2)) and np.array_equal(self.c, np.eye(2)))
         h = np.zeros((2, 2)) if self.h is None else self.h
+        a, b, c, d, h = (
+            np.ascontiguousarray(m, dtype=float) for m in (self.a, self.b, self.c, self.d, h)
+        )
         return Law(
-            0, *(np.ascontiguousarray(m, dtype=float) for m in (self.a, self.b, self.c, self.d, h)),
-            self.h is not None, identity, SATURATIONS[self.saturation], float(self.input_limit),
-            numpy_matvec_fused(),
+            0, a, b, c, d, h, self.h is not None, identity, SATURATIONS[self.saturation],
+            float(self.input_limit), numpy_matvec_fused(),
         )  # fmt: skip
 
 
@@ -276,7 +278,7 @@ def run_closed_loop(
     )  # fmt: skip
     v = trial.values
     return BatchResult(
-        np.arange(trial.ticks) * (1.0 / rate_hz),
+        np.arange(trial.ticks, dtype=float) * (1.0 / rate_hz),
         v[:, [k.O_YAW, k.O_PITCH]],
         trial.counts[:, k.OI_SEQUENCE],
         v[:, [k.O_U1C, k.O_U2C]],
@@ -289,4 +291,3 @@ def compile_ahead() -> None:
     """Compile (or load from the disk cache) the kernel now: a worker's warm-up."""
     law = LinearLaw(np.eye(2), np.eye(2), np.eye(2), np.eye(2), None, "clip", 1.0)
     run_closed_loop(LimbParams(), law, np.zeros((2, 2)), rate_hz=100.0, ticks=2)
-

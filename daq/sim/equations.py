@@ -95,7 +95,9 @@ def _pulls(
     return (p[0], p[1], p[2], p[3])
 
 
-def low_pass(cutoff_hz: float, rate_hz: float) -> tuple[tuple[float, float, float], tuple[float, float]]:
+def low_pass(
+    cutoff_hz: float, rate_hz: float
+) -> tuple[tuple[float, float, float], tuple[float, float]]:
     """(b, a) of the sensor's on-board 2nd-order Butterworth low-pass (RBJ biquad)."""
     w0 = 2.0 * math.pi * cutoff_hz / rate_hz
     alpha = math.sin(w0) / math.sqrt(2.0)

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from daq.sim import equations
+from daq.sim.equations import pair_duties, physics_step, sensor_reading, step_factors
 
 # limb scalars (float array ``ls``)
 L_NOW, L_NEXT_SAMPLE, L_LAST_COMMAND, L_LAST_ARRIVAL, L_DEAD_AT, L_NEXT_SPIKE = range(6)
@@ -69,18 +70,18 @@ def through_link(
         li[I_SPIKE_HEAD] += 1
     for n in range(li[I_SPIKE_HEAD], li[I_SPIKE_TAIL]):
         if spikes[n % cap, 0] <= at < spikes[n % cap, 1]:
-            return spikes[n % cap, 1]
+            return float(spikes[n % cap, 1])
     return at
 
 
 def take_sample(limb: Any, sensor: Any, st: Any, t: float, noise_rng: Any) -> tuple[float, float]:
-    temps, fracs, pose, duties, heating, filtered, reported, stall_from = st
+    pose, filtered, reported, stall_from = st[2], st[5], st[6], st[7]
     if sensor.noise_deg > 0:
         noise_yaw = noise_rng.standard_normal()
         noise_pitch = noise_rng.standard_normal()
     else:
         noise_yaw = noise_pitch = 0.0
-    return sensor_reading(  # noqa: F821 (the compiled equations, see compiled())
+    return sensor_reading(
         sensor, pose[6], pose[7], noise_yaw, noise_pitch, filtered, reported, stall_from, t, 0.0
     )
 
@@ -101,7 +102,7 @@ def advance(
     rngs: Any,
 ) -> None:  # fmt: skip
     """Physics, commands and sensor samples up to ``t``; the newest arrival into ``ls``."""
-    temps, fracs, pose, duties, heating, filtered, reported, stall_from = st
+    temps, fracs, pose, duties, heating = st[0], st[1], st[2], st[3], st[4]
     pend_at, pend_duty, fly, spikes = queues
     noise_rng, jitter_rng, fault_rng = rngs
     now, next_sample, dead_at = ls[L_NOW], ls[L_NEXT_SAMPLE], ls[L_DEAD_AT]
@@ -116,8 +117,8 @@ def advance(
         if dt > link.max_step_s:
             dt = link.max_step_s
         if dt > 0:
-            factors = step_factors(limb, dt)  # noqa: F821
-            physics_step(limb, temps, fracs, pose, duties, heating, dt, factors)  # noqa: F821
+            factors = step_factors(limb, dt)
+            physics_step(limb, temps, fracs, pose, duties, heating, dt, factors)
             now += dt
         if now >= dead_at:
             heating[link.dead_coil] = 0.0
@@ -134,9 +135,7 @@ def advance(
             next_sample = 0.0 + li[I_SEQUENCE] / sensor.rate_hz
             if not (link.drop_probability > 0 and fault_rng.random() < link.drop_probability):
                 arrival = sample_t + link.sensor_delay_s + jitter(link, jitter_rng)
-                arrival = through_link(
-                    arrival, ls[L_LAST_ARRIVAL], link, ls, li, spikes, fault_rng
-                )
+                arrival = through_link(arrival, ls[L_LAST_ARRIVAL], link, ls, li, spikes, fault_rng)
                 ls[L_LAST_ARRIVAL] = arrival
                 n = li[I_FLY_TAIL]
                 fly[n, 0], fly[n, 1], fly[n, 2], fly[n, 3] = arrival, sample_t, yaw, pitch
@@ -154,7 +153,7 @@ def send(
     t: float, u1: float, u2: float, link: Any, ls: Any, li: Any, queues: Any, rngs: Any
 ) -> None:
     """:meth:`~daq.sim.limb.SimulatedLimb.send`: the command acts after the link delay."""
-    pend_at, pend_duty, fly, spikes = queues
+    pend_at, pend_duty, spikes = queues[0], queues[1], queues[3]
     u1 = -1.0 if u1 < -1.0 else 1.0 if u1 > 1.0 else u1
     u2 = -1.0 if u2 < -1.0 else 1.0 if u2 > 1.0 else u2
     due = t + link.command_delay_s + jitter(link, rngs[1])
@@ -162,7 +161,7 @@ def send(
     ls[L_LAST_COMMAND] = at
     n = li[I_PEND_TAIL]
     pend_at[n] = at
-    d = pair_duties(u1, u2)  # noqa: F821
+    d = pair_duties(u1, u2)
     for i in range(4):
         pend_duty[n, i] = d[i]
     li[I_PEND_TAIL] += 1
@@ -223,7 +222,7 @@ def thermal_limit(
 ) -> tuple[float, float, bool]:
     """:meth:`daq.core.safety.ThermalBudget.limit`: the command allowed from ``t`` on."""
     thermal_charge(t, checks, th, history, hi)
-    d = pair_duties(u1, u2)  # noqa: F821
+    d = pair_duties(u1, u2)
     scale = 1.0
     for i in range(4):
         if d[i] > 0.0:
@@ -278,7 +277,7 @@ def mv(m: Any, i: int, x1: float, x2: float, fused: bool) -> float:
     rounds it on this machine (its BLAS fuses the first product into an FMA, or not)."""
     if fused:
         return fma(m[i, 0], x1, m[i, 1] * x2)
-    return m[i, 0] * x1 + m[i, 1] * x2
+    return float(m[i, 0] * x1 + m[i, 1] * x2)
 
 
 def compute(
@@ -451,7 +450,7 @@ def _fma_intrinsic() -> Any:
     from numba import types
     from numba.extending import intrinsic
 
-    @intrinsic  # type: ignore[misc]
+    @intrinsic
     def fused(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
         def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
             return builder.fma(*args)

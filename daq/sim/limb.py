@@ -3,9 +3,10 @@ bending, a quantised noisy sensor with an optional on-board filter, and a delayi
 jittering link — plus faults on request (:mod:`daq.sim.faults`).
 
 The equations are stated in :mod:`daq.sim.model` and written, once, in
-:mod:`daq.sim.equations`, which the compiled trial runs too. Time is whatever the caller says it is: the
-limb advances its physics to the time it is given, so it runs as fast as a virtual clock
-allows or in step with a wall clock. Inner loops use plain floats and precomputed factors.
+:mod:`daq.sim.equations`, which the compiled trial runs too. Time is whatever the caller
+says it is: the limb advances its physics to the time it is given, so it runs as fast as
+a virtual clock allows or in step with a wall clock. Inner loops use plain floats and
+precomputed factors.
 """
 
 from __future__ import annotations

@@ -53,7 +53,13 @@ from daq.sim.params import LimbParams
 
 Array = NDArray[np.float64]
 
-__all__ = ["PITCH_SIGNS", "YAW_SIGNS", "lag_factors", "pair_duties", "ramp"]  # one definition, in daq.sim.equations
+__all__ = [
+    "PITCH_SIGNS",
+    "YAW_SIGNS",
+    "lag_factors",
+    "pair_duties",
+    "ramp",
+]  # one definition, in daq.sim.equations
 
 
 def ramp_array(x: Array) -> Array:

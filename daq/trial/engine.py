@@ -88,9 +88,7 @@ def choose_engine(
         raise ConfigError(f"unknown engine {requested!r}; choose one of: {', '.join(ENGINES)}")
     if requested == "loop":
         return "loop"
-    blockers = kernel_blockers(
-        spec, subscribers=subscribers, caller_built=caller_built, live=live
-    )
+    blockers = kernel_blockers(spec, subscribers=subscribers, caller_built=caller_built, live=live)
     if blockers and requested == "kernel":
         raise ConfigError(f"--engine kernel cannot run this trial: {blockers[0]}")
     return "loop" if blockers else "kernel"
@@ -110,10 +108,12 @@ def compiled_law(controller: Any) -> Law:
     if not isinstance(controller, DiscretePI):
         raise ConfigError(f"the kernel has no compiled form of controller {controller.name!r}")
     h = zeros if controller.h is None else controller.h
-    matrices = (np.ascontiguousarray(m, dtype=float) for m in (controller.a, controller.b,
-                controller.c, controller.d, h))  # fmt: skip
+    a, b, c, d, h = (
+        np.ascontiguousarray(m, dtype=float)
+        for m in (controller.a, controller.b, controller.c, controller.d, h)
+    )
     return Law(
-        0, *matrices, controller.h is not None, controller._identity,
+        0, a, b, c, d, h, controller.h is not None, controller._identity,
         SATURATIONS[controller._saturation.__name__], limit, fused,
     )  # fmt: skip
 
@@ -163,13 +163,13 @@ def run_on_kernel(
     would have given them, in its order. A signal while the ticks run ends the trial before
     anything is recorded; one while the recording is written is answered after it closes."""
     from daq.core.clock import VirtualClock
-    from daq.drivers import make_driver
     from daq.core.loop import applied_source
-    from daq.recording.writer import McapRecorder
     from daq.core.safety import SafetyMonitor
+    from daq.core.views import with_views
+    from daq.drivers import make_driver
+    from daq.recording.writer import McapRecorder
     from daq.sim.batch import run_kernel
     from daq.trial.spec import TrialResult, trial_info
-    from daq.core.views import with_views
 
     controller, reference = spec.make_controller(), spec.make_reference()
     driver = make_driver(spec.driver, VirtualClock(), spec.driver_options, spec.seed)
@@ -218,7 +218,8 @@ def _outcome(trial: KernelTrial, monitor: Any, period: float) -> Outcome:
             monitor.resume(
                 None if trial.why == k.WHY_STALLED else int(d[k.D_LAST_SEQUENCE]),
                 float(d[k.D_LAST_NEW_T]),
-                (float(d[k.D_VALUE_YAW]), float(d[k.D_VALUE_PITCH])) if d[k.D_HAVE_VALUES] else None,
+                (float(d[k.D_VALUE_YAW]), float(d[k.D_VALUE_PITCH]))
+                if d[k.D_HAVE_VALUES] else None,
                 float(d[k.D_SAME_SINCE]) if d[k.D_HAVE_SAME] else None,
             )  # fmt: skip
             seen = Measurement(0.0, float(d[k.D_FAIL_YAW]), float(d[k.D_FAIL_PITCH]),
@@ -250,7 +251,8 @@ def _publish(
     event(0.0, "start", f"driver {driver_name} connected")
     period = 1.0 / spec.rate_hz
     columns = _columns(trial, period)
-    done, pending = 0, None
+    done = 0
+    pending: BaseException | None = None
     try:
         if subscribers == [recorder]:
             recorder.sample_block(columns)
@@ -261,7 +263,10 @@ def _publish(
                     subscriber.sample(sample)
                 done += 1
     except KeyboardInterrupt as exc:
-        outcome, pending = Outcome("abort", "interrupted (Ctrl-C)", done, 0, 0.0, done * period), exc
+        outcome, pending = (
+            Outcome("abort", "interrupted (Ctrl-C)", done, 0, 0.0, done * period),
+            exc,
+        )
     except DaqError as exc:
         outcome = Outcome("fail", str(exc), done, 0, 0.0, done * period)
     except Exception as exc:

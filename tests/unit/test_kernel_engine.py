@@ -14,11 +14,11 @@ import pandas as pd
 import pytest
 
 from controllers import CONTROLLERS
-from daq.trial.engine import choose_engine, kernel_blockers
 from daq.core.errors import ConfigError
-from daq.recording.reader import load
 from daq.core.safety import SafetyLimits
 from daq.core.samples import Outcome, TickSample
+from daq.recording.reader import load
+from daq.trial.engine import choose_engine, kernel_blockers
 from daq.trial.spec import TrialSpec, run_trial
 from tests.support import EXAMPLE_CONTROLLER, require_example_plugin
 

@@ -54,12 +54,12 @@ def _command(*options: str) -> float:
         return time.perf_counter() - start
 
 
-def _trials(specs: list[TrialSpec]) -> tuple[float, int]:
+def _trials(specs: list[TrialSpec], engine: str = "auto") -> tuple[float, int]:
     ticks = 0
     with tempfile.TemporaryDirectory() as folder:
         start = time.perf_counter()
         for number, spec in enumerate(specs):
-            result = run_trial(spec, Path(folder) / f"{number}.mcap")
+            result = run_trial(spec, Path(folder) / f"{number}.mcap", engine=engine)
             ticks += result.outcome.ticks
         return time.perf_counter() - start, ticks
 
@@ -153,7 +153,7 @@ def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
 
     collector = _Collector()
     with tempfile.TemporaryDirectory() as folder:
-        run_trial(spec, Path(folder) / "warm.mcap", subscribers=[collector])
+        run_trial(spec, Path(folder) / "warm.mcap", subscribers=[collector], engine="loop")
         samples = collector.samples
         n = len(samples)
         period = spec.loop_settings().period_s
@@ -166,7 +166,7 @@ def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
         vectors = [m.vector() for m in measured]
 
         def whole() -> None:
-            run_trial(spec, Path(folder) / f"{time.perf_counter_ns()}.mcap")
+            run_trial(spec, Path(folder) / f"{time.perf_counter_ns()}.mcap", engine="loop")
 
         def limb() -> None:
             clock = VirtualClock()
@@ -267,12 +267,15 @@ def run() -> list[Result]:
         serial.append(_command("--jobs", "1"))
     command, command_serial = statistics.median(commands), statistics.median(serial)
     # Interleaved, so that both see the same moments of a busy machine.
-    runs, references, limbs = [], [], []
+    runs, references, limbs, loops = [], [], [], []
+    _trials(specs)  # not counted: compiles the kernel or loads it from numba's disk cache
     for _ in range(REPEATS):
         runs.append(_trials(specs))
         references.append(_python_control(specs))
         limbs.append(_limb_only(specs))
+        loops.append(_trials(specs, "loop"))
     trials = statistics.median(wall for wall, _ in runs)
+    on_loop = statistics.median(wall for wall, _ in loops)
     ticks = runs[0][1]
     limb = statistics.median(limbs)
     reference = statistics.median(references)
@@ -285,14 +288,16 @@ def run() -> list[Result]:
             f"{simulated:g} s simulated, {ticks} ticks, default --jobs; target 1.5",
         ),
         Result("the same with --jobs 1", command_serial, "s", "one process"),
-        Result("paper-campaign trials, in one process", trials, "s", "target 1.0"),
+        Result("paper-campaign trials, in one process", trials, "s", "engine auto: the kernel"),
+        Result("the same trials, --engine loop", on_loop, "s", "the timing loop"),
         Result("python-control input_output_response, same loops", reference, "s", "reference"),
         Result(
             "ratio: python-control / daq trials",
             statistics.median(ratios),
             "x",
-            f"target > 1; per pair {', '.join(f'{r:.2f}' for r in ratios)}",
+            f"target >= 20; per pair {', '.join(f'{r:.2f}' for r in ratios)}",
         ),
+        Result("ratio: loop / kernel trials", on_loop / trials, "x", "same run"),
         Result("per tick, whole trial (recording included)", trials / ticks * 1e6, "us"),
         Result("per tick, the simulated limb alone (daq/sim)", limb / ticks * 1e6, "us"),
         Result("per tick, everything else", (trials - limb) / ticks * 1e6, "us"),

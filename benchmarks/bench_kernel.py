@@ -45,7 +45,7 @@ def _batch(seeds: list[int]) -> int:
 
 def _throughput(trials: int, workers: int = 2) -> float:
     seeds = list(range(trials))
-    chunks = [seeds[i::workers * 8] for i in range(workers * 8)]
+    chunks = [seeds[i :: workers * 8] for i in range(workers * 8)]
     with ProcessPoolExecutor(workers, initializer=_warm) as pool:
         list(pool.map(_warm_only, range(workers)))  # every worker up and compiled
         start = time.perf_counter()

@@ -272,6 +272,9 @@ def _publish(
     except Exception as exc:
         reason = f"internal error: {type(exc).__name__}: {exc}"
         outcome, pending = Outcome("fail", reason, done, 0, 0.0, done * period), exc
+    except BaseException as exc:  # SystemExit: the recording is still closed, then it goes on
+        reason = f"stopped by {type(exc).__name__}"
+        outcome, pending = Outcome("fail", reason, done, 0, 0.0, done * period), exc
     whole = done == trial.ticks and pending is None and outcome.exit_status != "fail"
     time_s = outcome.end_time_s
     if whole and trial.why:

@@ -1,4 +1,4 @@
-"""The compiled kernel engine beside its references, in one run (results/kernel-*.json).
+"""The compiled kernel engine beside its references, in one run.
 
 python -m benchmarks kernel
 
@@ -20,7 +20,7 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from benchmarks import Result, write_result
+from benchmarks import Result
 from benchmarks.bench_campaign import _python_control, _trials
 from daq.campaign.schedule import load_schedule
 from daq.trial.spec import TrialSpec, run_trial
@@ -89,6 +89,4 @@ def run() -> list[Result]:
         Result("daq --help", help_s, "s", "target 0.3"),
         Result("daq run --dry-run", dry_s, "s", "target 0.5"),
     ]
-    write_result("kernel", {r.name: {"value": r.value, "unit": r.unit, "note": r.note}
-                            for r in results})  # fmt: skip
     return results

@@ -184,6 +184,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
     epoch_start = float(log[0, 0]) if log[0, 0] > 1e9 else None
     info: dict[str, Any] = {
         "spec": spec,
+        "engine": "imported",  # neither the loop nor the kernel: the lab's host ran it
         "controller": {
             "name": request.controller,
             "kp": request.kp,

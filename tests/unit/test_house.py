@@ -13,11 +13,6 @@ from tests.support import REPO
 PACKAGE = REPO / "daq"
 MODULE_LINES = 600
 FUNCTION_LINES = 80
-LONG_FUNCTIONS_ALLOWED = {
-    # The compiled closed-loop kernel is one numba function: its tick is inlined on purpose
-    # (a call per tick would cost what the kernel saves); docs/engines.md says why.
-    ("daq/sim/kernel.py", "_closed_loop"),
-}
 
 
 def product_modules() -> list[Path]:
@@ -59,7 +54,8 @@ def test_no_module_is_over_six_hundred_lines() -> None:
     assert long == {}
 
 
-def test_no_function_is_over_eighty_lines_but_the_kernel() -> None:
+def test_no_function_is_over_eighty_lines() -> None:
+    # The compiled kernel too: its tick is a few small jitted functions, inlined by numba.
     long = set()
     for path in product_modules():
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -67,4 +63,4 @@ def test_no_function_is_over_eighty_lines_but_the_kernel() -> None:
                 length = (node.end_lineno or node.lineno) - node.lineno + 1
                 if length > FUNCTION_LINES:
                     long.add((str(path.relative_to(REPO)), node.name))
-    assert long <= LONG_FUNCTIONS_ALLOWED, sorted(long - LONG_FUNCTIONS_ALLOWED)
+    assert long == set(), sorted(long)

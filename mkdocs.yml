@@ -58,6 +58,7 @@ nav:
       - Comparing controllers: guide/comparing.md
       - Sweeps: guide/sweeps.md
       - The simulated limb: guide/simulated-limb.md
+      - Engines, loop and kernel: engines.md
       - Real limbs, serial and BLE: guide/real-limbs.md
       - Firmware: guide/firmware.md
       - Replay, import and golden recordings: guide/replay-import.md

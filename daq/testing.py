@@ -2,7 +2,8 @@
 
 * :class:`ScriptedDriver` — a driver whose measurements come from a function of time,
   which records every command it is sent and can fail or stall on cue.
-* :class:`CollectingSubscriber` — keeps everything the loop publishes.
+* :class:`CollectingSubscriber` — keeps everything the loop publishes (the product's own
+  :class:`~daq.recording.memory.MemoryRecording`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,10 @@ import numpy as np
 
 from daq.core.clock import VirtualClock
 from daq.core.errors import DaqError
-from daq.core.samples import Measurement, Outcome, TickSample, Vector
+from daq.core.samples import Measurement, Vector
+from daq.recording.memory import MemoryRecording as CollectingSubscriber
+
+__all__ = ["CollectingSubscriber", "ScriptedDriver"]
 
 
 @dataclass
@@ -58,23 +62,3 @@ class ScriptedDriver:
 
     def describe(self) -> dict[str, Any]:
         return {"name": self.name}
-
-
-@dataclass
-class CollectingSubscriber:
-    info: dict[str, Any] | None = None
-    samples: list[TickSample] = field(default_factory=list)
-    events: list[tuple[float, str, str]] = field(default_factory=list)
-    outcomes: list[Outcome] = field(default_factory=list)
-
-    def start(self, info: dict[str, Any]) -> None:
-        self.info = info
-
-    def sample(self, sample: TickSample) -> None:
-        self.samples.append(sample)
-
-    def event(self, time_s: float, kind: str, message: str) -> None:
-        self.events.append((time_s, kind, message))
-
-    def stop(self, outcome: Outcome) -> None:
-        self.outcomes.append(outcome)

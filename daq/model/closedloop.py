@@ -17,7 +17,6 @@ from numpy.typing import NDArray
 
 from controllers import PlantModel
 from daq.core.errors import ConfigError
-from daq.core.samples import Outcome, TickSample
 from daq.model import fit as fit_module
 from daq.model.fit import Free, Run, Score
 from daq.sim.batch import LinearLaw
@@ -137,27 +136,6 @@ def load_closed_loop(path: Path | str) -> ClosedLoopLog:
     )
 
 
-class _Collector:
-    """Keeps each tick's measurement: the subscriber of a re-run trial."""
-
-    def __init__(self) -> None:
-        self.times: list[float] = []
-        self.angles: list[tuple[float, float]] = []
-
-    def start(self, info: dict[str, Any]) -> None:
-        pass
-
-    def sample(self, sample: TickSample) -> None:
-        self.times.append(sample.time_s)
-        self.angles.append((sample.yaw_deg, sample.pitch_deg))
-
-    def event(self, time_s: float, kind: str, message: str) -> None:
-        pass
-
-    def stop(self, outcome: Outcome) -> None:
-        pass
-
-
 def rerun_spec(
     log: ClosedLoopLog,
     params: LimbParams,
@@ -200,10 +178,11 @@ def rerun(
     from daq.core.safety import SafetyMonitor
     from daq.drivers.replay import RecordedReference
     from daq.drivers.sim import SimDriver
+    from daq.recording.memory import MemoryRecording
 
     spec = rerun_spec(log, params, unknowns)
     clock = VirtualClock()
-    collector = _Collector()
+    collector = MemoryRecording()
     loop = TimingLoop(
         SimDriver(clock, params, seed=seed),
         spec.make_controller(),

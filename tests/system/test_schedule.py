@@ -521,7 +521,7 @@ def test_a_stop_signal_while_the_manifest_is_written_waits_for_it(
             signal.raise_signal(signum)
         write_manifest(folder, rows)  # type: ignore[arg-type]
 
-    monkeypatch.setattr("daq.campaign.schedule.write_manifest", signalled_midway)
+    monkeypatch.setattr("daq.campaign.store.write_manifest", signalled_midway)
     folder = tmp_path / "campaign"
     # Ctrl-C raises here whatever this process inherited: a shell's background job starts
     # with SIGINT ignored, and Python then leaves it ignored.

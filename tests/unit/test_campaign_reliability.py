@@ -156,7 +156,7 @@ def test_a_run_whose_row_cannot_be_written_is_not_left_in_the_manifest(
             raise OutputError("disk full")
         real(where, rows)
 
-    monkeypatch.setattr("daq.campaign.schedule.write_manifest", second_start_fails)
+    monkeypatch.setattr("daq.campaign.store.write_manifest", second_start_fails)
     with pytest.raises(OutputError, match="disk full"):
         run_schedule(load_schedule(str(plan_at(tmp_path))), folder)
     assert [(row.label, row.outcome) for row in read_manifest(folder)] == [("a", "success")]

@@ -388,7 +388,7 @@ def test_the_simulated_limb_rests_at_no_cost(tmp_path: Path) -> None:
 
 def test_a_real_limb_waits_for_its_rest_pose(tmp_path: Path) -> None:
     # The schedule's own rest-pose path, with the limb reached through the in-memory link.
-    from daq.campaign.schedule import _wait_for_rest_pose
+    from daq.campaign.rest import wait_for_rest_pose_of as _wait_for_rest_pose
 
     opened: list[Watched] = []
     link, _, clock = bent_limb()

@@ -16,6 +16,7 @@ import pandas as pd
 import pytest
 
 import daq
+from daq.campaign import gridplan, jobs
 from daq.campaign import sweep as sweep_module
 from daq.campaign.manifest import folder_lock
 from daq.campaign.sweep import (
@@ -361,7 +362,7 @@ def test_a_trial_that_raises_is_an_error_row_and_the_sweep_goes_on(
             raise RuntimeError("the simulator fell over")
         return real(spec, path, collector)
 
-    monkeypatch.setattr(sweep_module, "run_spec", flaky)
+    monkeypatch.setattr(jobs, "run_spec", flaky)
     summary = run_sweep(plan_of(GRID), tmp_path / "s", InlineExecutor())
     assert (summary.ran, summary.failed) == (6, 1)
     frame = load_sweep(tmp_path / "s")
@@ -369,7 +370,7 @@ def test_a_trial_that_raises_is_an_error_row_and_the_sweep_goes_on(
     assert list(bad["point"]) == [4]
     assert bad.iloc[0]["reason"] == "RuntimeError: the simulator fell over"
     # On resume, a point that could not be run is run again; results are not.
-    monkeypatch.setattr(sweep_module, "run_spec", real)
+    monkeypatch.setattr(jobs, "run_spec", real)
     executor = InlineExecutor()
     again = run_sweep(plan_of(GRID), tmp_path / "s", executor, resume=True)
     assert (again.ran, again.skipped) == (1, 5)
@@ -619,7 +620,7 @@ def test_a_huge_plan_is_counted_from_its_axes_and_refused_in_one_line(
     def never(plan: sweep_module.SweepPlan) -> list[sweep_module.Point]:
         raise AssertionError("the plan was expanded")
 
-    monkeypatch.setattr(sweep_module, "expand", never)
+    monkeypatch.setattr(gridplan, "expand", never)
     plan = tmp_path / "huge.toml"
     plan.write_text(HUGE)
     assert parse_plan(HUGE, "huge", "huge.toml", check=False).size == 4_000_000
@@ -695,7 +696,7 @@ def test_workers_run_the_spec_checked_on_the_client_and_build_none_again(
         built.append(point.index)
         return real_build(point, where)
 
-    monkeypatch.setattr(sweep_module, "build_spec", counting)
+    monkeypatch.setattr(gridplan, "build_spec", counting)
     plan = plan_of(GRID)
     assert built == list(range(6)) and plan.trials is not None  # checked once, when parsed
     ran: list[TrialSpec] = []
@@ -707,7 +708,7 @@ def test_workers_run_the_spec_checked_on_the_client_and_build_none_again(
         ran.append(spec)
         return real_run(spec, path, collector)
 
-    monkeypatch.setattr(sweep_module, "run_spec", recording)
+    monkeypatch.setattr(jobs, "run_spec", recording)
     executor = InlineExecutor()
     run_sweep(plan, tmp_path / "s", executor)
     assert built == list(range(6))  # no point was built or checked again to run it
@@ -728,7 +729,7 @@ def test_a_bad_point_is_refused_in_one_line_before_anything_runs(
     tmp_path: Path, cli: Callable[..., CliResult], monkeypatch: pytest.MonkeyPatch
 ) -> None:
     started: list[object] = []
-    monkeypatch.setattr(sweep_module, "run_point", started.append)
+    monkeypatch.setattr(jobs, "run_point", started.append)
     import daq.cli.sweep
 
     def no_cluster(*args: object) -> None:
@@ -794,7 +795,7 @@ def test_scratch_files_are_deleted_after_each_trial_whatever_happens(
             raise RuntimeError("the simulator fell over")
         return result
 
-    monkeypatch.setattr(sweep_module, "run_spec", looking)
+    monkeypatch.setattr(jobs, "run_spec", looking)
     run_sweep(plan_of(text), tmp_path / "s", InlineExecutor())
     assert seen == [[".json", ".mcap"], [".json", ".mcap"]]  # one task's files at a time
     assert list(load_sweep(tmp_path / "s")["outcome"]) == ["success", ERROR]
@@ -813,7 +814,7 @@ def test_warm_up_runs_a_short_trial_and_leaves_nothing(monkeypatch: pytest.Monke
         durations.append(spec.duration_s)
         return real(spec, path, collector)
 
-    monkeypatch.setattr(sweep_module, "run_spec", short)
+    monkeypatch.setattr(jobs, "run_spec", short)
     sweep_module.warm_up(task)
     assert durations == [0.1] and list(sweep_module.scratch_folder().iterdir()) == []
 

@@ -147,9 +147,10 @@ def run_schedule(
     early raises :class:`ScheduleStoppedError` at once, unless ``keep_going``; then it is
     listed in the result's ``failures``. A Ctrl-C, SIGTERM or SIGHUP stops the schedule with
     :class:`~daq.core.errors.InterruptedByUserError`, no row left ``running``. ``subscribers``
-    makes each trial's extra subscribers (a progress display); ``on_progress`` is told how
-    many trials are done as each ends. The folder is locked for the run
-    (:func:`~daq.campaign.manifest.folder_lock`): a second process is refused.
+    makes each trial's extra subscribers (a progress display); with ``jobs`` > 1,
+    ``on_progress`` is told how many trials are done as each ends instead. The folder is
+    locked for the run (:func:`~daq.campaign.manifest.folder_lock`): a second process is
+    refused.
 
     ``jobs`` > 1 runs the trials in that many worker processes (simulated trials only; no
     rests, since no limb warms up, and no ``subscribers``); the manifest keeps run order.
@@ -175,7 +176,10 @@ def run_schedule(
         to_run = _to_run(plan, store, folder, resume, retry_aborted)
         executor = _executor(to_run, jobs, rest_s)
         progress = engine.Progress(len(plan.runs), skipped=len(plan.runs) - len(to_run))
-        engine.run(to_run, store, executor, progress, on_progress=on_progress)
+        # In this process each trial shows its own progress (``subscribers``); in workers,
+        # the campaign's count of trials done is what there is to show.
+        shown = None if executor.in_process else on_progress
+        engine.run(to_run, store, executor, progress, on_progress=shown)
         return store.result()
 
 

@@ -36,7 +36,7 @@ from daq.campaign.manifest import (
     utc_now,
     write_manifest,
 )
-from daq.campaign.stopping import signals_held
+from daq.campaign.stopping import Terminated, signals_held, stopped_by
 from daq.campaign.trials import PlannedTrial
 from daq.core.errors import (
     ConfigError,
@@ -222,8 +222,12 @@ class RecordingStore:
         if in_process and self.rows:  # not the campaign's very first trial: may be warm
             rest.rest(rest.rest_seconds(self.resting.rest_s, planned.spec), self.resting.sleep)
             rest.wait_for_rest_pose_of(planned, self.resting.open_limb)
-        with signals_held():
-            path = self._start_row(number, planned)
+        try:
+            with signals_held():
+                path = self._start_row(number, planned)
+        except (KeyboardInterrupt, Terminated) as stop:  # came as the row was written
+            self.abandon(work, stopped_by(stop))
+            raise
         job = Recording(planned.spec, path)
         if in_process:
             return functools.partial(record_trial, subscribers=self.resting.subscribers()), job

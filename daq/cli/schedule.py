@@ -15,7 +15,7 @@ from daq.cli.choices import DriverName
 from daq.cli.links import ble_driver_options
 
 if TYPE_CHECKING:
-    from daq.campaign.schedule import Schedule
+    from daq.campaign.schedule import Schedule, ScheduleRun
 
 log = logging.getLogger(__name__)
 
@@ -84,26 +84,11 @@ def schedule(
 ) -> None:
     """Run every trial of a schedule in order (each checked before the first starts)."""
     from daq.analysis.report import render, report_frame
-    from daq.campaign.schedule import (
-        builtin_schedules,
-        load_schedule,
-        newest_campaign,
-        run_schedule,
-        schedule_keys,
-    )
-    from daq.cli.console import ProgressDisplay, summary_lines
+    from daq.campaign.schedule import builtin_schedules, load_schedule, newest_campaign
     from daq.core.errors import ConfigError
 
     if list_keys:
-        keys = schedule_keys()
-        width = max(len(key.name) for key in keys)
-        kinds = max(len(key.type) for key in keys)
-        defaults = max(len(key.default) for key in keys)
-        for key in keys:
-            print(
-                f"{key.name:<{width}}  {key.type:<{kinds}}  {key.default:<{defaults}}  "
-                f"{key.meaning}"
-            )
+        _print_keys()
         return
     if list_builtin or name is None:
         for builtin, summary in builtin_schedules().items():
@@ -133,25 +118,60 @@ def schedule(
         log.info("resuming %s, the newest campaign of %s", folder, plan.name)
     else:
         folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
-    done = run_schedule(
-        plan,
-        folder,
-        rest_s=rest,
-        keep_going=keep_going,
-        resume=resume,
-        retry_aborted=retry_aborted,
-        jobs=jobs,
-        subscribers=lambda: [ProgressDisplay()],
-        on_trial=lambda number, report: (
-            print("\n".join(summary_lines(report.row))) if report.row else None
-        ),
-    )
+    done = _run(plan, folder, rest, keep_going, resume, retry_aborted, jobs)
     print(f"\n{folder}")
     if done.recordings:
         table = report_frame(done.recordings)
         table["recording"] = [str(path.relative_to(folder)) for path in done.recordings]
         print(render(table, "table"))
     done.raise_for_failures()
+
+
+def _print_keys() -> None:
+    from daq.campaign.keys import schedule_keys
+
+    keys = schedule_keys()
+    width = max(len(key.name) for key in keys)
+    kinds = max(len(key.type) for key in keys)
+    defaults = max(len(key.default) for key in keys)
+    for key in keys:
+        print(f"{key.name:<{width}}  {key.type:<{kinds}}  {key.default:<{defaults}}  {key.meaning}")
+
+
+def _run(
+    plan: Schedule,
+    folder: Path,
+    rest: float | None,
+    keep_going: bool,
+    resume: bool,
+    retry_aborted: bool,
+    jobs: int | None,
+) -> ScheduleRun:
+    """The campaign run, each trial's summary printed as it ends."""
+    from daq.campaign.schedule import run_schedule
+    from daq.cli.console import ProgressDisplay, stderr, summary_lines
+    from daq.cli.sweep import _Display
+
+    # Trials in workers: a bar of how many are done, at a terminal (elsewhere each trial's
+    # summary lines say it).
+    display = _Display(quiet=not stderr.is_terminal, name="schedule")
+    try:
+        return run_schedule(
+            plan,
+            folder,
+            rest_s=rest,
+            keep_going=keep_going,
+            resume=resume,
+            retry_aborted=retry_aborted,
+            jobs=jobs,
+            subscribers=lambda: [ProgressDisplay()],
+            on_progress=display.update,
+            on_trial=lambda number, report: (
+                print("\n".join(summary_lines(report.row))) if report.row else None
+            ),
+        )
+    finally:
+        display.stop()
 
 
 def _print_plan(plan: Schedule, rest_s: float | None, *, as_json: bool) -> None:

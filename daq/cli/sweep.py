@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from rich.console import Console
     from rich.progress import Progress as RichProgress
 
-    from daq.campaign.sweep import Progress
+    from daq.campaign.engine import Progress
 
 
 def sweep(
@@ -37,6 +37,15 @@ def sweep(
         int | None,
         typer.Option(
             help="Worker processes of the local cluster (one thread each).", show_default="2"
+        ),
+    ] = None,
+    jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--jobs",
+            "-j",
+            help="Run the trials in this many processes on this machine instead of on Dask "
+            "(1: in this process).",
         ),
     ] = None,
     scheduler: Annotated[
@@ -79,40 +88,21 @@ def sweep(
 
     Example: daq sweep robust-vs-measured --out runs/rvm --workers 2; daq plot runs/rvm -o map.png
     """
-    from daq.campaign.sweep import MAX_TRIALS, builtin_sweeps, interrupted_by, read_security
+    from daq.campaign.sweep import builtin_sweeps, interrupted_by, read_security
 
     if list_builtin or plan_name is None:
         for name, about in builtin_sweeps().items():
             print(f"{name:<22} {about}")
         return
-    if workers is not None and scheduler is not None:
-        raise ConfigError(
-            "give --workers (a local cluster) or --scheduler (a running one), not both"
-        )
-    if workers is not None and not 1 <= workers <= 256:
-        raise ConfigError(f"--workers must be between 1 and 256, got {workers}")
-    if not 0.1 <= flush_every <= 3600:
-        raise ConfigError(
-            f"--flush-every must be between 0.1 and 3600 seconds, got {flush_every:g}"
-        )
-    if resume and out is None:
-        raise ConfigError("--resume needs the sweep's folder: --out DIR")
-    if max_trials is None:
-        max_trials = MAX_TRIALS
-    if max_trials < 1:
-        raise ConfigError(f"--max-trials must be at least 1, got {max_trials}")
-    if security is not None and scheduler is None:
-        raise ConfigError("--security is for --scheduler: the local cluster makes its own")
-    if security is not None and not str(scheduler).startswith("tls://"):
-        raise ConfigError(f"--security needs a tls:// --scheduler address, got {scheduler}")
+    _check_where(jobs, workers, scheduler)
+    max_trials = _check_options(flush_every, resume, out, max_trials, security, scheduler)
     credentials = read_security(security) if security is not None else None
     try:
         with _signals_as_interrupt():
             _sweep(
                 plan_name,
                 out,
-                workers,
-                scheduler,
+                (jobs, workers, scheduler),
                 credentials,
                 resume,
                 keep_recordings,
@@ -127,11 +117,68 @@ def sweep(
         ) from None
 
 
+def _check_options(
+    flush_every: float,
+    resume: bool,
+    out: Path | None,
+    max_trials: int | None,
+    security: Path | None,
+    scheduler: str | None,
+) -> int:
+    """Options that do not go together, or out of range, in one line; the trial limit."""
+    from daq.campaign.sweep import MAX_TRIALS
+
+    if not 0.1 <= flush_every <= 3600:
+        raise ConfigError(
+            f"--flush-every must be between 0.1 and 3600 seconds, got {flush_every:g}"
+        )
+    if resume and out is None:
+        raise ConfigError("--resume needs the sweep's folder: --out DIR")
+    if max_trials is None:
+        max_trials = MAX_TRIALS
+    if max_trials < 1:
+        raise ConfigError(f"--max-trials must be at least 1, got {max_trials}")
+    if security is not None and scheduler is None:
+        raise ConfigError("--security is for --scheduler: the local cluster makes its own")
+    if security is not None and not str(scheduler).startswith("tls://"):
+        raise ConfigError(f"--security needs a tls:// --scheduler address, got {scheduler}")
+    return max_trials
+
+
+def _check_where(jobs: int | None, workers: int | None, scheduler: str | None) -> None:
+    """Where the trials run: --jobs (processes here), --workers (a local Dask cluster) or
+    --scheduler (a running one), one at most."""
+    given = [name for name, value in (("--jobs", jobs), ("--workers", workers)) if value]
+    if scheduler is not None:
+        given.append("--scheduler")
+    if len(given) > 1:
+        which = "all three" if len(given) == 3 else f"both {given[0]} and {given[1]}"
+        raise ConfigError(
+            "give --jobs (processes here), --workers (a local cluster) or --scheduler "
+            f"(a running one), not {which}"
+        )
+    if jobs is not None and not 1 <= jobs <= 256:
+        raise ConfigError(f"--jobs must be between 1 and 256, got {jobs}")
+    if workers is not None and not 1 <= workers <= 256:
+        raise ConfigError(f"--workers must be between 1 and 256, got {workers}")
+
+
+def _executor(
+    where: tuple[int | None, int | None, str | None], credentials: dict[str, str] | None
+) -> contextlib.AbstractContextManager[Any]:
+    """The executor the options ask for, closed on every exit."""
+    from daq.campaign.executors import InlineExecutor, ProcessExecutor
+
+    jobs, workers, scheduler = where
+    if jobs is not None:
+        return contextlib.nullcontext(ProcessExecutor(jobs) if jobs > 1 else InlineExecutor())
+    return _Cluster(workers, scheduler, credentials)
+
+
 def _sweep(
     plan_name: str,
     out: Path | None,
-    workers: int | None,
-    scheduler: str | None,
+    where: tuple[int | None, int | None, str | None],
     credentials: dict[str, str] | None,
     resume: bool,
     keep_recordings: bool,
@@ -157,7 +204,7 @@ def _sweep(
         print(f"all {plan.size} points valid")
         return
     folder = out or Path("runs") / f"{plan.name}-{dt.datetime.now():%Y%m%d-%H%M%S}"
-    with _Cluster(workers, scheduler, credentials) as executor:
+    with _executor(where, credentials) as executor:
         display = _Display(quiet)
         try:
             summary = run_sweep(
@@ -306,6 +353,7 @@ class _Display:
         *,
         every_s: float = 5.0,
         clock: Callable[[], float] = time.monotonic,
+        name: str = "sweep",
     ) -> None:
         from daq.cli.console import stderr
 
@@ -314,6 +362,7 @@ class _Display:
         self.terminal = self.console.is_terminal
         self.every_s = every_s
         self.clock = clock
+        self.name = name
         self.bar: RichProgress | None = None
         self.task: Any = None
         self.last: Progress | None = None
@@ -347,7 +396,7 @@ class _Display:
             )
 
             self.bar = Progress(
-                TextColumn("[bold]sweep"),
+                TextColumn(f"[bold]{self.name}"),
                 BarColumn(),
                 MofNCompleteColumn(),
                 TextColumn("{task.fields[failed]} failed · {task.fields[rate]}"),
@@ -357,7 +406,7 @@ class _Display:
                 console=self.console,
             )
             self.task = self.bar.add_task(
-                "sweep",
+                self.name,
                 total=progress.total,
                 completed=progress.skipped,
                 failed=0,
@@ -376,7 +425,7 @@ class _Display:
         rate = progress.rate
         left = (progress.total - finished) / rate if rate > 0 else math.nan
         text = (
-            f"sweep: {finished} of {progress.total} done, {progress.failed} failed, "
+            f"{self.name}: {finished} of {progress.total} done, {progress.failed} failed, "
             f"{rate:.2f} trials/s"
         )
         if finished < progress.total and math.isfinite(left):

@@ -83,6 +83,7 @@ nav:
           - daq.campaign: reference/api/daq.campaign.md
           - controllers: reference/api/controllers.md
       - Architecture: architecture.md
+      - The campaign engine: campaigns.md
       - Link protocol: protocol.md
       - Stability analysis: stability.md
       - Firmware: firmware/README.md

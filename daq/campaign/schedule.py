@@ -37,6 +37,7 @@ from daq.campaign.plan import SCHEDULES, read_schedule
 from daq.campaign.plans import shipped_plans
 from daq.campaign.rest import HARDWARE_REST_S as HARDWARE_REST_S
 from daq.campaign.rest import REAL_LIMB_DRIVERS as REAL_LIMB_DRIVERS
+from daq.campaign.rest import REST_POLL_S as REST_POLL_S
 from daq.campaign.rest import RestPose as RestPose
 from daq.campaign.rest import open_limb as _open_limb
 from daq.campaign.rest import rest_seconds

@@ -32,8 +32,9 @@ from benchmarks import Result
 from daq.campaign.schedule import load_schedule
 from daq.core.clock import VirtualClock
 from daq.core.safety import SafetyMonitor
-from daq.core.samples import Measurement, Outcome, TickSample
+from daq.core.samples import Measurement, Outcome
 from daq.drivers import make_driver
+from daq.recording.memory import MemoryRecording
 from daq.recording.writer import McapRecorder
 from daq.sim.limb import SimulatedLimb
 from daq.trial.spec import TrialSpec, run_trial
@@ -122,23 +123,6 @@ def _python_control(specs: list[TrialSpec]) -> float:
     return time.perf_counter() - start
 
 
-class _Collector:
-    def __init__(self) -> None:
-        self.samples: list[TickSample] = []
-
-    def start(self, info: dict[str, Any]) -> None:
-        pass
-
-    def sample(self, sample: TickSample) -> None:
-        self.samples.append(sample)
-
-    def event(self, time_s: float, kind: str, message: str) -> None:
-        pass
-
-    def stop(self, outcome: Outcome) -> None:
-        pass
-
-
 def _timed(fn: Any) -> float:
     """CPU seconds of ``fn()`` (every thread of the process: the recorder's writer too), so
     that other processes sharing the machine count far less than in a wall time."""
@@ -151,7 +135,7 @@ def split(spec: TrialSpec, repeats: int = REPEATS) -> dict[str, float]:
     """CPU microseconds per tick of each stage of ``spec``'s trial, best of ``repeats``."""
     import asyncio
 
-    collector = _Collector()
+    collector = MemoryRecording()
     with tempfile.TemporaryDirectory() as folder:
         run_trial(spec, Path(folder) / "warm.mcap", subscribers=[collector], engine="loop")
         samples = collector.samples

@@ -20,67 +20,75 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
+_NameOption = Annotated[
+    str | None, typer.Argument(help="A schedule .toml file, or the name of a shipped one.")
+]
+_OutOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--out", "-o", help="Folder for the recordings.", show_default="runs/<schedule>-<time>/"
+    ),
+]
+_DryRunOption = Annotated[bool, typer.Option(help="Check every trial and list them; run nothing.")]
+_KeepGoingOption = Annotated[
+    bool, typer.Option(help="Run the remaining trials after one ends early.")
+]
+_ResumeOption = Annotated[
+    bool,
+    typer.Option(
+        help="Continue an interrupted campaign in --out (default: the newest one of this "
+        "schedule under runs/): finished trials are not run again."
+    ),
+]
+_RetryAbortedOption = Annotated[
+    bool,
+    typer.Option(help="With --resume: run again the trials a safety stop aborted."),
+]
+_JobsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--jobs",
+        "-j",
+        help="Run simulated trials in this many processes side by side.",
+        show_default="one per CPU if every trial is simulated and no --rest, else 1",
+        envvar="DAQ_JOBS",
+    ),
+]
+_AsJsonOption = Annotated[
+    bool, typer.Option("--json", help="With --dry-run: every run's settings as JSON.")
+]
+_ListBuiltinOption = Annotated[bool, typer.Option("--list", help="List the shipped schedules.")]
+_ListKeysOption = Annotated[bool, typer.Option("--keys", help="List every key a schedule may set.")]
+_DriverOption = Annotated[
+    DriverName | None, typer.Option(help="Run every trial on this driver instead.")
+]
+_RestOption = Annotated[
+    float | None,
+    typer.Option(
+        help="Seconds between trials for the coils to cool.",
+        # daq.campaign.schedule.HARDWARE_REST_S, not imported here: the CLI starts fast.
+        show_default="30 on a real limb, 0 on the simulated one",
+    ),
+]
+
+
 def schedule(
-    name: Annotated[
-        str | None, typer.Argument(help="A schedule .toml file, or the name of a shipped one.")
-    ] = None,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--out", "-o", help="Folder for the recordings.", show_default="runs/<schedule>-<time>/"
-        ),
-    ] = None,
-    dry_run: Annotated[
-        bool, typer.Option(help="Check every trial and list them; run nothing.")
-    ] = False,
-    keep_going: Annotated[
-        bool, typer.Option(help="Run the remaining trials after one ends early.")
-    ] = False,
-    resume: Annotated[
-        bool,
-        typer.Option(
-            help="Continue an interrupted campaign in --out (default: the newest one of this "
-            "schedule under runs/): finished trials are not run again."
-        ),
-    ] = False,
-    retry_aborted: Annotated[
-        bool,
-        typer.Option(help="With --resume: run again the trials a safety stop aborted."),
-    ] = False,
-    jobs: Annotated[
-        int | None,
-        typer.Option(
-            "--jobs",
-            "-j",
-            help="Run simulated trials in this many processes side by side.",
-            show_default="one per CPU if every trial is simulated and no --rest, else 1",
-            envvar="DAQ_JOBS",
-        ),
-    ] = None,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="With --dry-run: every run's settings as JSON.")
-    ] = False,
-    list_builtin: Annotated[
-        bool, typer.Option("--list", help="List the shipped schedules.")
-    ] = False,
-    list_keys: Annotated[
-        bool, typer.Option("--keys", help="List every key a schedule may set.")
-    ] = False,
-    driver: Annotated[
-        DriverName | None, typer.Option(help="Run every trial on this driver instead.")
-    ] = None,
+    name: _NameOption = None,
+    out: _OutOption = None,
+    dry_run: _DryRunOption = False,
+    keep_going: _KeepGoingOption = False,
+    resume: _ResumeOption = False,
+    retry_aborted: _RetryAbortedOption = False,
+    jobs: _JobsOption = None,
+    as_json: _AsJsonOption = False,
+    list_builtin: _ListBuiltinOption = False,
+    list_keys: _ListKeysOption = False,
+    driver: _DriverOption = None,
     port: Annotated[str | None, typer.Option(help="serial: the port.")] = None,
     address: Annotated[str | None, typer.Option(help="ble: the limb's address.")] = None,
     device_name: Annotated[str | None, typer.Option("--name", help="ble: the limb's name.")] = None,
     plant: Annotated[Path | None, typer.Option(help="sim: a plant parameter file.")] = None,
-    rest: Annotated[
-        float | None,
-        typer.Option(
-            help="Seconds between trials for the coils to cool.",
-            # daq.campaign.schedule.HARDWARE_REST_S, not imported here: the CLI starts fast.
-            show_default="30 on a real limb, 0 on the simulated one",
-        ),
-    ] = None,
+    rest: _RestOption = None,
 ) -> None:
     """Run every trial of a schedule in order (each checked before the first starts)."""
     from daq.analysis.report import render, report_frame

@@ -22,65 +22,74 @@ if TYPE_CHECKING:
     from daq.campaign.engine import Progress
 
 
+_PlanNameOption = Annotated[
+    str | None,
+    typer.Argument(metavar="PLAN", help="A sweep plan .toml file, or a shipped one's name."),
+]
+_OutOption = Annotated[
+    Path | None,
+    typer.Option("--out", "-o", help="Folder for the table.", show_default="runs/<plan>-<time>/"),
+]
+_WorkersOption = Annotated[
+    int | None,
+    typer.Option(help="Worker processes of the local cluster (one thread each).", show_default="2"),
+]
+_JobsOption = Annotated[
+    int | None,
+    typer.Option(
+        "--jobs",
+        "-j",
+        help="Run the trials in this many processes on this machine instead of on Dask "
+        "(1: in this process).",
+    ),
+]
+_SchedulerOption = Annotated[
+    str | None,
+    typer.Option(
+        help="A running Dask scheduler's address (tcp://HOST:PORT or tls://HOST:PORT) instead."
+    ),
+]
+_SecurityOption = Annotated[
+    Path | None,
+    typer.Option(
+        help="For a tls:// --scheduler: a TOML file naming this client's TLS files "
+        "(tls_ca_file, tls_client_cert, tls_client_key)."
+    ),
+]
+_ResumeOption = Annotated[
+    bool, typer.Option(help="Finish the sweep in --out: run only the points without a row.")
+]
+_KeepRecordingsOption = Annotated[
+    bool, typer.Option(help="Keep every trial's MCAP in <out>/recordings/.")
+]
+_FlushEveryOption = Annotated[
+    float,
+    typer.Option(help="Write finished rows at least this often, seconds (and on any exit)."),
+]
+_DryRunOption = Annotated[
+    bool, typer.Option(help="Print the plan's size, then check every point; run nothing.")
+]
+_MaxTrialsOption = Annotated[
+    int | None,
+    typer.Option(
+        help="Refuse a plan of more trials than this (a typo in an axis, most likely).",
+        show_default="100000",
+    ),
+]
+
+
 def sweep(
-    plan_name: Annotated[
-        str | None,
-        typer.Argument(metavar="PLAN", help="A sweep plan .toml file, or a shipped one's name."),
-    ] = None,
-    out: Annotated[
-        Path | None,
-        typer.Option(
-            "--out", "-o", help="Folder for the table.", show_default="runs/<plan>-<time>/"
-        ),
-    ] = None,
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            help="Worker processes of the local cluster (one thread each).", show_default="2"
-        ),
-    ] = None,
-    jobs: Annotated[
-        int | None,
-        typer.Option(
-            "--jobs",
-            "-j",
-            help="Run the trials in this many processes on this machine instead of on Dask "
-            "(1: in this process).",
-        ),
-    ] = None,
-    scheduler: Annotated[
-        str | None,
-        typer.Option(
-            help="A running Dask scheduler's address (tcp://HOST:PORT or tls://HOST:PORT) instead."
-        ),
-    ] = None,
-    security: Annotated[
-        Path | None,
-        typer.Option(
-            help="For a tls:// --scheduler: a TOML file naming this client's TLS files "
-            "(tls_ca_file, tls_client_cert, tls_client_key)."
-        ),
-    ] = None,
-    resume: Annotated[
-        bool, typer.Option(help="Finish the sweep in --out: run only the points without a row.")
-    ] = False,
-    keep_recordings: Annotated[
-        bool, typer.Option(help="Keep every trial's MCAP in <out>/recordings/.")
-    ] = False,
-    flush_every: Annotated[
-        float,
-        typer.Option(help="Write finished rows at least this often, seconds (and on any exit)."),
-    ] = 10.0,
-    dry_run: Annotated[
-        bool, typer.Option(help="Print the plan's size, then check every point; run nothing.")
-    ] = False,
-    max_trials: Annotated[
-        int | None,
-        typer.Option(
-            help="Refuse a plan of more trials than this (a typo in an axis, most likely).",
-            show_default="100000",
-        ),
-    ] = None,
+    plan_name: _PlanNameOption = None,
+    out: _OutOption = None,
+    workers: _WorkersOption = None,
+    jobs: _JobsOption = None,
+    scheduler: _SchedulerOption = None,
+    security: _SecurityOption = None,
+    resume: _ResumeOption = False,
+    keep_recordings: _KeepRecordingsOption = False,
+    flush_every: _FlushEveryOption = 10.0,
+    dry_run: _DryRunOption = False,
+    max_trials: _MaxTrialsOption = None,
     list_builtin: Annotated[bool, typer.Option("--list", help="List the shipped plans.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:

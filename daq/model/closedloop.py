@@ -6,9 +6,8 @@ together for ``daq model show`` and the closed-loop calibration.
 
 from __future__ import annotations
 
-import math
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+import importlib
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,12 +18,28 @@ from controllers import PlantModel
 from daq.core.errors import ConfigError
 from daq.core.samples import Outcome, TickSample
 from daq.model import fit as fit_module
-from daq.model.fit import Free, Run, Score
 from daq.sim.batch import LinearLaw
 from daq.sim.model import identified_gain_matrix
-from daq.sim.params import LimbParams, Uncertainty
+from daq.sim.params import LimbParams
 
 if TYPE_CHECKING:
+    from daq.model.calibration import FullCalibration as FullCalibration
+    from daq.model.calibration import LogScore as LogScore
+    from daq.model.calibration import Validation as Validation
+    from daq.model.calibration import calibrate_all as calibrate_all
+    from daq.model.calibration import load_data as load_data
+    from daq.model.calibration import score_log as score_log
+    from daq.model.calibration import validate_all as validate_all
+    from daq.model.joint import WEIGHTINGS as WEIGHTINGS
+    from daq.model.joint import JointFit as JointFit
+    from daq.model.joint import autocorrelation_factor as autocorrelation_factor
+    from daq.model.joint import best_start_scale as best_start_scale
+    from daq.model.joint import closed_loop_divisors as closed_loop_divisors
+    from daq.model.joint import closed_loop_parts as closed_loop_parts
+    from daq.model.joint import closed_loop_residuals as closed_loop_residuals
+    from daq.model.joint import fit_joint as fit_joint
+    from daq.model.joint import fit_joint_from_starts as fit_joint_from_starts
+    from daq.model.joint import gauss_newton_uncertainty as gauss_newton_uncertainty
     from daq.trial.spec import TrialSpec
 
 Array = NDArray[np.float64]
@@ -316,502 +331,43 @@ def at_log_times(log: ClosedLoopLog, times: Array, angles: Array) -> Array:
     return out
 
 
-# -- the joint fit: open-loop runs and closed-loop logs ------------------------------------
+# -- the joint fit and the calibration: daq.model.joint, daq.model.calibration ------------
 SCALE_BOUNDS = fit_module.SCALE_BOUNDS
 
-
-@dataclass
-class JointFit:
-    params: LimbParams
-    """The fitted limb, with the fitted lab loop and the fit's uncertainty recorded."""
-    unknowns: LoopUnknowns
-    cost: float
-    evaluations: int
-
-
-def closed_loop_residuals(
-    logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
-) -> Array:
-    """Simulated minus logged angles at every log time of every log, one array."""
-    return np.concatenate(closed_loop_parts(logs, params, unknowns))
-
-
-def closed_loop_parts(
-    logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
-) -> list[Array]:
-    """Simulated minus logged angles at every log time, one array per log."""
-    gain = identified_gain_matrix(params)
-    laws: dict[tuple[Any, ...], tuple[TrialSpec, LinearLaw]] = {}
-    return [
-        (rerun_batch(log, params, unknowns, gain=gain, laws=laws) - log.outputs).ravel()
-        for log in logs
-    ]
-
-
-WEIGHTINGS = {
-    "sample": "each closed-loop sample weighs the same (long, slow logs dominate)",
-    "log": "each closed-loop log weighs the same, whatever its length (a 15 s trajectory "
-    "as much as a 120 s one)",
-}
-"""How the joint fit weighs the closed-loop logs against each other. The shipped limb is
-fitted with ``sample``; ``log`` gives the short, fast trajectories as much say as the slow
-ones (held-out comparison: benchmarks/README.md, *Simulated limb fidelity*)."""
-
-
-def closed_loop_divisors(lengths: Sequence[int], weighting: str = "sample") -> list[float]:
-    """What each closed-loop log's residuals are divided by in the joint fit, for logs of
-    ``lengths`` samples: the group's squared residuals weigh 1 in all, shared out per
-    sample (``sample``: the root of the group's sample count) or per log (``log``: the
-    root of the number of logs times the log's own count), see :data:`WEIGHTINGS`."""
-    if weighting not in WEIGHTINGS:
-        raise ConfigError(
-            f"unknown weighting {weighting!r}; choose one of: {', '.join(WEIGHTINGS)}"
-        )
-    if weighting == "sample":
-        return [math.sqrt(max(sum(lengths), 1)) for _ in lengths]
-    return [math.sqrt(len(lengths) * max(n, 1)) for n in lengths]
-
-
-def fit_joint(
-    runs: Sequence[Run],
-    logs: Sequence[ClosedLoopLog],
-    base: LimbParams | None = None,
-    *,
-    free_set: Sequence[Free] | None = None,
-    rate_hz: float = 100.0,
-    pi_form: str = "standard",
-    start_scale: float = 1.0,
-    max_nfev: int = 40,
-    weighting: str = "sample",
-    progress: Callable[[str], None] | None = None,
-) -> JointFit:
-    """Least squares over the plant's free parameters and the controller-model scale, on
-    open-loop runs (per-run mean offset, training only) and closed-loop logs (simulated
-    minus logged angles) together, each group weighted by its own sample count so that
-    neither swamps the other; within the closed-loop group, ``weighting`` (one of
-    :data:`WEIGHTINGS`) weighs the logs."""
-    from scipy.optimize import least_squares
-
-    from daq.model import fit
-
-    base = base or LimbParams()
-    free = tuple(free_set if free_set is not None else fit.JOINT)
-    n_open = max(sum(r.samples for r in runs), 1)
-    divisors = closed_loop_divisors([len(log.times) for log in logs], weighting)
-    calls = [0]
-
-    def split(vector: Array) -> tuple[LimbParams, LoopUnknowns]:
-        params = fit.to_params(vector[:-1], base, free)
-        return params, LoopUnknowns(float(10.0 ** vector[-1]), rate_hz, pi_form)
-
-    def objective(vector: Array) -> Array:
-        calls[0] += 1
-        params, unknowns = split(vector)
-        parts = [
-            fit.residuals(fit.simulate_run(params, r), r, "mean").ravel() / np.sqrt(n_open)
-            for r in runs
-        ]
-        if logs:
-            closed = closed_loop_parts(logs, params, unknowns)
-            parts += [r / d for r, d in zip(closed, divisors, strict=True)]
-        return np.concatenate(parts)
-
-    start = [_current(base, f) for f in free]
-    x0 = np.array([*start, np.log10(start_scale)])
-    low = np.array([f.low for f in free] + [np.log10(SCALE_BOUNDS[0])])
-    high = np.array([f.high for f in free] + [np.log10(SCALE_BOUNDS[1])])
-    x0 = np.clip(x0, low + 1e-9 * (high - low), high - 1e-9 * (high - low))
-    if progress is not None:
-        progress(f"joint fit: {len(runs)} open-loop runs, {len(logs)} closed-loop logs")
-    # Finite differences of 0.1 % of each parameter: the sensor's 1/32 deg steps make the
-    # closed-loop residuals piecewise constant at the default (1e-8) steps.
-    result = least_squares(
-        objective,
-        x0,
-        bounds=(low, high),
-        x_scale=(high - low) / 20,
-        diff_step=1e-3,
-        max_nfev=max_nfev,
-    )
-    params, unknowns = split(result.x)
-    names = [f.dotted for f in free] + ["lab_loop.log10_model_scale"]
-    params = replace(
-        params,
-        lab_loop=replace(
-            params.lab_loop,
-            model_scale=unknowns.model_scale,
-            rate_hz=unknowns.rate_hz,
-            pi_form=unknowns.pi_form,
+_MOVED = {
+    **dict.fromkeys(
+        (
+            "JointFit",
+            "closed_loop_residuals",
+            "closed_loop_parts",
+            "WEIGHTINGS",
+            "closed_loop_divisors",
+            "fit_joint",
+            "gauss_newton_uncertainty",
+            "autocorrelation_factor",
+            "fit_joint_from_starts",
+            "best_start_scale",
         ),
-        uncertainty=gauss_newton_uncertainty(names, result.x, result.jac, result.fun),
-    )
-    return JointFit(params, unknowns, float(result.cost), calls[0])
+        "joint",
+    ),
+    **dict.fromkeys(
+        (
+            "LogScore",
+            "score_log",
+            "load_data",
+            "FullCalibration",
+            "calibrate_all",
+            "Validation",
+            "validate_all",
+        ),
+        "calibration",
+    ),
+}
 
 
-def gauss_newton_uncertainty(
-    names: Sequence[str], x: Array, jac: Array, residual: Array
-) -> Uncertainty:
-    """Means, standard deviations and correlations from s²·(JᵀJ)⁻¹ at the optimum (a
-    pseudo-inverse: directions the data do not pin get the widest spread they allow).
-
-    The residuals of a log are strongly autocorrelated (a sample 0.1 s after another says
-    little new), which the plain formula ignores; the covariance is inflated by the AR(1)
-    variance factor (1 + ρ)/(1 − ρ) of the residuals' lag-one autocorrelation ρ."""
-    m, n = jac.shape
-    s2 = float(residual @ residual) / max(m - n, 1)
-    cov = np.linalg.pinv(jac.T @ jac) * s2 * autocorrelation_factor(residual)
-    std = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        corr = np.where(np.outer(std, std) > 0, cov / np.outer(std, std), 0.0)
-    np.fill_diagonal(corr, 1.0)
-    return Uncertainty(
-        names=tuple(names),
-        mean=tuple(float(v) for v in x),
-        std=tuple(float(v) for v in std),
-        correlation=tuple(tuple(round(float(c), 6) for c in row) for row in np.clip(corr, -1, 1)),
-        method="Gauss-Newton covariance s^2 (J^T J)^-1 of the joint fit (weighted residuals), "
-        "inflated by (1 + rho)/(1 - rho) for the residuals' lag-one autocorrelation rho",
-    )
-
-
-def autocorrelation_factor(residual: Array) -> float:
-    """(1 + ρ)/(1 − ρ) for the lag-one autocorrelation ρ of ``residual`` (ρ < 0 counts as 0;
-    each axis's samples are interleaved, so the lag is two entries)."""
-    r = residual - residual.mean()
-    denominator = float(r @ r)
-    if denominator <= 0 or len(r) < 4:
-        return 1.0
-    rho = min(max(float(r[2:] @ r[:-2]) / denominator, 0.0), 0.999)
-    return (1.0 + rho) / (1.0 - rho)
-
-
-def _current(params: LimbParams, free: Free) -> float:
-    value = getattr(getattr(params, free.group), free.name)
-    return float(value if free.index is None else value[free.index])
-
-
-# -- scoring, calibrating and validating on both kinds of data ------------------------------
-@dataclass(frozen=True)
-class LogScore:
-    """A closed-loop log re-run in simulation: the simulated tracking error beside the log's."""
-
-    name: str
-    kp: float
-    log_mae: tuple[float, float]
-    sim_mae: tuple[float, float]
-    samples: int
-
-    @property
-    def ratio(self) -> tuple[float, float]:
-        return (self.sim_mae[0] / self.log_mae[0], self.sim_mae[1] / self.log_mae[1])
-
-    def within(self, tolerance: float = 0.3) -> bool:
-        return all(abs(r - 1.0) <= tolerance for r in self.ratio)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "log": self.name,
-            "kp": self.kp,
-            "samples": self.samples,
-            "log_mae_deg": [round(v, 3) for v in self.log_mae],
-            "sim_mae_deg": [round(v, 3) for v in self.sim_mae],
-            "ratio": [round(v, 3) for v in self.ratio],
-        }
-
-
-def score_log(
-    log: ClosedLoopLog, params: LimbParams, unknowns: LoopUnknowns, *, seed: int = 0
-) -> LogScore:
-    """Re-run ``log`` on the simulated limb as shipped (noise, jitter) through the timing
-    loop; its mean absolute error over the log's times, by the paper's rule, beside the
-    log's own."""
-    y = rerun(log, params, unknowns, seed=seed)
-    mae = np.abs(log.reference - y).mean(axis=0)
-    return LogScore(log.name, log.kp, log.mae(), (float(mae[0]), float(mae[1])), len(log.times))
-
-
-def load_data(paths: Sequence[Path], workdir: Path) -> tuple[list[Run], list[ClosedLoopLog]]:
-    """Open-loop runs and closed-loop logs from files and folders.
-
-    A folder with ``babble/``, ``trajectories/`` and ``steps/`` is the paper's raw data: its
-    babble runs are read as they are and its eight closed-loop logs are imported (into
-    ``workdir``) as ``daq import-paper`` does. ``.mcap`` recordings go by their controller.
-    """
-    from daq.core.errors import InputFileError
-    from daq.model import fit
-    from daq.recording.reader import load
-    from daq.trial.importer import import_log, paper_requests
-
-    open_paths: list[Path] = []
-    logs: list[ClosedLoopLog] = []
-    for path in paths:
-        if path.is_dir() and (path / "babble").is_dir() and (path / "trajectories").is_dir():
-            open_paths.append(path / "babble")
-            for request in paper_requests(path):
-                out = workdir / f"{request.log.stem}.mcap"
-                logs.append(load_closed_loop(import_log(request, out, overwrite=True)))
-            continue
-        files = sorted(path.glob("*.mcap")) if path.is_dir() else [path]
-        for file in files:
-            if file.suffix != ".mcap":
-                continue
-            if not file.exists():
-                raise InputFileError(file, "no such file")
-            spec = load(file).attrs.get("trial", {}).get("spec", {})
-            if spec.get("controller") not in (None, "open-loop"):
-                logs.append(load_closed_loop(file))
-            else:
-                open_paths.append(file)
-        if (path.is_dir() and any(p.suffix == ".csv" for p in path.iterdir())) or (
-            not path.is_dir() and path.suffix != ".mcap"
-        ):
-            open_paths.append(path)
-    runs = fit.pair_files(_csv_and_open_mcap(open_paths)) if open_paths else []
-    return runs, logs
-
-
-def _csv_and_open_mcap(paths: Sequence[Path]) -> list[Path]:
-    """Folders stand for their CSVs only here: their recordings were sorted already."""
-    out: list[Path] = []
-    for path in paths:
-        if path.is_dir():
-            out += sorted(p for p in path.iterdir() if p.suffix == ".csv")
-        else:
-            out.append(path)
-    return out
-
-
-def fit_joint_from_starts(
-    runs: Sequence[Run],
-    logs: Sequence[ClosedLoopLog],
-    base: LimbParams,
-    *,
-    rate_hz: float = 100.0,
-    pi_form: str = "standard",
-    max_nfev: int = 30,
-    weighting: str = "sample",
-    progress: Callable[[str], None] | None = None,
-) -> JointFit:
-    """The joint fit from two starting scales, the better kept: the scale that re-runs the
-    logs best with ``base`` held, and ten times it. The closed-loop cost has separate
-    valleys in the scale (an under-powered start plant pulls towards too strong a loop),
-    and a local optimiser stays in the one it starts in."""
-    unknowns = LoopUnknowns(rate_hz=rate_hz, pi_form=pi_form)
-    start = best_start_scale(logs, base, unknowns)
-    best: JointFit | None = None
-    for scale in (start, min(10.0 * start, SCALE_BOUNDS[1])):
-        if progress is not None:
-            progress(f"joint fit from controller-model scale {scale:.3g}")
-        result = fit_joint(
-            runs,
-            logs,
-            base,
-            rate_hz=rate_hz,
-            pi_form=pi_form,
-            start_scale=scale,
-            max_nfev=max_nfev,
-            weighting=weighting,
-        )
-        if best is None or result.cost < best.cost:
-            best = result
-    assert best is not None
-    return best
-
-
-def best_start_scale(
-    logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
-) -> float:
-    """The controller-model scale that re-runs ``logs`` best with ``params`` held, on a
-    log-spaced grid: where the joint fit starts."""
-    grid = np.geomspace(SCALE_BOUNDS[0], SCALE_BOUNDS[1], 17)
-    costs = [
-        float(
-            np.mean(
-                np.square(closed_loop_residuals(logs, params, replace(unknowns, model_scale=s)))
-            )
-        )
-        for s in grid
-    ]
-    return float(grid[int(np.argmin(costs))])
-
-
-@dataclass
-class FullCalibration:
-    params: LimbParams
-    open_loop: Any
-    """The open-loop stage, :class:`daq.model.fit.Calibration`."""
-    runs: list[Any]
-    """Per open-loop run: (name, samples, used, strict model score, strict baseline score)."""
-    logs: list[LogScore]
-    joint: JointFit | None
-    final_scores: dict[str, Score] = field(default_factory=dict)
-    """Per open-loop run, the final plant's strict score (:class:`daq.model.fit.Score`)."""
-
-
-def calibrate_all(
-    runs: Sequence[Run],
-    logs: Sequence[ClosedLoopLog],
-    *,
-    include_misaligned: bool = False,
-    leave_one_out: bool = False,
-    max_nfev: int = 30,
-    pi_form: str = "standard",
-    rate_hz: float = 100.0,
-    weighting: str = "sample",
-    progress: Callable[[str], None] | None = None,
-) -> FullCalibration:
-    """The open-loop fit, then (with closed-loop logs) the joint fit from it."""
-    from daq.model import fit
-
-    say = progress or (lambda _: None)
-    if not runs:
-        raise ConfigError(
-            "no open-loop runs given: the plant is fitted on open-loop runs (and closed-loop "
-            "logs with them)"
-        )
-    stage = fit.calibrate(
-        runs, include_misaligned=include_misaligned, leave_one_out=leave_one_out, progress=say
-    )
-    if not logs:
-        return FullCalibration(
-            stage.params, stage, [], [], None, {r.name: r.model for r in stage.runs}
-        )
-    used = [r for r, rep in zip(runs, stage.runs, strict=True) if rep.used]
-    say(f"closed loop: {len(logs)} logs, jointly with {len(used)} open-loop runs")
-    joint = fit_joint_from_starts(
-        used,
-        logs,
-        stage.params,
-        rate_hz=rate_hz,
-        pi_form=pi_form,
-        max_nfev=max_nfev,
-        weighting=weighting,
-        progress=say,
-    )
-    source = (
-        "daq model fit, jointly on open-loop "
-        + ", ".join(r.name for r in used)
-        + " and closed-loop "
-        + ", ".join(log.name for log in logs)
-    )
-    # The rest offset's relaxation last and alone: it changes no simulated sample.
-    params = fit.fit_offset_relax(replace(joint.params, source=source), used)
-    say("scoring the closed-loop logs (timing loop, the limb as shipped)")
-    scores = [score_log(log, params, joint.unknowns) for log in logs]
-    final = {r.name: fit.check(params, r) for r in runs}
-    return FullCalibration(params, stage, [], scores, joint, final)
-
-
-@dataclass
-class Validation:
-    open_loop: list[Any]
-    """:class:`daq.model.validate.OpenLoopFold` per held-out run."""
-    closed_loop: list[tuple[LogScore, LoopUnknowns]]
-    skipped: list[str]
-    closed_loop_thermal: list[float] = field(default_factory=list)
-    """Per closed-loop fold, its fitted ``actuators.thermal_time_scale``."""
-
-    def targets(self) -> list[tuple[str, bool, str]]:
-        """(target, met, figures) for each fidelity target that this run can tell."""
-        from daq.model.validate import pooled_folds
-
-        out: list[tuple[str, bool, str]] = []
-        if self.open_loop:
-            pooled = pooled_folds(self.open_loop)
-            model, lag = pooled["model"], pooled["first_order_lag"]
-            out.append(
-                (
-                    "open loop, held-out runs pooled: <= 10 deg RMS on each axis",
-                    model.rms_yaw_deg <= 10 and model.rms_pitch_deg <= 10,
-                    f"{model.rms_yaw_deg:.2f}/{model.rms_pitch_deg:.2f} deg",
-                )
-            )
-            gains = (lag.rms_yaw_deg / model.rms_yaw_deg, lag.rms_pitch_deg / model.rms_pitch_deg)
-            out.append(
-                (
-                    "open loop: >= 1.5x better than the first-order lag on each axis",
-                    min(gains) >= 1.5,
-                    f"{gains[0]:.2f}x/{gains[1]:.2f}x",
-                )
-            )
-        if self.closed_loop:
-            worst = max(
-                (abs(r - 1.0) for score, _ in self.closed_loop for r in score.ratio), default=0.0
-            )
-            ok = all(score.within(0.3) for score, _ in self.closed_loop)
-            out.append(
-                (
-                    "closed loop, each trial held out: sim MAE within +-30 % of the log's",
-                    ok,
-                    f"worst ratio off by {100 * worst:.0f} %; "
-                    f"{sum(s.within(0.3) for s, _ in self.closed_loop)} of "
-                    f"{len(self.closed_loop)} trials within",
-                )
-            )
-        return out
-
-
-def validate_all(
-    runs: Sequence[Run],
-    logs: Sequence[ClosedLoopLog],
-    *,
-    max_nfev: int = 30,
-    pi_form: str = "standard",
-    rate_hz: float = 100.0,
-    parts: tuple[str, ...] = ("open-loop", "closed-loop"),
-    weighting: str = "sample",
-    progress: Callable[[str], None] | None = None,
-) -> Validation:
-    """Leave-one-run-out over the open-loop runs and leave-one-trial-out over the
-    closed-loop logs (``parts`` picks either); every fold is fitted without the data it is
-    scored on. Each fold's score is reported to ``progress`` as soon as it is known."""
-    from daq.model import fit
-    from daq.model.validate import leave_one_run_out, usable
-
-    say = progress or (lambda _: None)
-    used, skipped = usable(runs)
-    unknowns = LoopUnknowns(rate_hz=rate_hz, pi_form=pi_form)
-
-    def joint_on(
-        train_runs: Sequence[Run], train_logs: Sequence[ClosedLoopLog], stage: LimbParams
-    ) -> JointFit:
-        if not train_logs:
-            return JointFit(stage, unknowns, math.nan, 0)
-        return fit_joint_from_starts(
-            train_runs,
-            train_logs,
-            stage,
-            rate_hz=rate_hz,
-            pi_form=pi_form,
-            max_nfev=max_nfev,
-            weighting=weighting,
-        )
-
-    folds = []
-    if len(used) >= 2 and "open-loop" in parts:
-        # Each fold as daq model fit: the open-loop stage, then the joint fit with every log.
-        folds = leave_one_run_out(
-            used,
-            fitter=lambda rest: (
-                joint_on(rest, logs, fit.fit_model(rest, fit.a_priori()).params).params
-            ),
-            progress=say,
-        )
-    closed = []
-    thermal = []
-    if logs and used and "closed-loop" in parts:
-        # The open-loop stage sees no closed-loop log: one for every closed-loop fold.
-        stage = fit.fit_model(used, fit.a_priori()).params
-        for held_log in logs:
-            others = [log for log in logs if log is not held_log]
-            say(f"closed loop: fitting without {held_log.name}")
-            joint = joint_on(used, others, stage)
-            closed.append((score_log(held_log, joint.params, joint.unknowns), joint.unknowns))
-            thermal.append(joint.params.actuators.thermal_time_scale)
-            s = closed[-1][0]
-            say(
-                f"  held out {held_log.name}: sim {s.sim_mae[0]:.2f}/{s.sim_mae[1]:.2f}, log "
-                f"{s.log_mae[0]:.2f}/{s.log_mae[1]:.2f} deg MAE, scale "
-                f"{joint.unknowns.model_scale:.4g}, thermal time scale {thermal[-1]:.3g}"
-            )
-    return Validation(folds, closed, [r.name for r in skipped], thermal)
+def __getattr__(name: str) -> Any:
+    # Still importable from here. Imported on first use: both modules import this one.
+    module = _MOVED.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"daq.model.{module}"), name)

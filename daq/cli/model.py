@@ -14,8 +14,8 @@ from daq.core.errors import ConfigError
 if TYPE_CHECKING:
     from collections.abc import Sequence
 
-    from daq.model.closedloop import FullCalibration, LogScore, Validation
-    from daq.model.fit import Score, Scored
+    from daq.model.calibration import FullCalibration, LogScore, Validation
+    from daq.model.scoring import Score, Scored
     from daq.sim.params import LimbParams
 
 app = typer.Typer(
@@ -34,7 +34,7 @@ WeightingOption = Annotated[
         "same; the shipped fit's) or log (each log the same, whatever its length).",
     ),
 ]
-"""``fit`` and ``validate`` alike (checked by ``daq.model.closedloop.closed_loop_divisors``)."""
+"""``fit`` and ``validate`` alike (checked by ``daq.model.joint.closed_loop_divisors``)."""
 FormatOption = Annotated[str, typer.Option("--format", "-f", help="table or json.")]
 """Every ``daq model`` command's output: a table to read or JSON (checked by ``_format``)."""
 PlantOption = Annotated[
@@ -100,7 +100,8 @@ def fit(
     import tempfile
 
     from daq.core.files import check_folders_above
-    from daq.model.closedloop import calibrate_all, closed_loop_divisors, load_data
+    from daq.model.calibration import calibrate_all, load_data
+    from daq.model.joint import closed_loop_divisors
 
     fmt = _format(fmt)
     if max_evaluations < 1:
@@ -152,7 +153,7 @@ def _strict(calibration: FullCalibration, name: str) -> Score:
 def _fit_json(
     calibration: FullCalibration, rescored: list[tuple[Any, Score]], out: Path
 ) -> dict[str, Any]:
-    from daq.model.fit import offset_rule, pooled
+    from daq.model.scoring import offset_rule, pooled
 
     stage = calibration.open_loop
     used = [(r, s) for r, s in rescored if r.used]
@@ -189,7 +190,7 @@ def _pair(score: Score | None) -> str:
 
 
 def _fit_table(calibration: FullCalibration, rescored: list[tuple[Any, Score]]) -> list[str]:
-    from daq.model.fit import pooled
+    from daq.model.scoring import pooled
 
     loo = any(r.loo_model is not None for r, _ in rescored)
     head = f"{'run':<22} {'samples':>7} {'scale':>5} {'fit':>3}  {'model':^11}  {'1st-order':^11}"
@@ -278,7 +279,8 @@ def check(
     Example: daq model check --inputs pwm_babble1.csv --outputs pwm-babble-output-1.csv
     """
     from daq.core.files import check_output_file
-    from daq.model.fit import OFFSET_RULES, load_csv_pair, offset_rule, place, score, simulate_run
+    from daq.model.runs import load_csv_pair
+    from daq.model.scoring import OFFSET_RULES, offset_rule, place, score, simulate_run
 
     fmt = _format(fmt)
     if offset not in OFFSET_RULES:
@@ -295,7 +297,7 @@ def check(
     placed = place(simulate_run(params, run), run, offset, relax)
     result = score(placed.residual(run), len(run.output_times), placed.dropped)
     if out is not None:
-        from daq.model.fit import write_angles
+        from daq.model.scoring import write_angles
 
         try:
             write_angles(out, run.output_times, placed.predicted)
@@ -331,7 +333,7 @@ def _check_json(
     time_scale: float,
     out: Path | None,
 ) -> dict[str, Any]:
-    from daq.model.fit import offset_rule
+    from daq.model.scoring import offset_rule
 
     return {
         "run": name,
@@ -380,7 +382,8 @@ def validate(
     import tempfile
     import time
 
-    from daq.model.closedloop import closed_loop_divisors, load_data, validate_all
+    from daq.model.calibration import load_data, validate_all
+    from daq.model.joint import closed_loop_divisors
 
     fmt = _format(fmt)
     if max_evaluations < 1:

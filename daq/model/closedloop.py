@@ -1,7 +1,10 @@
 """The simulated limb in closed loop: how strong the loop is with each controller model.
 
 The simulator (:mod:`daq.sim`) knows nothing of controllers; this module brings the two
-together for ``daq model show`` and the closed-loop calibration.
+together for ``daq model show`` and the closed-loop calibration: it re-runs recorded
+closed-loop trials (:func:`rerun`, :func:`rerun_batch`). The joint fit on them is
+:mod:`daq.model.joint`, the whole calibration and its validation :mod:`daq.model.calibration`;
+their names are still importable from here.
 """
 
 from __future__ import annotations

@@ -20,6 +20,10 @@ Conventions, the same for the model and the first-order baseline:
 
 The fit is bounded least squares (scipy) from two fixed physical starting points; the
 bounds are physical (e.g. passive cooling 1-6 s), not tuned to the result.
+
+What the fit stands on has its own modules, each name re-exported here: :mod:`daq.model.runs`
+(reading runs), :mod:`daq.model.scoring` (the offset rules and the strict scores) and
+:mod:`daq.model.baseline` (the first-order baseline and the alignment check).
 """
 
 from __future__ import annotations

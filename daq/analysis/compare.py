@@ -20,7 +20,8 @@ A mean is undefined (NaN) if any repetition's value is: a step that never reache
 never settled in one of its repetitions has no mean rise or settling time.
 
 Within each reference the groups are ranked by the *score*: the mean of the yaw and pitch
-mean |r − y|, lowest first.
+mean |r − y|, lowest first; for trials with disturbance events (:mod:`daq.rejection`), their
+rejection instead: the mean |r − y| over the events' windows, both axes.
 """
 
 from __future__ import annotations
@@ -32,11 +33,16 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from daq.analysis.metrics import AXES, StepResponse, step_response, tracking_error, trial_errors
+from daq.analysis.rejection import REJECTION_FIELDS, rejection_summary
 
 if TYPE_CHECKING:
     import pandas as pd
 
 RANKED_BY = "mean of yaw and pitch mean |r - y| over the whole trial, lowest first"
+REJECTION_RANKED_BY = (
+    "groups with disturbance events by their rejection instead: mean |r - y| over the "
+    "events' windows, both axes, lowest first"
+)
 SPREAD = "sample standard deviation over the repetitions (n - 1)"
 
 REPETITION_SETTINGS = ("seed", "label")
@@ -50,6 +56,8 @@ REFERENCE_SETTINGS = (
     "step_on_s",
     "step_off_s",
     "step_window_start_s",
+    "hold_deg",
+    "setpoints",
 )
 """Trial settings that the recorded reference description holds resolved (a step given
 no amplitude and one given 30° are the same step)."""
@@ -62,6 +70,8 @@ METRICS: tuple[str, ...] = (
     "saturation_share",
     *(f"{axis}_step_error_deg" for axis in AXES),
     *(f"{axis}_{name}" for name in STEP_FIELDS for axis in AXES),
+    "rejection_deg",
+    *(f"{axis}_{name}" for name in REJECTION_FIELDS for axis in AXES),
 )
 """Every per-recording number a group's mean and spread are taken of."""
 
@@ -110,7 +120,19 @@ def comparison_fields(frame: pd.DataFrame) -> dict[str, Any]:
         found: StepResponse | None = response[axis] if response else None
         for name in STEP_FIELDS:
             fields[f"{axis}_{name}"] = getattr(found, name) if found else math.nan
-    return fields
+    return fields | _rejection(frame)
+
+
+def _rejection(frame: pd.DataFrame) -> dict[str, float]:
+    """Disturbance rejection (:func:`daq.rejection.rejection_summary`) of a disturbed trial
+    or a hold; NaN for the others (their tables stay as they were)."""
+    trial: Mapping[str, Any] = frame.attrs.get("trial", {})
+    disturbed = bool(trial.get("driver", {}).get("disturbance"))
+    if disturbed or trial.get("reference", {}).get("kind") in ("hold", "setpoints"):
+        found = rejection_summary(frame)
+        return {key: found[key] for key in METRICS if key in found}
+    names = ["rejection_deg", *(f"{a}_{n}" for n in REJECTION_FIELDS for a in AXES)]
+    return dict.fromkeys(names, math.nan)
 
 
 @dataclass(frozen=True)
@@ -160,7 +182,12 @@ def rank(rows: pd.DataFrame) -> Comparison:
             values = members[metric].astype(float)
             row[f"{metric}_mean"] = float(values.mean(skipna=False))
             row[f"{metric}_std"] = float(values.std(ddof=1, skipna=False))
-        row["score_deg"] = (row["yaw_mae_deg_mean"] + row["pitch_mae_deg_mean"]) / 2
+        rejection = row["rejection_deg_mean"]
+        row["score_deg"] = (
+            rejection
+            if math.isfinite(rejection)
+            else (row["yaw_mae_deg_mean"] + row["pitch_mae_deg_mean"]) / 2
+        )
         groups.append(row)
     if not groups:
         return Comparison(pd.DataFrame(), left_out)
@@ -238,6 +265,12 @@ def reference_label(reference: Mapping[str, Any], kind: str = "?") -> str:
         on, off = reference.get("on_s"), reference.get("off_s")
         if on is not None and off is not None:
             parts.append(f"{_g(on)}–{_g(off)} s")
+    elif kind == "hold":
+        target = reference.get("target_deg") or ["?", "?"]
+        parts.append(f"at ({_g(target[0])}°, {_g(target[1])}°)")
+    elif kind == "setpoints":
+        rows = reference.get("setpoints") or []
+        parts.append(" → ".join(f"({_g(r[1])}°, {_g(r[2])}°)@{_g(r[0])}s" for r in rows))
     elif kind == "csv":
         parts = [str(reference.get("source", "command file"))]
         if reference.get("period_s"):

@@ -48,13 +48,29 @@ def _mean(values: np.ndarray[Any, Any]) -> float:
     return float(np.where(missing, 0.0, values).sum() / count)
 
 
+def scored_samples(frame: pd.DataFrame) -> np.ndarray[Any, Any] | None:
+    """False for the samples of the stretches an imported log's gaps and sensor freezes
+    left out (``daq import`` records them); None where nothing is left out."""
+    spans = frame.attrs.get("trial", {}).get("import", {}).get("left_out")
+    if not spans:
+        return None
+    (time_s,) = _columns(frame, "time_s")
+    keep = np.ones(len(time_s), dtype=bool)
+    for span in spans:
+        keep &= ~((time_s >= float(span["from_s"])) & (time_s <= float(span["to_s"])))
+    return keep
+
+
 def tracking_error(frame: pd.DataFrame) -> tuple[float, float]:
-    """Mean |y − r| per axis, in degrees."""
+    """Mean |y − r| per axis, in degrees (left-out stretches not counted)."""
     if frame.empty:
         return (math.nan, math.nan)
     yaw, pitch, ref_yaw, ref_pitch = _columns(
         frame, "yaw_deg", "pitch_deg", "reference_yaw_deg", "reference_pitch_deg"
     )
+    keep = scored_samples(frame)
+    if keep is not None:
+        yaw, pitch, ref_yaw, ref_pitch = yaw[keep], pitch[keep], ref_yaw[keep], ref_pitch[keep]
     return (_mean(np.abs(yaw - ref_yaw)), _mean(np.abs(pitch - ref_pitch)))
 
 
@@ -65,6 +81,9 @@ def step_error(
     start, end = window_s
     time_s, yaw, pitch = _columns(frame, "time_s", "yaw_deg", "pitch_deg")
     held = (time_s >= start) & (time_s <= end)
+    keep = scored_samples(frame)
+    if keep is not None:
+        held &= keep
     if not held.any():
         return (math.nan, math.nan)
     errors = []

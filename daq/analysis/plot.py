@@ -39,6 +39,7 @@ from matplotlib.layout_engine import ConstrainedLayoutEngine
 
 from daq.analysis.compare import reference_label
 from daq.analysis.metrics import summary
+from daq.analysis.plot_disturbance import has_moment, mark_rejection, moment_panel, shows_rejection
 from daq.core.errors import ConfigError
 from daq.core.files import create_temporary
 
@@ -165,12 +166,15 @@ def recording_figure(frame: pd.DataFrame, *, title: str | None = None) -> Figure
     has_commands = not (len(frame) and _all_nan(frame, "u1", "u2"))
     has_lateness = not (len(frame) and _all_nan(frame, "lateness_s"))
     kinds = ["yaw", "pitch", "error"]
+    if has_moment(frame):
+        kinds.append("disturbance")
     if has_commands:
         kinds.append("command")
     if has_lateness:
         kinds.append("lateness")
     with style_context():
         heights = {"yaw": 1.25, "pitch": 1.25, "error": 1.0, "command": 1.0, "lateness": 0.75}
+        heights["disturbance"] = 0.9
         figure = new_figure((8.6, 1.55 * sum(heights[k] for k in kinds) + 1.0))
         axes = figure.subplots(
             len(kinds), 1, sharex=True, height_ratios=[heights[k] for k in kinds], squeeze=False
@@ -178,7 +182,12 @@ def recording_figure(frame: pd.DataFrame, *, title: str | None = None) -> Figure
         t = frame["time_s"].to_numpy()
         for ax, kind in zip(axes, kinds, strict=True):
             if kind in ("yaw", "pitch"):
+                if shows_rejection(frame):
+                    mark_rejection(ax, frame, kind, legend=kind == "yaw")
                 _axis_panel(ax, frame, kind, view)
+            elif kind == "disturbance":
+                moment_panel(ax, frame, (YAW_COLOUR, PITCH_COLOUR))
+                _legend(ax)
             elif kind == "error":
                 _error_panel(ax, frame)
             elif kind == "command":

@@ -15,8 +15,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from daq.analysis.compare import RANKED_BY, SPREAD, Comparison, comparison_fields
-from daq.analysis.listing import MISSING, ManifestReader, listed_recordings
+from daq.analysis.compare import (
+    RANKED_BY,
+    REJECTION_RANKED_BY,
+    SPREAD,
+    Comparison,
+    comparison_fields,
+)
+from daq.analysis.listing import MISSING, ManifestReader, find_recordings, listed_recordings
 from daq.analysis.metrics import SETTLING_BAND, STEADY_WINDOW_S, summary
 from daq.core.errors import DaqError, RecordingError
 from daq.recording.reader import load
@@ -336,6 +342,15 @@ COMPARE_TABLE: dict[str, tuple[str, str]] = {
 }
 """The ranking's columns: heading and number format (``_mean ± _std`` where both exist)."""
 
+REJECTION_TABLE: dict[str, tuple[str, str]] = {
+    "peak_deg": ("peak |y−r| °", "{:.2f}"),
+    "recovery_s": ("recovery s", "{:.2f}"),
+    "recovered_share": ("recovered %", "{:.0f}"),
+    "residual_deg": ("residual °", "{:.2f}"),
+    "lab_mean_deg": ("lab mean (y−r) °", "{:+.2f}"),
+}
+"""Disturbance rejection's columns, one row per axis (:mod:`daq.rejection`)."""
+
 STEP_TABLE: dict[str, tuple[str, str]] = {
     "step_error_deg": ("step error °", "{:+.2f}"),
     "rise_time_s": ("rise s", "{:.2f}"),
@@ -351,7 +366,7 @@ def _statistic(row: Mapping[Any, Any], key: str, pattern: str) -> str:
     if key == "score_deg":
         return _number(row[key], pattern)
     mean, std = row[f"{key}_mean"], row[f"{key}_std"]
-    scale = 100.0 if key == "saturation_share" else 1.0
+    scale = 100.0 if key == "saturation_share" or key.endswith("_share") else 1.0
     text = _number(mean * scale, pattern)
     if text != "-" and std is not None and math.isfinite(std):
         text += " ± " + _number(std * scale, pattern.replace("+", ""))
@@ -395,6 +410,8 @@ def comparison_tables(comparison: Comparison) -> list[Table]:
                 *(_statistic(record, key, pattern) for key, (_, pattern) in COMPARE_TABLE.items()),
             )
         tables.append(ranking)
+        if groups["rejection_deg_mean"].notna().any():
+            tables.append(_axis_table(groups, reference, "disturbance rejection", REJECTION_TABLE))
         if not is_step:
             continue
         response = Table(
@@ -424,12 +441,44 @@ def comparison_tables(comparison: Comparison) -> list[Table]:
     return tables
 
 
+def _axis_table(
+    groups: pd.DataFrame, reference: str, what: str, columns: dict[str, tuple[str, str]]
+) -> Table:
+    """Per group, in rank order, one row per axis of ``columns``' statistics."""
+    from rich import box
+    from rich.table import Table
+
+    table = Table(
+        title=f"[bold]{reference}[/bold]: {what}, in the ranking's order",
+        box=box.SIMPLE_HEAD,
+        title_justify="left",
+    )
+    for heading in ("#", "controller", "gains", "axis"):
+        table.add_column(heading, justify="right" if heading == "#" else "left")
+    for heading, _ in columns.values():
+        table.add_column(heading, justify="right")
+    for record in groups.to_dict(orient="records"):
+        for axis in ("yaw", "pitch"):
+            first = axis == "yaw"
+            table.add_row(
+                str(record["rank"]) if first else "",
+                str(record["controller"]) if first else "",
+                str(record["gains"]) if first else "",
+                axis,
+                *(_statistic(record, f"{axis}_{key}", p) for key, (_, p) in columns.items()),
+                end_section=not first,
+            )
+    return table
+
+
 def comparison_notes(comparison: Comparison) -> tuple[str, str]:
     """What the tables need said once: before them, how they are ranked and what the spread
     is; after them, how the step response is measured (empty without a step)."""
     before = (
         f"Ranked per reference by the score: {RANKED_BY}. Cells: mean ± {SPREAD}; n: repetitions."
     )
+    if comparison.table["rejection_deg_mean"].notna().any():
+        before += f" Ranked {REJECTION_RANKED_BY}."
     kinds = {settings.get("kind") for settings in comparison.table["reference_settings"]}
     return before, (STEP_NOTES[0].upper() + STEP_NOTES[1:] + ".") if "step" in kinds else ""
 
@@ -446,6 +495,7 @@ def render_comparison(comparison: Comparison, fmt: str) -> str:
     if fmt == "json":
         document = {
             "ranked_by": RANKED_BY,
+            "rejection_ranked_by": REJECTION_RANKED_BY,
             "spread": SPREAD,
             "step_notes": STEP_NOTES,
             "groups": frame.to_dict(orient="records"),
@@ -481,3 +531,61 @@ def render_comparison(comparison: Comparison, fmt: str) -> str:
                     lines.append("| " + " | ".join(cells) + " |")
         return "\n".join(lines)
     raise ValueError(f"unknown report format {fmt!r}")
+
+
+# --- daq report --metric disturbance ----------------------------------------------------
+
+DISTURBANCE_COLUMNS: dict[str, Column] = {
+    "recording": Column("recording"),
+    "controller": Column("controller"),
+    "hold": Column("hold", "{}", True),
+    "setpoint_deg": Column("setpoint °", "{:g}", True),
+    "axis": Column("axis"),
+    "event": Column("event", "{:.0f}", True),
+    "source": Column("source"),
+    "event_s": Column("at s", "{:.2f}", True),
+    "peak_deg": Column("peak °", "{:+.2f}", True),
+    "recovery_s": Column("recovery s", "{:.2f}", True),
+    "residual_deg": Column("residual °", "{:.2f}", True),
+    "lab_mean_deg": Column("lab mean °", "{:+.2f}", True),
+    "left_out_s": Column("left out s", "{:.1f}", True),
+}
+
+
+def disturbance_report(
+    paths: Iterable[Path], settings: Any = None
+) -> tuple[pd.DataFrame, list[Unreadable], list[str]]:
+    """Per recording, hold, event and axis, its rejection (:func:`daq.rejection.disturbance_rows`);
+    the unreadable recordings; and a line per recording with stretches left out, saying how
+    much."""
+    import pandas as pd
+
+    from daq.analysis.rejection import Settings, disturbance_rows, left_out_spans
+
+    settings = settings or Settings()
+    given = list(paths)
+    rows: list[dict[str, Any]] = []
+    unreadable, notes = [], []
+    for path in find_recordings(given):
+        try:
+            frame = load(path)
+            found = disturbance_rows(frame, settings)
+        except DaqError as exc:
+            problem = exc.problem if isinstance(exc, RecordingError) else str(exc)
+            unreadable.append(Unreadable(path, problem))
+            continue
+        shown = _shown_as(path, given)
+        controller = frame.attrs.get("trial", {}).get("spec", {}).get("controller", "")
+        rows += [{"recording": shown, "controller": controller} | row for row in found]
+        spans = left_out_spans(frame)
+        if spans:
+            total = float(frame.attrs["trial"]["import"].get("left_out_s", math.nan))
+            length = float(frame["time_s"].iloc[-1]) if len(frame) else math.nan
+            kinds = ", ".join(
+                f"{sum(s.kind == kind for s in spans)} {kind}(s)" for kind in ("gap", "freeze")
+            )
+            notes.append(
+                f"{shown}: {kinds} left out of every metric: {total:.1f} of {length:.1f} s "
+                f"({100 * total / length:.0f} %)"
+            )
+    return pd.DataFrame(rows), unreadable, notes

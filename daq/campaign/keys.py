@@ -73,8 +73,12 @@ def _type_name(kind: Any) -> str:
         text = re.sub(rf"\b{python.__name__}\b", shown, text)
     text = text.replace("typing.Any", "any").replace("None", "empty")
     text = re.sub(r"<class '(?:[\w.]*\.)?(\w+)'>", r"\1", text)
-    if text.startswith("tuple[tuple["):
+    if text.startswith("tuple[tuple[number, number, number], ..."):
+        text = "rows of 3 numbers or empty"  # setpoints: (time, yaw, pitch) each
+    elif text.startswith("tuple[tuple["):
         text = "2x2 numbers or empty" if "empty" in text else "2x2 numbers"
+    elif text.startswith("tuple[number, number]"):
+        text = "2 numbers or empty"
     return (
         text.replace("dict[text, any]", "table")
         .replace("list[text]", "list of text")

@@ -338,10 +338,17 @@ def effective_settings(run: PlannedRun, rest_s: float | None = None) -> dict[str
         "step_on_s": getattr(reference, "on_s", None),
         "step_off_s": getattr(reference, "off_s", None),
         "step_window_start_s": window[0] if window is not None else None,
+        "hold_deg": list(spec.hold_deg) if spec.hold_deg else None,
+        "setpoints": [list(row) for row in spec.setpoints] if spec.setpoints else None,
     }
     options = dict(settings["driver_options"])
     if spec.driver == "sim":
-        options = {"plant": "built-in (calibrated)", "plant_sample": 0, "faults": []} | options
+        options = {
+            "plant": "built-in (calibrated)",
+            "plant_sample": 0,
+            "faults": [],
+            "disturbance": [],
+        } | options
     elif spec.driver == "serial":
         options = {"baudrate": 115_200} | options
     settings["driver_options"] = options

@@ -90,6 +90,11 @@ class ReportFormat(StrEnum):
     JSON = "json"
 
 
+class ReportMetric(StrEnum):
+    SUMMARY = "summary"
+    DISTURBANCE = "disturbance"
+
+
 class StabilityFormat(StrEnum):
     TABLE = "table"
     JSON = "json"

@@ -37,6 +37,16 @@ def import_log(
             help="Start of the step's hold window, s (on + 0.2).", rich_help_panel=REFERENCE
         ),
     ] = None,
+    setpoints: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--setpoints",
+            help="TIME:YAW,PITCH (s from the first row: degrees) in force from TIME, "
+            "repeatable or ';'-separated; nan,nan where the reference is not known "
+            "(e.g. 0:0,0;13.3:-30,-60;33:0,0).",
+            rich_help_panel=REFERENCE,
+        ),
+    ] = None,
     kp: Annotated[
         float | None, typer.Option(help="K_P, if the file name does not say (05_1-5: 0.5).")
     ] = None,
@@ -53,7 +63,10 @@ def import_log(
     ] = None,
     overwrite: Annotated[bool, typer.Option(help="Replace an existing recording.")] = False,
 ) -> None:
-    """Import one of the lab's logs, with its reference, as a recording."""
+    """Import one of the lab's logs, with its reference, as a recording.
+
+    Logging gaps and sensor freezes are found, recorded as events and left out of every
+    metric (daq report says how much)."""
     from daq.core.references import Step
     from daq.trial.importer import ImportRequest
     from daq.trial.importer import import_log as run_import
@@ -65,7 +78,15 @@ def import_log(
             raise ConfigError("step timing needs --step-on, --step-off and --target")
         assert step_on is not None and step_off is not None and target is not None
         step = Step(amplitude_deg=target, on_s=step_on, off_s=step_off, window_start_s=window)
-    request = ImportRequest(log, commands=commands, step=step, kp=kp, ki=ki, period_s=period)
+    rows = None
+    if setpoints:
+        from daq.core.references import parse_setpoint
+
+        texts = [part.strip() for given in setpoints for part in given.split(";") if part.strip()]
+        rows = tuple(parse_setpoint(text, option="--setpoints") for text in texts)
+    request = ImportRequest(
+        log, commands=commands, step=step, kp=kp, ki=ki, period_s=period, setpoints=rows
+    )
     print(run_import(request, _output(out, log), overwrite=overwrite))
 
 

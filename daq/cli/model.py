@@ -501,3 +501,49 @@ def show(
     for units, info in gains["loop_gain"].items():
         low, high = info["singular_values"]
         print(f"  {units:<10} {low:10.4g} .. {high:<10.4g}")
+
+
+@app.command("gravity")
+def gravity(
+    recording: Annotated[
+        Path, typer.Argument(help="An imported lab log with setpoints (daq import --setpoints).")
+    ],
+    check_on: Annotated[
+        list[Path] | None,
+        typer.Option("--check", help="Imported logs to score the fitted load on, repeatable."),
+    ] = None,
+    mount: Annotated[
+        str, typer.Option(help="vertical (hanging down, the lab's rig) or horizontal.")
+    ] = "vertical",
+    as_json: Annotated[bool, typer.Option("--json", help="Print the fit as JSON.")] = False,
+) -> None:
+    """Fit the gravity load's sag to a log's holds (the lab's mean of y - setpoint); score
+    it on other logs, which the fit never saw (docs/disturbance.md)."""
+    import json
+
+    from daq.core.errors import ConfigError
+    from daq.model import gravity as calibration
+    from daq.sim.disturbance import MOUNTS
+
+    if mount not in MOUNTS:
+        raise ConfigError(f"--mount must be one of {', '.join(MOUNTS)}, got {mount!r}")
+    fitted = calibration.fit(recording, mount)
+    checks = [(path, calibration.score(path, mount, fitted.sag_deg)) for path in check_on or []]
+    if as_json:
+        document = {
+            "fit": {"recording": recording.name} | fitted.describe(),
+            "checks": [{"recording": p.name} | c.describe() for p, c in checks],
+        }
+        print(json.dumps(document, indent=2))
+        return
+    print(f"{mount} mounting: sag {fitted.sag_deg:.1f} deg (fitted on {recording.name})")
+    for title, result in [(f"fit, {recording.name}", fitted)] + [
+        (f"check, {path.name} (not fitted)", check) for path, check in checks
+    ]:
+        print(f"{title}: rms {result.rms_deg:.2f} deg of the lab mean")
+        for hold, sim in zip(result.holds, result.simulated, strict=True):
+            print(
+                f"  hold ({hold.target[0]:g}, {hold.target[1]:g}): lab mean yaw "
+                f"{hold.lab_mean[0]:+.2f}, pitch {hold.lab_mean[1]:+.2f}; simulated yaw "
+                f"{sim[0]:+.2f}, pitch {sim[1]:+.2f}"
+            )

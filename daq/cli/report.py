@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Annotated
 
 import typer
 
-from daq.cli.choices import ReportFormat
+from daq.cli.choices import ReportFormat, ReportMetric
 from daq.core.errors import ConfigError, ReportError
 
 if TYPE_CHECKING:
@@ -40,6 +40,26 @@ def report(
             "Table 1 (K_P, duration) and the steps.",
         ),
     ] = False,
+    metric: Annotated[
+        ReportMetric,
+        typer.Option(
+            help="summary: one row per recording; disturbance: per hold, disturbance event "
+            "and axis, the peak deviation, recovery time, residual and the lab's mean "
+            "(docs/disturbance.md).",
+        ),
+    ] = ReportMetric.SUMMARY,
+    band: Annotated[
+        float,
+        typer.Option(help="--metric disturbance: recovered means within ± this, degrees."),
+    ] = 5.0,
+    last: Annotated[
+        float,
+        typer.Option(help="--metric disturbance: the residual's window, the hold's last s."),
+    ] = 3.0,
+    skip: Annotated[
+        float,
+        typer.Option(help="--metric disturbance: the lab's mean starts this long into a hold, s."),
+    ] = 5.0,
     compare: Annotated[
         bool,
         typer.Option(
@@ -72,6 +92,11 @@ def report(
 
     if paper and compare:
         raise ConfigError("--paper and --compare are two different tables; choose one")
+    if metric is ReportMetric.DISTURBANCE:
+        if paper or compare:
+            raise ConfigError("--metric disturbance is a table of its own: not with --paper")
+        _print_disturbance(paths or [Path("runs")], fmt, band, last, skip)
+        return
     given = paths or [Path("runs")]
     if _is_sweep_report(given, "--compare" if compare else "--paper" if paper else None):
         _print_sweep(given[0], fmt)
@@ -168,6 +193,30 @@ def _raise_for_unreadable(readable: int, unreadable: list[Unreadable]) -> None:
         f"{len(unreadable)} of {readable + len(unreadable)} recordings could not be read "
         f"(listed above){rest}"
     )
+
+
+def _print_disturbance(
+    paths: list[Path], fmt: ReportFormat, band: float, last: float, skip: float
+) -> None:
+    import math
+
+    from daq.analysis.rejection import Settings, describe_settings
+    from daq.analysis.report import DISTURBANCE_COLUMNS, disturbance_report, render
+
+    for name, value in (("--band", band), ("--last", last), ("--skip", skip)):
+        if not math.isfinite(value) or value < 0 or (name != "--skip" and value == 0):
+            raise ConfigError(f"{name} must be a positive number, got {value:g}")
+    settings = Settings(band, last, skip)
+    frame, unreadable, notes = disturbance_report(paths, settings)
+    if not frame.empty:
+        print(render(frame, fmt.value, DISTURBANCE_COLUMNS))
+    if fmt is ReportFormat.TABLE:
+        for note in [describe_settings(settings), *notes]:
+            print(f"note: {note}")
+    if unreadable:
+        for entry in unreadable[1:]:
+            log.warning("%s: %s", entry.path, entry.reason)
+        raise ReportError(f"{unreadable[0].path}: {unreadable[0].reason}")
 
 
 def _print_comparison(frame: pd.DataFrame, fmt: ReportFormat) -> None:

@@ -118,6 +118,29 @@ def options_signature(choices: Mapping[str, type[StrEnum]] = CHOICES) -> inspect
     return inspect.Signature([context, *options], return_annotation=None)
 
 
+def _held_targets(
+    traj: str, yaw: float | None, pitch: float | None, at: list[str] | None
+) -> dict[str, Any]:
+    """``hold_deg`` for ``-t hold``, ``setpoints`` for ``-t setpoints``; nothing otherwise."""
+    from daq.core.references import parse_setpoint
+
+    if traj == "hold":
+        if at:
+            raise ConfigError("--at goes with --traj setpoints; a hold takes --yaw and --pitch")
+        return {"hold_deg": (yaw or 0.0, pitch or 0.0)}
+    if yaw is not None or pitch is not None:
+        raise ConfigError("--yaw and --pitch go with --traj hold")
+    if traj == "setpoints":
+        if not at:
+            raise ConfigError(
+                "--traj setpoints needs its setpoints: --at TIME:YAW,PITCH, repeatable"
+            )
+        return {"setpoints": tuple(parse_setpoint(text) for text in at)}
+    if at:
+        raise ConfigError("--at goes with --traj setpoints")
+    return {}
+
+
 run.__signature__ = options_signature()  # type: ignore[attr-defined]
 
 
@@ -136,6 +159,10 @@ def _spec_of(values: dict[str, Any]) -> TrialSpec:
     if plant is not None and driver == "sim":
         _check_plant(plant, values["plant_units"], values["plant_matrix_deg"])
     fields = {s.key: values[s.key] for s in RUN_SETTINGS if s.place == "spec"}
+    fields["setpoints"] = None
+    fields |= _held_targets(
+        values["reference"], values["yaw"], values["pitch"], values["setpoints"]
+    )
     fields["plant_matrix_deg"] = _plant_matrix(
         values["plant_units"], values["plant_matrix_deg"], driver, plant
     )
@@ -280,4 +307,6 @@ def _as_run(spec: TrialSpec) -> dict[str, Any]:
         "step_on_s": getattr(reference, "on_s", None),
         "step_off_s": getattr(reference, "off_s", None),
         "step_window_start_s": window[0] if window is not None else None,
+        "hold_deg": list(spec.hold_deg) if spec.hold_deg else None,
+        "setpoints": [list(row) for row in spec.setpoints] if spec.setpoints else None,
     }

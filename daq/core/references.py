@@ -1,12 +1,14 @@
 """References: where the limb should point at each moment of a trial, in degrees.
 
 A reference is a function of trial time returning (yaw, pitch), plus a description for
-the recording. Built-ins: ``step``, ``figure8``, ``circle``, ``paper``; any path to a CSV
-file ``time_s,yaw_deg,pitch_deg`` is a held command file.
+the recording. Built-ins: ``step``, ``figure8``, ``circle``, ``paper``, ``hold`` (per-axis
+targets from the start) and ``setpoints`` (per-axis targets from given times); any path to a
+CSV file ``time_s,yaw_deg,pitch_deg`` is a held command file.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -215,7 +217,58 @@ class HeldCommands:
         }
 
 
-REFERENCES: tuple[str, ...] = ("step", "figure8", "circle", "paper")
+class Setpoints:
+    """Per-axis targets, each (yaw, pitch) in force from its time until the next one's;
+    zero before the first. ``hold`` is one target from the start."""
+
+    def __init__(self, rows: tuple[tuple[float, float, float], ...], *, kind: str = "setpoints"):
+        self.kind = kind
+        self.rows = tuple((float(t), float(y), float(p)) for t, y, p in rows)
+        if not self.rows:
+            raise ConfigError(f"{kind} needs at least one setpoint (time, yaw, pitch)")
+        times = [row[0] for row in self.rows]
+        if times[0] < 0 or any(b <= a for a, b in itertools.pairwise(times)):
+            raise ConfigError(
+                f"{kind}: setpoint times must start at >= 0 s and increase, got {times}"
+            )
+        for t, yaw, pitch in self.rows:
+            if not all(math.isfinite(v) for v in (t, yaw, pitch)):
+                raise ConfigError(
+                    f"{kind}: setpoints must be finite numbers, got {(t, yaw, pitch)}"
+                )
+            if max(abs(yaw), abs(pitch)) > COMMAND_LIMIT_DEG:
+                raise ConfigError(
+                    f"{kind}: a target must be within ±{COMMAND_LIMIT_DEG:g} deg, "
+                    f"got {(yaw, pitch)}"
+                )
+        self._times = np.array(times)
+
+    def __call__(self, t: float) -> Vector:
+        index = int(np.searchsorted(self._times, t + 1e-9, side="right")) - 1
+        if index < 0:
+            return np.zeros(2)
+        return np.array(self.rows[index][1:])
+
+    def describe(self) -> dict[str, Any]:
+        if self.kind == "hold":
+            return {"kind": self.kind, "target_deg": list(self.rows[0][1:])}
+        return {"kind": self.kind, "setpoints": [list(row) for row in self.rows]}
+
+
+def parse_setpoint(text: str, *, option: str = "--at") -> tuple[float, float, float]:
+    """``'13.3:-30,-60'`` (time s : yaw, pitch degrees) as (13.3, -30.0, -60.0)."""
+    problem = f"{option} {text!r} must be TIME:YAW,PITCH, e.g. 13.3:-30,-60"
+    time_text, colon, values = text.partition(":")
+    parts = values.split(",")
+    if not colon or len(parts) != 2:
+        raise ConfigError(problem)
+    try:
+        return (float(time_text), float(parts[0]), float(parts[1]))
+    except ValueError:
+        raise ConfigError(problem) from None
+
+
+REFERENCES: tuple[str, ...] = ("step", "figure8", "circle", "paper", "hold", "setpoints")
 
 
 def make_reference(
@@ -226,12 +279,27 @@ def make_reference(
     step_on_s: float | None = None,
     step_off_s: float | None = None,
     window_start_s: float | None = None,
+    hold_deg: tuple[float, float] | None = None,
+    setpoints: tuple[tuple[float, float, float], ...] | None = None,
 ) -> Reference:
     """A reference by name, or a command file by path. Unset options keep their defaults.
 
     A step may go either way (the lab's stepped to −30°); the other shapes take a positive
-    amplitude.
+    amplitude. ``hold`` takes ``hold_deg`` (yaw, pitch), ``setpoints`` its ``setpoints``
+    (time, yaw, pitch), and no other reference takes either.
     """
+    if name == "hold":
+        if hold_deg is None or setpoints is not None:
+            raise SettingError("hold_deg", "a hold needs its target (yaw, pitch) and no setpoints")
+        return Setpoints(((0.0, hold_deg[0], hold_deg[1]),), kind="hold")
+    if name == "setpoints":
+        if setpoints is None or hold_deg is not None:
+            raise SettingError("setpoints", "setpoints need their rows (time, yaw, pitch)")
+        return Setpoints(setpoints)
+    if hold_deg is not None or setpoints is not None:
+        raise ConfigError(
+            f"hold_deg and setpoints go with reference hold and setpoints, not {name!r}"
+        )
     for key, value in (
         ("period_s", period_s),
         ("step_on_s", step_on_s),

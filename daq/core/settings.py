@@ -166,7 +166,9 @@ SETTINGS: tuple[Setting, ...] = (
         str, "lab", option="--plant-axes", panel=CONTROL, choices="plant_axes", replayable=True),
     Setting("pairing", "diag-pi: the inputs driving yaw,pitch.",
         str, "u1,u2", option="--pairing", panel=CONTROL, choices="pairings", replayable=True),
-    Setting("reference", "step, figure8, circle, paper, or a CSV file time_s,yaw_deg,pitch_deg.",
+    Setting("reference",
+        "step, figure8, circle, paper, hold (--yaw, --pitch), setpoints (--at), or a CSV file "
+        "time_s,yaw_deg,pitch_deg.",
         str, "figure8", option="--traj", short="-t", panel=REFERENCE),
     Setting("amplitude_deg",
         "Degrees: step target (30), figure8/circle size (45), paper peak (90).",
@@ -180,6 +182,19 @@ SETTINGS: tuple[Setting, ...] = (
         float | None, None, option="--step-off", panel=REFERENCE, range=POSITIVE, unit="s"),
     Setting("step_window_start_s", "Start of the step error's hold window, s (on + 0.2).",
         float | None, None, option="--step-window", panel=REFERENCE, unit="s"),
+    Setting("hold_deg",
+        "reference hold: the (yaw, pitch) target held from the start, degrees (daq run: --yaw, "
+        "--pitch).",
+        tuple[float, float] | None, None, panel=REFERENCE, unit="deg"),
+    Setting("setpoints",
+        "setpoints: TIME:YAW,PITCH (s: degrees) in force from TIME, repeatable, e.g. --at 0:0,0 "
+        "--at 13.3:-30,-60 (in a schedule, rows [time_s, yaw_deg, pitch_deg]).",
+        tuple[tuple[float, float, float], ...] | None, None, option="--at", panel=REFERENCE,
+        cli_kind=list[str] | None),
+    Setting("yaw", "hold: the yaw target, degrees (0).",
+        float | None, None, place="cli", option="--yaw", panel=REFERENCE, unit="deg"),
+    Setting("pitch", "hold: the pitch target, degrees (0).",
+        float | None, None, place="cli", option="--pitch", panel=REFERENCE, unit="deg"),
     Setting("duration_s", "Trial length, s.",
         float, 60.0, option="--duration", short="-d", range=POSITIVE, unit="s", replayable=True),
     Setting("rate_hz", "Loop rate, Hz.",
@@ -202,6 +217,12 @@ SETTINGS: tuple[Setting, ...] = (
         "dead-coil=C@T.",
         list[str] | str | None, None, place="driver", option="--fault", cli_kind=list[str] | None,
         drivers=("sim",)),
+    Setting("disturbance",
+        "sim: an external load (repeatable; a list in a schedule), in degrees of passive "
+        "deflection: push:at=T,for=D,yaw=A,pitch=B; step, pulse, ramp; pushes:from=T,every=G,"
+        "for=D,size=S,count=N; gravity[:mount=vertical|horizontal,sag=W] (docs/disturbance.md).",
+        list[str] | str | None, None, place="driver", option="--disturbance",
+        cli_kind=list[str] | None, drivers=("sim",)),
     Setting("port", "serial: the port, e.g. /dev/ttyACM0.",
         str | None, None, place="driver", option="--port", drivers=("serial",)),
     Setting("baudrate", "serial: baud rate (115200).",

@@ -29,6 +29,7 @@ class DriverKind:
 
 def _sim(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
     from daq.drivers.sim import SimDriver
+    from daq.sim.disturbance import Disturbance
     from daq.sim.faults import Faults
     from daq.sim.params import LimbParams
 
@@ -38,7 +39,14 @@ def _sim(clock: Clock, options: Mapping[str, Any], seed: int) -> Driver:
         from daq.sim.uncertainty import sample
 
         params = sample(params, _whole(options["plant_sample"], "plant_sample"))
-    return SimDriver(clock, params, seed=seed, faults=Faults.parse(options.get("faults")))
+    disturbance = Disturbance.parse(options.get("disturbance"), seed)
+    return SimDriver(
+        clock,
+        params,
+        seed=seed,
+        faults=Faults.parse(options.get("faults")),
+        disturbance=disturbance,
+    )
 
 
 def _whole(value: Any, name: str) -> int:

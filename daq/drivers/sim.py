@@ -14,6 +14,7 @@ import numpy as np
 
 from daq.core.clock import Clock
 from daq.core.samples import Measurement, Vector
+from daq.sim.disturbance import Disturbance
 from daq.sim.faults import Faults
 from daq.sim.limb import SimulatedLimb
 from daq.sim.params import LimbParams
@@ -32,9 +33,12 @@ class SimDriver:
         *,
         seed: int = 0,
         faults: Faults | None = None,
+        disturbance: Disturbance | None = None,
     ) -> None:
         self.clock = clock
-        self.limb = SimulatedLimb(params, seed=seed, faults=faults)
+        self.limb = SimulatedLimb(params, seed=seed, faults=faults, disturbance=disturbance)
+        self._timeline: list[tuple[float, str]] = []
+        """The disturbance's loads coming on and off, not yet reported as events."""
         self._t0 = 0.0
         self._closed = False
         self._now_fn = clock.now
@@ -59,6 +63,14 @@ class SimDriver:
         self._advanced_to = 0.0
         self._last_send = None
         self._closed = False
+        disturbance = self.limb.disturbance
+        self._timeline = disturbance.timeline() if disturbance is not None else []
+
+    @property
+    def disturbance_deg(self) -> Any:
+        """A disturbance's moment now, for the recording's disturbance channel: a function
+        returning (yaw, pitch) degrees of passive deflection; None without a disturbance."""
+        return None if self.limb.disturbance is None else self.limb.external_moment
 
     def _now(self) -> float:
         return self._now_fn() - self._t0
@@ -95,20 +107,26 @@ class SimDriver:
             self._closed = True
 
     def drain_events(self) -> list[tuple[str, str]]:
-        """A watchdog trip, once it has happened (the loop polls this)."""
+        """A watchdog trip, or a disturbance's load coming on or off, once it has happened
+        (the loop polls this)."""
+        found = []
+        while self._timeline and self._timeline[0][0] <= self._advanced_to:
+            at, message = self._timeline.pop(0)
+            found.append(("disturbance", f"{message} (at {at:.3f} s)"))
         if not self.watchdog_trips:
-            return []
+            return found
         trips, self.watchdog_trips = self.watchdog_trips, 0
         return [
+            *found,
             (
                 "watchdog",
                 f"the simulated limb's watchdog switched the coils off {trips} time(s): no "
-                f"command for {1e3 * WATCHDOG_S:.0f} ms",
-            )
+                f"command for {1000.0 * WATCHDOG_S:.0f} ms",
+            ),
         ]
 
     def describe(self) -> dict[str, Any]:
-        return {
+        described = {
             "name": self.name,
             "seed": self.limb.seed,
             "plant": self.limb.params.to_dict(),
@@ -116,3 +134,6 @@ class SimDriver:
             "watchdog_s": WATCHDOG_S,
             "command_hold_s": self.command_hold_s,
         }
+        if self.limb.disturbance is not None:  # only then: other recordings stay as they were
+            described["disturbance"] = self.limb.disturbance.describe()
+        return described

@@ -34,6 +34,8 @@ from daq.core.errors import RecordingError
 from daq.recording.schema import (
     APPLIED_FIELDS,
     CDR_LE_HEADER,
+    DISTURBANCE_DTYPE,
+    DISTURBANCE_TOPIC,
     EVENT_SCHEMA_NAME,
     EVENT_TOPIC,
     LEGACY_EVENT_SCHEMA_NAME,
@@ -70,6 +72,8 @@ class RawRecording:
     """Unix time of trial time zero (``daq.clock`` metadata; 0 if the file has none)."""
     sample_dtype: np.dtype[Any] = SAMPLE_DTYPE
     """The samples' layout, as the sample channel's schema defines it (format 1 or 2)."""
+    disturbance: list[bytes] = field(default_factory=list)
+    """A disturbed trial's external moment, one message per tick (none in other recordings)."""
 
 
 def read_raw(path: Path | str) -> RawRecording:
@@ -174,6 +178,8 @@ class _RecordTaker:
             block.append(record.data)
         elif topic == EVENT_TOPIC:
             self.event_messages.append((self.event_schemas[record.channel_id], record.data))
+        elif topic == DISTURBANCE_TOPIC:
+            self.raw.disturbance.append(record.data)
 
     def _channel(self, record: Channel) -> None:
         path = self.raw.path
@@ -394,8 +400,31 @@ def _with_applied(columns: dict[str, np.ndarray[Any, Any]]) -> dict[str, np.ndar
     return {name: given[name] for name in names}
 
 
+def _disturbance_columns(
+    raw: RawRecording, time_s: np.ndarray[Any, Any]
+) -> dict[str, np.ndarray[Any, Any]]:
+    """``disturbance_yaw_deg`` and ``disturbance_pitch_deg`` at each sample's time (NaN where
+    a tick has none, as in a recording cut short between the two messages)."""
+    if any(len(data) != DISTURBANCE_DTYPE.itemsize for data in raw.disturbance):
+        raise RecordingError(
+            raw.path, f"is corrupt: a {DISTURBANCE_TOPIC} message has the wrong size"
+        )
+    moments = np.frombuffer(b"".join(raw.disturbance), dtype=DISTURBANCE_DTYPE)
+    index = np.searchsorted(moments["time_s"], time_s)
+    found = (index < len(moments)) & (
+        moments["time_s"][np.minimum(index, len(moments) - 1)] == time_s
+    )
+    columns = {}
+    for axis in ("yaw", "pitch"):
+        values = np.full(len(time_s), np.nan)
+        values[found] = moments[f"{axis}_deg"][index[found]]
+        columns[f"disturbance_{axis}_deg"] = values
+    return columns
+
+
 def load(path: Path | str) -> pd.DataFrame:
-    """A recording as a DataFrame, one row per tick.
+    """A recording as a DataFrame, one row per tick (with ``disturbance_yaw_deg`` and
+    ``disturbance_pitch_deg``, the external moment, for a disturbed trial).
 
     ``attrs`` holds ``trial`` (everything the trial was run with), ``outcome`` (exit status,
     reason, overruns; None if the recording was cut short), ``events``, ``complete`` and
@@ -408,6 +437,8 @@ def load(path: Path | str) -> pd.DataFrame:
     if APPLIED_FIELDS[0] not in columns:
         # Format 1 recorded no applied duties: those it commanded, as the limb was told.
         columns = _with_applied(columns)
+    if raw.disturbance:
+        columns |= _disturbance_columns(raw, columns["time_s"])
     frame = pd.DataFrame(columns, copy=False)
     frame.attrs.update(
         path=str(raw.path),

@@ -31,6 +31,8 @@ import numpy as np
 from daq.core.samples import TickSample
 
 SAMPLE_TOPIC = "/daq/sample"
+DISTURBANCE_TOPIC = "/daq/disturbance"
+"""Only in recordings of a disturbed trial: the external moment at each tick."""
 EVENT_TOPIC = "/daq/event"
 SAMPLE_SCHEMA_NAME = "daq_msgs/msg/TickSample"
 EVENT_SCHEMA_NAME = "foxglove.Log"
@@ -292,3 +294,23 @@ def decode_legacy_event(data: bytes) -> dict[str, Any]:
     event: dict[str, Any] = json.loads(data)
     event["level"] = event_level(str(event.get("kind", "")), str(event.get("message", "")))
     return event
+
+
+# The disturbance channel (a trial with ``--disturbance`` only): one message per tick, the
+# external bending moment the simulated limb felt, in degrees of passive deflection.
+DISTURBANCE_SCHEMA_NAME = "daq_msgs/msg/Disturbance"
+DISTURBANCE_MSGDEF = (
+    "# The external bending moment on the limb at a tick, as degrees of passive deflection\n"
+    "# of the unpowered limb (daq.sim.disturbance).\n"
+    "float64 time_s  # trial time of the tick's deadline\n"
+    "float64 yaw_deg\n"
+    "float64 pitch_deg\n"
+)
+DISTURBANCE_STRUCT = struct.Struct("<4sddd")
+DISTURBANCE_DTYPE = np.dtype(
+    [("_cdr_header", "V4"), ("time_s", "<f8"), ("yaw_deg", "<f8"), ("pitch_deg", "<f8")]
+)
+
+
+def encode_disturbance(time_s: float, yaw_deg: float, pitch_deg: float) -> bytes:
+    return DISTURBANCE_STRUCT.pack(CDR_LE_HEADER, time_s, yaw_deg, pitch_deg)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, TYPE_CHECKING, Any
 
@@ -23,6 +24,9 @@ import numpy as np
 from daq.core.errors import RecordingError
 from daq.core.samples import Outcome, TickSample
 from daq.recording.schema import (
+    DISTURBANCE_MSGDEF,
+    DISTURBANCE_SCHEMA_NAME,
+    DISTURBANCE_TOPIC,
     EVENT_JSONSCHEMA,
     EVENT_SCHEMA_NAME,
     EVENT_TOPIC,
@@ -31,6 +35,7 @@ from daq.recording.schema import (
     SAMPLE_RECORD,
     SAMPLE_SCHEMA_NAME,
     SAMPLE_TOPIC,
+    encode_disturbance,
     encode_event,
     sample_record,
     sample_records,
@@ -70,6 +75,14 @@ class McapRecorder:
         self._epoch_ns = 0
         self._last_flush_t = 0.0
         self._last_flush_wall = 0.0
+        self._disturbance: Callable[[], tuple[float, float]] | None = None
+        self._disturbance_channel = 0
+
+    def record_disturbance(self, moment: Callable[[], tuple[float, float]]) -> None:
+        """Before :meth:`start`: also write ``moment()`` (the external load's (yaw, pitch) in
+        degrees of passive deflection) on its own channel at every sample. Recordings
+        without it have no such channel."""
+        self._disturbance = moment
 
     def start(self, info: dict[str, Any]) -> None:
         existed = self.path.exists()
@@ -118,6 +131,11 @@ class McapRecorder:
             EVENT_SCHEMA_NAME, "jsonschema", EVENT_JSONSCHEMA.encode()
         )
         self._event_channel = writer.register_channel(EVENT_TOPIC, "json", event_schema)
+        if self._disturbance is not None:
+            schema = writer.register_schema(
+                DISTURBANCE_SCHEMA_NAME, "ros2msg", DISTURBANCE_MSGDEF.encode()
+            )
+            self._disturbance_channel = writer.register_channel(DISTURBANCE_TOPIC, "cdr", schema)
         writer.add_metadata(
             TRIAL_METADATA,
             {"format_version": FORMAT_VERSION}
@@ -136,6 +154,10 @@ class McapRecorder:
         assert writer is not None, "start() first"
         log_time = self._epoch_ns + round(sample.time_s * 1e9)
         writer.add_record(log_time, sample_record(sample, self._sample_channel, log_time))
+        if self._disturbance is not None:
+            yaw, pitch = self._disturbance()
+            data = encode_disturbance(sample.time_s, yaw, pitch)
+            writer.add_message(self._disturbance_channel, log_time, data, log_time)
         self.samples += 1
         if sample.time_s - self._last_flush_t >= self.flush_period_s or (
             self.samples % 32 == 0

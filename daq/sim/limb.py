@@ -28,6 +28,7 @@ from daq.sim.equations import (
     sensor_reading,
     step_factors,
 )
+from daq.sim.disturbance import Disturbance
 from daq.sim.faults import Faults
 from daq.sim.params import LimbParams
 
@@ -109,6 +110,9 @@ class LimbPhysics:
         self.constants = limb_constants(params)
         self.heating = [1.0, 1.0, 1.0, 1.0]
         """Per coil 1, or 0 for a coil that has stopped heating (a fault)."""
+        self.external: tuple[float, float] | None = None
+        """External load (:mod:`daq.sim.disturbance`): (yaw, pitch) moment in degrees of
+        passive deflection, added to the coils' pull; None (the default) adds nothing."""
         self.state = LimbState()
         self._factors: dict[float, tuple[float, float, float, float, float, float]] = {}
 
@@ -119,6 +123,7 @@ class LimbPhysics:
     def reset(self) -> None:
         self.state = LimbState()
         self.heating = [1.0, 1.0, 1.0, 1.0]
+        self.external = None
 
     def _step_factors(self, dt: float) -> tuple[float, float, float, float, float, float]:
         cached = self._factors.get(dt)
@@ -143,17 +148,45 @@ class LimbPhysics:
             dt,
             self._step_factors(dt),
         )
+        # --- external load (daq.sim.disturbance): its moment m adds to the coils' pull,
+        # θ* = (pull + m)/k. The body's lag and the creep are linear in θ*, so adding m's
+        # share after the shared step is the same as adding m to the pull before it ---
+        external = self.external
+        if external is not None:
+            self._add_external(external, dt)
+
+    def _add_external(self, moment: tuple[float, float], dt: float) -> None:
+        """The external moment's part of the step just taken, added to the pose in place."""
+        c, pose = self.constants, self.state.pose
+        _, _, lag_a, lag_old, creep_a, creep_old = self._step_factors(dt)
+        stiffness = 1.0 + c.stiffening * sum(self.state.fraction)
+        lag_new, creep_new = 1.0 - lag_a - lag_old, 1.0 - creep_a - creep_old
+        for axis in (0, 1):
+            share = moment[axis] / stiffness
+            pose[axis] += share  # the target: pull and load together
+            pose[2 + axis] += lag_new * share
+            if c.creep_gain > 0:
+                pose[4 + axis] += c.creep_gain * creep_new * share
+                pose[6 + axis] = pose[2 + axis] + pose[4 + axis]
+            else:
+                pose[6 + axis] = pose[2 + axis]
 
 
 class SimulatedLimb:
     """Physics behind a sensor and a link: commands arrive late, samples arrive late."""
 
     def __init__(
-        self, params: LimbParams | None = None, *, seed: int = 0, faults: Faults | None = None
+        self,
+        params: LimbParams | None = None,
+        *,
+        seed: int = 0,
+        faults: Faults | None = None,
+        disturbance: Disturbance | None = None,
     ) -> None:
         self.params = params or LimbParams()
         self.seed = seed
         self.faults = faults or Faults()
+        self.disturbance = disturbance
         self.physics = LimbPhysics(self.params)
         self.reset()
 
@@ -189,6 +222,13 @@ class SimulatedLimb:
     def true_angles_deg(self) -> Vector:
         return self.physics.state.angles_deg
 
+    def external_moment(self) -> tuple[float, float]:
+        """The external load's moment now, degrees of passive deflection ((0, 0) if none)."""
+        if self.disturbance is None:
+            return (0.0, 0.0)
+        angles = self.physics.state.angles
+        return self.disturbance.moment(self._t, angles[0], angles[1])
+
     def send(self, t: float, command: Vector) -> None:
         """The host sends ``command`` (u1, u2) at ``t``; it acts after the link delay."""
         u1, u2 = command.tolist()
@@ -210,6 +250,14 @@ class SimulatedLimb:
                 next_event = pending[0][0]
             if dead_at is not None and now < dead_at < next_event:
                 next_event = dead_at
+            # --- external load: steps end on its edges; its moment is taken at each
+            # step's start, in the pose there (gravity) ---
+            load = self.disturbance
+            if load is not None:
+                next_event = min(next_event, load.next_edge(now))
+                angles = self.physics.state.angles
+                self.physics.external = load.moment(now, angles[0], angles[1])
+            # ---
             dt = next_event - now
             if dt > MAX_STEP_S:
                 dt = MAX_STEP_S

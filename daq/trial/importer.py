@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import datetime as dt
 import hashlib
+import itertools
 import math
 import re
 from collections.abc import Iterable
@@ -23,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from daq.analysis.rejection import find_left_out, left_out_seconds
 from daq.core.csvfile import read_numeric_csv
 from daq.core.environment import git_revision, versions
 from daq.core.errors import ConfigError, InputFileError
@@ -110,6 +112,15 @@ class ImportRequest:
     ki: float | None = None
     period_s: float | None = None
     controller: str = "svd-hanus"
+    setpoints: tuple[tuple[float, float, float], ...] | None = None
+    """(time_s, yaw_deg, pitch_deg) from the log's first row, each in force until the next;
+    NaN where the lab's reference is not known."""
+
+    @property
+    def unix_time(self) -> bool:
+        """A log stamped in Unix time (the disturbance logs), whose gains no name carries."""
+        first = read_numeric_csv(self.log, LOG_COLUMNS, limits=LOG_LIMITS)[0, 0]
+        return bool(first > 1e9)
 
     def resolved(self) -> ImportRequest:
         """Gains and period from the options, else from the file name; errors if unknown."""
@@ -117,14 +128,19 @@ class ImportRequest:
             if given is not None and not given.is_file():
                 problem = "is a folder, not a CSV file" if given.is_dir() else "no such file"
                 raise InputFileError(given, problem)
-        if (self.commands is None) == (self.step is None):
+        references = [self.commands, self.step, self.setpoints]
+        if sum(reference is not None for reference in references) != 1:
             raise ConfigError(
-                "give the reference as a command file or as step timing (exactly one)"
+                "give the reference as a command file, as step timing or as setpoints (exactly one)"
             )
         named = parse_lab_name(self.log.name)
         kp = self.kp if self.kp is not None else named.kp
         ki = self.ki if self.ki is not None else named.ki
-        if kp is None or ki is None:
+        # A held log (setpoints, or commands under Unix time) names no gains: left unknown.
+        gains_optional = self.setpoints is not None or (
+            self.commands is not None and self.unix_time
+        )
+        if (kp is None or ki is None) and not gains_optional:
             raise ConfigError(
                 f"{self.log.name}: the gains are not in the file name (the lab's names carry "
                 "them as 2_1-5 or 05_1-5 after 'trajectory-test-output-' or 'step_'); "
@@ -132,13 +148,21 @@ class ImportRequest:
             )
         period = self.period_s if self.period_s is not None else named.period_s
         for label, value in (("--kp", kp), ("--ki", ki)):
+            if value is None:
+                continue
             if not math.isfinite(value) or not 0 <= value <= IMPORT_GAIN_LIMIT:
                 raise ConfigError(
                     f"{label} {value:g} is not a plausible gain (0 to {IMPORT_GAIN_LIMIT:g})"
                 )
         if period is not None and (not math.isfinite(period) or period <= 0):
             raise ConfigError(f"--period must be a positive number of seconds, got {period:g}")
-        return ImportRequest(self.log, self.commands, self.step, kp, ki, period, self.controller)
+        if self.setpoints is not None:
+            times = [row[0] for row in self.setpoints]
+            if not times or any(b <= a for a, b in itertools.pairwise(times)):
+                raise ConfigError(f"--setpoints: the times must increase, got {times}")
+        return ImportRequest(
+            self.log, self.commands, self.step, kp, ki, period, self.controller, self.setpoints
+        )
 
 
 def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) -> Path:
@@ -162,12 +186,26 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
             "rule": "last command strictly before each log time; zero before the first",
         }
         reference_name = request.commands.name
+    elif request.setpoints is not None:
+        rows = np.array(request.setpoints, dtype=float).reshape(-1, 3)
+        reference = held_reference(t, rows)
+        reference_info = {
+            "kind": "setpoints",
+            "setpoints": [[None if math.isnan(v) else v for v in row] for row in rows.tolist()],
+            "rule": "last setpoint strictly before each log time; zero before the first; "
+            "NaN (null) where the lab's reference is not known",
+        }
+        reference_name = "setpoints"
     else:
         step = request.step
         assert step is not None
         reference = step_reference(t, step)
         reference_info = step.describe()
         reference_name = "step"
+    # The disturbance logs' format (Unix time, or held setpoints): their gaps and freezes
+    # are left out. The paper's logs are scored as the paper scored them.
+    held = request.setpoints is not None or log[0, 0] > 1e9
+    left_out = find_left_out(t, log[:, 1:]) if held else []
     period = float(np.median(np.diff(t))) if len(t) > 1 else math.nan
     rate = 1.0 / period if period > 0 else math.nan
     spec = TrialSpec().to_dict() | {
@@ -215,6 +253,9 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
             "host_start_unix_s": epoch_start,
         },
     }
+    if left_out:  # only then: imports of clean logs stay as they were
+        info["import"]["left_out"] = [span.describe() for span in left_out]
+        info["import"]["left_out_s"] = left_out_seconds(left_out, 0.0, float(t[-1]))
     samples = [
         TickSample(
             tick=i,
@@ -235,12 +276,24 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
         )
         for i in range(len(log))
     ]
-    _write_atomically(out, info, samples, epoch_start)
+    events = [
+        (
+            span.from_s,
+            span.kind,
+            f"{span.kind}: {span.from_s:.2f}-{span.to_s:.2f} s left out of every metric",
+        )
+        for span in left_out
+    ]
+    _write_atomically(out, info, samples, epoch_start, events)
     return out
 
 
 def _write_atomically(
-    out: Path, info: dict[str, Any], samples: Iterable[TickSample], epoch_s: float | None
+    out: Path,
+    info: dict[str, Any],
+    samples: Iterable[TickSample],
+    epoch_s: float | None,
+    events: Iterable[tuple[float, str, str]] = (),
 ) -> None:
     """Write to a temporary file beside ``out`` and rename: never a half-written recording."""
     try:
@@ -258,6 +311,8 @@ def _write_atomically(
                 background=False,  # no deadlines here
             )
             recorder.start(info)
+            for time_s, kind, message in events:
+                recorder.event(time_s, kind, message)
             last = 0.0
             count = 0
             for sample in samples:

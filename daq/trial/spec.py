@@ -77,6 +77,11 @@ CONTROLLER_SETTING_KEYS: dict[str, tuple[str, ...]] = {
 from by :meth:`TrialSpec.controller_settings`: what ``daq controllers`` lists."""
 
 
+UNSET_LEFT_OUT = ("hold_deg", "setpoints")
+"""Settings a recorded spec leaves out while unset: recordings of trials without them stay
+byte for byte what they were."""
+
+
 class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     """Everything about one trial. Built by the CLI from its options, or from a schedule
     entry or a recording with :meth:`from_mapping` (strict: unknown keys and wrong types are
@@ -101,6 +106,10 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     step_on_s: float | None = None
     step_off_s: float | None = None
     step_window_start_s: float | None = None
+    hold_deg: tuple[float, float] | None = None
+    """reference hold: the (yaw, pitch) target held from the start, degrees."""
+    setpoints: tuple[tuple[float, float, float], ...] | None = None
+    """reference setpoints: rows (time_s, yaw_deg, pitch_deg), each held until the next."""
     duration_s: float = 60.0
     rate_hz: float = 100.0
     driver: str = "sim"
@@ -234,6 +243,8 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             step_on_s=self.step_on_s,
             step_off_s=self.step_off_s,
             window_start_s=self.step_window_start_s,
+            hold_deg=self.hold_deg,
+            setpoints=self.setpoints,
         )
 
     def check(self) -> None:
@@ -249,6 +260,11 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-able values (tables as dicts, tuples as lists), as recordings keep it."""
         out: dict[str, Any] = msgspec.to_builtins(self, enc_hook=str)
+        for key in UNSET_LEFT_OUT:
+            if out[key] is None:
+                del out[key]  # unset, the spec is as recorded before these settings existed
+        if out["driver_options"].get("disturbance", ()) is None:
+            del out["driver_options"]["disturbance"]  # daq run's, unset: likewise
         return out
 
     @classmethod
@@ -510,6 +526,9 @@ def run_trial(
     recorder = McapRecorder(
         path, overwrite=overwrite, background=not isinstance(clock, VirtualClock)
     )
+    moment = getattr(driver, "disturbance_deg", None)  # a disturbed simulated limb's
+    if moment is not None:
+        recorder.record_disturbance(moment)
     loop = TimingLoop(
         driver,
         controller,

@@ -214,6 +214,7 @@ def test_dry_run_shows_the_effective_value_of_every_setting(cli: Cli, tmp_path: 
         "plant": "built-in (calibrated)",
         "plant_sample": 0,
         "faults": [],
+        "disturbance": [],
     }
     assert a["rest_before_s"] == 0.0 and a["repeat"] == 1
     table = cli("schedule", path, "--dry-run")

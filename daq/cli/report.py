@@ -20,6 +20,26 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 
 
+Metric = Annotated[
+    ReportMetric,
+    typer.Option(
+        help="summary: one row per recording; disturbance: per hold, disturbance event and "
+        "axis, the peak deviation, recovery time, residual and the lab's mean "
+        "(docs/disturbance.md).",
+    ),
+]
+Band = Annotated[
+    float, typer.Option(help="--metric disturbance: recovered means within ± this, degrees.")
+]
+Last = Annotated[
+    float, typer.Option(help="--metric disturbance: the residual's window, the hold's last s.")
+]
+Skip = Annotated[
+    float,
+    typer.Option(help="--metric disturbance: the lab's mean starts this long into a hold, s."),
+]
+
+
 def report(
     paths: Annotated[
         list[Path] | None,
@@ -40,26 +60,10 @@ def report(
             "Table 1 (K_P, duration) and the steps.",
         ),
     ] = False,
-    metric: Annotated[
-        ReportMetric,
-        typer.Option(
-            help="summary: one row per recording; disturbance: per hold, disturbance event "
-            "and axis, the peak deviation, recovery time, residual and the lab's mean "
-            "(docs/disturbance.md).",
-        ),
-    ] = ReportMetric.SUMMARY,
-    band: Annotated[
-        float,
-        typer.Option(help="--metric disturbance: recovered means within ± this, degrees."),
-    ] = 5.0,
-    last: Annotated[
-        float,
-        typer.Option(help="--metric disturbance: the residual's window, the hold's last s."),
-    ] = 3.0,
-    skip: Annotated[
-        float,
-        typer.Option(help="--metric disturbance: the lab's mean starts this long into a hold, s."),
-    ] = 5.0,
+    metric: Metric = ReportMetric.SUMMARY,
+    band: Band = 5.0,
+    last: Last = 3.0,
+    skip: Skip = 5.0,
     compare: Annotated[
         bool,
         typer.Option(
@@ -93,9 +97,7 @@ def report(
     if paper and compare:
         raise ConfigError("--paper and --compare are two different tables; choose one")
     if metric is ReportMetric.DISTURBANCE:
-        if paper or compare:
-            raise ConfigError("--metric disturbance is a table of its own: not with --paper")
-        _print_disturbance(paths or [Path("runs")], fmt, band, last, skip)
+        _print_disturbance(paths or [Path("runs")], fmt, (band, last, skip), paper or compare)
         return
     given = paths or [Path("runs")]
     if _is_sweep_report(given, "--compare" if compare else "--paper" if paper else None):
@@ -196,13 +198,16 @@ def _raise_for_unreadable(readable: int, unreadable: list[Unreadable]) -> None:
 
 
 def _print_disturbance(
-    paths: list[Path], fmt: ReportFormat, band: float, last: float, skip: float
+    paths: list[Path], fmt: ReportFormat, windows: tuple[float, float, float], other: bool
 ) -> None:
     import math
 
     from daq.analysis.rejection import Settings, describe_settings
     from daq.analysis.report import DISTURBANCE_COLUMNS, disturbance_report, render
 
+    if other:
+        raise ConfigError("--metric disturbance is a table of its own: not with --paper")
+    band, last, skip = windows
     for name, value in (("--band", band), ("--last", last), ("--skip", skip)):
         if not math.isfinite(value) or value < 0 or (name != "--skip" and value == 0):
             raise ConfigError(f"{name} must be a positive number, got {value:g}")

@@ -165,14 +165,10 @@ class ImportRequest:
         )
 
 
-def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) -> Path:
-    """Write the recording for one lab log. Nothing is written unless the inputs are valid."""
-    request = request.resolved()
-    check_folders_above(out)
-    if out.exists() and not overwrite:
-        raise ConfigError(f"{out} exists; choose another --out or pass --overwrite")
-    log = read_numeric_csv(request.log, LOG_COLUMNS, limits=LOG_LIMITS)
-    t = log[:, 0] - log[0, 0]
+def _reference_of(
+    request: ImportRequest, t: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], dict[str, Any], str]:
+    """The reference at each log time, its description and its name in the spec."""
     reference_info: dict[str, Any]
     if request.commands is not None:
         commands = read_numeric_csv(request.commands, COMMAND_COLUMNS, limits=COMMAND_LIMITS)
@@ -202,6 +198,18 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
         reference = step_reference(t, step)
         reference_info = step.describe()
         reference_name = "step"
+    return reference, reference_info, reference_name
+
+
+def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) -> Path:
+    """Write the recording for one lab log. Nothing is written unless the inputs are valid."""
+    request = request.resolved()
+    check_folders_above(out)
+    if out.exists() and not overwrite:
+        raise ConfigError(f"{out} exists; choose another --out or pass --overwrite")
+    log = read_numeric_csv(request.log, LOG_COLUMNS, limits=LOG_LIMITS)
+    t = log[:, 0] - log[0, 0]
+    reference, reference_info, reference_name = _reference_of(request, t)
     # The disturbance logs' format (Unix time, or held setpoints): their gaps and freezes
     # are left out. The paper's logs are scored as the paper scored them.
     held = request.setpoints is not None or log[0, 0] > 1e9
@@ -277,11 +285,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
         for i in range(len(log))
     ]
     events = [
-        (
-            span.from_s,
-            span.kind,
-            f"{span.kind}: {span.from_s:.2f}-{span.to_s:.2f} s left out of every metric",
-        )
+        (span.from_s, span.kind, f"{span.kind}: {span.from_s:.2f}-{span.to_s:.2f} s left out")
         for span in left_out
     ]
     _write_atomically(out, info, samples, epoch_start, events)

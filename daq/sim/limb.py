@@ -19,6 +19,7 @@ from typing import Literal
 import numpy as np
 
 from daq.core.samples import Measurement, Vector
+from daq.sim.disturbance import Disturbance
 from daq.sim.equations import (
     MAX_STEP_S,
     limb_constants,
@@ -28,7 +29,6 @@ from daq.sim.equations import (
     sensor_reading,
     step_factors,
 )
-from daq.sim.disturbance import Disturbance
 from daq.sim.faults import Faults
 from daq.sim.params import LimbParams
 

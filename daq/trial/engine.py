@@ -136,6 +136,9 @@ def compiled_reference(reference: Any) -> ReferenceTable:
         )  # fmt: skip
     if isinstance(reference, r.HeldCommands):
         return reference_table("csv", times=reference.times_s, values=reference.values_deg)
+    if isinstance(reference, r.Setpoints):  # hold, setpoints: held targets, as a command file
+        rows = np.array(reference.rows, dtype=float)
+        return reference_table("csv", times=rows[:, 0], values=rows[:, 1:])
     raise ConfigError(f"the kernel has no compiled form of reference {reference.kind!r}")
 
 

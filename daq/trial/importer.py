@@ -214,6 +214,28 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
     # are left out. The paper's logs are scored as the paper scored them.
     held = request.setpoints is not None or log[0, 0] > 1e9
     left_out = find_left_out(t, log[:, 1:]) if held else []
+    epoch_start = float(log[0, 0]) if log[0, 0] > 1e9 else None
+    info = _trial_info(request, log, t, reference_info, reference_name, epoch_start)
+    if left_out:  # only then: imports of clean logs stay as they were
+        info["import"]["left_out"] = [span.describe() for span in left_out]
+        info["import"]["left_out_s"] = left_out_seconds(left_out, 0.0, float(t[-1]))
+    events = [
+        (span.from_s, span.kind, f"{span.kind}: {span.from_s:.2f}-{span.to_s:.2f} s left out")
+        for span in left_out
+    ]
+    _write_atomically(out, info, _samples(log, t, reference), epoch_start, events)
+    return out
+
+
+def _trial_info(
+    request: ImportRequest,
+    log: np.ndarray,
+    t: np.ndarray,
+    reference_info: dict[str, Any],
+    reference_name: str,
+    epoch_start: float | None,
+) -> dict[str, Any]:
+    """The recording's trial metadata for a lab log: what is known of how it ran."""
     period = float(np.median(np.diff(t))) if len(t) > 1 else math.nan
     rate = 1.0 / period if period > 0 else math.nan
     spec = TrialSpec().to_dict() | {
@@ -227,8 +249,7 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
         "driver": "imported",
         "label": request.log.stem,
     }
-    epoch_start = float(log[0, 0]) if log[0, 0] > 1e9 else None
-    info: dict[str, Any] = {
+    return {
         "spec": spec,
         "engine": "imported",  # neither the loop nor the kernel: the lab's host ran it
         "controller": {
@@ -261,10 +282,11 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
             "host_start_unix_s": epoch_start,
         },
     }
-    if left_out:  # only then: imports of clean logs stay as they were
-        info["import"]["left_out"] = [span.describe() for span in left_out]
-        info["import"]["left_out_s"] = left_out_seconds(left_out, 0.0, float(t[-1]))
-    samples = [
+
+
+def _samples(log: np.ndarray, t: np.ndarray, reference: np.ndarray) -> list[TickSample]:
+    """A log's rows as samples: the measurement and the reference; no commands were logged."""
+    return [
         TickSample(
             tick=i,
             time_s=float(t[i]),
@@ -284,12 +306,6 @@ def import_log(request: ImportRequest, out: Path, *, overwrite: bool = False) ->
         )
         for i in range(len(log))
     ]
-    events = [
-        (span.from_s, span.kind, f"{span.kind}: {span.from_s:.2f}-{span.to_s:.2f} s left out")
-        for span in left_out
-    ]
-    _write_atomically(out, info, samples, epoch_start, events)
-    return out
 
 
 def _write_atomically(

@@ -154,6 +154,10 @@ def compiled_checks(limits: Any, monitor: Any) -> Checks:
 
 
 # -- a trial on the kernel ----------------------------------------------------------------
+PUBLISH_BLOCK = 10_000
+"""Samples handed to the recording at a time: a stop signal is answered between blocks."""
+
+
 def run_on_kernel(
     spec: TrialSpec,
     path: Path,
@@ -198,7 +202,7 @@ def run_on_kernel(
         publish = with_views(recorder, subscribers)
         outcome = _outcome(trial, monitor, settings.period_s)
         outcome, pending = _publish(
-            publish, recorder, info, trial, outcome, driver.name, spec, monitor
+            publish, recorder, info, trial, outcome, driver.name, spec, monitor, arrived
         )
     if isinstance(pending, KeyboardInterrupt):
         arrived.insert(0, "Ctrl-C")
@@ -235,11 +239,13 @@ def _outcome(trial: KernelTrial, monitor: Any, period: float) -> Outcome:
 
 def _publish(
     subscribers: list[Subscriber], recorder: Any, info: dict[str, Any], trial: KernelTrial,
-    outcome: Outcome, driver_name: str, spec: TrialSpec, monitor: Any,
+    outcome: Outcome, driver_name: str, spec: TrialSpec, monitor: Any, arrived: list[str],
 ) -> tuple[Outcome, BaseException | None]:  # fmt: skip
     """Start, events and samples, the summary and the stop, as the timing loop sends them;
     a subscriber that fails in a sample (or a Ctrl-C there) ends the trial at that tick, as
-    in the loop. Returns the outcome and what to raise after (a Ctrl-C, an internal error)."""
+    in the loop, and a stop signal noted in ``arrived`` ends it at the next block of
+    samples (the loop ends at the next tick): the recording keeps the ticks before. Returns
+    the outcome and what to raise after (a Ctrl-C, an internal error)."""
     from daq.core.errors import DaqError
     from daq.core.loop import thermal_summary
     from daq.sim import kernel as k
@@ -257,14 +263,22 @@ def _publish(
     done = 0
     pending: BaseException | None = None
     try:
-        if subscribers == [recorder]:
-            recorder.sample_block(columns)
-            done = trial.ticks
-        else:
-            for sample in _tick_samples(columns):
-                for subscriber in subscribers:
-                    subscriber.sample(sample)
-                done += 1
+        for start in range(0, trial.ticks, PUBLISH_BLOCK):
+            if arrived:
+                reason = f"interrupted ({arrived[0]})"
+                outcome = Outcome("abort", reason, done, 0, 0.0, max(done - 1, 0) * period)
+                break
+            block = {
+                name: column[start : start + PUBLISH_BLOCK] for name, column in columns.items()
+            }
+            if subscribers == [recorder]:
+                recorder.sample_block(block)
+                done += len(block["tick"])
+            else:
+                for sample in _tick_samples(block):
+                    for subscriber in subscribers:
+                        subscriber.sample(sample)
+                    done += 1
     except KeyboardInterrupt as exc:
         outcome, pending = (
             Outcome("abort", "interrupted (Ctrl-C)", done, 0, 0.0, done * period),

@@ -56,6 +56,7 @@ nav:
       - Controller plug-ins: plugins.md
       - Schedules: guide/schedules.md
       - Comparing controllers: guide/comparing.md
+      - Disturbance rejection: disturbance.md
       - Sweeps: guide/sweeps.md
       - The simulated limb: guide/simulated-limb.md
       - Engines, loop and kernel: engines.md

@@ -190,7 +190,9 @@ def run_kernel(
     period = 1.0 / rate_hz
     limb, sensor = limb_constants(params), sensor_constants(params, faults.stall_at_s)
     link = link_constants(params, faults)
-    state = tuple(np.zeros(n) for n in (4, 4, 8, 4, 4, 4, 2, 3))
+    # temps, fractions, pose, duties, heating, sensor filter, reported, stall, external load
+    # (none: a trial with a disturbance runs on the timing loop)
+    state = tuple(np.zeros(n) for n in (4, 4, 8, 4, 4, 4, 2, 3, 2))
     state[4][:] = 1.0  # every coil heats
     ls = np.zeros(9)
     ls[k.L_LAST_COMMAND] = ls[k.L_LAST_ARRIVAL] = -math.inf

@@ -154,12 +154,16 @@ def physics_step(
     pose: Any,
     duties: Any,
     heating: Any,
+    load: Any,
     dt: float,
     factors: tuple[float, float, float, float, float, float],
 ) -> None:
     """Advance ``dt`` seconds with the four coil ``duties`` held, in place: ``temps`` and
     ``fracs`` (per coil), ``pose`` (see :data:`POSE`). ``heating`` is 1 per coil, or 0 for
-    a coil that has stopped heating (a fault); ``factors`` are :func:`step_factors`'."""
+    a coil that has stopped heating (a fault); ``load`` the external (yaw, pitch) moment
+    held over the step, in degrees of the unpowered limb's passive deflection
+    (:mod:`daq.sim.disturbance`: it adds to the coils' pull); ``factors`` are
+    :func:`step_factors`'."""
     decay, gain, lag_a, lag_old, creep_a, creep_old = factors
     lag_new = 1.0 - lag_a - lag_old
     total = duties[0] + duties[1] + duties[2] + duties[3]
@@ -191,7 +195,8 @@ def physics_step(
         pull_pitch += c.pitch_pull[i] * frac
         contracted += frac
     stiffness = 1.0 + c.stiffening * contracted
-    new_yaw, new_pitch = pull_yaw / stiffness, pull_pitch / stiffness
+    # An external moment bends the limb as the pull does (x + 0.0 is x: no load, no change).
+    new_yaw, new_pitch = (pull_yaw + load[0]) / stiffness, (pull_pitch + load[1]) / stiffness
     old_yaw, old_pitch = pose[0], pose[1]
     body_yaw = lag_a * pose[2] + lag_new * new_yaw + lag_old * old_yaw
     body_pitch = lag_a * pose[3] + lag_new * new_pitch + lag_old * old_pitch

@@ -102,7 +102,7 @@ def advance(
     rngs: Any,
 ) -> None:  # fmt: skip
     """Physics, commands and sensor samples up to ``t``; the newest arrival into ``ls``."""
-    temps, fracs, pose, duties, heating = st[0], st[1], st[2], st[3], st[4]
+    temps, fracs, pose, duties, heating, load = st[0], st[1], st[2], st[3], st[4], st[8]
     pend_at, pend_duty, fly, spikes = queues
     noise_rng, jitter_rng, fault_rng = rngs
     now, next_sample, dead_at = ls[L_NOW], ls[L_NEXT_SAMPLE], ls[L_DEAD_AT]
@@ -118,7 +118,7 @@ def advance(
             dt = link.max_step_s
         if dt > 0:
             factors = step_factors(limb, dt)
-            physics_step(limb, temps, fracs, pose, duties, heating, dt, factors)
+            physics_step(limb, temps, fracs, pose, duties, heating, load, dt, factors)
             now += dt
         if now >= dead_at:
             heating[link.dead_coil] = 0.0

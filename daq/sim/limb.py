@@ -101,6 +101,10 @@ class LimbState:
         return np.array(self.fraction)
 
 
+NO_LOAD = (0.0, 0.0)
+"""No external moment on the limb."""
+
+
 class LimbPhysics:
     """The limb's mechanics with a held input; no sensor, no link. The step is
     :func:`daq.sim.equations.physics_step`, the one the compiled trial runs."""
@@ -145,31 +149,10 @@ class LimbPhysics:
             st.pose,
             duties,
             self.heating,
+            NO_LOAD if self.external is None else self.external,
             dt,
             self._step_factors(dt),
         )
-        # --- external load (daq.sim.disturbance): its moment m adds to the coils' pull,
-        # θ* = (pull + m)/k. The body's lag and the creep are linear in θ*, so adding m's
-        # share after the shared step is the same as adding m to the pull before it ---
-        external = self.external
-        if external is not None:
-            self._add_external(external, dt)
-
-    def _add_external(self, moment: tuple[float, float], dt: float) -> None:
-        """The external moment's part of the step just taken, added to the pose in place."""
-        c, pose = self.constants, self.state.pose
-        _, _, lag_a, lag_old, creep_a, creep_old = self._step_factors(dt)
-        stiffness = 1.0 + c.stiffening * sum(self.state.fraction)
-        lag_new, creep_new = 1.0 - lag_a - lag_old, 1.0 - creep_a - creep_old
-        for axis in (0, 1):
-            share = moment[axis] / stiffness
-            pose[axis] += share  # the target: pull and load together
-            pose[2 + axis] += lag_new * share
-            if c.creep_gain > 0:
-                pose[4 + axis] += c.creep_gain * creep_new * share
-                pose[6 + axis] = pose[2 + axis] + pose[4 + axis]
-            else:
-                pose[6 + axis] = pose[2 + axis]
 
 
 class SimulatedLimb:

@@ -37,7 +37,7 @@ import json
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 from daq.campaign.plans import read_plan, shipped_plans
@@ -47,9 +47,10 @@ from daq.campaign.trials import (
     Point,
     Value,
     check_trial,
-    trial_fields,
 )
 from daq.core.errors import ConfigError, InputFileError
+from daq.core.settings import find as find_setting
+from daq.core.settings import settings_in
 
 if TYPE_CHECKING:
     from daq.trial.spec import TrialSpec
@@ -262,24 +263,22 @@ def _whole(value: Any) -> bool:
 
 
 def _check_axis(axis: str, source: str, section: str) -> None:
-    """An axis names a TrialSpec field, ``plant_sample``, ``safety.LIMIT`` or
-    ``plant.GROUP.NAME``."""
-    from daq.core.safety import SafetyLimits
+    """An axis is a trial setting of the settings table (a TrialSpec field or
+    ``safety.LIMIT``), ``plant_sample`` or ``plant.GROUP.NAME``."""
     from daq.sim.params import GROUPS, LimbParams
 
-    spec_fields = set(trial_fields())
+    spec_fields = {row.key for row in settings_in("spec")}
     if axis == PLANT_SAMPLE:
         return
     if axis in ("safety", "driver_options"):
         raise InputFileError(
             source, f"[{section}] {axis} is a table; sweep one entry of it ({axis}.NAME)"
         )
-    if axis in spec_fields:
+    row = find_setting(axis)
+    if row is not None and row.place in ("spec", "safety"):
         return
     parts = axis.split(".")
     if parts[0] == "safety" and len(parts) == 2:
-        if parts[1] in {f.name for f in fields(SafetyLimits)}:
-            return
         raise InputFileError(source, f"[{section}] {axis}: unknown safety limit {parts[1]!r}")
     if parts[0] == "plant" and len(parts) == 3:
         if parts[1] in GROUPS:

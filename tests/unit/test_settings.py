@@ -125,3 +125,18 @@ def test_one_range_is_worded_as_each_front_end_names_it(
     plan.write_text(f"[[trial]]\nduration_s = 1\n{where}{key} = {value}\n")
     line = assert_one_clear_line(cli("schedule", plan, "--dry-run"))
     assert f"{key} must be " in line and option not in line, line
+
+
+def test_every_trial_setting_of_the_table_is_a_sweep_axis() -> None:
+    from daq.campaign.gridplan import _check_axis
+    from daq.core.errors import InputFileError
+
+    for row in settings_in("spec", "safety"):
+        if row.key in ("safety", "driver_options"):
+            with pytest.raises(InputFileError, match="is a table"):
+                _check_axis(row.key, "plan.toml", "grid")
+        else:
+            _check_axis(row.key, "plan.toml", "grid")
+    for key in ("repeat", "out", "port", "safety.max_duty"):
+        with pytest.raises(InputFileError):
+            _check_axis(key, "plan.toml", "grid")

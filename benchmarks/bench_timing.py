@@ -2,7 +2,8 @@
 
 python -m benchmarks timing            (30 s per run; DAQ_BENCH_SECONDS=10 for shorter)
 
-For each rate (100 and 500 Hz), in one run and one after the other:
+For each rate (100, 500 and 1000 Hz; ``DAQ_BENCH_RATES=100,1000`` to choose), in one run and
+one after the other:
 
 * the *reference*: a bare asyncio loop that sleeps until a fixed margin before each deadline
   and busy-spins the rest (no work, no event-loop turns while spinning) — the best this
@@ -54,7 +55,7 @@ from daq.recording.reader import load
 from daq.recording.writer import McapRecorder
 from daq.trial.spec import TrialSpec, run_trial, trial_info
 
-RATES = (100.0, 500.0)
+RATES = tuple(float(r) for r in os.environ.get("DAQ_BENCH_RATES", "100,500,1000").split(","))
 REFERENCE_MARGIN_S = 2e-3
 LATE_US = 100.0
 """Ticks later than this are explained by cause."""
@@ -115,10 +116,12 @@ def _causes(name: str, clock: TracingClock) -> list[Result]:
         ),
         Result(
             f"{name}: oversleep p99",
-            float(np.percentile(oversleep, 99)),
+            float(np.percentile(oversleep, 99)) if len(oversleep) else math.nan,
             "us",
             f"max {oversleep.max():.0f}; margin p50 {np.median(margin) * 1e6:.0f} us, "
-            f"min {margin.min() * 1e6:.0f}",
+            f"min {margin.min() * 1e6:.0f}"
+            if len(oversleep)
+            else "never slept: the margin is a whole period, every tick spun",
         ),
         Result(
             f"{name}: tick work p50",

@@ -154,7 +154,7 @@ class ProcessExecutor:
             self.pool = concurrent.futures.ProcessPoolExecutor(
                 self.capacity,
                 mp_context=multiprocessing.get_context(method),
-                initializer=worker_start,
+                initializer=_worker_start,
             )
         return self.pool
 
@@ -187,12 +187,33 @@ class ProcessExecutor:
         return {"kind": "processes", "workers": self.capacity}
 
     def warm(self, task: Task) -> None:
-        pass  # forked workers start warm; spawned ones import on their first job
+        # Start every worker now (each compiles the kernel as it starts), not at the first
+        # submission, inside the run's clock; forked workers start with this process's
+        # imports, spawned ones import on their first job.
+        pool = self._pool()
+        concurrent.futures.wait([pool.submit(os.getpid) for _ in range(self.capacity or 1)])
 
     def close(self) -> None:
         if self.pool is not None:
             self.pool.shutdown(wait=True)
             self.pool = None
+
+
+def _worker_start() -> None:
+    """A pool worker's start: stop signals held back (:func:`worker_start`) and the
+    compiled kernel loaded from numba's disk cache (or compiled) once, before any trial."""
+    worker_start()
+    compile_kernel()
+
+
+def compile_kernel() -> None:
+    """Best effort: a trial that needs the kernel reports its own errors."""
+    try:
+        from daq.sim.batch import compile_ahead
+
+        compile_ahead()
+    except Exception:
+        pass
 
 
 def _outcome(future: concurrent.futures.Future[Any]) -> Result:
@@ -347,8 +368,13 @@ def _preload_plugin(task: Task) -> Any:
         async def setup(self, worker: Any) -> None:
             import asyncio
 
+            from daq.campaign.executors import compile_kernel
             from daq.campaign.jobs import warm_up
 
-            await asyncio.get_running_loop().run_in_executor(None, warm_up, self.task)
+            def warm() -> None:
+                compile_kernel()  # the kernel once per worker, before any trial
+                warm_up(self.task)
+
+            await asyncio.get_running_loop().run_in_executor(None, warm)
 
     return Preload(task)

@@ -21,15 +21,15 @@ import tempfile
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from daq.campaign.gridplan import StabilitySettings
 from daq.campaign.manifest import INTERRUPTED
 from daq.campaign.trials import Point
 from daq.core.errors import DaqError
-from daq.recording.memory import MemoryRecording
+from daq.recording.memory import FRAME_COLUMNS, MemoryRecording
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -83,6 +83,60 @@ class Task:
     """The folder to keep the recording in, or None for a scratch file deleted after."""
 
 
+@dataclass(frozen=True)
+class PointBatch:
+    """Points a worker runs as one task (consecutive points of a sweep): one submission,
+    one base spec sent for all of them and each point's differences from it, and what the
+    trials share built once (:func:`daq.trial.engine.shared_pieces`)."""
+
+    tasks: tuple[Task, ...]
+
+    def __getstate__(self) -> dict[str, Any]:
+        # A spec unpickled is checked again (a millisecond); a point's differences are not.
+        base = self.tasks[0].spec
+        names = [f.name for f in msgspec_fields(base)]
+        changes = [
+            {
+                name: getattr(t.spec, name)
+                for name in names
+                if getattr(t.spec, name) != getattr(base, name)
+            }
+            for t in self.tasks
+        ]
+        rest = [(t.point, t.plant, t.recordings) for t in self.tasks]
+        return {"base": base, "changes": changes, "rest": rest}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        base = state["base"]
+        tasks = tuple(
+            Task(point, _trusted(base, **changes), plant, recordings)
+            for changes, (point, plant, recordings) in zip(
+                state["changes"], state["rest"], strict=True
+            )
+        )
+        object.__setattr__(self, "tasks", tasks)
+
+
+def run_batch(batch: PointBatch) -> list[dict[str, Any]]:
+    """Each point's row, in order; a point a stop signal interrupted is the last (the rest
+    are left to ``--resume``, as a stopped sweep leaves the points it did not start)."""
+    from daq.trial.engine import shared_pieces
+
+    rows = []
+    with shared_pieces():
+        for task in batch.tasks:
+            rows.append(run_point(task))
+            if rows[-1]["outcome"] == INTERRUPTED:
+                break
+    return rows
+
+
+def msgspec_fields(spec: TrialSpec) -> tuple[Any, ...]:
+    import msgspec
+
+    return msgspec.structs.fields(spec)
+
+
 SUMMARY_RENAMES = {"duration_s": "ran_s", "exit_status": "outcome"}
 SUMMARY_DROPPED = ("recording", "source")
 
@@ -103,7 +157,9 @@ def scratch_folder() -> Path:
 
 def run_point(task: Task) -> dict[str, Any]:
     """Run one point and return its row. A trial that fails is a row with its outcome and
-    reason; so is one that could not be run at all (outcome ``error``)."""
+    reason; so is one that could not be run at all (outcome ``error``). A point that keeps
+    no recording and runs on the compiled kernel writes none: its row is scored from the
+    kernel's arrays (the same row as from the recording, tested)."""
     started = time.perf_counter()
     point = task.point
     row: dict[str, Any] = {
@@ -123,19 +179,21 @@ def run_point(task: Task) -> dict[str, Any]:
             plant_path = scratch_folder() / f"{stem}.plant.json"
             scratch.append(plant_path)
             task.plant.save(plant_path)
-            spec = spec.with_changes(
-                driver_options=dict(spec.driver_options) | {"plant": str(plant_path)}
+            # Checked on the client; only the limb's file is new (a check would rebuild it all).
+            spec = _trusted(
+                spec, driver_options=dict(spec.driver_options) | {"plant": str(plant_path)}
             )
+        path: Path | None = None
         if task.recordings:
             path = Path(task.recordings) / f"point-{point.index:06d}.mcap"
-        else:
+        elif not unrecorded(spec):
             path = scratch_folder() / f"{stem}.mcap"
             scratch.append(path)
-        collector = MemoryRecording()
+        collector = ArrayCollector()
         trial_started = time.perf_counter()
         status, reason = run_spec(spec, path, collector)
         trial_s = time.perf_counter() - trial_started
-        row |= _metrics(collector.frame())
+        row |= _metrics(collector)
         row["outcome"], row["reason"] = status, reason
         if task.recordings:
             row["recording"] = str(path)
@@ -145,12 +203,33 @@ def run_point(task: Task) -> dict[str, Any]:
             f"{type(exc).__name__}: {exc}" if not isinstance(exc, DaqError) else str(exc)
         )
     finally:
-        for path in scratch:
-            path.unlink(missing_ok=True)
+        for scratched in scratch:
+            scratched.unlink(missing_ok=True)
     row["trial_wall_s"] = trial_s
     row["task_wall_s"] = time.perf_counter() - started
     row["worker"] = f"{socket.gethostname()}:{os.getpid()}"
     return row
+
+
+def unrecorded(spec: TrialSpec) -> bool:
+    """The trial runs on the compiled kernel, so a point that keeps no recording needs none."""
+    from daq.trial.engine import choose_engine
+
+    return choose_engine(spec) == "kernel"
+
+
+def _trusted(spec: TrialSpec, **changes: Any) -> TrialSpec:
+    """``spec`` with ``changes``, not checked again: for values the client checked."""
+    import copy as copying
+
+    import msgspec
+
+    copy = copying.copy(spec)  # a Struct's copy is not checked again
+    if "driver_options" not in changes:  # each spec its own table, as a checked one has
+        changes["driver_options"] = dict(spec.driver_options)
+    for name, value in changes.items():
+        msgspec.structs.force_setattr(copy, name, value)
+    return copy
 
 
 def warm_up(task: Task) -> None:
@@ -164,24 +243,97 @@ def warm_up(task: Task) -> None:
         pass  # the real task says what is wrong
 
 
-def _metrics(frame: pd.DataFrame) -> dict[str, Any]:
+def _metrics(collector: MemoryRecording) -> dict[str, Any]:
     from daq.analysis.metrics import summary
 
+    frame = collector.scored() if isinstance(collector, ArrayCollector) else collector.frame()
     metrics = summary(frame)
     for key in SUMMARY_DROPPED:
         metrics.pop(key, None)
     return {SUMMARY_RENAMES.get(key, key): value for key, value in metrics.items()}
 
 
-def run_spec(spec: TrialSpec, path: Path, collector: MemoryRecording) -> tuple[str, str]:
-    """Run the trial to ``path`` with ``collector`` listening; its (exit status, reason), the
-    status ``interrupted`` for a trial a stop signal ended (the point is run again)."""
-    from daq.trial.spec import run_trial
+def run_spec(spec: TrialSpec, path: Path | None, collector: MemoryRecording) -> tuple[str, str]:
+    """Run the trial to ``path`` (None: no recording, on the kernel) with ``collector``
+    listening; its (exit status, reason), the status ``interrupted`` for a trial a stop
+    signal ended (the point is run again)."""
+    if path is None:
+        from daq.trial.engine import run_unrecorded
 
-    result = run_trial(spec, path, subscribers=[collector])
-    if result.interrupted is not None:
-        return INTERRUPTED, f"interrupted by {result.interrupted}"
-    return result.outcome.exit_status, result.outcome.reason
+        outcome, interrupted = run_unrecorded(spec, [collector])
+    else:
+        from daq.trial.spec import run_trial
+
+        result = run_trial(spec, path, subscribers=[collector])
+        outcome, interrupted = result.outcome, result.interrupted
+    if interrupted is not None:
+        return INTERRUPTED, f"interrupted by {interrupted}"
+    return outcome.exit_status, outcome.reason
+
+
+@dataclass
+class ArrayCollector(MemoryRecording):
+    """A sweep's scorer: a :class:`MemoryRecording` that also takes a compiled trial's
+    samples as whole arrays (:meth:`sample_block`) and is scored from them."""
+
+    blocks: list[dict[str, Any]] = field(default_factory=list)
+
+    def sample_block(self, columns: dict[str, Any]) -> None:
+        self.blocks.append(columns)
+
+    def scored(self) -> pd.DataFrame:
+        """What :func:`daq.analysis.metrics.summary` reads: from the arrays, or the frame."""
+        if not self.blocks:
+            return self.frame()
+        import numpy as np
+
+        columns = {
+            name: np.concatenate([block[name] for block in self.blocks]).astype(dtype, copy=False)
+            for name, dtype in FRAME_COLUMNS
+        }
+        trial = json.loads(json.dumps(self.info or {}))  # as the recording holds it
+        outcome = asdict(self.outcomes[-1]) if self.outcomes else None
+        return cast("pd.DataFrame", _Columns(columns, {"trial": trial, "outcome": outcome}))
+
+    def frame(self) -> pd.DataFrame:
+        if not self.blocks:
+            return super().frame()
+        import pandas as pd
+
+        scored = cast("_Columns", self.scored())
+        frame = pd.DataFrame(scored.columns)
+        frame.attrs.update(scored.attrs)
+        return frame
+
+
+class _Columns:
+    """The little of a DataFrame that :mod:`daq.analysis.metrics` reads (its length, its
+    columns by name as arrays, ``attrs``), over the arrays themselves: scoring a point costs
+    microseconds, not the milliseconds of building a frame."""
+
+    def __init__(self, columns: dict[str, Any], attrs: dict[str, Any]) -> None:
+        self.columns, self.attrs = columns, attrs
+
+    def __len__(self) -> int:
+        return len(self.columns["tick"])
+
+    @property
+    def empty(self) -> bool:
+        return len(self) == 0
+
+    def __contains__(self, name: object) -> bool:
+        return name in self.columns
+
+    def __getitem__(self, name: str) -> _Column:
+        return _Column(self.columns[name])
+
+
+class _Column:
+    def __init__(self, values: Any) -> None:
+        self.values = values
+
+    def to_numpy(self) -> Any:
+        return self.values
 
 
 # --- β, once per distinct controller ----------------------------------------------------

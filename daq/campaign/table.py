@@ -28,7 +28,7 @@ from daq.campaign import jobs
 from daq.campaign.engine import Progress, Recorded
 from daq.campaign.executors import Executor
 from daq.campaign.gridplan import SweepPlan, grid_columns
-from daq.campaign.jobs import ERROR, StabilityTask, Task, controller_key
+from daq.campaign.jobs import ERROR, PointBatch, StabilityTask, Task, controller_key
 from daq.campaign.manifest import INTERRUPTED, LOCK_NAME
 from daq.core.errors import ConfigError, InputFileError, InterruptedByUserError
 from daq.core.files import written_whole
@@ -44,7 +44,13 @@ FORMAT_VERSION = 1
 NOT_DONE = (ERROR, INTERRUPTED)
 """Outcomes of points that a resumed sweep runs again: every other outcome is a result."""
 
-SweepWork = Task | StabilityTask
+SweepWork = Task | PointBatch | StabilityTask
+
+BATCH_TICKS = 100_000
+"""Ticks of compiled trials a worker runs as one task: about a tenth of a second, so a
+task's own cost (sending it, its row back) is small beside its trials'."""
+BATCHES_PER_WORKER = 8
+"""At least this many tasks a worker, so that the workers finish together."""
 
 
 class SweepStore:
@@ -225,13 +231,16 @@ class TableStore:
         self.folder.write_manifest(self.manifest)
         stability = [StabilityTask(k, self.plan.stability) for k in keys if k not in finished_keys]
         points = [Task(t.point, t.spec, t.plant, recordings) for t in todo]
-        return [*stability, *points]
+        if executor.in_process:  # nothing to send: a point a job
+            return [*stability, *points]
+        return [*stability, *batches(points, _workers(executor))]
 
     def warm(self, executor: Executor, work: Sequence[SweepWork]) -> None:
         """Start-up, paid once and kept out of the sweep's clock: each worker imports the
         trial stack and runs a short trial, and this process imports what writes the parts,
         before any task is submitted."""
         tasks = [item for item in work if isinstance(item, Task)]
+        tasks += [item.tasks[0] for item in work if isinstance(item, PointBatch)]
         if not tasks:
             return
         warming = time.monotonic()
@@ -246,9 +255,13 @@ class TableStore:
     def start(self, work: SweepWork, in_process: bool) -> tuple[Callable[[Any], Any], Any]:
         if isinstance(work, StabilityTask):
             return jobs.run_stability, work
+        if isinstance(work, PointBatch):
+            return jobs.run_batch, work
         return jobs.run_point, work
 
-    def finish(self, work: SweepWork, row: dict[str, Any]) -> Recorded:
+    def finish(self, work: SweepWork, row: Any) -> Recorded:
+        if isinstance(work, PointBatch):
+            return self._finish_batch(work, row)
         kind = "trials" if isinstance(work, Task) else "stability"
         self.buffers[kind].append(row)
         if kind == "trials":
@@ -264,8 +277,21 @@ class TableStore:
             interrupted=by if outcome == INTERRUPTED else None,
         )
 
+    def _finish_batch(self, batch: PointBatch, rows: list[dict[str, Any]]) -> Recorded:
+        """A batch's rows, each as a point's; progress counted here, a trial a row (the
+        engine counts a result as one trial)."""
+        stop = None
+        for task, row in zip(batch.tasks, rows, strict=False):
+            recorded = self.finish(task, row)
+            self.progress.done += 1
+            self.progress.failed += not recorded.ok
+            stop = stop or recorded.interrupted
+        return Recorded(trial=False, interrupted=stop)
+
     def failed(self, work: SweepWork, error: BaseException) -> Recorded:
         """The task raised or its worker was lost: a row that says so, and the sweep goes on."""
+        if isinstance(work, PointBatch):
+            return self._finish_batch(work, [_lost("trials", task, error) for task in work.tasks])
         kind = "trials" if isinstance(work, Task) else "stability"
         return self.finish(work, _lost(kind, work, error))
 
@@ -314,6 +340,45 @@ class TableStore:
             self.task_s,
             self.startup_s,
         )
+
+
+def batches(tasks: Sequence[Task], workers: int) -> list[Task | PointBatch]:
+    """Consecutive points that run on the compiled kernel, in batches of at most
+    :data:`BATCH_TICKS` ticks and :data:`BATCHES_PER_WORKER` batches a worker; any other
+    point alone (a trial on the timing loop costs far more than its task)."""
+    from daq.trial.engine import choose_engine
+
+    share = max(1, math.ceil(len(tasks) / (workers * BATCHES_PER_WORKER)))
+    work: list[Task | PointBatch] = []
+    batch: list[Task] = []
+    ticks = 0
+
+    def close() -> None:
+        if batch:
+            work.append(PointBatch(tuple(batch)) if len(batch) > 1 else batch[0])
+            batch.clear()
+
+    for task in tasks:
+        if choose_engine(task.spec) != "kernel":
+            close()
+            work.append(task)
+            continue
+        trial_ticks = task.spec.loop_settings().ticks
+        if batch and (len(batch) >= share or ticks + trial_ticks > BATCH_TICKS):
+            close()
+        if not batch:
+            ticks = 0
+        batch.append(task)
+        ticks += trial_ticks
+    close()
+    return work
+
+
+def _workers(executor: Executor) -> int:
+    if executor.capacity is not None:
+        return executor.capacity
+    described = executor.describe()
+    return max(1, int(described.get("threads", described.get("workers", 1))))
 
 
 def _lost(kind: str, item: Any, exc: BaseException) -> dict[str, Any]:

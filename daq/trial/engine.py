@@ -14,9 +14,12 @@ runs on the kernel, whose recording has the same channels, schemas, metadata, sa
 from __future__ import annotations
 
 import contextlib
+import contextvars
+import json
 import signal
 import threading
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -169,46 +172,142 @@ def run_on_kernel(
     ticks run compiled, then the recording and every subscriber given what the timing loop
     would have given them, in its order. A signal while the ticks run ends the trial before
     anything is recorded; one while the recording is written is answered after it closes."""
-    from daq.core.clock import VirtualClock
-    from daq.core.loop import applied_source
-    from daq.core.safety import SafetyMonitor
-    from daq.core.views import with_views
-    from daq.drivers import make_driver
     from daq.recording.writer import McapRecorder
-    from daq.sim.batch import run_kernel
-    from daq.trial.spec import TrialResult, trial_info
+    from daq.trial.spec import TrialResult
 
-    controller, reference = spec.make_controller(), spec.make_reference()
-    driver = make_driver(spec.driver, VirtualClock(), spec.driver_options, spec.seed)
-    settings = spec.loop_settings()
-    monitor = SafetyMonitor(spec.safety, settings.period_s)
-    monitor.hold_commands_at_most(driver.command_hold_s)  # type: ignore[attr-defined]
-    limb = driver.limb  # type: ignore[attr-defined]
+    def recorder() -> Subscriber:
+        return McapRecorder(path, overwrite=overwrite, background=False)
+
+    outcome, interrupted = _run(spec, subscribers, recorder)
+    return TrialResult(path, outcome, interrupted, engine="kernel")
+
+
+def run_unrecorded(
+    spec: TrialSpec, subscribers: Sequence[Subscriber]
+) -> tuple[Outcome, str | None]:
+    """:func:`run_on_kernel` without a recording: only ``subscribers`` are given the trial
+    (a sweep's point that keeps none is scored from its arrays). Its outcome, and the stop
+    signal that ended it, if one did."""
+    from daq.core.views import View
+
+    if any(isinstance(s, View) for s in subscribers):
+        raise ConfigError("a view needs the trial's recording")
+    return _run(spec, subscribers, None)
+
+
+def _run(
+    spec: TrialSpec, subscribers: Sequence[Subscriber], recorder: Callable[[], Subscriber] | None
+) -> tuple[Outcome, str | None]:
+    from daq.core.views import with_views
+    from daq.sim.batch import run_kernel
+
+    pieces = _pieces(spec)
     arrived: list[str] = []
     with _signals_noted(arrived):
         trial = run_kernel(
-            limb.params, limb.faults, limb.seed, compiled_law(controller),
-            compiled_reference(reference), compiled_checks(spec.safety, monitor),
-            rate_hz=spec.rate_hz, ticks=settings.ticks,
+            pieces.params, pieces.faults, spec.seed, pieces.law, pieces.table,
+            pieces.checks, rate_hz=spec.rate_hz, ticks=pieces.ticks,
         )  # fmt: skip
         if arrived:
             reason = f"interrupted by {arrived[0]} before the first tick"
-            outcome = Outcome("abort", reason, 0, 0, 0.0, 0.0)
-            return TrialResult(path, outcome, arrived[0], engine="kernel")
-        info = trial_info(spec, controller, reference, driver.describe(), "VirtualClock")
-        info["engine"] = "kernel"
-        info["loop"] = info["loop"] | {"applied_duties": applied_source(driver)}
-        recorder = McapRecorder(path, overwrite=overwrite, background=False)
-        publish = with_views(recorder, subscribers)
-        outcome = _outcome(trial, monitor, settings.period_s)
+            return Outcome("abort", reason, 0, 0, 0.0, 0.0), arrived[0]
+        info = pieces.info(spec)
+        publish = list(subscribers)
+        if recorder is not None:
+            publish = with_views(recorder(), subscribers)
+        outcome = _outcome(trial, pieces.monitor, 1.0 / spec.rate_hz)
         outcome, pending = _publish(
-            publish, recorder, info, trial, outcome, driver.name, spec, monitor, arrived
+            publish, info, trial, outcome, pieces.driver_name, spec, pieces.monitor, arrived
         )
     if isinstance(pending, KeyboardInterrupt):
         arrived.insert(0, "Ctrl-C")
     elif pending is not None:
         raise pending
-    return TrialResult(path, outcome, arrived[0] if arrived else None, engine="kernel")
+    return outcome, arrived[0] if arrived else None
+
+
+# -- what trials share: built once per task ----------------------------------------------
+_SHARED: contextvars.ContextVar[dict[Any, Any] | None] = contextvars.ContextVar(
+    "daq_kernel_shared", default=None
+)
+
+
+@contextlib.contextmanager
+def shared_pieces() -> Iterator[None]:
+    """Kernel trials run in the block reuse what they share with one run before them in
+    it: the controller of the same settings and the simulated limb (and its description)
+    of the same driver options and seed. A sweep's worker runs a batch of points in one,
+    paying for each once (outside it, every trial builds its own, as ``daq run`` does)."""
+    token = _SHARED.set({})
+    try:
+        yield
+    finally:
+        _SHARED.reset(token)
+
+
+def _shared(key: Any, build: Callable[[], Any]) -> Any:
+    memo = _SHARED.get()
+    if memo is None:
+        return build()
+    if key not in memo:
+        memo[key] = build()
+    return memo[key]
+
+
+@dataclass(frozen=True)
+class _Pieces:
+    """A trial's pieces as the kernel takes them, and what its recording says of them."""
+
+    controller: Any
+    reference: Any
+    driver_name: str
+    driver_info: dict[str, Any]
+    applied: str
+    params: Any
+    faults: Any
+    law: Law
+    table: ReferenceTable
+    checks: Checks
+    monitor: Any
+    ticks: int
+
+    def info(self, spec: TrialSpec) -> dict[str, Any]:
+        from daq.trial.spec import trial_info
+
+        info = trial_info(spec, self.controller, self.reference, self.driver_info, "VirtualClock")
+        info["engine"] = "kernel"
+        info["loop"] = info["loop"] | {"applied_duties": self.applied}
+        return info
+
+
+def _pieces(spec: TrialSpec) -> _Pieces:
+    from daq.core.clock import VirtualClock
+    from daq.core.loop import applied_source
+    from daq.core.safety import SafetyMonitor
+    from daq.drivers import make_driver
+
+    def controller() -> tuple[Any, Law]:
+        built = spec.make_controller()
+        return built, compiled_law(built)
+
+    def limb() -> tuple[Any, dict[str, Any]]:
+        built = make_driver(spec.driver, VirtualClock(), spec.driver_options, spec.seed)
+        return built, built.describe()
+
+    options = json.dumps(spec.driver_options, sort_keys=True, default=str)
+    built, law = _shared(
+        ("controller", spec.controller, repr(spec.controller_settings())), controller
+    )
+    driver, described = _shared(("limb", spec.driver, options, spec.seed), limb)
+    reference = spec.make_reference()
+    settings = spec.loop_settings()
+    monitor = SafetyMonitor(spec.safety, settings.period_s)
+    monitor.hold_commands_at_most(driver.command_hold_s)
+    return _Pieces(
+        built, reference, driver.name, described, applied_source(driver), driver.limb.params,
+        driver.limb.faults, law, compiled_reference(reference),
+        compiled_checks(spec.safety, monitor), monitor, settings.ticks,
+    )  # fmt: skip
 
 
 def _outcome(trial: KernelTrial, monitor: Any, period: float) -> Outcome:
@@ -238,8 +337,8 @@ def _outcome(trial: KernelTrial, monitor: Any, period: float) -> Outcome:
 
 
 def _publish(
-    subscribers: list[Subscriber], recorder: Any, info: dict[str, Any], trial: KernelTrial,
-    outcome: Outcome, driver_name: str, spec: TrialSpec, monitor: Any, arrived: list[str],
+    subscribers: list[Subscriber], info: dict[str, Any], trial: KernelTrial, outcome: Outcome,
+    driver_name: str, spec: TrialSpec, monitor: Any, arrived: list[str],
 ) -> tuple[Outcome, BaseException | None]:  # fmt: skip
     """Start, events and samples, the summary and the stop, as the timing loop sends them;
     a subscriber that fails in a sample (or a Ctrl-C there) ends the trial at that tick, as
@@ -260,6 +359,9 @@ def _publish(
     event(0.0, "start", f"driver {driver_name} connected")
     period = 1.0 / spec.rate_hz
     columns = _columns(trial, period)
+    # Subscribers that take whole blocks (the recorder, a sweep's scorer) are given them;
+    # a failure in a block ends the trial at the block's start.
+    blocks = all(hasattr(subscriber, "sample_block") for subscriber in subscribers)
     done = 0
     pending: BaseException | None = None
     try:
@@ -271,8 +373,9 @@ def _publish(
             block = {
                 name: column[start : start + PUBLISH_BLOCK] for name, column in columns.items()
             }
-            if subscribers == [recorder]:
-                recorder.sample_block(block)
+            if blocks:
+                for subscriber in subscribers:
+                    subscriber.sample_block(block)  # type: ignore[attr-defined]
                 done += len(block["tick"])
             else:
                 for sample in _tick_samples(block):

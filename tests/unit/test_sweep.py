@@ -778,28 +778,39 @@ beta = "off"
         assert row["ran_s"] == direct["duration_s"] and row["outcome"] == direct["exit_status"]
 
 
+@pytest.mark.parametrize(("engine", "files"), [("kernel", [".json"]), ("loop", [".json", ".mcap"])])
 def test_scratch_files_are_deleted_after_each_trial_whatever_happens(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, engine: str, files: list[str]
 ) -> None:
+    """A point's scratch files: its limb's plant file, and a recording it does not keep
+    only where the trial runs on the timing loop (on the kernel it is scored from arrays)."""
+    import daq.trial.engine
+
+    if engine == "loop":
+        monkeypatch.setattr(daq.trial.engine, "kernel_blockers", lambda *a, **k: ["the test"])
     text = (
         BASE + '[grid]\n"plant.actuators.heating_time_s" = [0.5, 3.0]\n[stability]\nbeta = "off"\n'
     )
     seen: list[list[str]] = []
     real = sweep_module.run_spec
+    scratch = sweep_module.scratch_folder()
 
-    def looking(spec: TrialSpec, path: Path, collector: sweep_module.Collector) -> tuple[str, str]:
-        assert Path(spec.driver_options["plant"]).parent == path.parent  # the scratch folder
+    def looking(
+        spec: TrialSpec, path: Path | None, collector: sweep_module.Collector
+    ) -> tuple[str, str]:
+        assert Path(spec.driver_options["plant"]).parent == scratch
+        assert path is None if engine == "kernel" else path is not None and path.parent == scratch
         result = real(spec, path, collector)
-        seen.append(sorted(p.suffix for p in path.parent.iterdir()))
+        seen.append(sorted(p.suffix for p in scratch.iterdir()))
         if len(seen) == 2:
             raise RuntimeError("the simulator fell over")
         return result
 
     monkeypatch.setattr(jobs, "run_spec", looking)
     run_sweep(plan_of(text), tmp_path / "s", InlineExecutor())
-    assert seen == [[".json", ".mcap"], [".json", ".mcap"]]  # one task's files at a time
+    assert seen == [files, files]  # one task's files at a time
     assert list(load_sweep(tmp_path / "s")["outcome"]) == ["success", ERROR]
-    assert list(sweep_module.scratch_folder().iterdir()) == []  # the failed one's too
+    assert list(scratch.iterdir()) == []  # the failed one's too
 
 
 def test_warm_up_runs_a_short_trial_and_leaves_nothing(monkeypatch: pytest.MonkeyPatch) -> None:

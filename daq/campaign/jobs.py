@@ -291,7 +291,10 @@ class ArrayCollector(MemoryRecording):
             name: np.concatenate([block[name] for block in self.blocks]).astype(dtype, copy=False)
             for name, dtype in FRAME_COLUMNS
         }
-        trial = json.loads(json.dumps(self.info or {}))  # as the recording holds it
+        # The trial's description as the recording holds it (tuples as lists), but for the
+        # limb's, which is most of it and which no metric reads.
+        info = {key: value for key, value in (self.info or {}).items() if key != "driver"}
+        trial = json.loads(json.dumps(info))
         outcome = asdict(self.outcomes[-1]) if self.outcomes else None
         return cast("pd.DataFrame", _Columns(columns, {"trial": trial, "outcome": outcome}))
 

@@ -201,14 +201,22 @@ def run_kernel(
     spikes = int(8.0 / faults.spike_s) + 64 if faults.delay_spike_rate_hz > 0 else 1
     queues = (np.zeros(ticks + 1), np.zeros((ticks + 1, 4)), np.zeros((samples, 5)),
               np.zeros((spikes, 2)))  # fmt: skip
-    rngs = tuple(np.random.default_rng([seed, purpose]) for purpose in (2, 3, 1))
+    # The noise's and the jitter's numbers drawn ahead, in bulk (the same numbers, in the
+    # order the ticks take them: two a sensor sample; one a sample and one a command).
+    noise_rng, jitter_rng, fault_rng = (np.random.default_rng([seed, p]) for p in (2, 3, 1))
+    noisy, jittery = params.sensor.noise_deg > 0, params.link.jitter_s > 0
+    rngs = (
+        noise_rng.standard_normal(2 * samples) if noisy else np.zeros(0),
+        jitter_rng.random(samples + ticks + 1) if jittery else np.zeros(0),
+        fault_rng,
+    )
     thermal = (np.zeros(11), np.zeros((ticks + 2, 5)), np.zeros(2, dtype=np.int64))
     values, counts = np.zeros((ticks, 9)), np.zeros((ticks, 3), dtype=np.int64)
     detail = np.zeros(k.DETAIL)
     detail[k.D_LAST_SEQUENCE] = -1.0
     done, why = k.compiled()["run_ticks"](
         limb, sensor, link, law, reference, checks, period, int(ticks), state, ls,
-        np.zeros(8, dtype=np.int64), queues, rngs, thermal, values, counts, detail,
+        np.zeros(k.COUNTERS, dtype=np.int64), queues, rngs, thermal, values, counts, detail,
     )  # fmt: skip
     return KernelTrial(int(done), int(why), values[:done], counts[:done], detail)
 

@@ -34,6 +34,8 @@ L_LATEST_T, L_LATEST_YAW, L_LATEST_PITCH = 6, 7, 8
 # limb counters (int array ``li``)
 I_SEQUENCE, I_LATEST_SEQUENCE, I_PEND_HEAD, I_PEND_TAIL, I_FLY_HEAD, I_FLY_TAIL = range(6)
 I_SPIKE_HEAD, I_SPIKE_TAIL = 6, 7
+I_NOISE, I_JITTER = 8, 9  # the next of the noise's and the jitter's numbers drawn ahead
+COUNTERS = 10
 # the safety monitor's check state and what stopped the trial (float array ``detail``)
 D_LAST_SEQUENCE, D_LAST_NEW_T, D_HAVE_VALUES, D_VALUE_YAW, D_VALUE_PITCH = range(5)
 D_HAVE_SAME, D_SAME_SINCE, D_WORST, D_PROPOSED_1, D_PROPOSED_2 = range(5, 10)
@@ -48,8 +50,19 @@ OI_SEQUENCE, OI_SATURATED, OI_FLAGS = range(3)
 WHY_SENSOR, WHY_ANGLE, WHY_STALLED, WHY_SILENT, WHY_COMMAND = 1, 2, 3, 4, 5
 
 
-def jitter(link: Any, jitter_rng: Any) -> float:
-    return jitter_rng.random() * link.jitter_s if link.jitter_s > 0 else 0.0
+def draw(drawn: Any, li: Any, which: int) -> float:
+    """The next of a stream's numbers drawn ahead (:func:`daq.sim.batch.run_kernel` draws
+    them in bulk from the limb's Generator, the same numbers in the same order: a draw
+    from a Generator in compiled code costs more than the rest of a tick)."""
+    n = li[which]
+    if n >= drawn.shape[0]:
+        raise IndexError("the kernel ran out of random numbers drawn ahead")
+    li[which] = n + 1
+    return float(drawn[n])
+
+
+def jitter(link: Any, jitters: Any, li: Any) -> float:
+    return draw(jitters, li, I_JITTER) * link.jitter_s if link.jitter_s > 0 else 0.0
 
 
 def through_link(
@@ -74,11 +87,13 @@ def through_link(
     return at
 
 
-def take_sample(limb: Any, sensor: Any, st: Any, t: float, noise_rng: Any) -> tuple[float, float]:
+def take_sample(
+    limb: Any, sensor: Any, st: Any, t: float, noise: Any, li: Any
+) -> tuple[float, float]:
     pose, filtered, reported, stall_from = st[2], st[5], st[6], st[7]
     if sensor.noise_deg > 0:
-        noise_yaw = noise_rng.standard_normal()
-        noise_pitch = noise_rng.standard_normal()
+        noise_yaw = draw(noise, li, I_NOISE)
+        noise_pitch = draw(noise, li, I_NOISE)
     else:
         noise_yaw = noise_pitch = 0.0
     return sensor_reading(
@@ -91,7 +106,7 @@ def start(limb: Any, sensor: Any, link: Any, st: Any, ls: Any, li: Any, rngs: An
     sample taken (the limb's state arrays and ``ls``' times are set by the caller)."""
     rate = link.spike_rate_hz
     ls[L_NEXT_SPIKE] = 0.0 + rngs[2].exponential(1.0 / rate) if rate > 0 else math.inf
-    yaw, pitch = take_sample(limb, sensor, st, 0.0, rngs[0])
+    yaw, pitch = take_sample(limb, sensor, st, 0.0, rngs[0], li)
     ls[L_LATEST_T], ls[L_LATEST_YAW], ls[L_LATEST_PITCH] = 0.0, yaw, pitch
     li[I_LATEST_SEQUENCE], li[I_SEQUENCE] = 0, 1
     ls[L_NEXT_SAMPLE] = 0.0 + 1 / sensor.rate_hz
@@ -104,7 +119,7 @@ def advance(
     """Physics, commands and sensor samples up to ``t``; the newest arrival into ``ls``."""
     temps, fracs, pose, duties, heating, load = st[0], st[1], st[2], st[3], st[4], st[8]
     pend_at, pend_duty, fly, spikes = queues
-    noise_rng, jitter_rng, fault_rng = rngs
+    noise, jitters, fault_rng = rngs
     now, next_sample, dead_at = ls[L_NOW], ls[L_NEXT_SAMPLE], ls[L_DEAD_AT]
     while now < t:
         next_event = t if t <= next_sample else next_sample
@@ -129,12 +144,12 @@ def advance(
             li[I_PEND_HEAD] += 1
         if now >= next_sample:
             sample_t = next_sample
-            yaw, pitch = take_sample(limb, sensor, st, sample_t, noise_rng)
+            yaw, pitch = take_sample(limb, sensor, st, sample_t, noise, li)
             sequence = li[I_SEQUENCE]
             li[I_SEQUENCE] += 1
             next_sample = 0.0 + li[I_SEQUENCE] / sensor.rate_hz
             if not (link.drop_probability > 0 and fault_rng.random() < link.drop_probability):
-                arrival = sample_t + link.sensor_delay_s + jitter(link, jitter_rng)
+                arrival = sample_t + link.sensor_delay_s + jitter(link, jitters, li)
                 arrival = through_link(arrival, ls[L_LAST_ARRIVAL], link, ls, li, spikes, fault_rng)
                 ls[L_LAST_ARRIVAL] = arrival
                 n = li[I_FLY_TAIL]
@@ -156,7 +171,7 @@ def send(
     pend_at, pend_duty, spikes = queues[0], queues[1], queues[3]
     u1 = -1.0 if u1 < -1.0 else 1.0 if u1 > 1.0 else u1
     u2 = -1.0 if u2 < -1.0 else 1.0 if u2 > 1.0 else u2
-    due = t + link.command_delay_s + jitter(link, rngs[1])
+    due = t + link.command_delay_s + jitter(link, rngs[1], li)
     at = through_link(due, ls[L_LAST_COMMAND], link, ls, li, spikes, rngs[2])
     ls[L_LAST_COMMAND] = at
     n = li[I_PEND_TAIL]
@@ -356,9 +371,9 @@ def reference_at(ref: Any, k: int, t: float) -> tuple[float, float]:
 
 
 KERNEL_FUNCTIONS = (
-    "start", "jitter", "through_link", "take_sample", "advance", "send", "check", "thermal_charge",
-    "thermal_drop", "thermal_limit", "limit", "saturate", "mv", "compute", "update", "reference_at",
-    "finish", "run_ticks",
+    "start", "draw", "jitter", "through_link", "take_sample", "advance", "send", "check",
+    "thermal_charge", "thermal_drop", "thermal_limit", "limit", "saturate", "mv", "compute",
+    "update", "reference_at", "finish", "run_ticks",
 )  # fmt: skip
 
 

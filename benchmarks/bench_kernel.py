@@ -5,7 +5,10 @@ python -m benchmarks kernel
 * the paper campaign's trials (recorded) on the kernel, on the timing loop, and
   python-control's ``input_output_response`` on the same loops (target: >= 20x);
 * trial throughput on two worker processes: ten-second trials with recordings, each worker
-  compiling once (numba's disk cache) before its first trial (target: 2,000 trials/s);
+  compiling once (numba's disk cache) before its first trial;
+* a sweep of 10,000 ten-second trials (Parquet rows) on two Dask workers, beside the old
+  per-point path on its first points, tables compared (target: 2,000 trials/s;
+  :mod:`benchmarks.kernel_sweep`);
 * start-up: ``daq --help`` and ``daq run --dry-run`` in fresh processes, with bytecode
   caches (targets 0.3 s and 0.5 s).
 """
@@ -78,6 +81,9 @@ def run() -> list[Result]:
     ticks = sum(spec.loop_settings().ticks for spec in specs)
     rate = _throughput(SWEEP_TRIALS)
     help_s, dry_s = _startup("--help"), _startup("run", "--dry-run")
+    from benchmarks import kernel_sweep
+
+    sweep = kernel_sweep.run()
     results = [
         Result("paper-campaign trials, kernel (recorded)", k, "s", f"{ticks} ticks"),
         Result("paper-campaign trials, timing loop (recorded)", lp, "s", "same run"),
@@ -88,5 +94,6 @@ def run() -> list[Result]:
         Result("10 s trials on two workers, recorded", rate, "trials/s", "target 2000"),
         Result("daq --help", help_s, "s", "target 0.3"),
         Result("daq run --dry-run", dry_s, "s", "target 0.5"),
+        *sweep,
     ]
     return results

@@ -13,6 +13,7 @@ Everything here is small and picklable and goes through the public trial API
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -239,8 +240,15 @@ def warm_up(task: Task) -> None:
     try:
         short = task.spec.with_changes(duration_s=min(task.spec.duration_s, 0.1))
         run_point(replace(task, spec=short, recordings=None))
+        for module in RECORDED_STACK:
+            importlib.import_module(module)
     except Exception:
         pass  # the real task says what is wrong
+
+
+RECORDED_STACK = ("daq.recording.writer", "mcap", "pandas")
+"""What a point recorded (kept, or run on the timing loop) and scored from its frame needs
+beyond a kernel point scored from arrays: the warm-up imports it too."""
 
 
 def _metrics(collector: MemoryRecording) -> dict[str, Any]:

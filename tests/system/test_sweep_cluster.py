@@ -283,9 +283,15 @@ duration_s = 20
 [grid]
 kp = [0.5, 1.0, 2.0, 4.0]
 ki = [0.5, 1.0, 1.5, 3.0]
+[random]
+samples = 60
+seed = { integers = [0, 1000000] }
 [stability]
 beta = "off"
 """
+SLOW_POINTS = 16 * 60
+"""Enough points that the sweep is still running when it is stopped: a point is a few
+milliseconds on the kernel, so a worker runs a part's worth (0.5 s) of them many times over."""
 
 
 @pytest.mark.parametrize(
@@ -349,14 +355,14 @@ def test_ctrl_c_keeps_every_finished_row_and_resume_runs_each_point_once(
     assert len(lines) == 1 and "points done and kept in" in lines[0], err
     assert "Traceback" not in err
     kept = load_sweep(out)
-    assert 0 < len(kept) < 16
+    assert 0 < len(kept) < SLOW_POINTS
     assert kept.attrs["sweep"]["runs"][0]["status"] == "interrupted"
 
     result = cli("sweep", plan, "--out", out, "--resume", *cluster)
     assert result.code == 0, result.err
-    assert f"{16 - len(kept)} points run, {len(kept)} already done" in result.out
+    assert f"{SLOW_POINTS - len(kept)} points run, {len(kept)} already done" in result.out
     rows = pd.concat(pd.read_parquet(path) for path in SweepStore(out).part_files("trials"))
-    assert sorted(rows["point"]) == list(range(16))  # every point exactly once
+    assert sorted(rows["point"]) == list(range(SLOW_POINTS))  # every point exactly once
     assert set(load_sweep(out)["outcome"]) == {"success"}
 
 
@@ -410,7 +416,7 @@ def test_a_dropped_terminal_stops_the_sweep_as_sighup_does(tmp_path: Path) -> No
     _, alive = psutil.wait_procs(children, timeout=30)
     assert not alive, alive
     kept = load_sweep(out)
-    assert 0 < len(kept) < 16
+    assert 0 < len(kept) < SLOW_POINTS
     assert kept.attrs["sweep"]["runs"][0]["status"] == "interrupted"
 
 

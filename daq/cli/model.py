@@ -371,6 +371,17 @@ def validate(
         str | None,
         typer.Option(help="Only one part: open-loop or closed-loop (default: both)."),
     ] = None,
+    jobs: Annotated[
+        int | None,
+        typer.Option(
+            "--jobs",
+            "-j",
+            help="Worker processes the folds run in (1: one after another in this one); "
+            "the figures are the same.",
+            show_default="one per CPU",
+            envvar="DAQ_JOBS",
+        ),
+    ] = None,
     fmt: FormatOption = "table",
 ) -> None:
     """Held-out validation: leave-one-run-out over the open-loop runs, leave-one-trial-out
@@ -378,6 +389,7 @@ def validate(
 
     Example: daq model validate ../shared/paper-data
     """
+    import os
     import sys
     import tempfile
     import time
@@ -391,6 +403,8 @@ def validate(
     if part not in (None, "open-loop", "closed-loop"):
         raise ConfigError(f"unknown part {part!r}; choose open-loop or closed-loop")
     parts = ("open-loop", "closed-loop") if part is None else (part,)
+    if jobs is not None and jobs < 1:
+        raise ConfigError(f"--jobs must be at least 1, got {jobs}")
     closed_loop_divisors([], weighting)  # refuses an unknown weighting before any work
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="daq-validate-") as work:
@@ -403,6 +417,7 @@ def validate(
             max_nfev=max_evaluations,
             parts=parts,
             weighting=weighting,
+            jobs=jobs or os.cpu_count() or 1,
             progress=lambda line: print(line, file=sys.stderr, flush=True),
         )
     elapsed = time.monotonic() - started

@@ -4,7 +4,6 @@ open-loop fit, then the joint fit with the closed-loop logs) and ``daq model val
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -50,9 +49,9 @@ class LogScore:
 def score_log(
     log: ClosedLoopLog, params: LimbParams, unknowns: LoopUnknowns, *, seed: int = 0
 ) -> LogScore:
-    """Re-run ``log`` on the simulated limb as shipped (noise, jitter) through the timing
-    loop; its mean absolute error over the log's times, by the paper's rule, beside the
-    log's own."""
+    """Re-run ``log`` on the simulated limb as shipped (noise, jitter), on the compiled
+    kernel (the timing loop's ticks to 1e-9); its mean absolute error over the log's times,
+    by the paper's rule, beside the log's own."""
     y = rerun(log, params, unknowns, seed=seed)
     mae = np.abs(log.reference - y).mean(axis=0)
     return LogScore(log.name, log.kp, log.mae(), (float(mae[0]), float(mae[1])), len(log.times))
@@ -170,7 +169,7 @@ def calibrate_all(
     )
     # The rest offset's relaxation last and alone: it changes no simulated sample.
     params = fit.fit_offset_relax(replace(joint.params, source=source), used)
-    say("scoring the closed-loop logs (timing loop, the limb as shipped)")
+    say("scoring the closed-loop logs (the limb as shipped: its noise and jitter)")
     scores = [score_log(log, params, joint.unknowns) for log in logs]
     final = {r.name: fit.check(params, r) for r in runs}
     return FullCalibration(params, stage, [], scores, joint, final)
@@ -234,58 +233,30 @@ def validate_all(
     rate_hz: float = 100.0,
     parts: tuple[str, ...] = ("open-loop", "closed-loop"),
     weighting: str = "sample",
+    jobs: int = 1,
     progress: Callable[[str], None] | None = None,
 ) -> Validation:
     """Leave-one-run-out over the open-loop runs and leave-one-trial-out over the
     closed-loop logs (``parts`` picks either); every fold is fitted without the data it is
-    scored on. Each fold's score is reported to ``progress`` as soon as it is known."""
-    from daq.model import fit
-    from daq.model.validate import leave_one_run_out, usable
+    scored on, in ``jobs`` processes (:mod:`daq.model.folds`). Each fold's score is reported
+    to ``progress`` as soon as it is known."""
+    from daq.model.folds import FoldSettings, run_folds
+    from daq.model.validate import usable
 
-    say = progress or (lambda _: None)
     used, skipped = usable(runs)
-    unknowns = LoopUnknowns(rate_hz=rate_hz, pi_form=pi_form)
-
-    def joint_on(
-        train_runs: Sequence[Run], train_logs: Sequence[ClosedLoopLog], stage: LimbParams
-    ) -> JointFit:
-        if not train_logs:
-            return JointFit(stage, unknowns, math.nan, 0)
-        return fit_joint_from_starts(
-            train_runs,
-            train_logs,
-            stage,
-            rate_hz=rate_hz,
-            pi_form=pi_form,
-            max_nfev=max_nfev,
-            weighting=weighting,
-        )
-
-    folds = []
-    if len(used) >= 2 and "open-loop" in parts:
-        # Each fold as daq model fit: the open-loop stage, then the joint fit with every log.
-        folds = leave_one_run_out(
-            used,
-            fitter=lambda rest: (
-                joint_on(rest, logs, fit.fit_model(rest, fit.a_priori()).params).params
-            ),
-            progress=say,
-        )
-    closed = []
-    thermal = []
-    if logs and used and "closed-loop" in parts:
-        # The open-loop stage sees no closed-loop log: one for every closed-loop fold.
-        stage = fit.fit_model(used, fit.a_priori()).params
-        for held_log in logs:
-            others = [log for log in logs if log is not held_log]
-            say(f"closed loop: fitting without {held_log.name}")
-            joint = joint_on(used, others, stage)
-            closed.append((score_log(held_log, joint.params, joint.unknowns), joint.unknowns))
-            thermal.append(joint.params.actuators.thermal_time_scale)
-            s = closed[-1][0]
-            say(
-                f"  held out {held_log.name}: sim {s.sim_mae[0]:.2f}/{s.sim_mae[1]:.2f}, log "
-                f"{s.log_mae[0]:.2f}/{s.log_mae[1]:.2f} deg MAE, scale "
-                f"{joint.unknowns.model_scale:.4g}, thermal time scale {thermal[-1]:.3g}"
-            )
-    return Validation(folds, closed, [r.name for r in skipped], thermal)
+    opened, closed = run_folds(
+        used,
+        logs,
+        FoldSettings(max_nfev, pi_form, rate_hz, weighting),
+        # Each open-loop fold as daq model fit: the open-loop stage, then the joint fit.
+        open_loop=len(used) >= 2 and "open-loop" in parts,
+        closed_loop=bool(logs) and bool(used) and "closed-loop" in parts,
+        jobs=jobs,
+        say=progress or (lambda _: None),
+    )
+    return Validation(
+        opened,
+        [(fold.score, fold.unknowns) for fold in closed],
+        [r.name for r in skipped],
+        [fold.thermal_time_scale for fold in closed],
+    )

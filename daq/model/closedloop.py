@@ -9,7 +9,10 @@ their names are still importable from here.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -25,6 +28,8 @@ from daq.sim.model import identified_gain_matrix
 from daq.sim.params import LimbParams
 
 if TYPE_CHECKING:
+    from controllers.base import ControllerSettings
+    from daq.core.references import HeldCommands
     from daq.model.calibration import FullCalibration as FullCalibration
     from daq.model.calibration import LogScore as LogScore
     from daq.model.calibration import Validation as Validation
@@ -126,6 +131,22 @@ class ClosedLoopLog:
         error = np.abs(self.reference - self.outputs).mean(axis=0)
         return float(error[0]), float(error[1])
 
+    @functools.cached_property
+    def fingerprint(self) -> str:
+        """Names what the log holds (the re-runs' cache key), the same for a copy of it."""
+        digest = hashlib.blake2b(digest_size=16)
+        digest.update(repr((str(self.path), self.controller, self.kp, self.ki)).encode())
+        for part in (self.times, self.outputs, self.reference):
+            digest.update(np.ascontiguousarray(part).tobytes())
+        return digest.hexdigest()
+
+    def held_reference(self) -> HeldCommands:
+        """The reference it was recorded with, from the samples already read: what
+        :class:`~daq.drivers.replay.RecordedReference` reads from the file again."""
+        from daq.core.references import HeldCommands
+
+        return HeldCommands(self.times, self.reference, source=str(self.path))
+
 
 def load_closed_loop(path: Path | str) -> ClosedLoopLog:
     from daq.core.errors import InputFileError
@@ -183,12 +204,44 @@ def rerun_spec(
     )
 
 
+RERUN_ENGINES = ("kernel", "loop")
+"""How :func:`rerun` runs a log's trial: the compiled kernel (the timing loop's ticks, to
+1e-9, docs/engines.md) or the timing loop itself."""
+
+
 def rerun(
-    log: ClosedLoopLog, params: LimbParams, unknowns: LoopUnknowns, *, seed: int = 0
+    log: ClosedLoopLog,
+    params: LimbParams,
+    unknowns: LoopUnknowns,
+    *,
+    seed: int = 0,
+    engine: str = "kernel",
 ) -> Array:
-    """Re-run ``log``'s trial on the simulated limb through the timing loop, with the same
-    controller code as ``daq run``; the simulated sensor reading at each log time (the
-    newest tick at or before it)."""
+    """Re-run ``log``'s trial on the simulated limb (its noise and jitter, ``seed``), with
+    the same controller code as ``daq run``, on the compiled kernel or (``engine="loop"``)
+    the timing loop; the simulated sensor reading at each log time (the newest tick at or
+    before it)."""
+    if engine not in RERUN_ENGINES:
+        raise ConfigError(f"unknown engine {engine!r}; choose one of: {', '.join(RERUN_ENGINES)}")
+    spec = rerun_spec(log, params, unknowns)
+    run = _ticks_on_kernel if engine == "kernel" else _ticks_on_loop
+    times, angles, ok = run(spec, log, params, seed)
+    index = np.searchsorted(times, log.times + 1e-9, side="right") - 1
+    out = np.full((len(log.times), 2), np.nan)
+    known = index >= 0
+    out[known] = angles[index[known]]
+    if not ok:
+        # An aborted re-run (e.g. beyond the angle limit) holds its last reading: scored
+        # as it is, not dropped.
+        out[~known] = 0.0
+    return out
+
+
+def _ticks_on_loop(
+    spec: TrialSpec, log: ClosedLoopLog, params: LimbParams, seed: int
+) -> tuple[Array, Array, bool]:
+    """Each tick's time and reading through the timing loop, and whether the trial ran
+    to its end."""
     import asyncio
 
     from daq.core.clock import VirtualClock
@@ -198,7 +251,6 @@ def rerun(
     from daq.drivers.sim import SimDriver
     from daq.recording.memory import MemoryRecording
 
-    spec = rerun_spec(log, params, unknowns)
     clock = VirtualClock()
     collector = MemoryRecording()
     loop = TimingLoop(
@@ -211,17 +263,34 @@ def rerun(
         [collector],
     )
     outcome = asyncio.run(loop.run({}))
-    times = np.array(collector.times)
-    angles = np.array(collector.angles).reshape(-1, 2)
-    index = np.searchsorted(times, log.times + 1e-9, side="right") - 1
-    out = np.full((len(log.times), 2), np.nan)
-    known = index >= 0
-    out[known] = angles[index[known]]
-    if not outcome.ok:
-        # An aborted re-run (e.g. beyond the angle limit) holds its last reading: scored
-        # as it is, not dropped.
-        out[~known] = 0.0
-    return out
+    angles = np.array(collector.angles, dtype=float).reshape(-1, 2)
+    return np.array(collector.times, dtype=float), angles, outcome.ok
+
+
+def _ticks_on_kernel(
+    spec: TrialSpec, log: ClosedLoopLog, params: LimbParams, seed: int
+) -> tuple[Array, Array, bool]:
+    """:func:`_ticks_on_loop` on the compiled kernel, built as ``daq.trial.engine`` builds
+    a simulated trial, the reference from the samples already read."""
+    from daq.core.clock import VirtualClock
+    from daq.core.safety import SafetyMonitor
+    from daq.drivers.sim import SimDriver
+    from daq.sim import kernel
+    from daq.sim.batch import run_kernel
+    from daq.trial.engine import compiled_checks, compiled_law, compiled_reference
+
+    settings = spec.loop_settings()
+    driver = SimDriver(VirtualClock(), params, seed=seed)
+    monitor = SafetyMonitor(spec.safety, settings.period_s)
+    monitor.hold_commands_at_most(driver.command_hold_s)
+    limb = driver.limb
+    trial = run_kernel(
+        limb.params, limb.faults, limb.seed, compiled_law(spec.make_controller()),
+        compiled_reference(log.held_reference()), compiled_checks(spec.safety, monitor),
+        rate_hz=spec.rate_hz, ticks=settings.ticks,
+    )  # fmt: skip
+    times = np.arange(trial.ticks, dtype=np.int64) * (1.0 / spec.rate_hz)
+    return times, trial.values[:, [kernel.O_YAW, kernel.O_PITCH]], trial.why == 0
 
 
 def law_of(controller: Any) -> LinearLaw:
@@ -254,52 +323,95 @@ def noiseless(params: LimbParams) -> LimbParams:
     return with_overrides(params, sensor={"noise_deg": 0.0}, link={"jitter_s": 0.0})
 
 
+@dataclass(frozen=True)
+class _Prepared:
+    """What re-running one log needs that no limb parameter changes, built once a process:
+    the trial's spec (its controller-model matrix aside), the controller's settings, the
+    tick count and the reference at every tick (evaluated once, not per re-run)."""
+
+    spec: TrialSpec
+    settings: ControllerSettings
+    ticks: int
+    reference: Array
+
+
+_PREPARED: dict[tuple[Any, ...], _Prepared] = {}
+
+
+def _prepared(
+    log: ClosedLoopLog,
+    unknowns: LoopUnknowns,
+    gain: tuple[tuple[float, float], tuple[float, float]],
+) -> _Prepared:
+    key = (log.fingerprint, unknowns.rate_hz, unknowns.pi_form)
+    found = _PREPARED.get(key)
+    if found is None:
+        spec = rerun_spec(log, LimbParams(), unknowns, gain)
+        ticks = spec.loop_settings().ticks
+        reference = tick_reference(log.held_reference(), unknowns.rate_hz, ticks)
+        found = _PREPARED[key] = _Prepared(spec, spec.controller_settings(), ticks, reference)
+    return found
+
+
+def _law(
+    prepared: _Prepared,
+    gain: tuple[tuple[float, float], tuple[float, float]],
+    model_scale: float,
+) -> LinearLaw:
+    """The controller :func:`rerun_spec` would give for this gain and scale, without
+    building a whole spec (which costs more than the re-run)."""
+    from dataclasses import replace
+
+    from daq.trial.plugins import build_controller
+
+    g = np.array(gain) * model_scale
+    matrix = ((g[0, 0], g[0, 1]), (g[1, 0], g[1, 1]))
+    plant = replace(prepared.settings.plant, matrix_deg=matrix)
+    settings = replace(prepared.settings, plant=plant)
+    return law_of(build_controller(prepared.spec.controller, settings))
+
+
+def rerun_many(
+    logs: Sequence[ClosedLoopLog],
+    params: LimbParams,
+    unknowns: LoopUnknowns,
+    *,
+    gain: tuple[tuple[float, float], tuple[float, float]] | None = None,
+) -> list[Array]:
+    """:func:`rerun` of each log on the batch path (noiseless limb, no thermal budget): the
+    reading at each log time. The limb's identified gain (``gain``, if already known), its
+    noiseless form and each controller are built once for all the logs."""
+    from daq.sim.batch import run_closed_loop
+
+    gain = gain or identified_gain_matrix(params)
+    limb = noiseless(params)
+    laws: dict[tuple[str, float, float], LinearLaw] = {}
+    out = []
+    for log in logs:
+        prepared = _prepared(log, unknowns, gain)
+        key = (log.controller, log.kp, log.ki)
+        if key not in laws:
+            laws[key] = _law(prepared, gain, unknowns.model_scale)
+        safety = prepared.spec.safety
+        result = run_closed_loop(
+            limb, laws[key], prepared.reference, rate_hz=unknowns.rate_hz,
+            ticks=prepared.ticks, angle_limit_deg=safety.angle_limit_deg,
+            sensor_range_deg=safety.sensor_range_deg, stall_s=safety.stall_s,
+            silence_s=safety.silence_s,
+        )  # fmt: skip
+        out.append(at_log_times(log, result.times, result.measured))
+    return out
+
+
 def rerun_batch(
     log: ClosedLoopLog,
     params: LimbParams,
     unknowns: LoopUnknowns,
     *,
     gain: tuple[tuple[float, float], tuple[float, float]] | None = None,
-    laws: dict[tuple[Any, ...], tuple[TrialSpec, LinearLaw]] | None = None,
 ) -> Array:
-    """:func:`rerun` on the batch path (noiseless limb): the reading at each log time.
-    ``gain`` and ``laws`` let a caller re-running many logs with one limb build the
-    identified gain and each controller once."""
-    from daq.drivers.replay import RecordedReference
-    from daq.sim.batch import run_closed_loop
-
-    key = (log.controller, log.kp, log.ki, log.duration_s)
-    built = None if laws is None else laws.get(key)
-    if built is None:
-        spec = rerun_spec(log, params, unknowns, gain)
-        built = (spec, law_of(spec.make_controller()))
-        if laws is not None:
-            laws[key] = built
-    spec, law = built
-    settings = spec.loop_settings()
-    reference = _reference_cache(log, unknowns.rate_hz, settings.ticks)
-    if reference is None:
-        reference = tick_reference(RecordedReference(log.path), unknowns.rate_hz, settings.ticks)
-        _REFERENCES[(str(log.path), unknowns.rate_hz, settings.ticks)] = reference
-    result = run_closed_loop(
-        noiseless(params),
-        law,
-        reference,
-        rate_hz=unknowns.rate_hz,
-        ticks=settings.ticks,
-        angle_limit_deg=spec.safety.angle_limit_deg,
-        sensor_range_deg=spec.safety.sensor_range_deg,
-        stall_s=spec.safety.stall_s,
-        silence_s=spec.safety.silence_s,
-    )
-    return at_log_times(log, result.times, result.measured)
-
-
-_REFERENCES: dict[tuple[str, float, int], Array] = {}
-
-
-def _reference_cache(log: ClosedLoopLog, rate_hz: float, ticks: int) -> Array | None:
-    return _REFERENCES.get((str(log.path), rate_hz, ticks))
+    """:func:`rerun` on the batch path (noiseless limb): the reading at each log time."""
+    return rerun_many([log], params, unknowns, gain=gain)[0]
 
 
 def at_log_times(log: ClosedLoopLog, times: Array, angles: Array) -> Array:

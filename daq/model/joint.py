@@ -1,25 +1,20 @@
 """The joint fit: the plant's free parameters and the lab loop's controller-model scale,
 fitted by least squares on open-loop runs and closed-loop logs together (the logs re-run on
-the batch path, :func:`daq.model.closedloop.rerun_batch`), with the fit's uncertainty."""
+the batch path, :func:`daq.model.closedloop.rerun_many`), with the fit's uncertainty."""
 
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from daq.core.errors import ConfigError
-from daq.model.closedloop import Array, ClosedLoopLog, LoopUnknowns, rerun_batch
+from daq.model.closedloop import Array, ClosedLoopLog, LoopUnknowns, rerun_many
 from daq.model.fit import SCALE_BOUNDS, Free, Run
-from daq.sim.batch import LinearLaw
-from daq.sim.model import identified_gain_matrix
 from daq.sim.params import LimbParams, Uncertainty
-
-if TYPE_CHECKING:
-    from daq.trial.spec import TrialSpec
 
 
 @dataclass
@@ -42,12 +37,8 @@ def closed_loop_parts(
     logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
 ) -> list[Array]:
     """Simulated minus logged angles at every log time, one array per log."""
-    gain = identified_gain_matrix(params)
-    laws: dict[tuple[Any, ...], tuple[TrialSpec, LinearLaw]] = {}
-    return [
-        (rerun_batch(log, params, unknowns, gain=gain, laws=laws) - log.outputs).ravel()
-        for log in logs
-    ]
+    reruns = rerun_many(logs, params, unknowns)
+    return [(y - log.outputs).ravel() for y, log in zip(reruns, logs, strict=True)]
 
 
 WEIGHTINGS = {
@@ -235,12 +226,31 @@ def best_start_scale(
     """The controller-model scale that re-runs ``logs`` best with ``params`` held, on a
     log-spaced grid: where the joint fit starts."""
     grid = np.geomspace(SCALE_BOUNDS[0], SCALE_BOUNDS[1], 17)
-    costs = [
-        float(
-            np.mean(
-                np.square(closed_loop_residuals(logs, params, replace(unknowns, model_scale=s)))
-            )
-        )
-        for s in grid
-    ]
+    costs = []
+    for scale in grid:
+        parts = _grid_parts(logs, params, replace(unknowns, model_scale=scale))
+        costs.append(float(np.mean(np.square(np.concatenate(parts)))))
     return float(grid[int(np.argmin(costs))])
+
+
+_GRID: OrderedDict[tuple[str, LimbParams, LoopUnknowns], Array] = OrderedDict()
+GRID_KEPT = 17 * 16
+"""Re-runs of :func:`best_start_scale`'s grid kept: leave-one-log-out folds start from the
+same plant, so each fold's grid is the others' but one log (17 scales, up to 16 logs)."""
+
+
+def _grid_parts(
+    logs: Sequence[ClosedLoopLog], params: LimbParams, unknowns: LoopUnknowns
+) -> list[Array]:
+    """:func:`closed_loop_parts`, each log re-run at most once for the same limb."""
+    keys = [(log.fingerprint, params, unknowns) for log in logs]
+    missing = [log for log, key in zip(logs, keys, strict=True) if key not in _GRID]
+    for log, part in zip(missing, closed_loop_parts(missing, params, unknowns), strict=True):
+        _GRID[(log.fingerprint, params, unknowns)] = part
+    parts = []
+    for key in keys:
+        _GRID.move_to_end(key)
+        parts.append(_GRID[key])
+    while len(_GRID) > GRID_KEPT:
+        _GRID.popitem(last=False)
+    return parts

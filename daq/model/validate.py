@@ -69,24 +69,34 @@ def leave_one_run_out(
     fitter = fitter or (lambda train: fit.fit_model(train, fit.a_priori()).params)
     folds = []
     for held in runs:
-        rest = [r for r in runs if r is not held]
         say(f"open loop: fitting without {held.name}")
-        # The rest offset's relaxation is fitted last and alone, as in daq model fit.
-        params = fit.fit_offset_relax(fitter(rest), rest)
-        baseline = fit.fit_baseline(rest)
-        folds.append(
-            OpenLoopFold(
-                held.name,
-                fit.check(params, held),
-                fit.score_prediction(fit.hold_first(held), held),
-                fit.check_baseline(baseline, held),
-                tuple(r.name for r in rest),
-                params.bend.offset_relax_per_s,
-            )
-        )
-        m = folds[-1].model
-        say(f"  held out {held.name}: {m.rms_yaw_deg:.2f}/{m.rms_pitch_deg:.2f} deg RMS")
+        folds.append(open_loop_fold(held, [r for r in runs if r is not held], fitter))
+        say(held_out_line(folds[-1]))
     return folds
+
+
+def open_loop_fold(
+    held: Run, rest: Sequence[Run], fitter: Callable[[Sequence[Run]], LimbParams]
+) -> OpenLoopFold:
+    """One fold: the model (``fitter``) and the baseline fitted on ``rest``, scored on
+    ``held``."""
+    # The rest offset's relaxation is fitted last and alone, as in daq model fit.
+    params = fit.fit_offset_relax(fitter(rest), rest)
+    baseline = fit.fit_baseline(rest)
+    return OpenLoopFold(
+        held.name,
+        fit.check(params, held),
+        fit.score_prediction(fit.hold_first(held), held),
+        fit.check_baseline(baseline, held),
+        tuple(r.name for r in rest),
+        params.bend.offset_relax_per_s,
+    )
+
+
+def held_out_line(fold: OpenLoopFold) -> str:
+    """The progress line of a finished fold."""
+    m = fold.model
+    return f"  held out {fold.run}: {m.rms_yaw_deg:.2f}/{m.rms_pitch_deg:.2f} deg RMS"
 
 
 def pooled_folds(folds: Sequence[OpenLoopFold]) -> dict[str, Score]:

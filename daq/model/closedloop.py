@@ -338,15 +338,13 @@ class _Prepared:
 _PREPARED: dict[tuple[Any, ...], _Prepared] = {}
 
 
-def _prepared(
-    log: ClosedLoopLog,
-    unknowns: LoopUnknowns,
-    gain: tuple[tuple[float, float], tuple[float, float]],
-) -> _Prepared:
+def _prepared(log: ClosedLoopLog, unknowns: LoopUnknowns) -> _Prepared:
     key = (log.fingerprint, unknowns.rate_hz, unknowns.pi_form)
     found = _PREPARED.get(key)
     if found is None:
-        spec = rerun_spec(log, LimbParams(), unknowns, gain)
+        # Any invertible matrix: each re-run puts in its own (:func:`_law`).
+        template = LoopUnknowns(1.0, unknowns.rate_hz, unknowns.pi_form)
+        spec = rerun_spec(log, LimbParams(), template, ((1.0, 0.0), (0.0, 1.0)))
         ticks = spec.loop_settings().ticks
         reference = tick_reference(log.held_reference(), unknowns.rate_hz, ticks)
         found = _PREPARED[key] = _Prepared(spec, spec.controller_settings(), ticks, reference)
@@ -380,21 +378,32 @@ def rerun_many(
 ) -> list[Array]:
     """:func:`rerun` of each log on the batch path (noiseless limb, no thermal budget): the
     reading at each log time. The limb's identified gain (``gain``, if already known), its
-    noiseless form and each controller are built once for all the logs."""
+    noiseless form and each controller are built once for all the logs.
+
+    A limb whose identified gain is singular (a fit may probe one) has no controller
+    model to invert: its trials cannot start, and read 0 throughout, as a re-run that
+    stops before its first tick (:func:`at_log_times`)."""
     from daq.sim.batch import run_closed_loop
 
     gain = gain or identified_gain_matrix(params)
     limb = noiseless(params)
-    laws: dict[tuple[str, float, float], LinearLaw] = {}
+    laws: dict[tuple[str, float, float], LinearLaw | None] = {}
     out = []
     for log in logs:
-        prepared = _prepared(log, unknowns, gain)
+        prepared = _prepared(log, unknowns)
         key = (log.controller, log.kp, log.ki)
         if key not in laws:
-            laws[key] = _law(prepared, gain, unknowns.model_scale)
+            try:
+                laws[key] = _law(prepared, gain, unknowns.model_scale)
+            except ValueError:  # the controller's settings: a singular gain matrix
+                laws[key] = None
+        law = laws[key]
+        if law is None:
+            out.append(np.zeros((len(log.times), 2)))
+            continue
         safety = prepared.spec.safety
         result = run_closed_loop(
-            limb, laws[key], prepared.reference, rate_hz=unknowns.rate_hz,
+            limb, law, prepared.reference, rate_hz=unknowns.rate_hz,
             ticks=prepared.ticks, angle_limit_deg=safety.angle_limit_deg,
             sensor_range_deg=safety.sensor_range_deg, stall_s=safety.stall_s,
             silence_s=safety.silence_s,

@@ -13,7 +13,6 @@ import numpy as np
 
 from daq.core.errors import ConfigError
 from daq.model.runs import Array, Mask, Run
-from daq.sim import model
 from daq.sim.params import LimbParams
 
 FIT_DT_S = 0.02
@@ -166,10 +165,11 @@ def pooled(scores: Sequence[Score]) -> Score:
 
 
 def simulate_run(params: LimbParams, run: Run) -> Array:
-    return model.simulate(
-        params, run.command_times, run.commands, run.output_times, dt=FIT_DT_S,
-        babble=run.lab_babble,
-    )  # fmt: skip
+    """:func:`daq.sim.model.simulate` on the run's commands at its output times (the
+    coils' fractions kept between calls that change only the bend: :mod:`daq.model.staged`)."""
+    from daq.model import staged
+
+    return staged.simulate(params, run, FIT_DT_S)
 
 
 def check(params: LimbParams, run: Run, offset: str = "rest") -> Score:

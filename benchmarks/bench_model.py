@@ -2,19 +2,31 @@
 
 python -m benchmarks model          # batch path vs timing loop only
 DAQ_BENCH_PAPER=1 python -m benchmarks model   # also the fit and the validation (~15 min)
+DAQ_BENCH_VALIDATE=1 python -m benchmarks model   # daq model validate's CLI, timed
+DAQ_BENCH_VALIDATE=1 DAQ_BENCH_BEFORE=../old python -m benchmarks model   # and beside it,
+                                    # the same command in another checkout (the code before)
 
 With the paper's logs ($DAQ_PAPER_DATA, else ../shared/paper-data beside the checkout) and
 DAQ_BENCH_PAPER=1 it times ``daq model fit`` and ``daq model validate`` on all of them and
-prints every figure the fidelity targets are judged by (docs/decisions/).
+prints every figure the fidelity targets are judged by (docs/decisions/). With
+DAQ_BENCH_VALIDATE=1 it runs ``daq model validate`` as a user does (a fresh process, JSON out)
+on the paper's data, whole and its closed-loop part alone; with DAQ_BENCH_BEFORE naming
+another checkout it runs the same commands there in the same run, one after the other, and
+compares every figure of the JSON (each fold's) between the two.
 """
 
 from __future__ import annotations
 
 import asyncio
+import json
+import math
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 from benchmarks import Result
 from daq.core.clock import VirtualClock
@@ -116,8 +128,64 @@ def fidelity() -> list[Result]:
     return results
 
 
+def validate_cli(root: Path, *args: str) -> tuple[float, dict[str, Any] | None, str]:
+    """``daq model validate`` on the paper's data from the checkout ``root``: the wall time,
+    its JSON (None if it failed) and its last line of stderr."""
+    command = [sys.executable, "-m", "daq", "model", "validate", str(paper_data()), "-f", "json"]
+    start = time.perf_counter()
+    done = subprocess.run(
+        [*command, *args], cwd=root, env=os.environ | {"PYTHONPATH": str(root)},
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    elapsed = time.perf_counter() - start
+    last = (done.stderr.strip().splitlines() or [""])[-1]
+    return elapsed, (json.loads(done.stdout) if done.returncode == 0 else None), last
+
+
+def differences(a: Any, b: Any, where: str = "") -> list[str]:
+    """Where two validations' JSON differ beyond 1e-9 relative (the run time aside)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        keys = (set(a) | set(b)) - {"elapsed_s"}
+        return [d for k in sorted(keys) for d in differences(a.get(k), b.get(k), f"{where}/{k}")]
+    if isinstance(a, list) and isinstance(b, list) and len(a) == len(b):
+        return [d for i, (x, y) in enumerate(zip(a, b, strict=True))
+                for d in differences(x, y, f"{where}[{i}]")]  # fmt: skip
+    numbers = (int, float)
+    if isinstance(a, numbers) and isinstance(b, numbers) and not isinstance(a, bool):
+        same = math.isclose(a, b, rel_tol=1e-9, abs_tol=1e-12) or (a != a and b != b)
+        return [] if same else [f"{where}: {a} vs {b}"]
+    return [] if a == b else [f"{where}: {a!r} vs {b!r}"]
+
+
+def validation() -> list[Result]:
+    from benchmarks import load_average
+
+    before = os.environ.get("DAQ_BENCH_BEFORE")
+    results: list[Result] = []
+    runs: dict[tuple[str, str], tuple[float, dict[str, Any] | None, str]] = {}
+    for part, args in (("closed-loop part", ("--part", "closed-loop")), ("whole", ())):
+        checkouts = ([("before", Path(before))] if before else []) + [("now", REPO)]
+        for label, root in checkouts:
+            runs[(label, part)] = found = validate_cli(root, *args)
+            elapsed, report, last = found
+            note = f"{load_average()} after it; " + ("completed" if report else f"FAILED: {last}")
+            results.append(Result(f"daq model validate, {part}, {label}", elapsed, "s", note))
+        if before:
+            (old, old_report, _), (new, new_report, _) = runs[("before", part)], runs[("now", part)]
+            results.append(Result(f"validate {part}: speed-up", old / new, "x", "same run"))
+            if old_report and new_report:
+                diff = differences(old_report, new_report)
+                results.append(
+                    Result(f"validate {part}: figures differing (> 1e-9 rel.)", len(diff), "",
+                           "; ".join(diff[:5]) or "every fold's figures equal")
+                )  # fmt: skip
+    return results
+
+
 def run() -> list[Result]:
     results = speed()
     if os.environ.get("DAQ_BENCH_PAPER") and (paper_data() / "babble").is_dir():
         results += fidelity()
+    if os.environ.get("DAQ_BENCH_VALIDATE") and (paper_data() / "babble").is_dir():
+        results += validation()
     return results

@@ -284,3 +284,82 @@ def test_the_shipped_limb_re_runs_the_paper_s_trials_with_their_trends(
         assert mae["step_2_1-5"][axis] < mae["step_05_1-5"][axis]
         speeds = [mae[f"2_1-5_{s}"][axis] for s in ("slow", "fast", "vfast", "vvfast")]
         assert speeds == sorted(speeds), speeds
+
+
+def test_a_re_run_on_the_kernel_reads_what_the_timing_loop_reads(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    """The held-out scores re-run each log on the compiled kernel: with the limb's noise and
+    jitter, the same readings as the timing loop's (to 1e-9), and another seed differs."""
+    path = record(cli, tmp_path / "cl.mcap", "-t", "figure8", "-d", "4")
+    log = load_closed_loop(path)
+    unknowns = LoopUnknowns(model_scale=0.3)
+    kernel = rerun(log, LimbParams(), unknowns, seed=3)
+    loop = rerun(log, LimbParams(), unknowns, seed=3, engine="loop")
+    assert np.isfinite(kernel).all() and np.max(np.abs(kernel - loop)) < 1e-9
+    assert np.max(np.abs(kernel - rerun(log, LimbParams(), unknowns, seed=4))) > 0.01
+    with pytest.raises(ConfigError, match="unknown engine"):
+        rerun(log, LimbParams(), unknowns, engine="fast")
+
+
+def test_re_running_many_logs_is_re_running_each_from_its_own_spec(
+    cli: Callable[..., Any], tmp_path: Path
+) -> None:
+    """rerun_many builds each log's spec and reference once: its readings are those of a
+    spec, controller and reference (read from the file) built for each log, bit for bit."""
+    from daq.drivers.replay import RecordedReference
+    from daq.model.closedloop import (
+        at_log_times,
+        law_of,
+        noiseless,
+        rerun_many,
+        rerun_spec,
+        tick_reference,
+    )
+    from daq.sim.batch import run_closed_loop
+
+    logs = [
+        load_closed_loop(record(cli, tmp_path / f"{t}.mcap", "-t", t, "-d", "3", "--kp", kp))
+        for t, kp in (("figure8", "2"), ("step", "0.5"))
+    ]
+    params = with_overrides(LimbParams(), bend={"lag_s": 0.3})
+    for scale in (0.2, 0.7):
+        unknowns = LoopUnknowns(model_scale=scale)
+        fast = rerun_many(logs, params, unknowns)
+        for log, got in zip(logs, fast, strict=True):
+            spec = rerun_spec(log, params, unknowns)
+            ticks = spec.loop_settings().ticks
+            reference = tick_reference(RecordedReference(log.path), spec.rate_hz, ticks)
+            result = run_closed_loop(
+                noiseless(params), law_of(spec.make_controller()), reference,
+                rate_hz=spec.rate_hz, ticks=ticks, stall_s=spec.safety.stall_s,
+            )  # fmt: skip
+            assert np.array_equal(got, at_log_times(log, result.times, result.measured))
+    # A probed limb that barely bends has no controller model: its trials cannot start.
+    limp = with_overrides(LimbParams(), bend={"gain_deg": (0.0, 0.0)})
+    assert all(not y.any() for y in rerun_many(logs, limp, LoopUnknowns()))
+
+
+def test_the_start_scale_grid_is_re_run_once_for_folds_that_share_it(
+    cli: Callable[..., Any], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from daq.model import joint
+
+    logs = [
+        load_closed_loop(record(cli, tmp_path / f"{t}.mcap", "-t", t, "-d", "3"))
+        for t in ("figure8", "circle", "step")
+    ]
+    limb = with_overrides(LimbParams(), bend={"lag_s": 0.25})  # not a plant seen before
+    grid = np.geomspace(*joint.SCALE_BOUNDS, 17)
+    costs = [
+        np.mean(np.square(joint.closed_loop_residuals(logs[1:], limb, LoopUnknowns(model_scale=s))))
+        for s in grid
+    ]  # fmt: skip
+    re_run: list[int] = []
+    parts = joint.closed_loop_parts
+    monkeypatch.setattr(
+        joint, "closed_loop_parts", lambda logs, *a: re_run.append(len(logs)) or parts(logs, *a)
+    )
+    assert best_start_scale(logs[1:], limb, LoopUnknowns()) == grid[int(np.argmin(costs))]
+    assert best_start_scale(logs[:2], limb, LoopUnknowns()) > 0  # another fold: one new log
+    assert sum(re_run) == 17 * 3

@@ -373,3 +373,34 @@ def test_the_offset_relaxation_is_fitted_last_and_alone_and_recovers_a_known_rat
 
 def replace_relax(params: LimbParams, relax: float) -> LimbParams:
     return with_overrides(params, bend={"offset_relax_per_s": relax})
+
+
+# -- the fits' simulation ---------------------------------------------------------------------
+def test_the_fits_simulation_is_the_limbs_bit_for_bit_when_its_fractions_are_kept(
+    tmp_path: Path,
+) -> None:
+    """daq.model.staged keeps each run's coil fractions for a bend-only change: the samples
+    are daq.sim.model.simulate's exactly, for random plants (creep, antagonist cooling, a
+    quicker closed-loop limb), babble runs or not, the fractions reused or computed."""
+    from daq.model import staged
+
+    run = fit.load_csv_pair(*synthetic_run(tmp_path, 1, seconds=8))
+    rng = np.random.default_rng(7)
+    for trial in range(12):
+        vector = [rng.uniform(f.low, f.high) for f in fit.JOINT]
+        params = fit.to_params(vector, LimbParams(), fit.JOINT)
+        if trial % 3 == 0:
+            params = with_overrides(params, actuators={"antagonist_cooling": 0.7})
+        bent = with_overrides(params, bend={"stiffening": params.bend.stiffening + 0.1,
+                                            "lag_s": params.bend.lag_s * 1.01})  # fmt: skip
+        for babble in (True, False):
+            run.lab_babble = babble
+            for plant in (params, bent, params):
+                expected = model.simulate(
+                    plant, run.command_times, run.commands, run.output_times,
+                    dt=fit.FIT_DT_S, babble=babble,
+                )  # fmt: skip
+                assert np.array_equal(fit.simulate_run(plant, run), expected)
+    # The bend-only change found the fractions kept: one entry per plant's thermal constants.
+    kept = [key for key in staged._FRACTIONS if key[0] == id(run)]
+    assert 0 < len(kept) <= 2 * 12

@@ -289,7 +289,7 @@ def _ticks_on_kernel(
         compiled_reference(log.held_reference()), compiled_checks(spec.safety, monitor),
         rate_hz=spec.rate_hz, ticks=settings.ticks,
     )  # fmt: skip
-    times = np.arange(trial.ticks, dtype=np.int64) * (1.0 / spec.rate_hz)
+    times = np.asarray(np.arange(trial.ticks) * (1.0 / spec.rate_hz), dtype=np.float64)
     return times, trial.values[:, [kernel.O_YAW, kernel.O_PITCH]], trial.why == 0
 
 

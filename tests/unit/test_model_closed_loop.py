@@ -350,16 +350,21 @@ def test_the_start_scale_grid_is_re_run_once_for_folds_that_share_it(
         for t in ("figure8", "circle", "step")
     ]
     limb = with_overrides(LimbParams(), bend={"lag_s": 0.25})  # not a plant seen before
-    grid = np.geomspace(*joint.SCALE_BOUNDS, 17)
+    from daq.model.fit import SCALE_BOUNDS
+
+    grid = np.geomspace(*SCALE_BOUNDS, 17)
     costs = [
         np.mean(np.square(joint.closed_loop_residuals(logs[1:], limb, LoopUnknowns(model_scale=s))))
         for s in grid
     ]  # fmt: skip
     re_run: list[int] = []
     parts = joint.closed_loop_parts
-    monkeypatch.setattr(
-        joint, "closed_loop_parts", lambda logs, *a: re_run.append(len(logs)) or parts(logs, *a)
-    )
+
+    def counted(logs: Any, *rest: Any) -> Any:
+        re_run.append(len(logs))
+        return parts(logs, *rest)
+
+    monkeypatch.setattr(joint, "closed_loop_parts", counted)
     assert best_start_scale(logs[1:], limb, LoopUnknowns()) == grid[int(np.argmin(costs))]
     assert best_start_scale(logs[:2], limb, LoopUnknowns()) > 0  # another fold: one new log
     assert sum(re_run) == 17 * 3

@@ -5,6 +5,7 @@ DAQ_BENCH_PAPER=1 python -m benchmarks model   # also the fit and the validation
 DAQ_BENCH_VALIDATE=1 python -m benchmarks model   # daq model validate's CLI, timed
 DAQ_BENCH_VALIDATE=1 DAQ_BENCH_BEFORE=../old python -m benchmarks model   # and beside it,
                                     # the same command in another checkout (the code before)
+DAQ_BENCH_VALIDATE=closed-loop ...  # only its closed-loop part (--part closed-loop)
 
 With the paper's logs ($DAQ_PAPER_DATA, else ../shared/paper-data beside the checkout) and
 DAQ_BENCH_PAPER=1 it times ``daq model fit`` and ``daq model validate`` on all of them and
@@ -163,7 +164,10 @@ def validation() -> list[Result]:
     before = os.environ.get("DAQ_BENCH_BEFORE")
     results: list[Result] = []
     runs: dict[tuple[str, str], tuple[float, dict[str, Any] | None, str]] = {}
-    for part, args in (("closed-loop part", ("--part", "closed-loop")), ("whole", ())):
+    parts = (("closed-loop part", ("--part", "closed-loop")), ("whole", ()))
+    if os.environ.get("DAQ_BENCH_VALIDATE") == "closed-loop":
+        parts = parts[:1]  # the part the code before completes, in a third of the time
+    for part, args in parts:
         checkouts = ([("before", Path(before))] if before else []) + [("now", REPO)]
         for label, root in checkouts:
             runs[(label, part)] = found = validate_cli(root, *args)

@@ -10,7 +10,8 @@ python -m benchmarks kernel
   per-point path on its first points, tables compared (target: 2,000 trials/s;
   :mod:`benchmarks.kernel_sweep`);
 * start-up: ``daq --help`` and ``daq run --dry-run`` in fresh processes, with bytecode
-  caches (targets 0.3 s and 0.5 s).
+  caches (targets 0.3 s and 0.5 s), and the whole ``daq schedule paper-campaign`` beside
+  the dry run (target: at most 2x).
 """
 
 from __future__ import annotations
@@ -69,6 +70,20 @@ def _startup(*args: str) -> float:
     return statistics.median(times[1:])  # the first writes bytecode caches
 
 
+def _campaign_command() -> float:
+    """The whole ``daq schedule paper-campaign`` in a fresh process, into a new folder."""
+    import tempfile
+
+    times = []
+    for _ in range(4):
+        with tempfile.TemporaryDirectory() as folder:
+            start = time.perf_counter()
+            command = [sys.executable, "-m", "daq", "schedule", "paper-campaign", "--out"]
+            subprocess.run([*command, f"{folder}/c"], check=True, capture_output=True)
+            times.append(time.perf_counter() - start)
+    return statistics.median(times[1:])  # the first writes bytecode caches
+
+
 def run() -> list[Result]:
     specs = load_schedule("paper-campaign").trials
     _trials(specs)  # compiles (or loads) the kernel
@@ -81,6 +96,7 @@ def run() -> list[Result]:
     ticks = sum(spec.loop_settings().ticks for spec in specs)
     rate = _throughput(SWEEP_TRIALS)
     help_s, dry_s = _startup("--help"), _startup("run", "--dry-run")
+    campaign_s = _campaign_command()
     from benchmarks import kernel_sweep
 
     sweep = kernel_sweep.run()
@@ -94,6 +110,12 @@ def run() -> list[Result]:
         Result("10 s trials on two workers, recorded", rate, "trials/s", "target 2000"),
         Result("daq --help", help_s, "s", "target 0.3"),
         Result("daq run --dry-run", dry_s, "s", "target 0.5"),
+        Result(
+            "daq schedule paper-campaign, the whole command",
+            campaign_s,
+            "s",
+            f"{campaign_s / dry_s:.2f}x daq run --dry-run (target <= 2x)",
+        ),
         *sweep,
     ]
     return results

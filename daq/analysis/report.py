@@ -414,30 +414,7 @@ def comparison_tables(comparison: Comparison) -> list[Table]:
             tables.append(_axis_table(groups, reference, "disturbance rejection", REJECTION_TABLE))
         if not is_step:
             continue
-        response = Table(
-            title=f"[bold]{reference}[/bold]: step response, in the ranking's order",
-            box=box.SIMPLE_HEAD,
-            title_justify="left",
-        )
-        for heading in ("#", "controller", "gains", "axis"):
-            response.add_column(heading, justify="right" if heading == "#" else "left")
-        for heading, _ in STEP_TABLE.values():
-            response.add_column(heading, justify="right")
-        for record in groups.to_dict(orient="records"):
-            for axis in ("yaw", "pitch"):
-                first = axis == "yaw"
-                response.add_row(
-                    str(record["rank"]) if first else "",
-                    str(record["controller"]) if first else "",
-                    str(record["gains"]) if first else "",
-                    axis,
-                    *(
-                        _statistic(record, f"{axis}_{key}", pattern)
-                        for key, (_, pattern) in STEP_TABLE.items()
-                    ),
-                    end_section=not first,
-                )
-        tables.append(response)
+        tables.append(_axis_table(groups, reference, "step response", STEP_TABLE))
     return tables
 
 

@@ -78,18 +78,7 @@ def effective_settings(run: PlannedTrial, rest_s: float | None = None) -> dict[s
     values, ``plant_units`` as resolved, the rest between trials); None where a setting
     does not apply to this trial (a period for a step)."""
     spec = run.spec
-    settings = spec.to_dict()
-    reference = spec.make_reference()
-    window = getattr(reference, "window", None)
-    settings |= {
-        "amplitude_deg": getattr(reference, "amplitude_deg", None),
-        "period_s": getattr(reference, "period_s", None),
-        "step_on_s": getattr(reference, "on_s", None),
-        "step_off_s": getattr(reference, "off_s", None),
-        "step_window_start_s": window[0] if window is not None else None,
-        "hold_deg": list(spec.hold_deg) if spec.hold_deg else None,
-        "setpoints": [list(row) for row in spec.setpoints] if spec.setpoints else None,
-    }
+    settings = spec.to_dict() | spec.reference_settings()
     options = dict(settings["driver_options"])
     if spec.driver == "sim":
         options = {

@@ -43,8 +43,8 @@ def controllers(
 
 def _settings(entry: ControllerEntry) -> list[dict[str, Any]]:
     """The settings ``entry`` reads as a trial spec names them, with the option and default."""
-    from daq.core.settings import option_of
-    from daq.trial.spec import CONTROLLER_SETTING_KEYS, TrialSpec
+    from daq.core.settings import CONTROLLER_SETTING_KEYS, option_of
+    from daq.trial.spec import TrialSpec
 
     return [
         {

@@ -299,14 +299,4 @@ def _as_run(spec: TrialSpec) -> dict[str, Any]:
     settings = spec.to_dict()
     if spec.driver == "replay":
         return settings
-    reference = spec.make_reference()
-    window = getattr(reference, "window", None)
-    return settings | {
-        "amplitude_deg": getattr(reference, "amplitude_deg", None),
-        "period_s": getattr(reference, "period_s", None),
-        "step_on_s": getattr(reference, "on_s", None),
-        "step_off_s": getattr(reference, "off_s", None),
-        "step_window_start_s": window[0] if window is not None else None,
-        "hold_deg": list(spec.hold_deg) if spec.hold_deg else None,
-        "setpoints": [list(row) for row in spec.setpoints] if spec.setpoints else None,
-    }
+    return settings | spec.reference_settings()

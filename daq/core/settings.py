@@ -306,6 +306,19 @@ SETTINGS: tuple[Setting, ...] = (
 )
 # fmt: on
 
+CONTROLLER_SETTING_KEYS: dict[str, tuple[str, ...]] = {
+    "kp": ("kp",),
+    "ki": ("ki",),
+    "pi_form": ("pi_form",),
+    "rate_hz": ("rate_hz",),
+    "discretisation": ("discretisation",),
+    "plant": ("plant_units", "plant_axes", "plant_matrix_deg"),
+    "input_limit": ("safety.input_limit",),
+    "pairing": ("pairing",),
+}
+"""The spec keys each shared controller setting (``controllers.SETTING_NAMES``) is built
+from by :meth:`daq.trial.spec.TrialSpec.controller_settings`: what ``daq controllers`` lists."""
+
 _BY_KEY = {setting.key: setting for setting in SETTINGS}
 
 

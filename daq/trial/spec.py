@@ -63,20 +63,6 @@ TICK_LIMIT = 2**32 - 1
 LABEL_LIMIT = 100
 """A label becomes part of a file name: keep it well inside a file system's 255 bytes."""
 
-CONTROLLER_SETTING_KEYS: dict[str, tuple[str, ...]] = {
-    "kp": ("kp",),
-    "ki": ("ki",),
-    "pi_form": ("pi_form",),
-    "rate_hz": ("rate_hz",),
-    "discretisation": ("discretisation",),
-    "plant": ("plant_units", "plant_axes", "plant_matrix_deg"),
-    "input_limit": ("safety.input_limit",),
-    "pairing": ("pairing",),
-}
-"""The spec keys each shared controller setting (``controllers.SETTING_NAMES``) is built
-from by :meth:`TrialSpec.controller_settings`: what ``daq controllers`` lists."""
-
-
 UNSET_LEFT_OUT = ("hold_deg", "setpoints")
 """Settings a recorded spec leaves out while unset: recordings of trials without them stay
 byte for byte what they were."""
@@ -246,6 +232,21 @@ class TrialSpec(msgspec.Struct, frozen=True, forbid_unknown_fields=True):
             hold_deg=self.hold_deg,
             setpoints=self.setpoints,
         )
+
+    def reference_settings(self) -> dict[str, Any]:
+        """The reference's settings as it runs: those left unset show the values it takes
+        for them (a figure eight's 45 deg and 20 s); None where one does not apply."""
+        reference = self.make_reference()
+        window = getattr(reference, "window", None)
+        return {
+            "amplitude_deg": getattr(reference, "amplitude_deg", None),
+            "period_s": getattr(reference, "period_s", None),
+            "step_on_s": getattr(reference, "on_s", None),
+            "step_off_s": getattr(reference, "off_s", None),
+            "step_window_start_s": window[0] if window is not None else None,
+            "hold_deg": list(self.hold_deg) if self.hold_deg else None,
+            "setpoints": [list(row) for row in self.setpoints] if self.setpoints else None,
+        }
 
     def check(self) -> None:
         """Build everything the trial will use, once, touching no hardware: a bad reference

@@ -17,6 +17,7 @@ from controllers import CONTROLLERS
 from daq.core.errors import ConfigError
 from daq.core.safety import SafetyLimits
 from daq.core.samples import Outcome, TickSample
+from daq.recording.memory import MemoryRecording
 from daq.recording.reader import load
 from daq.trial.engine import choose_engine, kernel_blockers
 from daq.trial.spec import TrialSpec, run_trial
@@ -149,42 +150,21 @@ def test_the_kernel_stops_where_the_loop_stops_and_says_the_same(
     assert why in loop.attrs["outcome"]["reason"]
 
 
-class Collector:
-    """A subscriber that is not the recorder: it must get every tick and event too."""
-
-    def __init__(self) -> None:
-        self.samples: list[TickSample] = []
-        self.events: list[tuple[float, str, str]] = []
-        self.info: dict[str, Any] = {}
-        self.outcome: Outcome | None = None
-
-    def start(self, info: dict[str, Any]) -> None:
-        self.info = info
-
-    def sample(self, sample: TickSample) -> None:
-        self.samples.append(sample)
-
-    def event(self, time_s: float, kind: str, message: str) -> None:
-        self.events.append((time_s, kind, message))
-
-    def stop(self, outcome: Outcome) -> None:
-        self.outcome = outcome
-
-
 def test_subscribers_get_from_the_kernel_what_the_loop_gives_them(tmp_path: Path) -> None:
     spec = TrialSpec(reference="circle", duration_s=3.0, seed=2)
     got = []
     for engine in ("kernel", "loop"):
-        collector = Collector()
+        collector = MemoryRecording()  # a subscriber that is not the recorder: every tick too
         run_trial(spec, tmp_path / f"{engine}.mcap", subscribers=[collector], engine=engine)
         got.append(collector)
     kernel, loop = got
-    assert kernel.outcome == loop.outcome and kernel.events == loop.events
+    assert kernel.outcomes == loop.outcomes and kernel.events == loop.events
     assert len(kernel.samples) == len(loop.samples) == 300
     for a, b in zip(kernel.samples, loop.samples, strict=True):
         assert a.tick == b.tick and a.sensor_sequence == b.sensor_sequence
         assert math.isclose(a.yaw_deg, b.yaw_deg, abs_tol=1e-9)
         assert math.isclose(a.u1, b.u1, abs_tol=1e-9)
+    assert kernel.info is not None and loop.info is not None
     assert kernel.info["engine"] == "kernel" and loop.info["engine"] == "loop"
 
 

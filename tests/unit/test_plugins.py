@@ -26,9 +26,10 @@ from daq.core.errors import ConfigError, PluginError
 from daq.core.loop import LoopSettings, TimingLoop
 from daq.core.references import make_reference
 from daq.core.safety import SafetyLimits, SafetyMonitor
+from daq.core.settings import CONTROLLER_SETTING_KEYS
 from daq.testing import CollectingSubscriber, ScriptedDriver
 from daq.trial.plugins import build_controller
-from daq.trial.spec import CONTROLLER_SETTING_KEYS, TrialSpec
+from daq.trial.spec import TrialSpec
 from tests.support import (
     EXAMPLE_CONTROLLER,
     EXAMPLE_PLUGIN,

@@ -4,8 +4,8 @@
 run of it went; ``DIR/parts/*.parquet`` hold the rows, a part per batch of finished rows,
 each written whole (to a temporary file, then renamed), so an interrupted sweep loses
 nothing it finished and a resumed one runs only the points without a row (a point whose
-trial could not be run, or was interrupted, is run again). ``DIR/recordings/`` keeps the
-trials' recordings when asked.
+trial could not be run is run again; one a stop signal interrupted keeps no row).
+``DIR/recordings/`` keeps the trials' recordings when asked.
 
 :class:`SweepStore` is the folder; :class:`TableStore` is what the engine
 (:mod:`daq.campaign.engine`) writes a sweep through, as a schedule writes its campaign
@@ -263,19 +263,18 @@ class TableStore:
         if isinstance(work, PointBatch):
             return self._finish_batch(work, row)
         kind = "trials" if isinstance(work, Task) else "stability"
+        if kind == "trials" and row.get("outcome") == INTERRUPTED:
+            # No result: the point keeps no row (nor counts as done), and --resume runs it,
+            # as it runs a point abandoned before it came back.
+            by = str(row.get("reason", "")).removeprefix("interrupted by ")
+            return Recorded(trial=False, ok=False, interrupted=by)
         self.buffers[kind].append(row)
         if kind == "trials":
             if math.isfinite(row.get("trial_wall_s", math.nan)):
                 self.trial_s += row["trial_wall_s"]
             self.task_s += row.get("task_wall_s", 0.0)
         self._flush_if_due()
-        outcome = row.get("outcome")
-        by = str(row.get("reason", "")).removeprefix("interrupted by ")
-        return Recorded(
-            trial=kind == "trials",
-            ok=outcome == "success",
-            interrupted=by if outcome == INTERRUPTED else None,
-        )
+        return Recorded(trial=kind == "trials", ok=row.get("outcome") == "success")
 
     def _finish_batch(self, batch: PointBatch, rows: list[dict[str, Any]]) -> Recorded:
         """A batch's rows, each as a point's; progress counted here, a trial a row (the
@@ -283,8 +282,9 @@ class TableStore:
         stop = None
         for task, row in zip(batch.tasks, rows, strict=False):
             recorded = self.finish(task, row)
-            self.progress.done += 1
-            self.progress.failed += not recorded.ok
+            if recorded.trial:
+                self.progress.done += 1
+                self.progress.failed += not recorded.ok
             stop = stop or recorded.interrupted
         return Recorded(trial=False, interrupted=stop)
 

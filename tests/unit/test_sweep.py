@@ -419,6 +419,35 @@ def test_an_interrupted_sweep_keeps_every_finished_row_and_resume_runs_only_the_
     assert run_sweep(plan, out, executor, resume=True).ran == 0 and executor.ran == []
 
 
+def test_a_point_a_stop_signal_interrupted_keeps_no_row_and_resume_runs_it_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    plan = plan_of(GRID)
+    out = tmp_path / "s"
+    real = jobs.run_spec
+    calls: list[int] = []
+
+    def interrupted_third(
+        spec: TrialSpec, path: Path | None, collector: jobs.Collector
+    ) -> tuple[str, str]:
+        calls.append(1)
+        if len(calls) == 3:  # the signal reached the worker while this trial ran
+            return "interrupted", "interrupted by SIGTERM"
+        return real(spec, path, collector)
+
+    monkeypatch.setattr(jobs, "run_spec", interrupted_third)
+    with pytest.raises(InterruptedByUserError, match="2 of 6 points done"):
+        run_sweep(plan, out, InlineExecutor(), batch_rows=100)
+    assert list(load_sweep(out)["point"]) == [0, 1]  # no row for the interrupted point
+    monkeypatch.setattr(jobs, "run_spec", real)
+    executor = InlineExecutor()
+    summary = run_sweep(plan, out, executor, resume=True)
+    assert (summary.skipped, summary.ran) == (2, 4)
+    rows = pd.concat(pd.read_parquet(p) for p in SweepStore(out).part_files("trials"))
+    assert sorted(rows["point"]) == list(range(6))  # each point exactly once
+    assert set(rows["outcome"]) == {"success"}
+
+
 @pytest.mark.parametrize(("by", "code"), [("SIGTERM", 143), ("SIGHUP", 129)])
 def test_a_signal_stops_a_sweep_as_ctrl_c_does_with_its_own_exit_code(
     tmp_path: Path, by: str, code: int
